@@ -1,0 +1,169 @@
+"""The ``wingbeat`` command line (DESIGN.md "Interfaces"): offline estimation, calibration, simulation.
+
+Every command validates its input first and writes nothing when it fails; errors go to stderr as one
+line naming the file and what was wrong, with exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from backend.tables import TableError, read_numeric_csv, write_json, write_numeric_csv
+
+EXIT_USAGE = 2
+
+ATTITUDE_COLUMNS = ("t", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z", "mag_x", "mag_y", "mag_z")
+CALIBRATION_COLUMNS = {
+    "gyro": ("t", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z"),
+    "accel": ("t", "acc_x", "acc_y", "acc_z"),
+    "mag": ("t", "mag_x", "mag_y", "mag_z"),
+}
+
+
+class CliError(Exception):
+    """A user-facing failure: printed as one line, exit status 2."""
+
+
+def _vectors(table: dict[str, np.ndarray], prefix: str) -> np.ndarray:
+    return np.column_stack([table[f"{prefix}_{axis}"] for axis in "xyz"])
+
+
+def _check_time(path: Path, t: np.ndarray) -> None:
+    steps = np.diff(t)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        lines = ", ".join(str(i + 3) for i in bad[:10])
+        raise CliError(f"{path}: time t must increase strictly; it does not at line(s) {lines}")
+
+
+def _load_settings(cls: type, path: Path | None) -> object:
+    """A settings dataclass with the fields given in a JSON file overriding the defaults."""
+    if path is None:
+        return cls()
+    try:
+        overrides = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CliError(f"{path}: cannot read parameters ({exc})") from exc
+    if not isinstance(overrides, dict):
+        raise CliError(f"{path}: parameters must be a JSON object of setting names to values")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise CliError(f"{path}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    try:
+        return cls(**overrides)
+    except (TypeError, ValueError) as exc:
+        raise CliError(f"{path}: invalid parameters ({exc})") from exc
+
+
+def cmd_estimate_attitude(args: argparse.Namespace) -> None:
+    """``wingbeat estimate attitude IN.csv -o OUT.csv [--params P.json]``."""
+    from estimators.attitude import AttitudeSettings, estimate_attitude
+
+    settings = _load_settings(AttitudeSettings, args.params)
+    table = read_numeric_csv(args.input, ATTITUDE_COLUMNS)
+    _check_time(args.input, table["t"])
+    q = estimate_attitude(table["t"], _vectors(table, "gyro"), _vectors(table, "acc"),
+                          _vectors(table, "mag"), settings=settings)
+    write_numeric_csv(args.output, {"t": table["t"], "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2],
+                                    "qz": q[:, 3]})
+    print(f"wrote {len(q)} attitudes to {args.output}")
+
+
+def cmd_calibrate(args: argparse.Namespace) -> None:
+    """``wingbeat calibrate {gyro,accel,mag} SAMPLES.csv -o PARAMS.json``."""
+    from estimators import calibration
+
+    table = read_numeric_csv(args.samples, CALIBRATION_COLUMNS[args.sensor])
+    _check_time(args.samples, table["t"])
+    if args.sensor == "gyro":
+        result = calibration.calibrate_gyro(table["t"], _vectors(table, "gyro"), _vectors(table, "acc"))
+    elif args.sensor == "accel":
+        result = calibration.calibrate_accel(_vectors(table, "acc"), t=table["t"])
+    else:
+        result = calibration.calibrate_mag(_vectors(table, "mag"), units=args.units)
+    write_json(args.output, result.to_json_dict())
+    verdict = "accepted" if result.accepted else f"REFUSED: {result.reason}"
+    print(f"{args.sensor} calibration: fitness {result.fitness:.4g} {result.units}, {verdict}")
+    print(f"wrote {args.output}")
+
+
+def cmd_sim(args: argparse.Namespace) -> None:
+    """``wingbeat sim --scenario NAME [--duration S] [--seed N] -o DIR``: sensor streams and truth as CSV."""
+    from backend.sim import SCENARIOS, simulate, write_csv
+
+    if args.scenario not in SCENARIOS:
+        raise CliError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(sorted(SCENARIOS))}")
+    result = simulate(args.scenario, seed=args.seed, duration=args.duration)
+    for path in write_csv(result, args.output):
+        print(f"wrote {path}")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    """``wingbeat evaluate [--scenario circuit]``: fly a simulated scenario through the pipeline, print
+    the accuracy table against the simulator's truth."""
+    from backend.sim import simulate
+    from backend.evaluation import evaluate, format_report
+
+    print(f"simulating {args.scenario!r} (seed {args.seed}) ...", flush=True)
+    result = simulate(args.scenario, seed=args.seed, duration=args.duration)
+    print(format_report(evaluate(result)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every ``wingbeat`` command."""
+    parser = argparse.ArgumentParser(prog="wingbeat", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    estimate = sub.add_parser("estimate", help="offline estimation from CSV")
+    estimate_sub = estimate.add_subparsers(dest="what", required=True)
+    att = estimate_sub.add_parser("attitude", help="attitude (body -> NED quaternion) from IMU + mag CSV")
+    att.add_argument("input", type=Path, help="CSV: " + ",".join(ATTITUDE_COLUMNS))
+    att.add_argument("-o", "--output", type=Path, required=True, help="CSV: t,qw,qx,qy,qz")
+    att.add_argument("--params", type=Path, help="JSON object overriding AttitudeSettings fields")
+    att.set_defaults(func=cmd_estimate_attitude)
+
+    cal = sub.add_parser("calibrate", help="fit a sensor calibration from recorded samples")
+    cal.add_argument("sensor", choices=sorted(CALIBRATION_COLUMNS))
+    cal.add_argument("samples", type=Path)
+    cal.add_argument("-o", "--output", type=Path, required=True, help="PARAMS.json")
+    cal.add_argument("--units", default="gauss", choices=["gauss", "mgauss", "uT"],
+                     help="magnetometer field unit (mag only)")
+    cal.set_defaults(func=cmd_calibrate)
+
+    sim = sub.add_parser("sim", help="simulate the flapping-wing vehicle and write its sensors and truth")
+    sim.add_argument("--scenario", default="circuit")
+    sim.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's own)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    sim.set_defaults(func=cmd_sim)
+
+    ev = sub.add_parser("evaluate", help="fly a simulated scenario through the estimators, print accuracy")
+    ev.add_argument("--scenario", default="circuit")
+    ev.add_argument("--duration", type=float, default=None)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``wingbeat`` console script; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    func: Callable[[argparse.Namespace], None] = args.func
+    try:
+        func(args)
+    except (CliError, TableError) as exc:
+        print(f"wingbeat: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""CSV tables in and out: validated numeric columns, and writes that leave nothing behind on failure."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+MAX_LISTED_ROWS = 10
+
+
+class TableError(ValueError):
+    """A CSV file that cannot be used as given; the message names the file, rows and columns."""
+
+
+def read_numeric_csv(path: Path, required: Sequence[str]) -> dict[str, np.ndarray]:
+    """Read ``required`` columns of a CSV file with a header row as float64 arrays.
+
+    Raises TableError naming the file when it is missing, empty, lacks a column, or has rows whose
+    values are missing, non-numeric or non-finite (listing those rows by their line number in the file,
+    the header being line 1). Extra columns are ignored.
+    """
+    path = Path(path)
+    try:
+        handle = path.open(newline="", encoding="utf-8")
+    except OSError as exc:
+        raise TableError(f"{path}: cannot open ({exc.strerror})") from exc
+    with handle:
+        reader = csv.reader(handle)
+        header = next(reader, None)
+        if header is None:
+            raise TableError(f"{path}: the file is empty; expected a header with {', '.join(required)}")
+        names = [h.strip() for h in header]
+        missing = [c for c in required if c not in names]
+        if missing:
+            raise TableError(f"{path}: missing column(s) {', '.join(missing)}; found {', '.join(names)}")
+        index = [names.index(c) for c in required]
+        rows: list[list[float]] = []
+        problems: list[str] = []
+        for line_no, row in enumerate(reader, start=2):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            values, problem = _parse_row(row, index, required)
+            if problem:
+                problems.append(f"line {line_no}: {problem}")
+            else:
+                rows.append(values)
+    if problems:
+        listed = "; ".join(problems[:MAX_LISTED_ROWS])
+        more = f" (and {len(problems) - MAX_LISTED_ROWS} more rows)" if len(problems) > MAX_LISTED_ROWS else ""
+        raise TableError(f"{path}: {len(problems)} bad row(s): {listed}{more}")
+    if not rows:
+        raise TableError(f"{path}: no data rows after the header")
+    data = np.asarray(rows, dtype=np.float64)
+    return {name: data[:, i] for i, name in enumerate(required)}
+
+
+def _parse_row(row: list[str], index: list[int], names: Sequence[str]) -> tuple[list[float], str | None]:
+    values: list[float] = []
+    for i, name in zip(index, names, strict=True):
+        cell = row[i].strip() if i < len(row) else ""
+        if not cell:
+            return values, f"{name} is missing"
+        try:
+            value = float(cell)
+        except ValueError:
+            return values, f"{name}={cell!r} is not a number"
+        if not math.isfinite(value):
+            return values, f"{name}={cell!r} is not finite"
+        values.append(value)
+    return values, None
+
+
+@contextmanager
+def atomic_write(path: Path) -> Iterator[TextIO]:
+    """Open ``path`` for writing text; the file appears only if the block completes without error."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="", encoding="utf-8") as handle:
+            yield handle
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_numeric_csv(path: Path, columns: dict[str, np.ndarray], fmt: str = "%.9g") -> None:
+    """Write equal-length 1-D arrays as a CSV with a header, atomically."""
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[n], dtype=np.float64) for n in names])
+    with atomic_write(path) as handle:
+        handle.write(",".join(names) + "\n")
+        np.savetxt(handle, data, delimiter=",", fmt=fmt)
+
+
+def write_json(path: Path, payload: Any) -> None:
+    """Write ``payload`` as indented JSON, atomically."""
+    with atomic_write(path) as handle:
+        json.dump(payload, handle, indent=2)
+        handle.write("\n")

@@ -1,0 +1,548 @@
+"""Attitude: the paper's explicit complementary filter, plus the robustness a flapping wing needs.
+
+The plain filter (ESTIMATORS.md section 2; Mahony, Hamel and Pflimlin 2008), each sample with gyro
+w (rad/s), specific force f (m/s^2) and field m (any unit), all body axes:
+
+    v   = R^T [0 0 1]                                estimated "down" in body              (eq. 11)
+    u   = -f / |f|                                   measured "down" in body               (eq. 13)
+    e1  = u x v                                      gravity error                         (eq. 14)
+    dpsi = wrap(atan2(m_ned_y, m_ned_x) - D),  m_ned = R m                                  (eq. 15-17)
+    e2  = R^T [0 0 -dpsi]                            heading error, about NED down         (eq. 18)
+    delta = Kp (e1 + e2) + Ki integral(e1 + e2) dt                                          (eq. 19)
+    q  <- normalise(q + 1/2 q (x) [0, w + delta] dt)  with each sample's measured dt        (eq. 2-3)
+
+A non-finite result is discarded and the previous q kept. Initial alignment from a still
+accelerometer and magnetometer follows eq. 20-25 (:func:`align`). ``R = R(q)`` maps body -> NED and
+``q`` is scalar-first Hamilton (estimators/quaternion.py). The integral term is kept as a gyro bias
+estimate ``b = -Ki integral(e) dt`` subtracted from the gyro, which is the same thing.
+
+Robustness options, each a separate setting of :class:`AttitudeSettings` (all off in
+:data:`PAPER_SETTINGS`):
+
+* ``accel_tau`` - the gravity reference is the specific force rotated to NED by the current estimate
+  and low-pass filtered there (first order, time constant ``accel_tau``). The filtered vector is
+  co-rotated with the filter's own corrections, so the NED frame it lives in is the gyro-propagated
+  ("near-inertial") frame of VQF (Laidig and Seel 2023): the correction sees the present attitude error
+  without lag, while the vehicle's oscillating accelerations (wingbeat heave, translations) average
+  out. In the body frame they would not: a heave times a pitch oscillation leaves a steady tilt bias.
+* ``accel_norm_tolerance`` - samples whose |f| deviates from g by more than this fraction are kept
+  out of the gravity reference; ``accel_gate`` - the gravity correction is rejected while the
+  reference is more than this angle from the estimated vertical (bounded gain), and accepted again
+  after ``accel_recovery_time`` of continuous rejection, so the filter can never lock out for good.
+* linear-acceleration compensation - the caller may pass the vehicle's own NED acceleration
+  (e.g. differentiated GPS velocity); it is subtracted from the rotated specific force before that is
+  used as the gravity reference (``R f - a_ned = -g`` when the attitude is right).
+* ``mag_rejection`` - the field is used for heading only (e2 is about NED down), and rejected when its
+  norm or dip angle departs from a reference learned while undisturbed; a disturbance that outlasts
+  ``mag_max_rejection_time`` becomes the new reference.
+* ``rest_bias`` - while the gyro and accelerometer are still for ``rest_min_time``, the gyro bias is
+  pulled to the low-passed gyro reading (the only way to learn the vertical bias without a compass).
+
+Input convention: ``accel`` is specific force f = a - g in m/s^2 (it points up at rest: a level FRD
+vehicle reads [0, 0, -9.81]; an IMU whose z axis points up reads +9.81 on z - the same quantity, so
+data of either kind is given unchanged). Body axes may be any right-handed set as recorded; the result
+maps those axes to NED. The magnetometer may use any unit (thresholds on it are relative).
+
+Speed: the per-sample kernel works on scalars, not small arrays, because an allocation per rotation
+costs more than the whole filter (an array-kernel loop ran at 3 MS/s against 28 MS/s scalar); the
+scalar rotation formulas are the ones of ``quaternion.matrix_one`` and ``quaternion.multiply_one``.
+The streaming :class:`AttitudeFilter` and the batch :func:`estimate_attitude` call the same kernel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from estimators.quaternion import from_euler_one
+
+FloatArray = np.ndarray
+
+STANDARD_GRAVITY = 9.80665  # m/s^2
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSettings:
+    """Parameters of the complementary filter; defaults are our best single set (BROAD, all trials).
+
+    Gains are in rad/s per rad of error (1/s), Ki in 1/s^2; times in s; angles in rad.
+    """
+
+    kp: float = 1.0  # gravity (inclination) correction gain, 1/s
+    kp_mag: float = 0.05  # magnetic heading correction gain, 1/s
+    ki: float = 0.0  # integral (gyro bias) gain, 1/s^2
+    bias_limit: float = 0.05  # bound on each gyro bias component, rad/s
+    declination: float = 0.0  # magnetic declination D, rad, east positive (Shenzhen: -0.052)
+    gravity: float = STANDARD_GRAVITY  # m/s^2
+    max_dt: float = 0.5  # longer gaps between samples are not integrated, s
+    accel_tau: float = 2.0  # NED-frame low-pass time constant of the gravity reference, s (0 = off)
+    accel_norm_tolerance: float = np.inf  # reject samples with ||f|/g - 1| above this (inf = off)
+    accel_gate: float = np.inf  # reject the correction while the reference is this far off, rad
+    accel_recovery_time: float = 5.0  # accept the gravity correction after this much rejection, s
+    linear_accel_compensation: bool = True  # subtract a given vehicle NED acceleration from R f
+    mag_rejection: bool = True  # reject fields whose norm or dip departs from the reference
+    mag_norm_tolerance: float = 0.06  # relative deviation of |m| from the reference norm
+    mag_dip_tolerance: float = np.radians(10.0)  # deviation of the dip angle from the reference, rad
+    mag_ref_tau: float = 20.0  # time constant of the learned field reference, s
+    mag_max_rejection_time: float = 60.0  # a longer disturbance becomes the new reference, s
+    rest_bias: bool = True  # estimate the gyro bias while at rest
+    rest_gyro_threshold: float = np.radians(2.0)  # max |w - lowpass(w)| at rest, rad/s
+    rest_accel_threshold: float = 0.5  # max |f - lowpass(f)| at rest, m/s^2
+    rest_min_time: float = 1.5  # stillness needed before the bias is learned, s
+    rest_tau: float = 0.5  # low-pass time constant of the rest detector and bias update, s
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool):
+                continue
+            if np.isnan(value) or (value < 0.0 and f.name != "declination"):
+                raise ValueError(f"AttitudeSettings.{f.name} must be >= 0 and not NaN, got {value}")
+        for name in ("gravity", "max_dt", "mag_ref_tau", "rest_tau"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"AttitudeSettings.{name} must be > 0, got {getattr(self, name)}")
+
+
+#: The paper's filter as written: one gain for gravity and heading, all robustness options off.
+PAPER_SETTINGS = AttitudeSettings(
+    kp=0.74, kp_mag=0.74, ki=0.0012, bias_limit=np.inf, accel_tau=0.0,
+    accel_norm_tolerance=np.inf, accel_gate=np.inf, linear_accel_compensation=False,
+    mag_rejection=False, rest_bias=False)
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeFlags:
+    """What the filter did with the last sample (for the UI)."""
+
+    initialised: bool
+    accel_rejected: bool  # no gravity correction this sample (norm test, gate, or no usable f)
+    mag_rejected: bool  # a field was given but failed the norm / dip test
+    mag_used: bool  # a heading correction was applied this sample
+    at_rest: bool  # the rest detector is learning the gyro bias
+    sample_skipped: bool  # non-finite gyro, dt <= 0 or dt > max_dt: q not propagated
+
+
+# ----------------------------------------------------------------------------------- kernel layout
+# parameter vector indices
+_P_KP, _P_KPM, _P_KI, _P_BLIM, _P_DECL, _P_G, _P_MAXDT = 0, 1, 2, 3, 4, 5, 6
+_P_ATAU, _P_ANORM, _P_AGATE, _P_AREC, _P_LINACC = 7, 8, 9, 10, 11
+_P_MREJ, _P_MNORM, _P_MDIP, _P_MTAU, _P_MMAXREJ = 12, 13, 14, 15, 16
+_P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
+_N_PARAMS = 22
+
+# state vector indices
+_S_Q = 0  # 0..3 quaternion body -> NED
+_S_B = 4  # 4..6 gyro bias, rad/s
+_S_LP = 7  # 7..9 low-passed gravity reference in NED, m/s^2
+_S_LPOK = 10  # 1 once the reference holds a sample
+_S_AREJ_T = 11  # time the gravity correction has been rejected, s
+_S_MREF = 12  # 12 norm, 13 dip (rad), 14 valid flag
+_S_MCAND = 15  # 15 norm, 16 dip of the disturbed field (candidate reference)
+_S_MREJ_T = 17  # time the field has been rejected, s
+_S_RGYR = 18  # 18..20 low-passed gyro (rest detector), rad/s
+_S_RACC = 21  # 21..23 low-passed accel (rest detector), m/s^2
+_S_REST_T = 24  # time at rest, s
+_S_RESTOK = 25  # 1 once the rest low-passes hold a sample
+_N_STATE = 26
+
+# flag bits returned by the step kernel
+_F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP = 1, 2, 4, 8, 16
+
+
+def _params(s: AttitudeSettings) -> FloatArray:
+    p = np.empty(_N_PARAMS)
+    p[_P_KP], p[_P_KPM], p[_P_KI], p[_P_BLIM] = s.kp, s.kp_mag, s.ki, s.bias_limit
+    p[_P_DECL], p[_P_G], p[_P_MAXDT] = s.declination, s.gravity, s.max_dt
+    p[_P_ATAU], p[_P_ANORM], p[_P_AGATE] = s.accel_tau, s.accel_norm_tolerance, s.accel_gate
+    p[_P_AREC], p[_P_LINACC] = s.accel_recovery_time, float(s.linear_accel_compensation)
+    p[_P_MREJ], p[_P_MNORM], p[_P_MDIP] = float(s.mag_rejection), s.mag_norm_tolerance, s.mag_dip_tolerance
+    p[_P_MTAU], p[_P_MMAXREJ] = s.mag_ref_tau, s.mag_max_rejection_time
+    p[_P_REST], p[_P_RGYR], p[_P_RACC] = float(s.rest_bias), s.rest_gyro_threshold, s.rest_accel_threshold
+    p[_P_RMINT], p[_P_RTAU] = s.rest_min_time, s.rest_tau
+    return p
+
+
+def _new_state(q: FloatArray) -> FloatArray:
+    s = np.zeros(_N_STATE)
+    s[_S_Q:_S_Q + 4] = q
+    return s
+
+
+# ----------------------------------------------------------------------------------- kernels
+@njit(cache=True)
+def align_one(accel: FloatArray, mag: FloatArray, declination: float) -> FloatArray:
+    """Initial attitude (ESTIMATORS.md eq. 20-25) from a still specific force and field (body, (3,)).
+
+    roll = atan2(-f_y, -f_z), pitch = asin(f_x / |f|); the tilt-compensated field gives
+    yaw = atan2(-Yh, Xh) + D. A non-finite ``mag`` gives yaw = 0 (tilt only).
+    """
+    n = np.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2)
+    roll = np.arctan2(-accel[1], -accel[2])
+    pitch = np.arcsin(min(1.0, max(-1.0, accel[0] / n)))
+    yaw = 0.0
+    if np.isfinite(mag[0]) and np.isfinite(mag[1]) and np.isfinite(mag[2]):
+        cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+        xh = mag[0] * cp + mag[1] * sp * sr + mag[2] * sp * cr
+        yh = mag[1] * cr - mag[2] * sr
+        yaw = np.arctan2(-yh, xh) + declination
+    return from_euler_one(roll, pitch, yaw)
+
+
+@njit(cache=True)
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(cache=True)
+def _mag_reference(s: FloatArray, norm: float, dip: float, alpha: float) -> None:
+    s[_S_MREF] += alpha * (norm - s[_S_MREF])
+    s[_S_MREF + 1] += alpha * (dip - s[_S_MREF + 1])
+
+
+@njit(cache=True)
+def _advance(x: float, y: float, z: float, wx: float, wy: float, wz: float, dt: float
+             ) -> tuple[float, float, float]:
+    """A body vector one step later, as seen from the start-of-step axes: x + dt (w x x)."""
+    return x + dt * (wy * z - wz * y), y + dt * (wz * x - wx * z), z + dt * (wx * y - wy * x)
+
+
+@njit(cache=True)
+def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: FloatArray,
+             mag: FloatArray, accel_ned: FloatArray) -> int:
+    """Advance the filter state ``s`` by one sample in place; returns the flag bits.
+
+    ``dt`` s since the previous sample; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` (any
+    unit, NaN = no new field), all body (3,); ``accel_ned`` the vehicle's NED acceleration m/s^2
+    (NaN = unknown). Non-finite gyro, dt <= 0 or dt > max_dt: nothing changes but the flag.
+    """
+    gx, gy, gz = gyro[0], gyro[1], gyro[2]
+    if not (dt > 0.0 and dt <= p[_P_MAXDT] and np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
+        return _F_SKIP
+    flags = 0
+    q0, q1, q2, q3 = s[0], s[1], s[2], s[3]
+    # R(q), body -> NED (quaternion.matrix_one, eq. 1)
+    r00 = 2.0 * (q0 * q0 + q1 * q1) - 1.0
+    r01 = 2.0 * (q1 * q2 - q0 * q3)
+    r02 = 2.0 * (q1 * q3 + q0 * q2)
+    r10 = 2.0 * (q1 * q2 + q0 * q3)
+    r11 = 2.0 * (q0 * q0 + q2 * q2) - 1.0
+    r12 = 2.0 * (q2 * q3 - q0 * q1)
+    r20 = 2.0 * (q1 * q3 - q0 * q2)
+    r21 = 2.0 * (q2 * q3 + q0 * q1)
+    r22 = 2.0 * (q0 * q0 + q3 * q3) - 1.0
+    ax, ay, az = accel[0], accel[1], accel[2]
+    acc_ok = np.isfinite(ax) and np.isfinite(ay) and np.isfinite(az)
+
+    # ---- rest detection and rest gyro bias
+    if p[_P_REST] > 0.0 and acc_ok:
+        if s[_S_RESTOK] == 0.0:
+            s[_S_RGYR], s[_S_RGYR + 1], s[_S_RGYR + 2] = gx, gy, gz
+            s[_S_RACC], s[_S_RACC + 1], s[_S_RACC + 2] = ax, ay, az
+            s[_S_RESTOK] = 1.0
+        k = 1.0 - np.exp(-dt / p[_P_RTAU])
+        s[_S_RGYR] += k * (gx - s[_S_RGYR])
+        s[_S_RGYR + 1] += k * (gy - s[_S_RGYR + 1])
+        s[_S_RGYR + 2] += k * (gz - s[_S_RGYR + 2])
+        s[_S_RACC] += k * (ax - s[_S_RACC])
+        s[_S_RACC + 1] += k * (ay - s[_S_RACC + 1])
+        s[_S_RACC + 2] += k * (az - s[_S_RACC + 2])
+        dg = (gx - s[_S_RGYR]) ** 2 + (gy - s[_S_RGYR + 1]) ** 2 + (gz - s[_S_RGYR + 2]) ** 2
+        da = (ax - s[_S_RACC]) ** 2 + (ay - s[_S_RACC + 1]) ** 2 + (az - s[_S_RACC + 2]) ** 2
+        if dg < p[_P_RGYR] ** 2 and da < p[_P_RACC] ** 2:
+            s[_S_REST_T] += dt
+        else:
+            s[_S_REST_T] = 0.0
+        if s[_S_REST_T] >= p[_P_RMINT]:
+            flags |= _F_REST
+            for j in range(3):
+                s[_S_B + j] += k * (s[_S_RGYR + j] - s[_S_B + j])
+
+    # ---- time alignment (with the NED-frame reference only): f and m are measured at the end of the
+    # step, R(q) is the attitude at its start; rotate them by the step's gyro increment first,
+    # R(q_end) x ~ R(q) (x + dt w x x). Without it, the wingbeat's rate times its acceleration
+    # leaves a steady tilt bias in the reference (0.6 deg for 10 deg, 2 g, 4 Hz at 200 Hz).
+    align_time = p[_P_ATAU] > 0.0
+    wcx, wcy, wcz = gx - s[_S_B], gy - s[_S_B + 1], gz - s[_S_B + 2]
+    if align_time and acc_ok:
+        ax, ay, az = _advance(ax, ay, az, wcx, wcy, wcz, dt)
+
+    # ---- gravity error e1, computed in NED: e1_ned = u_ned x [0 0 1], body e1 = R^T e1_ned
+    eax, eay = 0.0, 0.0  # gravity part (horizontal), NED
+    acc_used = False
+    if acc_ok:
+        fn, fe, fd = r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, \
+            r20 * ax + r21 * ay + r22 * az
+        if p[_P_LINACC] > 0.0 and np.isfinite(accel_ned[0]) and np.isfinite(accel_ned[1]) \
+                and np.isfinite(accel_ned[2]):
+            fn -= accel_ned[0]
+            fe -= accel_ned[1]
+            fd -= accel_ned[2]
+        if p[_P_ATAU] > 0.0 and s[_S_LPOK] > 0.0:
+            k = 1.0 - np.exp(-dt / p[_P_ATAU])
+            s[_S_LP] += k * (fn - s[_S_LP])
+            s[_S_LP + 1] += k * (fe - s[_S_LP + 1])
+            s[_S_LP + 2] += k * (fd - s[_S_LP + 2])
+        else:
+            s[_S_LP], s[_S_LP + 1], s[_S_LP + 2] = fn, fe, fd
+            s[_S_LPOK] = 1.0
+        fnorm = np.sqrt(fn * fn + fe * fe + fd * fd)  # |f| or, compensated, |R f - a_ned|
+        ln = np.sqrt(s[_S_LP] ** 2 + s[_S_LP + 1] ** 2 + s[_S_LP + 2] ** 2)
+        if ln > 0.0:
+            # u_ned = -lp/|lp|; u x [0 0 1] = [u_e, -u_n, 0]
+            un, ue, ud = -s[_S_LP] / ln, -s[_S_LP + 1] / ln, -s[_S_LP + 2] / ln
+            angle = np.arctan2(np.sqrt(un * un + ue * ue), ud)
+            ok = abs(fnorm / p[_P_G] - 1.0) <= p[_P_ANORM] and angle <= p[_P_AGATE]
+            if ok or s[_S_AREJ_T] >= p[_P_AREC]:
+                eax, eay = ue, -un
+                acc_used = True
+    if acc_used:
+        s[_S_AREJ_T] = 0.0
+    else:
+        s[_S_AREJ_T] += dt
+        flags |= _F_ACC_REJ
+    ex, ey = p[_P_KP] * eax, p[_P_KP] * eay  # Kp-weighted gravity correction, NED
+
+    # ---- magnetic heading error e2 = R^T [0 0 -dpsi]
+    mx, my, mz = mag[0], mag[1], mag[2]
+    if align_time:
+        mx, my, mz = _advance(mx, my, mz, wcx, wcy, wcz, dt)
+    edz = 0.0
+    if np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz):
+        mn, me, md = r00 * mx + r01 * my + r02 * mz, r10 * mx + r11 * my + r12 * mz, \
+            r20 * mx + r21 * my + r22 * mz
+        norm = np.sqrt(mn * mn + me * me + md * md)
+        if norm > 0.0:
+            dip = np.arcsin(min(1.0, max(-1.0, md / norm)))
+            use = True
+            if p[_P_MREJ] > 0.0:
+                k = 1.0 - np.exp(-dt / p[_P_MTAU])
+                if s[_S_MREF + 2] == 0.0:
+                    s[_S_MREF], s[_S_MREF + 1], s[_S_MREF + 2] = norm, dip, 1.0
+                if abs(norm / s[_S_MREF] - 1.0) <= p[_P_MNORM] and abs(dip - s[_S_MREF + 1]) <= p[_P_MDIP]:
+                    _mag_reference(s, norm, dip, k)
+                    s[_S_MREJ_T] = 0.0
+                else:
+                    if s[_S_MREJ_T] == 0.0:
+                        s[_S_MCAND], s[_S_MCAND + 1] = norm, dip
+                    s[_S_MCAND] += k * (norm - s[_S_MCAND])
+                    s[_S_MCAND + 1] += k * (dip - s[_S_MCAND + 1])
+                    s[_S_MREJ_T] += dt
+                    if s[_S_MREJ_T] >= p[_P_MMAXREJ]:
+                        s[_S_MREF], s[_S_MREF + 1] = s[_S_MCAND], s[_S_MCAND + 1]
+                        s[_S_MREJ_T] = 0.0
+                    use = False
+                    flags |= _F_MAG_REJ
+            if use and mn * mn + me * me > 1e-12 * norm * norm:
+                dpsi = _wrap(np.arctan2(me, mn) - p[_P_DECL])
+                edz = -dpsi
+                flags |= _F_MAG_USED
+    ez = p[_P_KPM] * edz
+
+    # ---- PI correction in body: delta = R^T e_ned (Kp parts), integral held as the bias b
+    dbx = r00 * ex + r10 * ey + r20 * ez
+    dby = r01 * ex + r11 * ey + r21 * ez
+    dbz = r02 * ex + r12 * ey + r22 * ez
+    if p[_P_KI] > 0.0:
+        # integral of the unweighted errors, as eq. 19: Ki * integral(e1 + e2)
+        ix, iy, iz = eax, eay, edz
+        bx = r00 * ix + r10 * iy + r20 * iz
+        by = r01 * ix + r11 * iy + r21 * iz
+        bz = r02 * ix + r12 * iy + r22 * iz
+        lim = p[_P_BLIM]
+        s[_S_B] = min(lim, max(-lim, s[_S_B] - p[_P_KI] * bx * dt))
+        s[_S_B + 1] = min(lim, max(-lim, s[_S_B + 1] - p[_P_KI] * by * dt))
+        s[_S_B + 2] = min(lim, max(-lim, s[_S_B + 2] - p[_P_KI] * bz * dt))
+    wx = gx - s[_S_B] + dbx  # the bias may have moved with the integral term: read it again
+    wy = gy - s[_S_B + 1] + dby
+    wz = gz - s[_S_B + 2] + dbz
+
+    # ---- q <- normalise(q + 1/2 q (x) [0, w] dt)   (quaternion.multiply_one with a pure quaternion)
+    h = 0.5 * dt
+    n0 = q0 + h * (-q1 * wx - q2 * wy - q3 * wz)
+    n1 = q1 + h * (q0 * wx + q2 * wz - q3 * wy)
+    n2 = q2 + h * (q0 * wy - q1 * wz + q3 * wx)
+    n3 = q3 + h * (q0 * wz + q1 * wy - q2 * wx)
+    nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    if not (np.isfinite(nn) and nn > 0.0):
+        return flags | _F_SKIP
+    if n0 < 0.0:
+        nn = -nn
+    s[0], s[1], s[2], s[3] = n0 / nn, n1 / nn, n2 / nn, n3 / nn
+
+    # ---- keep the gravity reference in the propagated frame: rotate it by the NED correction e dt
+    if s[_S_LPOK] > 0.0 and p[_P_ATAU] > 0.0:
+        lx, ly, lz = s[_S_LP], s[_S_LP + 1], s[_S_LP + 2]
+        s[_S_LP] = lx + dt * (ey * lz - ez * ly)
+        s[_S_LP + 1] = ly + dt * (ez * lx - ex * lz)
+        s[_S_LP + 2] = lz + dt * (ex * ly - ey * lx)
+    return flags
+
+
+@njit(cache=True)
+def _run(s: FloatArray, p: FloatArray, t: FloatArray, gyro: FloatArray, accel: FloatArray,
+         mag: FloatArray, accel_ned: FloatArray, out: FloatArray) -> None:
+    """Batch loop over :func:`step_one`: row 0 is the initial q, then one step per sample."""
+    nan3 = np.full(3, np.nan)
+    has_mag = mag.shape[0] > 0
+    has_ned = accel_ned.shape[0] > 0
+    out[0] = s[:4]
+    for i in range(1, t.shape[0]):
+        step_one(s, p, t[i] - t[i - 1], gyro[i], accel[i], mag[i] if has_mag else nan3,
+                 accel_ned[i] if has_ned else nan3)
+        out[i] = s[:4]
+
+
+# ----------------------------------------------------------------------------------- public API
+def _vector(x: FloatArray | None, name: str) -> FloatArray:
+    if x is None:
+        return np.full(3, np.nan)
+    v = np.asarray(x, dtype=np.float64)
+    if v.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,), got {v.shape}")
+    return v
+
+
+def _mean_rows(x: FloatArray, name: str) -> FloatArray:
+    arr = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (3,) or (N, 3), got {np.shape(x)}")
+    rows = arr[np.all(np.isfinite(arr), axis=1)]
+    if rows.shape[0] == 0:
+        raise ValueError(f"{name} has no finite sample")
+    return rows.mean(axis=0)
+
+
+def align(accel: FloatArray, mag: FloatArray | None = None, declination: float = 0.0) -> FloatArray:
+    """Initial attitude q (4,), body -> NED, from a still vehicle (ESTIMATORS.md eq. 20-25).
+
+    ``accel``: specific force, m/s^2, (3,) or (N, 3) averaged; ``mag``: field, any unit, (3,) or
+    (N, 3) averaged over finite rows, or None (yaw 0); ``declination``: rad, east positive.
+    """
+    f = _mean_rows(accel, "accel")
+    if not np.linalg.norm(f) > 0.0:
+        raise ValueError("accel must not be zero for alignment")
+    m = np.full(3, np.nan) if mag is None else _mean_rows(mag, "mag")
+    return align_one(f, m, float(declination))
+
+
+def _quaternion(q: FloatArray, name: str) -> FloatArray:
+    v = np.asarray(q, dtype=np.float64)
+    if v.shape != (4,) or not np.all(np.isfinite(v)) or not np.linalg.norm(v) > 0.0:
+        raise ValueError(f"{name} must be a finite non-zero quaternion (4,), got {q!r}")
+    v = v / np.linalg.norm(v)
+    return -v if v[0] < 0.0 else v
+
+
+class AttitudeFilter:
+    """Streaming complementary filter: one :meth:`step` per IMU sample, same kernel as the batch form.
+
+    Until it is initialised (by :meth:`initialize`, :meth:`set_attitude` or the first sample with a
+    finite accelerometer, aligned by eq. 20-25), :meth:`step` only records the sample time.
+    """
+
+    def __init__(self, settings: AttitudeSettings = AttitudeSettings()) -> None:
+        self.settings = settings
+        self._p = _params(settings)
+        self._s = _new_state(np.array([1.0, 0.0, 0.0, 0.0]))
+        self._t: float | None = None
+        self._initialised = False
+        self._bits = 0
+
+    @property
+    def q(self) -> FloatArray:
+        """Current attitude, body -> NED, scalar first (4,)."""
+        return self._s[:4].copy()
+
+    @property
+    def gyro_bias(self) -> FloatArray:
+        """Current gyro bias estimate, rad/s, body (3,)."""
+        return self._s[_S_B:_S_B + 3].copy()
+
+    @property
+    def flags(self) -> AttitudeFlags:
+        """What the filter did with the last sample."""
+        b = self._bits
+        return AttitudeFlags(initialised=self._initialised, accel_rejected=bool(b & _F_ACC_REJ),
+                             mag_rejected=bool(b & _F_MAG_REJ), mag_used=bool(b & _F_MAG_USED),
+                             at_rest=bool(b & _F_REST), sample_skipped=bool(b & _F_SKIP))
+
+    def initialize(self, accel: FloatArray, mag: FloatArray | None = None) -> FloatArray:
+        """Align from still samples (eq. 20-25): accel m/s^2 and mag, (3,) or (N, 3); returns q."""
+        return self.set_attitude(align(accel, mag, self.settings.declination))
+
+    def set_attitude(self, q: FloatArray) -> FloatArray:
+        """Start from a known attitude q (4,), body -> NED; the other filter states are reset."""
+        self._s = _new_state(_quaternion(q, "q"))
+        self._initialised = True
+        return self.q
+
+    def step(self, t: float, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,
+             accel_ned: FloatArray | None = None) -> FloatArray:
+        """Process one sample and return q (4,), body -> NED.
+
+        ``t`` s; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` any unit (None or NaN: no new
+        field this sample), all body (3,); ``accel_ned``: the vehicle's own NED acceleration, m/s^2,
+        or None. Non-finite gyro, or a time step <= 0 or > ``max_dt``: q is kept (flag
+        ``sample_skipped``).
+        """
+        t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"t must be finite, got {t}")
+        g, f = _vector(gyro, "gyro"), _vector(accel, "accel")
+        m, a = _vector(mag, "mag"), _vector(accel_ned, "accel_ned")
+        if not self._initialised:
+            if not (np.all(np.isfinite(f)) and np.linalg.norm(f) > 0.0):
+                self._bits = _F_SKIP
+                return self.q
+            self._s = _new_state(align_one(f, m, self.settings.declination))
+            self._initialised = True
+        if self._t is None:
+            self._t, self._bits = t, 0
+            return self.q
+        self._bits = step_one(self._s, self._p, t - self._t, g, f, m, a)
+        if t > self._t:
+            self._t = t
+        return self.q
+
+
+def _rows(x: FloatArray, n: int, name: str, allow_nan: bool) -> FloatArray:
+    arr = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
+    if arr.shape != (n, 3):
+        raise ValueError(f"{name} must have shape ({n}, 3), got {arr.shape}")
+    if not allow_nan and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains non-finite values")
+    return arr
+
+
+def estimate_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,
+                      settings: AttitudeSettings = AttitudeSettings(),
+                      accel_ned: FloatArray | None = None, q0: FloatArray | None = None) -> FloatArray:
+    """Batch form: attitude q (N, 4), body -> NED, for a whole recording (same kernel as the stream).
+
+    ``t`` (N,) s, finite; ``gyro`` (N, 3) rad/s; ``accel`` (N, 3) specific force, m/s^2; ``mag``
+    (N, 3) any unit with NaN rows where no new field, or None; ``accel_ned`` (N, 3) vehicle NED
+    acceleration, m/s^2 (NaN rows = unknown), or None; ``q0`` initial attitude, or None to align on
+    the first sample (eq. 20-25). Row 0 is the initial attitude. Non-finite gyro/accel rows and
+    non-increasing or over-long time steps keep the previous attitude, as in the streaming filter.
+    """
+    tt = np.ascontiguousarray(np.asarray(t, dtype=np.float64))
+    if tt.ndim != 1 or tt.shape[0] == 0:
+        raise ValueError(f"t must be a non-empty (N,) array, got shape {tt.shape}")
+    if not np.all(np.isfinite(tt)):
+        raise ValueError("t contains non-finite values")
+    n = tt.shape[0]
+    g = _rows(gyro, n, "gyro", True)
+    f = _rows(accel, n, "accel", True)
+    m = np.empty((0, 3)) if mag is None else _rows(mag, n, "mag", True)
+    a = np.empty((0, 3)) if accel_ned is None else _rows(accel_ned, n, "accel_ned", True)
+    if q0 is None:
+        if not (np.all(np.isfinite(f[0])) and np.linalg.norm(f[0]) > 0.0):
+            raise ValueError("the first accel sample is not usable for alignment: give q0")
+        start = align_one(f[0], m[0] if m.shape[0] else np.full(3, np.nan), settings.declination)
+    else:
+        start = _quaternion(q0, "q0")
+    out = np.empty((n, 4))
+    _run(_new_state(start), _params(settings), tt, g, f, m, a, out)
+    return out

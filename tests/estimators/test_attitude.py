@@ -1,0 +1,230 @@
+"""Synthetic checks of the complementary filter: alignment, yaw convergence, integration, guards."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from estimators.attitude import (
+    PAPER_SETTINGS,
+    AttitudeFilter,
+    AttitudeSettings,
+    align,
+    estimate_attitude,
+)
+from estimators.quaternion import (
+    angle_between,
+    from_euler,
+    from_rotation_vector_one,
+    multiply,
+    rotate,
+    to_euler,
+)
+
+G = 9.80665
+DIP = np.radians(60.0)
+#: no corrections at all: pure gyro integration
+GYRO_ONLY = dataclasses.replace(PAPER_SETTINGS, kp=0.0, kp_mag=0.0, ki=0.0)
+
+
+def field_ned(declination: float = 0.0) -> np.ndarray:
+    """Unit Earth field in NED, dip 60 deg down, pointing ``declination`` rad east of north."""
+    return np.array([np.cos(DIP) * np.cos(declination), np.cos(DIP) * np.sin(declination), np.sin(DIP)])
+
+
+def still(q: np.ndarray, n: int, rate: float = 100.0, declination: float = 0.0):
+    """``n`` noiseless samples of a still vehicle at attitude q: t, gyro, accel, mag."""
+    t = np.arange(n) / rate
+    f = rotate(q, np.array([0.0, 0.0, -G]), inverse=True)
+    m = rotate(q, field_ned(declination), inverse=True)
+    return t, np.zeros((n, 3)), np.tile(f, (n, 1)), np.tile(m, (n, 1))
+
+
+def test_static_alignment_gives_true_attitude():
+    q_true = from_euler(np.radians(10.0), np.radians(-20.0), np.radians(140.0))
+    _, _, f, m = still(q_true, 1)
+    assert angle_between(align(f[0], m[0]), q_true) < 1e-9
+    filt = AttitudeFilter()
+    filt.initialize(f, m)
+    assert angle_between(filt.q, q_true) < 1e-9
+    assert filt.flags.initialised
+
+
+def test_upside_down_alignment():
+    q_true = from_euler(np.pi - 0.1, 0.2, -1.0)
+    _, _, f, m = still(q_true, 1)
+    assert angle_between(align(f, m), q_true) < 1e-9
+
+
+def test_paper_filter_converges_from_30_deg_yaw_error():
+    q_true = from_euler(0.1, -0.05, np.radians(20.0))
+    t, g, f, m = still(q_true, 2000)  # 20 s at 100 Hz
+    q0 = multiply(from_euler(0.0, 0.0, np.radians(30.0)), q_true)  # 30 deg yaw error, about NED down
+    q = estimate_attitude(t, g, f, m, PAPER_SETTINGS, q0=q0)
+    err = np.degrees(angle_between(q, q_true))
+    assert err[0] == pytest.approx(30.0, abs=1e-6)
+    assert err[300] < 0.5 * err[0]  # shrinking after 3 s, not growing
+    assert err[-1] < 0.1
+
+
+def test_gyro_integration_of_known_rotation():
+    rate, duration = 1000.0, 2.0
+    w = np.array([0.3, -0.2, 0.5])  # rad/s, body
+    n = int(rate * duration) + 1
+    t = np.arange(n) / rate
+    q0 = from_euler(0.2, 0.1, -0.3)
+    q = estimate_attitude(t, np.tile(w, (n, 1)), np.tile([0.0, 0.0, -G], (n, 1)), None, GYRO_ONLY, q0=q0)
+    expected = multiply(q0, from_rotation_vector_one(w * t[-1]))
+    assert angle_between(q[-1], expected) < 1e-5
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
+
+
+def test_non_finite_sample_keeps_previous_q():
+    filt = AttitudeFilter(PAPER_SETTINGS)
+    filt.set_attitude(from_euler(0.1, 0.2, 0.3))
+    filt.step(0.0, np.zeros(3), np.array([0.0, 0.0, -G]))
+    q1 = filt.step(0.01, np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, -G]))
+    q2 = filt.step(0.02, np.array([np.nan, 0.0, 0.0]), np.array([0.0, 0.0, -G]))
+    assert np.array_equal(q1, q2) and filt.flags.sample_skipped
+    q3 = filt.step(0.03, np.array([0.5, 0.0, 0.0]), np.array([np.inf, 0.0, -G]))  # gyro only
+    assert np.all(np.isfinite(q3)) and filt.flags.accel_rejected and not filt.flags.sample_skipped
+    q4 = filt.step(0.03, np.array([0.5, 0.0, 0.0]), np.array([0.0, 0.0, -G]))  # dt = 0
+    assert np.array_equal(q3, q4) and filt.flags.sample_skipped
+
+
+def test_batch_non_finite_rows_keep_previous_q():
+    t, g, f, m = still(from_euler(0.1, 0.0, 0.0), 50)
+    g[:, 0] = 0.3
+    g[20] = np.nan
+    q = estimate_attitude(t, g, f, m)
+    assert np.all(np.isfinite(q))
+    assert np.array_equal(q[20], q[19])
+
+
+def random_flight(n: int = 3000, seed: int = 1):
+    """Noisy tumbling motion with gaps in the magnetometer and an optional NED acceleration."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.004, 0.006, n))
+    g = np.cumsum(rng.normal(0.0, 0.05, (n, 3)), axis=0) + 0.01
+    f = np.array([0.0, 0.0, -G]) + rng.normal(0.0, 2.0, (n, 3))
+    m = rng.normal(0.0, 0.3, (n, 3)) + [0.2, 0.0, 0.4]
+    m[rng.random(n) < 0.8] = np.nan
+    a = rng.normal(0.0, 1.0, (n, 3))
+    a[rng.random(n) < 0.5] = np.nan
+    return t, g, f, m, a
+
+
+@pytest.mark.parametrize("settings", [AttitudeSettings(), PAPER_SETTINGS], ids=["ours", "paper"])
+def test_streaming_equals_batch(settings):
+    t, g, f, m, a = random_flight()
+    batch = estimate_attitude(t, g, f, m, settings, accel_ned=a)
+    filt = AttitudeFilter(settings)
+    stream = np.array([filt.step(t[i], g[i], f[i], m[i], a[i]) for i in range(t.shape[0])])
+    np.testing.assert_allclose(stream, batch, rtol=0.0, atol=1e-12)
+
+
+def test_declination_handling():
+    decl = np.radians(12.0)
+    q_true = from_euler(0.05, 0.1, np.radians(-60.0))
+    t, g, f, m = still(q_true, 1500, declination=decl)
+    assert angle_between(align(f, m, declination=decl), q_true) < 1e-9
+    with_decl = dataclasses.replace(PAPER_SETTINGS, declination=decl, ki=0.0)
+    q0 = from_euler(0.05, 0.1, 0.0)
+    q = estimate_attitude(t, g, f, m, with_decl, q0=q0)
+    assert np.degrees(angle_between(q[-1], q_true)) < 0.1
+    ignoring_decl = dataclasses.replace(with_decl, declination=0.0)  # then yaw is off by -D
+    q_no_decl = estimate_attitude(t, g, f, m, ignoring_decl, q0=q0)
+    yaw_offset = to_euler(q_no_decl[-1])[2] - to_euler(q_true)[2]
+    assert yaw_offset == pytest.approx(-decl, abs=np.radians(0.1))
+
+
+def test_rest_detection_learns_gyro_bias():
+    bias = np.array([0.01, -0.02, 0.005])
+    t, g, f, m = still(from_euler(0.0, 0.0, 0.5), 1500)
+    filt = AttitudeFilter(AttitudeSettings())
+    for i in range(t.shape[0]):
+        filt.step(t[i], g[i] + bias, f[i], m[i])
+    assert filt.flags.at_rest
+    np.testing.assert_allclose(filt.gyro_bias, bias, atol=1e-4)
+
+
+def test_linear_acceleration_compensation_removes_turn_lean():
+    # level, steady 3 m/s^2 acceleration to the east (a turn's centripetal part) for 20 s
+    n, rate = 2000, 100.0
+    q_true = np.array([1.0, 0.0, 0.0, 0.0])
+    a_ned = np.array([0.0, 3.0, 0.0])
+    t, g, _, m = still(q_true, n, rate)
+    f = np.tile(a_ned - [0.0, 0.0, G], (n, 1))
+    leaning = estimate_attitude(t, g, f, m, AttitudeSettings(), q0=q_true)
+    compensated = estimate_attitude(t, g, f, m, AttitudeSettings(), accel_ned=np.tile(a_ned, (n, 1)),
+                                    q0=q_true)
+    assert np.degrees(angle_between(leaning[-1], q_true)) > 10.0  # pulled to atan(3/9.8) = 17 deg
+    assert np.degrees(angle_between(compensated[-1], q_true)) < 0.01
+
+
+def flapping(n: int = 3000, rate: float = 200.0):
+    """Wingbeat at 4 Hz: +-10 deg pitch oscillation, 2 g surge and 2 g heave (zero mean in NED).
+
+    The true attitude is the gyro signal integrated with the filter's own first-order scheme, so the
+    discretisation of the wingbeat (a half-sample lag) is not counted as a filter error.
+    """
+    t = np.arange(n) / rate
+    w = 2.0 * np.pi * 4.0
+    g = np.zeros((n, 3))
+    g[:, 1] = np.radians(10.0) * w * np.cos(w * t)
+    q = estimate_attitude(t, g, np.tile([0.0, 0.0, -G], (n, 1)), None, GYRO_ONLY, q0=np.array([1.0, 0, 0, 0]))
+    a_ned = np.zeros((n, 3))
+    a_ned[:, 0] = 2.0 * G * np.sin(w * t)
+    a_ned[:, 2] = -2.0 * G * np.sin(w * t + 0.5)
+    f = rotate(q, a_ned - [0.0, 0.0, G], inverse=True)
+    m = rotate(q, np.tile(field_ned(), (n, 1)), inverse=True)
+    return t, g, f, m, q
+
+
+def test_inertial_frame_accel_filter_removes_wingbeat_tilt_error():
+    t, g, f, m, q_true = flapping()
+    last = slice(-400, None)  # the last 2 s
+    ours = estimate_attitude(t, g, f, m, AttitudeSettings(), q0=q_true[0])
+    paper = estimate_attitude(t, g, f, m, PAPER_SETTINGS, q0=q_true[0])
+    err_ours = np.degrees(angle_between(ours[last], q_true[last])).max()
+    err_paper = np.degrees(angle_between(paper[last], q_true[last])).max()
+    assert err_ours < 0.2
+    assert err_paper > 1.0
+    no_filter = dataclasses.replace(AttitudeSettings(), accel_tau=0.0)  # the same gains, body frame
+    err_body = np.degrees(angle_between(estimate_attitude(t, g, f, m, no_filter, q0=q_true[0])[last],
+                                        q_true[last])).max()
+    assert err_body > 5.0 * err_ours
+
+
+def test_magnetic_disturbance_is_rejected():
+    q_true = from_euler(0.0, 0.0, 0.3)
+    t, g, f, m = still(q_true, 1000)
+    m[300:600] += [0.8, 0.5, 0.0]  # a nearby magnet: norm and dip change
+    filt = AttitudeFilter(AttitudeSettings())
+    filt.set_attitude(q_true)
+    rejected = []
+    for i in range(t.shape[0]):
+        filt.step(t[i], g[i], f[i], m[i])
+        rejected.append(filt.flags.mag_rejected)
+    assert all(rejected[301:600]) and not any(rejected[650:])
+    assert np.degrees(angle_between(filt.q, q_true)) < 0.01
+    plain = estimate_attitude(t[:600], g[:600], f[:600], m[:600], PAPER_SETTINGS, q0=q_true)
+    assert np.degrees(angle_between(plain[-1], q_true)) > 5.0  # the plain filter follows the magnet
+
+
+def test_bad_input_raises():
+    t, g, f, m = still(np.array([1.0, 0.0, 0.0, 0.0]), 10)
+    with pytest.raises(ValueError, match="gyro"):
+        estimate_attitude(t, g[:, :2], f, m)
+    with pytest.raises(ValueError, match="mag"):
+        estimate_attitude(t, g, f, m[:5])
+    with pytest.raises(ValueError, match="t contains"):
+        estimate_attitude(np.full(10, np.nan), g, f, m)
+    with pytest.raises(ValueError, match="accel"):
+        AttitudeFilter().step(0.0, np.zeros(3), np.zeros(2))
+    with pytest.raises(ValueError, match="kp"):
+        AttitudeSettings(kp=-1.0)
+    with pytest.raises(ValueError):
+        align(np.full(3, np.nan))

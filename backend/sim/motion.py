@@ -117,7 +117,7 @@ def _gust_translation(rng: np.random.Generator, t: FloatArray, flight: FlightPar
     columns = []
     for axis_rms in (1.0, 1.0, 0.7):
         amp, omega, phase = random_sines(rng, flight.gust * flight.gust_response * axis_rms, corner,
-                                         (0.1, 20.0), 32, highpass=0.3)
+                                         (0.1, 6.0), 32, highpass=0.3)
         columns.append(sines(t, amp / omega, omega, phase))  # velocity amp / w = displacement amp
     return tuple(np.stack([c[i] for c in columns], axis=1) for i in range(3))  # type: ignore[return-value]
 
@@ -134,7 +134,8 @@ def _gust_attitude(rng: np.random.Generator, t: FloatArray, flight: FlightParams
     return tuple(np.stack([c[i] for c in columns], axis=1) for i in range(3))  # type: ignore[return-value]
 
 
-def _wingbeat(t: FloatArray, throttle: FloatArray, flapping: FlappingParams) -> tuple[Deriv, Deriv, FloatArray]:
+def _wingbeat(t: FloatArray, throttle: FloatArray,
+              flapping: FlappingParams) -> tuple[Deriv, Deriv, FloatArray]:
     """Wingbeat phase (rad, with derivatives), flapping envelope (with derivatives) and frequency (Hz).
 
     f = envelope * (f_min + (f_max - f_min) throttle) (or the fixed override); the envelope ramps
@@ -155,10 +156,10 @@ def _wingbeat(t: FloatArray, throttle: FloatArray, flapping: FlappingParams) -> 
 
 
 def fly(t: FloatArray, path: Path, speed: Deriv, height: Deriv, throttle: FloatArray, airborne: Deriv,
-        flight: FlightParams, flapping: FlappingParams, rng: np.random.Generator) -> Motion:
+        gusty: Deriv, flight: FlightParams, flapping: FlappingParams, rng: np.random.Generator) -> Motion:
     """Fly ``path`` at ground ``speed`` (m/s) and centroid ``height`` (m above the origin), both
-    with derivatives; ``airborne`` (0 on the ground / in hand, 1 flying, with derivatives) gates
-    gusts and angle of attack; ``throttle`` (0..1) drives the wingbeat."""
+    with derivatives; ``airborne`` (0 on the ground / in hand, 1 flying) gates the angle of attack
+    and crab, ``gusty`` (0..1, slow ramps) the gusts; ``throttle`` (0..1) drives the wingbeat."""
     dt = t[1] - t[0]
     v, dv, _ = speed
     arc = cumulative_integral(v, dt)
@@ -177,8 +178,8 @@ def fly(t: FloatArray, path: Path, speed: Deriv, height: Deriv, throttle: FloatA
     base_pos[:, 1] += path.start[1]
     base_pos[:, 2] = -height[0]
 
-    b2 = tuple(x[:, None] for x in airborne)
-    gust = product(b2, _gust_translation(rng, t, flight))  # type: ignore[arg-type]
+    gate = tuple(x[:, None] for x in gusty)
+    gust = product(gate, _gust_translation(rng, t, flight))  # type: ignore[arg-type]
     pos, vel, acc = add((base_pos, base_vel, base_acc), gust)
 
     # air-relative track: crab into the steady wind, airspeed for angle of attack and pitot/baro
@@ -195,7 +196,7 @@ def fly(t: FloatArray, path: Path, speed: Deriv, height: Deriv, throttle: FloatA
         airspeed**2 + flight.alpha_speed**2)
     pitch_base = airborne[0] * (gamma + alpha)
 
-    gust_att = product(b2, _gust_attitude(rng, t, flight))  # type: ignore[arg-type]
+    gust_att = product(gate, _gust_attitude(rng, t, flight))  # type: ignore[arg-type]
     phase, env, freq = _wingbeat(t, throttle, flapping)
     enabled = 1.0 if flapping.heave > 0.0 else 0.0
     env = scale(env, enabled)
@@ -247,7 +248,8 @@ class Turn:
 def _turn_rows(q_start: FloatArray, axis: FloatArray, angles: FloatArray) -> FloatArray:
     out = np.empty((angles.size, 4))
     for i in range(angles.size):
-        out[i] = quat.normalize_one(quat.multiply_one(q_start, quat.from_rotation_vector_one(axis * angles[i])))
+        turn = quat.from_rotation_vector_one(axis * angles[i])
+        out[i] = quat.normalize_one(quat.multiply_one(q_start, turn))
     return out
 
 

@@ -39,7 +39,7 @@ class FlightParams:
     alpha_speed: float = 3.0  # m/s: alpha = alpha_cruise (V_c^2 + a^2) / (V^2 + a^2)
     throttle_climb: float = 0.85  # 0..1
     throttle_cruise: float = 0.55
-    throttle_turn: float = 0.08  # extra throttle at full corner curvature
+    throttle_turn: float = 0.15  # relative extra throttle at full corner curvature
     throttle_descent: float = 0.3
     gust: float = 0.5  # m/s rms turbulence intensity (0 = calm air)
     gust_length: float = 30.0  # m, Dryden turbulence length scale at low altitude
@@ -64,13 +64,13 @@ class FlappingParams:
     flap_freq_max: float = 5.0  # Hz wingbeat at full throttle: f = f_min + (f_max - f_min) throttle
     flap_frequency: float | None = None  # Hz: fixed wingbeat frequency override (motor running)
     throttle_on: float = 0.1  # throttle over which the flapping envelope ramps from 0 to 1
-    gear_ratio: float = 77.0  # motor revolutions per wingbeat (gear stages 7 x 11)
 
 
 @dataclass(frozen=True)
 class ImuParams:
-    """MPU6050-like IMU, body FRD. Vibration amplitudes are at ``vibration_ref_freq`` and scale with
-    (f / f_ref)^2; harmonics are of the wingbeat (k = gear_ratio is the motor)."""
+    """MPU6050-like IMU, body FRD. Vibration (a sensor error, not truth motion) amplitudes are at
+    ``vibration_ref_freq`` and scale with (f / f_ref)^2; harmonics k are of the wingbeat, k = 77 is
+    the motor (gear stages 7 x 11), aliased by the 200 Hz sampling like on the real vehicle."""
 
     rate: float = 200.0  # Hz; the truth grid rate too
     gyro_bias_sigma: float = 0.03  # rad/s per-axis initial bias (1 sigma)
@@ -115,7 +115,7 @@ class BaroParams:
     sea_level_pressure: float = 101325.0  # Pa, ISA reference (QNH)
     noise: float = 2.5  # Pa white
     drift_walk: float = 0.05  # Pa/sqrt(s)
-    wingbeat_ripple: float = 6.0  # Pa at the wingbeat, at flap_ref_freq, scaling with (f / f_ref)^2
+    wingbeat_ripple: float = 6.0  # Pa at the wingbeat, at ripple_ref_freq, scaling with (f / f_ref)^2
     ripple_ref_freq: float = 4.0  # Hz
     ripple_phase: float = 1.0  # rad relative to the heave
     dynamic_coefficient: float = -0.05  # static-port error per Pa of dynamic pressure 0.5 rho V^2

@@ -18,7 +18,7 @@ import numpy as np
 
 from backend.sim.motion import Hold, Motion, Path, Turn, choreograph, fly
 from backend.sim.params import FlappingParams, FlightParams
-from backend.sim.signals import FloatArray, cumulative_integral, ramp_schedule
+from backend.sim.signals import SMOOTHSTEP_PEAK_SLOPE, FloatArray, cumulative_integral, ramp_schedule
 from estimators import quaternion as quat
 
 TABLE_POSITION = (0.0, 0.0, -1.0)  # NED m: where the calibration and static scenarios happen
@@ -32,7 +32,8 @@ class ScenarioRun:
     baro_fault: tuple[float, float] | None
 
 
-Scenario = Callable[[float | None, FlightParams, FlappingParams, float, np.random.Generator, float], ScenarioRun]
+Scenario = Callable[[float | None, FlightParams, FlappingParams, float, np.random.Generator, float],
+                    ScenarioRun]
 
 
 def _time_grid(duration: float, rate: float) -> FloatArray:
@@ -85,8 +86,8 @@ def circuit(duration: float | None, flight: FlightParams, flapping: FlappingPara
     t = _time_grid(duration, rate)
     launch = flight.launch_time
     climb_height = flight.cruise_height - flight.launch_height
-    climb_time = 1.875 * climb_height / flight.climb_rate  # smoothstep peak slope is 1.875 / T
-    descent_time = 1.875 * (flight.cruise_height - flight.ground_height) / flight.sink_rate
+    climb_time = SMOOTHSTEP_PEAK_SLOPE * climb_height / flight.climb_rate
+    descent_time = SMOOTHSTEP_PEAK_SLOPE * (flight.cruise_height - flight.ground_height) / flight.sink_rate
     roll_time = 2.0
     touchdown = duration - flight.rest_time - roll_time
     descent = touchdown - descent_time
@@ -100,14 +101,15 @@ def circuit(duration: float | None, flight: FlightParams, flapping: FlappingPara
     speed = ramp_schedule(t, 0.0, [(launch, flight.launch_duration, flight.cruise_speed),
                                    (touchdown - 8.0, 6.0, approach), (touchdown, roll_time, 0.0)])
     airborne = ramp_schedule(t, 0.0, [(launch, flight.launch_duration, 1.0), (touchdown - 0.5, 1.0, 0.0)])
+    gusty = ramp_schedule(t, 0.0, [(launch, 5.0, 1.0), (touchdown - 5.0, 5.0, 0.0)])
     path = rectangle_circuit(flight)
     throttle_plan = ramp_schedule(t, 0.0, [(launch - 0.5, 1.0, flight.throttle_climb),
                                            (climb_start + climb_time - 3.0, 3.0, flight.throttle_cruise),
                                            (descent, 3.0, flight.throttle_descent),
                                            (touchdown - 3.0, 2.0, 0.0)])[0]
     turning = path.curvature(cumulative_integral(speed[0], 1.0 / rate)) / path.max_curvature
-    throttle = np.clip(throttle_plan + flight.throttle_turn * turning * airborne[0] * (throttle_plan > 0), 0.0, 1.0)
-    motion = fly(t, path, speed, height, throttle, airborne, flight, flapping, rng)
+    throttle = np.clip(throttle_plan * (1.0 + flight.throttle_turn * turning * airborne[0]), 0.0, 1.0)
+    motion = fly(t, path, speed, height, throttle, airborne, gusty, flight, flapping, rng)
     middle = 0.5 * (climb_start + climb_time + descent)
     fault = (middle - 0.5 * fault_duration, middle + 0.5 * fault_duration)
     return ScenarioRun(motion=motion, baro_fault=fault)
@@ -136,7 +138,7 @@ CALIBRATION_HEADING = 0.5  # rad, initial yaw of the calibration and static scen
 
 def calibration(duration: float | None, flight: FlightParams, flapping: FlappingParams, rate: float,
                 rng: np.random.Generator, fault_duration: float) -> ScenarioRun:
-    """The calibration choreography (about 150 s); a longer ``duration`` holds still at the end,
+    """The calibration choreography (about 120 s); a longer ``duration`` holds still at the end,
     a shorter one cuts it."""
     natural = sum(segment.duration for segment in CALIBRATION_SEGMENTS)
     t = _time_grid(natural if duration is None else float(duration), rate)

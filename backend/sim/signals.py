@@ -5,7 +5,7 @@ simulator produces is assembled from these pieces so that velocity and accelerat
 analytically (or, for slow signals only, by a 4th-order central difference), never by
 differentiating noisy data:
 
-* :func:`ramp_schedule` - piecewise-constant set-points joined by quintic smoothstep ramps (C2);
+* :func:`ramp_schedule` - piecewise-constant set-points joined by septic smoothstep ramps (C3);
 * :func:`random_sines` / :func:`sines` - seeded sums of sinusoids with a Dryden-like spectrum
   (gusts), exact derivatives of any order;
 * :func:`oscillation` - a harmonic of a variable-frequency phase with a variable amplitude
@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 from scipy.signal import lfilter
 
 FloatArray = np.ndarray
@@ -25,16 +26,23 @@ Deriv = tuple[FloatArray, FloatArray, FloatArray]
 
 
 def smoothstep(x: FloatArray) -> Deriv:
-    """Quintic smoothstep ``6x^5 - 15x^4 + 10x^3`` of ``x`` clipped to [0, 1], and its derivatives in x.
+    """Septic smoothstep ``35x^4 - 84x^5 + 70x^6 - 20x^7`` of ``x`` clipped to [0, 1], and its first
+    two derivatives in x.
 
-    C2: value, slope and curvature are continuous at both ends (slope and curvature are zero there).
+    C3: value, slope, curvature and jerk are continuous at both ends (all derivatives zero there),
+    so a coordinated roll computed from an acceleration built of these ramps has a continuous rate.
+    Peak slope :data:`SMOOTHSTEP_PEAK_SLOPE` at x = 1/2.
     """
     u = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
-    inside = (np.asarray(x) > 0.0) & (np.asarray(x) < 1.0)
-    s = u * u * u * (u * (6.0 * u - 15.0) + 10.0)
-    ds = np.where(inside, 30.0 * u * u * (u - 1.0) ** 2, 0.0)
-    dds = np.where(inside, 60.0 * u * (u - 1.0) * (2.0 * u - 1.0), 0.0)
+    v = 1.0 - u
+    s = u**4 * (35.0 + u * (-84.0 + u * (70.0 - 20.0 * u)))
+    ds = 140.0 * u**3 * v**3
+    dds = 420.0 * u**2 * v**2 * (1.0 - 2.0 * u)
     return s, ds, dds
+
+
+SMOOTHSTEP_PEAK_SLOPE = 140.0 / 64.0
+"""Largest slope of :func:`smoothstep`: a ramp by ``d`` over ``T`` s peaks at ``2.1875 d / T``."""
 
 
 def ramp_schedule(t: FloatArray, initial: float, ramps: Sequence[tuple[float, float, float]]) -> Deriv:
@@ -71,18 +79,34 @@ def add(*terms: Deriv) -> Deriv:
     return (sum(term[0] for term in terms), sum(term[1] for term in terms), sum(term[2] for term in terms))
 
 
+@njit(cache=True)
+def _sines_kernel(t0: float, dt: float, n: int, amplitude: FloatArray, omega: FloatArray,
+                  phase: FloatArray) -> FloatArray:
+    """(3, n) value, first and second derivative of a sum of sinusoids on the grid t0 + k dt, by a
+    complex rotation recurrence re-anchored on the exact value every 512 samples."""
+    out = np.zeros((3, n))
+    for i in range(amplitude.size):
+        a, w, p = amplitude[i], omega[i], phase[i]
+        step_c, step_s = np.cos(w * dt), np.sin(w * dt)
+        c = s = 0.0
+        for k in range(n):
+            if k % 512 == 0:
+                arg = w * (t0 + k * dt) + p
+                c, s = np.cos(arg), np.sin(arg)
+            out[0, k] += a * s
+            out[1, k] += a * w * c
+            out[2, k] -= a * w * w * s
+            c, s = c * step_c - s * step_s, s * step_c + c * step_s
+    return out
+
+
 def sines(t: FloatArray, amplitude: FloatArray, omega: FloatArray, phase: FloatArray) -> Deriv:
-    """``sum_i A_i sin(w_i t + p_i)`` (A in the signal's unit, w in rad/s, p in rad) and derivatives."""
-    x = np.zeros_like(t, dtype=np.float64)
-    dx = np.zeros_like(x)
-    ddx = np.zeros_like(x)
-    for a, w, p in zip(amplitude, omega, phase, strict=True):
-        arg = w * t + p
-        s, c = np.sin(arg), np.cos(arg)
-        x += a * s
-        dx += a * w * c
-        ddx -= a * w * w * s
-    return x, dx, ddx
+    """``sum_i A_i sin(w_i t + p_i)`` (A in the signal's unit, w in rad/s, p in rad) and its first and
+    second derivatives, on the uniform grid ``t``."""
+    dt = (t[-1] - t[0]) / (t.size - 1) if t.size > 1 else 1.0
+    out = _sines_kernel(float(t[0]), float(dt), t.size, np.asarray(amplitude, dtype=np.float64),
+                        np.asarray(omega, dtype=np.float64), np.asarray(phase, dtype=np.float64))
+    return out[0], out[1], out[2]
 
 
 def random_sines(rng: np.random.Generator, rms: float, corner: float, band: tuple[float, float],

@@ -103,18 +103,18 @@ class SensorLog:
     throttle: FloatArray = field(default_factory=lambda: np.empty(0))
 
     def samples(self) -> list[Sample]:
-        """The streams as one time-ordered list of typed samples (ties: IMU, mag, baro, GPS, throttle)."""
+        """The streams as one time-ordered list of typed samples (ties: IMU, mag, GPS, baro, throttle)."""
         items: list[tuple[float, int, Sample]] = []
         for i, t in enumerate(self.imu_t):
             items.append((t, 0, ImuSample(float(t), self.gyro[i].copy(), self.accel[i].copy())))
         for i, t in enumerate(self.mag_t):
             items.append((t, 1, MagSample(float(t), self.mag[i].copy())))
         for i, t in enumerate(self.baro_t):
-            items.append((t, 2, BaroSample(float(t), float(self.pressure[i]), float(self.temperature[i]))))
+            items.append((t, 3, BaroSample(float(t), float(self.pressure[i]), float(self.temperature[i]))))
         for i, t in enumerate(self.gps_t):
             lat, lon, alt = self.gps_lla[i]
             h_acc, v_acc, s_acc = self.gps_acc[i]
-            items.append((t, 3, GpsSample(float(t), float(lat), float(lon), float(alt),
+            items.append((t, 2, GpsSample(float(t), float(lat), float(lon), float(alt),
                                           self.gps_vel[i].copy(), float(h_acc), float(v_acc),
                                           float(s_acc))))
         for i, t in enumerate(self.throttle_t):

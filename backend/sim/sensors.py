@@ -59,18 +59,20 @@ class ImuOutput:
 def simulate_imu(motion: Motion, p: ImuParams, rng: np.random.Generator) -> ImuOutput:
     """Gyro and accelerometer at every truth sample, body FRD, saturated and quantised."""
     n, dt = motion.t.size, 1.0 / p.rate
-    walk = np.cumsum(rng.standard_normal((n, 3)) * p.gyro_bias_walk * np.sqrt(dt), axis=0)
-    gyro_bias = rng.normal(0.0, p.gyro_bias_sigma, 3) + walk - walk[0]
-    white = np.sqrt(0.5 * p.rate)  # noise density -> per-sample std over the Nyquist band
-    gyro = (motion.omega + gyro_bias + rng.standard_normal((n, 3)) * p.gyro_noise_density * white
-            + _vibration(rng, motion, p.gyro_vibration, p.vibration_axes, p.vibration_ref_freq))
-
+    # The vehicle's own constants come first, so a seed is one vehicle whatever the scenario and duration
+    # (a calibration flight then calibrates the same sensors the circuit flies with).
+    initial_bias = rng.normal(0.0, p.gyro_bias_sigma, 3)
     offset = rng.normal(0.0, p.accel_offset_sigma, 3)
     cross = rng.normal(0.0, p.accel_cross_sigma, 3)
     distortion = np.diag(1.0 + rng.normal(0.0, p.accel_scale_sigma, 3))
     distortion[0, 1] = distortion[1, 0] = cross[0]
     distortion[0, 2] = distortion[2, 0] = cross[1]
     distortion[1, 2] = distortion[2, 1] = cross[2]
+    walk = np.cumsum(rng.standard_normal((n, 3)) * p.gyro_bias_walk * np.sqrt(dt), axis=0)
+    gyro_bias = initial_bias + walk - walk[0]
+    white = np.sqrt(0.5 * p.rate)  # noise density -> per-sample std over the Nyquist band
+    gyro = (motion.omega + gyro_bias + rng.standard_normal((n, 3)) * p.gyro_noise_density * white
+            + _vibration(rng, motion, p.gyro_vibration, p.vibration_axes, p.vibration_ref_freq))
     sensed = (motion.specific_force + rng.standard_normal((n, 3)) * p.accel_noise_density * white
               + _vibration(rng, motion, p.accel_vibration, p.vibration_axes, p.vibration_ref_freq))
     accel = sensed @ distortion.T + offset

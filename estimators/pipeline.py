@@ -1,0 +1,276 @@
+"""The one place that wires the estimators: calibration -> filters -> attitude -> periodic -> position.
+
+Per sample, in timestamp order (ties: IMU, mag, GPS, baro, throttle - ``SensorLog.samples``):
+
+* IMU: gyro and accelerometer calibrations applied (``calibrated = matrix @ (raw - offset)``); the
+  attitude filter steps with the magnetometer sample that arrived since the previous IMU sample (if
+  any) and the vehicle's own horizontal acceleration from GPS velocity (turn compensation); the
+  inertial acceleration ``a = R(q) f + g`` (NED, m/s^2) has its wingbeat component removed by the
+  periodic-equivalent estimator and drives the position filter's prediction.
+* Magnetometer: calibration applied, sliding mean against pulses; held for the next IMU step.
+* GPS (fix_type >= ``min_fix_type``): the first fix sets the NED origin; fixes are converted to NED,
+  their wingbeat heave removed (the antenna rides on the fuselage), and fused.
+* Barometer: ISA pressure altitude (m, up), its wingbeat component removed, fused (the position
+  filter estimates the baro's offset to GPS altitude and switches to GPS height when it misbehaves).
+
+Start-up: the first ``align_time`` seconds of IMU and magnetometer samples are averaged for the initial
+attitude (ESTIMATORS.md eq. 20-25); the filters start at the first IMU sample after that window, and
+measurements before it only set the origin and the GPS acceleration history.
+
+Two forms, one behaviour: :class:`Pipeline` (streaming, ``step(sample) -> VehicleState``) and
+:func:`run_pipeline` (batch over a :class:`~estimators.samples.SensorLog`) call the same estimator
+kernels in the same order; a test holds them equal.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimators import quaternion
+from estimators.attitude import AttitudeFilter, AttitudeSettings, align, estimate_attitude
+from estimators.calibration import CalibrationResult
+from estimators.filters import SlidingWindowFilter, SlidingWindowSettings
+from estimators.geodesy import lla_to_ned, pressure_altitude
+from estimators.position import HEIGHT_SOURCES, PositionFilter, PositionSettings, PositionTrack, run_position
+from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, Sample, SensorLog
+
+FloatArray = np.ndarray
+
+GRAVITY_NED = np.array([0.0, 0.0, 9.80665])  # m/s^2, NED
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineSettings:
+    """Everything the pipeline needs; each estimator keeps its own settings object."""
+
+    attitude: AttitudeSettings = AttitudeSettings()
+    position: PositionSettings = PositionSettings()
+    gyro_calibration: CalibrationResult | None = None
+    accel_calibration: CalibrationResult | None = None
+    mag_calibration: CalibrationResult | None = None
+    mag_window: SlidingWindowSettings | None = SlidingWindowSettings(window=5, statistic="mean")
+    align_time: float = 1.0  # s of samples averaged for the initial attitude
+    gps_accel_span: float = 1.0  # s, baseline of the GPS velocity difference (turn compensation)
+    min_fix_type: int = 3  # GPS_FIX_TYPE below which fixes are ignored (3 = 3D)
+
+    def __post_init__(self) -> None:
+        if not self.align_time >= 0.0:
+            raise ValueError(f"align_time must be >= 0 s, got {self.align_time}")
+        if not self.gps_accel_span > 0.0:
+            raise ValueError(f"gps_accel_span must be > 0 s, got {self.gps_accel_span}")
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The pipeline's estimate after a sample.
+
+    t: s; q: body -> NED (4,), scalar first; euler: roll, pitch, yaw rad; gyro_bias rad/s body;
+    pos_ned m, vel_ned m/s, accel_bias m/s^2 (NED, about ``origin_lla``); height_source "baro"|"gps";
+    aligned: False until the initial attitude is set (then everything else is meaningless).
+    """
+
+    t: float
+    aligned: bool
+    q: FloatArray
+    euler: FloatArray
+    gyro_bias: FloatArray
+    pos_ned: FloatArray
+    vel_ned: FloatArray
+    accel_bias: FloatArray
+    height_source: str
+    origin_lla: FloatArray | None
+
+
+@dataclass(frozen=True, slots=True)
+class StateTrack:
+    """Batch output at IMU rate from the first filtered sample on: t (N,) s, q (N, 4) body -> NED,
+    pos/vel/accel_bias (N, 3) NED, height_source (N,) codes into ``HEIGHT_SOURCES``, the position
+    filter's track (innovations, height-source switches) and the NED origin (lat deg, lon deg, alt m)."""
+
+    t: FloatArray
+    q: FloatArray
+    pos_ned: FloatArray
+    vel_ned: FloatArray
+    accel_bias: FloatArray
+    height_source: FloatArray
+    position: PositionTrack
+    origin_lla: FloatArray | None
+    extras: dict[str, FloatArray] = field(default_factory=dict)
+
+
+class GpsAcceleration:
+    """The vehicle's horizontal NED acceleration (m/s^2) from GPS velocity differences over ``span`` s.
+
+    The vertical component is 0: the wingbeat heave dominates vertical GPS velocity and is removed in
+    the attitude filter's NED-frame gravity reference instead. NaN until a baseline of at least half
+    the span exists.
+    """
+
+    def __init__(self, span: float) -> None:
+        self.span = span
+        self._fixes: deque[tuple[float, FloatArray]] = deque()
+
+    def update(self, t: float, vel_ned: FloatArray) -> FloatArray:
+        """Add a fix (t s, NED velocity m/s); returns the acceleration estimate at t (3,)."""
+        self._fixes.append((t, vel_ned))
+        while len(self._fixes) > 1 and (t - self._fixes[1][0] >= self.span
+                                        or t - self._fixes[0][0] > 2.0 * self.span):
+            self._fixes.popleft()
+        t0, v0 = self._fixes[0]
+        baseline = t - t0
+        if baseline < 0.5 * self.span:
+            return np.full(3, np.nan)
+        a = (vel_ned - v0) / baseline
+        return np.array([a[0], a[1], 0.0])
+
+
+def _calibrate(result: CalibrationResult | None, raw: FloatArray) -> FloatArray:
+    return raw if result is None else result.apply(raw)
+
+
+class Pipeline:
+    """Streaming pipeline: feed samples in timestamp order, read the state after each."""
+
+    def __init__(self, settings: PipelineSettings = PipelineSettings()) -> None:
+        self.settings = settings
+        self.attitude = AttitudeFilter(settings.attitude)
+        self.position = PositionFilter(settings.position)
+        self._mag_filter = SlidingWindowFilter(settings.mag_window) if settings.mag_window else None
+        self._gps_accel = GpsAcceleration(settings.gps_accel_span)
+        self._accel_ned = np.full(3, np.nan)
+        self._pending_mag: FloatArray | None = None
+        self._align_accel: list[FloatArray] = []
+        self._align_mag: list[FloatArray] = []
+        self._t_first: float | None = None
+        self._aligned = False
+        self._t = np.nan
+        self.origin_lla: FloatArray | None = None
+
+    def step(self, sample: Sample) -> VehicleState:
+        """Process one sample; returns the state after it."""
+        if isinstance(sample, ImuSample):
+            self._imu(sample)
+        elif isinstance(sample, MagSample):
+            self._mag(sample)
+        elif isinstance(sample, GpsSample):
+            self._gps(sample)
+        elif isinstance(sample, BaroSample):
+            self._baro(sample)
+        return self.state
+
+    @property
+    def state(self) -> VehicleState:
+        """The current estimate."""
+        q = self.attitude.q
+        pos = self.position.state
+        return VehicleState(self._t, self._aligned, q, quaternion.to_euler(q), self.attitude.gyro_bias,
+                            pos.pos, pos.vel, pos.bias, self.position.height_source, self.origin_lla)
+
+    def _imu(self, s: ImuSample) -> None:
+        gyro = _calibrate(self.settings.gyro_calibration, s.gyro)
+        accel = _calibrate(self.settings.accel_calibration, s.accel)
+        self._t = s.t
+        if not self._aligned:
+            if self._t_first is None:
+                self._t_first = s.t
+            if s.t < self._t_first + self.settings.align_time:
+                self._align_accel.append(accel)
+                return
+            self.attitude.set_attitude(_initial_attitude(self._align_accel, self._align_mag, accel,
+                                                         self.settings))
+            self._aligned = True
+        mag, self._pending_mag = self._pending_mag, None
+        q = self.attitude.step(s.t, gyro, accel, mag, self._accel_ned)
+        self.position.predict(s.t, quaternion.rotate(q, accel) + GRAVITY_NED)
+
+    def _mag(self, s: MagSample) -> None:
+        field_ = _calibrate(self.settings.mag_calibration, s.field)
+        if self._mag_filter is not None:
+            field_ = self._mag_filter.update(field_)
+        if self._aligned:
+            self._pending_mag = field_
+        else:
+            self._align_mag.append(field_)
+
+    def _gps(self, s: GpsSample) -> None:
+        if s.fix_type < self.settings.min_fix_type:
+            return
+        lla = np.array([s.lat, s.lon, s.alt])
+        if self.origin_lla is None:
+            self.origin_lla = lla
+        self._accel_ned = self._gps_accel.update(s.t, s.vel_ned)
+        if self._aligned:
+            self.position.update_gps(s.t, lla_to_ned(lla, self.origin_lla), s.vel_ned, s.h_acc, s.v_acc,
+                                     s.speed_acc)
+
+    def _baro(self, s: BaroSample) -> None:
+        if self._aligned:
+            self.position.update_baro(s.t, float(pressure_altitude(s.pressure)))
+
+
+def _initial_attitude(accel: list[FloatArray], mag: list[FloatArray], fallback_accel: FloatArray,
+                      settings: PipelineSettings) -> FloatArray:
+    """Eq. 20-25 alignment from the averaged start-up window (the current sample if the window is empty)."""
+    a = np.asarray(accel) if accel else np.asarray([fallback_accel])
+    m = np.asarray(mag) if mag else None
+    return align(a, m, settings.attitude.declination)
+
+
+def _latest(event_t: FloatArray, values: FloatArray, imu_t: FloatArray, fresh_only: bool) -> FloatArray:
+    """Per IMU sample, the value of the last event strictly before it (events at equal t come after the
+    IMU sample); with ``fresh_only``, only an event since the previous IMU sample counts. NaN rows where
+    there is none: what a streaming consumer holds when the IMU sample arrives."""
+    out = np.full((imu_t.shape[0], values.shape[1]), np.nan)
+    if event_t.size == 0:
+        return out
+    idx = np.searchsorted(event_t, imu_t, side="left") - 1
+    valid = idx >= 0
+    if fresh_only:
+        previous = np.concatenate([[-np.inf], imu_t[:-1]])
+        valid &= event_t[np.maximum(idx, 0)] >= previous
+    out[valid] = values[idx[valid]]
+    return out
+
+
+def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()) -> StateTrack:
+    """Batch form of :class:`Pipeline` over a whole flight (same kernels, same order of events)."""
+    imu_t = np.ascontiguousarray(log.imu_t, dtype=np.float64)
+    if imu_t.size == 0:
+        raise ValueError("the log has no IMU samples")
+    gyro = _calibrate(settings.gyro_calibration, log.gyro)
+    accel = _calibrate(settings.accel_calibration, log.accel)
+    mag = _calibrate(settings.mag_calibration, log.mag) if log.mag_t.size else np.empty((0, 3))
+    if settings.mag_window is not None and log.mag_t.size:
+        mag = SlidingWindowFilter(settings.mag_window).run(mag)
+
+    start = int(np.searchsorted(imu_t, imu_t[0] + settings.align_time, side="left"))
+    if start >= imu_t.size:
+        raise ValueError(f"the log is shorter than the {settings.align_time} s alignment window")
+    align_mag = list(mag[log.mag_t < imu_t[start]])
+    q0 = _initial_attitude(list(accel[:start]), align_mag, accel[start], settings)
+
+    gps_t, gps_lla, gps_vel, gps_acc = log.gps_t, log.gps_lla, log.gps_vel, log.gps_acc
+    origin = gps_lla[0].copy() if gps_t.size else None
+    differ = GpsAcceleration(settings.gps_accel_span)
+    gps_accel = np.array([differ.update(float(t), v) for t, v in zip(gps_t, gps_vel, strict=True)]).reshape(-1, 3)
+
+    t = imu_t[start:]
+    mag_at = _latest(log.mag_t, mag, imu_t, fresh_only=True)[start:]
+    mag_at[0] = np.nan  # magnetometer samples before the first filtered one went into the alignment
+    accel_at = _latest(gps_t, gps_accel, imu_t, fresh_only=False)[start:]
+    q = estimate_attitude(t, gyro[start:], accel[start:], mag_at, settings.attitude, accel_at, q0)
+    a_ned = quaternion.rotate(q, accel[start:]) + GRAVITY_NED
+
+    use_gps = gps_t >= t[0]
+    use_baro = log.baro_t >= t[0]
+    gps_ned = lla_to_ned(gps_lla[use_gps], origin) if origin is not None else np.empty((0, 3))
+    track = run_position(t, a_ned, gps_t[use_gps], gps_ned.reshape(-1, 3), gps_vel[use_gps], gps_acc[use_gps],
+                         log.baro_t[use_baro], pressure_altitude(log.pressure[use_baro]), settings.position)
+    return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin)
+
+
+__all__ = ["HEIGHT_SOURCES", "GpsAcceleration", "Pipeline", "PipelineSettings", "StateTrack", "VehicleState",
+           "run_pipeline"]

@@ -72,7 +72,7 @@ class AttitudeSettings:
 
     kp: float = 1.0  # gravity (inclination) correction gain, 1/s
     kp_mag: float = 0.05  # magnetic heading correction gain, 1/s
-    ki: float = 0.0  # integral (gyro bias) gain, 1/s^2
+    ki: float = 0.002  # integral (gyro bias) gain, 1/s^2: tracks in-flight bias drift (sim circuit)
     bias_limit: float = 0.05  # bound on each gyro bias component, rad/s
     declination: float = 0.0  # magnetic declination D, rad, east positive (Shenzhen: -0.052)
     gravity: float = STANDARD_GRAVITY  # m/s^2

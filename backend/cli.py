@@ -109,8 +109,8 @@ def cmd_sim(args: argparse.Namespace) -> None:
 def cmd_evaluate(args: argparse.Namespace) -> None:
     """``wingbeat evaluate [--scenario circuit]``: fly a simulated scenario through the pipeline, print
     the accuracy table against the simulator's truth."""
-    from backend.sim import simulate
     from backend.evaluation import evaluate, format_report
+    from backend.sim import simulate
 
     print(f"simulating {args.scenario!r} (seed {args.seed}) ...", flush=True)
     result = simulate(args.scenario, seed=args.seed, duration=args.duration)

@@ -73,7 +73,7 @@ class AttitudeSettings:
     kp: float = 1.0  # gravity (inclination) correction gain, 1/s
     kp_mag: float = 0.05  # magnetic heading correction gain, 1/s
     ki: float = 0.002  # integral (gyro bias) gain, 1/s^2: tracks in-flight bias drift (sim circuit)
-    bias_limit: float = 0.05  # bound on each gyro bias component, rad/s
+    bias_limit: float = 0.35  # bound on each gyro bias component, rad/s (MPU6050 zero-rate offset: +-20 deg/s)
     declination: float = 0.0  # magnetic declination D, rad, east positive (Shenzhen: -0.052)
     gravity: float = STANDARD_GRAVITY  # m/s^2
     max_dt: float = 0.5  # longer gaps between samples are not integrated, s

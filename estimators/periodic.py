@@ -174,6 +174,17 @@ def periodic_height(out: FloatArray, dt: float) -> float:
     return h
 
 
+@njit(cache=True)
+def periodic_velocity(out: FloatArray, dt: float) -> float:
+    """Time derivative of :func:`periodic_height`: the periodic vertical velocity (m/s, up) dt seconds
+    after the output row."""
+    w = 2.0 * np.pi * out[O_FREQ]
+    v = 0.0
+    for n in range((out.shape[0] - O_H) // 2):
+        v += out[O_H + 2 * n] * (n + 1) * w * np.cos(out[O_H + 2 * n + 1] + (n + 1) * w * dt)
+    return v
+
+
 class WingbeatEstimator:
     """Streaming wingbeat tracker: ``update`` per IMU sample, ``height_correction`` per baro sample."""
 
@@ -206,6 +217,12 @@ class WingbeatEstimator:
             raise ValueError(f"t must be finite, got {t}")
         return float(periodic_height(self._out, float(t) - self._st[W_T]))
 
+    def velocity_correction(self, t: float) -> float:
+        """Periodic vertical velocity (m/s, up) at time t, to subtract from sensed climb rates."""
+        if not np.isfinite(t):
+            raise ValueError(f"t must be finite, got {t}")
+        return float(periodic_velocity(self._out, float(t) - self._st[W_T]))
+
 
 @dataclass(frozen=True, slots=True)
 class WingbeatTrack:
@@ -226,7 +243,14 @@ class WingbeatTrack:
         tq = np.asarray(t_query, dtype=np.float64)
         if not np.all(np.isfinite(tq)):
             raise ValueError("t_query contains non-finite values")
-        return _height_at(self.t, self.outputs, np.atleast_1d(tq))
+        return _periodic_at(self.t, self.outputs, np.atleast_1d(tq), False)
+
+    def velocity_correction(self, t_query: FloatArray) -> FloatArray:
+        """Periodic vertical velocity (m/s, up) at each query time, as :meth:`height_correction`."""
+        tq = np.asarray(t_query, dtype=np.float64)
+        if not np.all(np.isfinite(tq)):
+            raise ValueError("t_query contains non-finite values")
+        return _periodic_at(self.t, self.outputs, np.atleast_1d(tq), True)
 
 
 @njit(cache=True)
@@ -236,13 +260,14 @@ def _run_kernel(st, prm, t, accel, hint, out):
 
 
 @njit(cache=True)
-def _height_at(t, outputs, tq):
+def _periodic_at(t, outputs, tq, velocity):
     res = np.zeros(tq.shape[0])
     idx = np.searchsorted(t, tq, side="right") - 1
     for j in range(tq.shape[0]):
         i = idx[j]
         if i >= 0:
-            res[j] = periodic_height(outputs[i], tq[j] - t[i])
+            dt = tq[j] - t[i]
+            res[j] = periodic_velocity(outputs[i], dt) if velocity else periodic_height(outputs[i], dt)
     return res
 
 

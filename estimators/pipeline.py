@@ -34,6 +34,7 @@ from estimators.attitude import AttitudeFilter, AttitudeSettings, align, estimat
 from estimators.calibration import CalibrationResult
 from estimators.filters import SlidingWindowFilter, SlidingWindowSettings
 from estimators.geodesy import lla_to_ned, pressure_altitude
+from estimators.periodic import WingbeatEstimator, WingbeatSettings, estimate_wingbeat
 from estimators.position import HEIGHT_SOURCES, PositionFilter, PositionSettings, PositionTrack, run_position
 from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, Sample, SensorLog
 
@@ -52,6 +53,7 @@ class PipelineSettings:
     accel_calibration: CalibrationResult | None = None
     mag_calibration: CalibrationResult | None = None
     mag_window: SlidingWindowSettings | None = SlidingWindowSettings(window=5, statistic="mean")
+    periodic: WingbeatSettings | None = WingbeatSettings()  # None: no periodic-equivalent correction
     align_time: float = 1.0  # s of samples averaged for the initial attitude
     gps_accel_span: float = 1.0  # s, baseline of the GPS velocity difference (turn compensation)
     min_fix_type: int = 3  # GPS_FIX_TYPE below which fixes are ignored (3 = 3D)
@@ -139,6 +141,7 @@ class Pipeline:
         self.attitude = AttitudeFilter(settings.attitude)
         self.position = PositionFilter(settings.position)
         self._mag_filter = SlidingWindowFilter(settings.mag_window) if settings.mag_window else None
+        self.wingbeat = WingbeatEstimator(settings.periodic) if settings.periodic else None
         self._gps_accel = GpsAcceleration(settings.gps_accel_span)
         self._accel_ned = np.full(3, np.nan)
         self._pending_mag: FloatArray | None = None
@@ -184,7 +187,10 @@ class Pipeline:
             self._aligned = True
         mag, self._pending_mag = self._pending_mag, None
         q = self.attitude.step(s.t, gyro, accel, mag, self._accel_ned)
-        self.position.predict(s.t, quaternion.rotate(q, accel) + GRAVITY_NED)
+        a_ned = quaternion.rotate(q, accel) + GRAVITY_NED
+        if self.wingbeat is not None:
+            a_ned[2] -= self.wingbeat.update(s.t, a_ned[2]).accel_correction
+        self.position.predict(s.t, a_ned)
 
     def _mag(self, s: MagSample) -> None:
         field_ = _calibrate(self.settings.mag_calibration, s.field)
@@ -203,12 +209,18 @@ class Pipeline:
             self.origin_lla = lla
         self._accel_ned = self._gps_accel.update(s.t, s.vel_ned)
         if self._aligned:
-            self.position.update_gps(s.t, lla_to_ned(lla, self.origin_lla), s.vel_ned, s.h_acc, s.v_acc,
-                                     s.speed_acc)
+            pos, vel = lla_to_ned(lla, self.origin_lla), s.vel_ned.copy()
+            if self.wingbeat is not None:  # the antenna heaves with the fuselage: NED down = -height
+                pos[2] += self.wingbeat.height_correction(s.t)
+                vel[2] += self.wingbeat.velocity_correction(s.t)
+            self.position.update_gps(s.t, pos, vel, s.h_acc, s.v_acc, s.speed_acc)
 
     def _baro(self, s: BaroSample) -> None:
         if self._aligned:
-            self.position.update_baro(s.t, float(pressure_altitude(s.pressure)))
+            height = float(pressure_altitude(s.pressure))
+            if self.wingbeat is not None:
+                height -= self.wingbeat.height_correction(s.t)
+            self.position.update_baro(s.t, height)
 
 
 def _initial_attitude(accel: list[FloatArray], mag: list[FloatArray], fallback_accel: FloatArray,
@@ -266,10 +278,21 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
 
     use_gps = gps_t >= t[0]
     use_baro = log.baro_t >= t[0]
-    gps_ned = lla_to_ned(gps_lla[use_gps], origin) if origin is not None else np.empty((0, 3))
-    track = run_position(t, a_ned, gps_t[use_gps], gps_ned.reshape(-1, 3), gps_vel[use_gps], gps_acc[use_gps],
-                         log.baro_t[use_baro], pressure_altitude(log.pressure[use_baro]), settings.position)
-    return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin)
+    gps_t, gps_vel, baro_t = gps_t[use_gps], gps_vel[use_gps].copy(), log.baro_t[use_baro]
+    gps_ned = lla_to_ned(gps_lla[use_gps], origin).reshape(-1, 3) if origin is not None else np.empty((0, 3))
+    baro_height = pressure_altitude(log.pressure[use_baro])
+    extras: dict[str, FloatArray] = {}
+    if settings.periodic is not None:
+        wingbeat = estimate_wingbeat(t, a_ned[:, 2], settings.periodic)
+        a_ned[:, 2] -= wingbeat.accel_correction
+        baro_height = baro_height - wingbeat.height_correction(baro_t)
+        gps_ned[:, 2] += wingbeat.height_correction(gps_t)
+        gps_vel[:, 2] += wingbeat.velocity_correction(gps_t)
+        extras = {"wingbeat_freq": wingbeat.freq_hz, "wingbeat_amplitude": wingbeat.amplitude_m,
+                  "wingbeat_locked": wingbeat.locked}
+    track = run_position(t, a_ned, gps_t, gps_ned, gps_vel, gps_acc[use_gps], baro_t, baro_height,
+                         settings.position)
+    return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin, extras)
 
 
 __all__ = ["HEIGHT_SOURCES", "GpsAcceleration", "Pipeline", "PipelineSettings", "StateTrack", "VehicleState",

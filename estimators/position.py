@@ -72,15 +72,15 @@ HEIGHT_SOURCES: tuple[str, ...] = ("baro", "gps")
 # scalar state s[...]
 (S_T, S_HAVE_T, S_HAVE_GPS, S_HAVE_BARO, S_SOURCE, S_FAILS, S_TREND, S_REC_T0, S_REC_N, S_REC_SUM,
  S_OFF, S_OFF_VAR, S_OFF_T, S_BARO_H, S_BARO_T, S_AX, S_AY, S_AZ, S_GAPS, S_BAD_DT, S_REJ_T0, _, _,
- S_REJECTING, _, _, S_GPS_RESETS) = range(27)
-N_SCALARS = 27
+ S_REJECTING, _, _, S_GPS_RESETS, S_GBIAS, S_GBIAS_T, S_ANCHOR_N) = range(30)
+N_SCALARS = S_ANCHOR_N + 1  # the last index above: numba does not bounds-check
 
 # parameters prm[...] (flattened PositionSettings)
 (P_VARIANT, P_LAMBDA, P_FADE_PERIOD, P_THETA, P_ACC_VAR, _, _, P_BIAS_RW, _, _, P_P0, _, _, _, _, _, _, _,
  _, P_USE_RX, P_R_POS, P_R_VEL, P_R_ALT, P_R_BARO, P_MIN_H, P_MIN_V, P_MIN_SPD, P_GPS_GATE, P_BARO_GATE,
  P_FUSE_VD, P_FAIL_N, P_TREND_TAU, P_TREND_LIM, P_REC_S, P_REC_GATE, P_OFF_RW, P_MAX_GAP,
- P_MAX_LAT, P_GPS_RESET) = range(39)
-N_PARAMS = 39
+ P_MAX_LAT, P_GPS_RESET, P_OFF_P0, P_GBIAS_TAU, P_ANCHOR_N) = range(42)
+N_PARAMS = P_ANCHOR_N + 1
 
 # innovation record row rec[...]
 (R_T, R_SRC, R_DIM, R_NU0, R_NU1, R_S00, R_S01, R_S11, R_NIS, R_RATIO, R_ACC, R_BOUND) = range(12)
@@ -108,19 +108,23 @@ class PositionSettings:
     r_gps_pos: float = 1.0  # m^2, horizontal position when no receiver accuracy
     r_gps_vel: float = 0.04  # (m/s)^2
     r_gps_alt: float = 9.0  # m^2
-    r_baro: float = 1.524  # m^2, D(baro)
+    r_baro: float = 0.3  # m^2, D(baro) (paper: 1.524); the simulated baro: 0.2 m noise + 0.35 m ripple RMS
     min_h_acc: float = 0.3  # m, floor on the receiver's 1-sigma accuracies
     min_v_acc: float = 0.5  # m
     min_speed_acc: float = 0.05  # m/s
     gps_gate: float = 10.0  # sigma
     baro_gate: float = 5.0  # sigma
     fuse_gps_vertical_velocity: bool = True
-    baro_fail_count: int = 5  # consecutive gate failures -> GPS height
+    baro_fail_count: int = 3  # consecutive gate failures -> GPS height (60 ms at 50 Hz)
     baro_trend_tau_s: float = 1.0  # s
     baro_trend_limit: float = 2.5  # low-passed nu / sqrt(S)
     baro_recover_s: float = 2.0  # s of consistent innovations -> baro height again
     baro_recover_gate: float = 3.0  # sigma
-    baro_offset_rw: float = 1e-3  # m^2/s, drift of the baro offset
+    baro_offset_rw: float = 1e-6  # m^2/s, drift of the baro offset (weather), corrected from GPS altitude
+    # over tens of minutes: GPS altitude errors are correlated over ~20 s, so a faster offset follows them
+    baro_offset_p0: float = 1e-4  # m^2: the baro is zeroed where the filter starts (the origin), as at home
+    baro_anchor_samples: int = 25  # baro samples averaged for that zero (not fused meanwhile)
+    gps_height_bias_tau_s: float = 10.0  # s, low-pass of GPS down minus the estimate while the baro is used
     max_gap_s: float = 0.5  # s, IMU gap that re-anchors
     max_latency_s: float = 0.5  # s, older (or newer) measurements are rejected
     gps_reset_s: float = 2.0  # s of continuous GPS rejection on an axis -> reset it to GPS
@@ -135,7 +139,7 @@ class PositionSettings:
         positive = ("fading_period_s", "r_gps_pos", "r_gps_vel", "r_gps_alt", "r_baro", "min_h_acc",
                     "min_v_acc", "min_speed_acc", "gps_gate", "baro_gate", "baro_trend_tau_s",
                     "baro_trend_limit", "baro_recover_s", "baro_recover_gate", "baro_offset_rw",
-                    "max_gap_s", "max_latency_s", "gps_reset_s")
+                    "baro_offset_p0", "gps_height_bias_tau_s", "max_gap_s", "max_latency_s", "gps_reset_s")
         for name in positive:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -144,6 +148,8 @@ class PositionSettings:
             raise ValueError(f"fading_lambda must be >= 1, got {self.fading_lambda}")
         if not (np.isfinite(self.hinf_theta) and self.hinf_theta >= 0.0):
             raise ValueError(f"hinf_theta must be >= 0, got {self.hinf_theta}")
+        if self.baro_anchor_samples < 1:
+            raise ValueError(f"baro_anchor_samples must be >= 1, got {self.baro_anchor_samples}")
         if self.baro_fail_count < 1:
             raise ValueError(f"baro_fail_count must be >= 1, got {self.baro_fail_count}")
 
@@ -166,7 +172,9 @@ class PositionSettings:
         prm[P_FAIL_N] = self.baro_fail_count
         prm[P_TREND_TAU], prm[P_TREND_LIM] = self.baro_trend_tau_s, self.baro_trend_limit
         prm[P_REC_S], prm[P_REC_GATE] = self.baro_recover_s, self.baro_recover_gate
-        prm[P_OFF_RW] = self.baro_offset_rw
+        prm[P_OFF_RW], prm[P_OFF_P0] = self.baro_offset_rw, self.baro_offset_p0
+        prm[P_GBIAS_TAU] = self.gps_height_bias_tau_s
+        prm[P_ANCHOR_N] = self.baro_anchor_samples
         prm[P_MAX_GAP], prm[P_MAX_LAT] = self.max_gap_s, self.max_latency_s
         prm[P_GPS_RESET] = self.gps_reset_s
         return prm
@@ -315,7 +323,8 @@ def _variance(acc: float, floor: float, fallback: float, use_rx: bool) -> float:
 @njit(cache=True)
 def _update_baro_offset(s: FloatArray, prm: FloatArray, t: float, gps_down: float, r_alt: float) -> None:
     """Scalar Kalman filter of the baro offset from GPS altitude vs the latest baro height."""
-    if s[S_HAVE_BARO] == 0.0 or s[S_SOURCE] != HEIGHT_BARO or abs(t - s[S_BARO_T]) > prm[P_MAX_LAT]:
+    if (s[S_HAVE_BARO] == 0.0 or s[S_SOURCE] != HEIGHT_BARO or abs(t - s[S_BARO_T]) > prm[P_MAX_LAT]
+            or s[S_ANCHOR_N] < prm[P_ANCHOR_N]):
         return
     xo = np.array([s[S_OFF]])
     po = np.array([[s[S_OFF_VAR] + prm[P_OFF_RW] * max(t - s[S_OFF_T], 0.0)]])
@@ -363,12 +372,13 @@ def gps_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: fl
             x[a, 1] = vel[a]
             _reset_pv_covariance(p, prm, a)
         s[S_HAVE_GPS] = 1.0
-        if s[S_HAVE_BARO] != 0.0:
-            s[S_OFF] = s[S_BARO_H] + pos[2]
-            s[S_OFF_VAR] = r_alt + prm[P_R_BARO]
-            s[S_OFF_T] = t
+        s[S_ANCHOR_N] = 0.0  # zero the baro again, about the position the first fix gave
     else:
         _update_baro_offset(s, prm, t, pos[2], r_alt)
+    if s[S_SOURCE] == HEIGHT_BARO:  # GPS height's bias against the baro-held estimate, for a fault
+        alpha = min(max(t - s[S_GBIAS_T], 0.0) / prm[P_GBIAS_TAU], 1.0) if s[S_GBIAS_T] > 0.0 else 1.0
+        s[S_GBIAS] += alpha * (pos[2] - x[2, 0] - s[S_GBIAS])
+        s[S_GBIAS_T] = t
     h2 = np.zeros((2, 3))
     h2[0, 0], h2[1, 1] = 1.0, 1.0
     r2 = np.zeros((2, 2))
@@ -378,8 +388,8 @@ def gps_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: fl
         _watch_rejection(x, p, s, prm, a, t, ok, pos[a], vel[a], True)
     if s[S_SOURCE] == HEIGHT_GPS:
         r2[0, 0] = r_alt
-        ok = _fuse(x, p, s, prm, 2, t, np.array([pos[2], vel[2]]), h2, r2, prm[P_GPS_GATE], SRC_GPS_D,
-                   recs[2])
+        ok = _fuse(x, p, s, prm, 2, t, np.array([pos[2] - s[S_GBIAS], vel[2]]), h2, r2, prm[P_GPS_GATE],
+                   SRC_GPS_D, recs[2])
         _watch_rejection(x, p, s, prm, 2, t, ok, pos[2], vel[2], True)
         return 3
     if prm[P_FUSE_VD] != 0.0:
@@ -400,12 +410,15 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
     if s[S_HAVE_T] == 0.0:
         s[S_T], s[S_HAVE_T] = t, 1.0
     dt_baro = t - s[S_BARO_T] if s[S_HAVE_BARO] != 0.0 else 0.0
-    if s[S_HAVE_BARO] == 0.0:
-        s[S_HAVE_BARO] = 1.0
-        s[S_OFF] = height + x[2, 0]  # anchor: this height is the current estimate
-        s[S_OFF_VAR] = prm[P_R_BARO] + p[2, 0, 0]
-        s[S_OFF_T] = t
+    s[S_HAVE_BARO] = 1.0
     s[S_BARO_H], s[S_BARO_T] = height, t
+    if s[S_ANCHOR_N] < prm[P_ANCHOR_N]:  # zeroing: the offset is the mean of height + estimated down
+        s[S_ANCHOR_N] += 1.0
+        s[S_OFF] += (height + x[2, 0] - s[S_OFF]) / s[S_ANCHOR_N]
+        s[S_OFF_VAR], s[S_OFF_T] = prm[P_OFF_P0], t
+        rec[:] = 0.0
+        rec[R_T], rec[R_SRC], rec[R_DIM] = t, SRC_BARO, 1.0
+        return 0
     h = np.zeros((1, 3))
     h[0, 0] = 1.0
     z = np.array([s[S_OFF] - height])
@@ -422,20 +435,19 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
             return 1
         return 0
     _fuse(x, p, s, prm, 2, t, z, h, r, 0.0, SRC_BARO, rec)  # record only
-    gate = prm[P_REC_GATE]
-    if rec[R_NIS] <= gate * gate:
-        if s[S_REC_N] == 0.0:
-            s[S_REC_T0] = t
-        s[S_REC_N] += 1.0
-        s[S_REC_SUM] += rec[R_NU0]
-        if t - s[S_REC_T0] >= prm[P_REC_S]:
-            s[S_OFF] -= s[S_REC_SUM] / s[S_REC_N]  # re-anchor: the mean innovation becomes zero
-            s[S_OFF_T] = t
-            s[S_SOURCE] = HEIGHT_BARO
-            s[S_REC_N], s[S_REC_SUM] = 0.0, 0.0
-            return 2
-    else:
+    # Recovery: the baro is self-consistent again - every innovation of the window within the gate of
+    # the window's mean (an offset against the GPS-held estimate is allowed: GPS height drifts).
+    nu, sigma = rec[R_NU0], np.sqrt(rec[R_S00])
+    if s[S_REC_N] == 0.0 or abs(nu - s[S_REC_SUM] / s[S_REC_N]) > prm[P_REC_GATE] * sigma:
+        s[S_REC_T0], s[S_REC_N], s[S_REC_SUM] = t, 0.0, 0.0
+    s[S_REC_N] += 1.0
+    s[S_REC_SUM] += nu
+    if t - s[S_REC_T0] >= prm[P_REC_S]:
+        s[S_OFF] -= s[S_REC_SUM] / s[S_REC_N]  # re-anchor: the mean innovation becomes zero (no jump)
+        s[S_OFF_T] = t
+        s[S_SOURCE] = HEIGHT_BARO
         s[S_REC_N], s[S_REC_SUM] = 0.0, 0.0
+        return 2
     return 0
 
 

@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/wingbeat demo
+	$(VENV)/bin/wingbeat evaluate --scenario circuit
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -53,15 +53,32 @@ def matrix_one(q: FloatArray) -> FloatArray:
 
 
 @njit(cache=True)
+def _rotate_into(q: FloatArray, v: FloatArray, sign: float, out: FloatArray) -> None:
+    """out = R(q) v (sign +1) or R(q)^T v (sign -1), by v' = v + 2 w (u x v) + 2 u x (u x v) with
+    u = sign * [x y z]: no matrix, no allocation (the per-sample hot path)."""
+    w, x, y, z = q[0], sign * q[1], sign * q[2], sign * q[3]
+    tx = 2.0 * (y * v[2] - z * v[1])  # t = 2 u x v
+    ty = 2.0 * (z * v[0] - x * v[2])
+    tz = 2.0 * (x * v[1] - y * v[0])
+    out[0] = v[0] + w * tx + (y * tz - z * ty)
+    out[1] = v[1] + w * ty + (z * tx - x * tz)
+    out[2] = v[2] + w * tz + (x * ty - y * tx)
+
+
+@njit(cache=True)
 def rotate_one(q: FloatArray, v: FloatArray) -> FloatArray:
-    """``R(q) @ v``: a body vector (3,) expressed in NED."""
-    return matrix_one(q) @ v
+    """``R(q) @ v``: a body vector (3,) expressed in NED (q of unit norm)."""
+    out = np.empty(3)
+    _rotate_into(q, v, 1.0, out)
+    return out
 
 
 @njit(cache=True)
 def rotate_inverse_one(q: FloatArray, v: FloatArray) -> FloatArray:
-    """``R(q)^T @ v``: a NED vector (3,) expressed in body axes."""
-    return matrix_one(q).T @ v
+    """``R(q)^T @ v``: a NED vector (3,) expressed in body axes (q of unit norm)."""
+    out = np.empty(3)
+    _rotate_into(q, v, -1.0, out)
+    return out
 
 
 @njit(cache=True)
@@ -127,8 +144,9 @@ def _multiply_rows(a: FloatArray, b: FloatArray) -> FloatArray:
 @njit(cache=True)
 def _rotate_rows(q: FloatArray, v: FloatArray, inverse: bool) -> FloatArray:
     out = np.empty((q.shape[0], 3))
+    sign = -1.0 if inverse else 1.0
     for i in range(q.shape[0]):
-        out[i] = rotate_inverse_one(q[i], v[i]) if inverse else rotate_one(q[i], v[i])
+        _rotate_into(q[i], v[i], sign, out[i])
     return out
 
 

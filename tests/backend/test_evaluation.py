@@ -1,0 +1,43 @@
+"""Issue 2's acceptance figures on the simulated circuit, through the whole pipeline, for several vehicles."""
+
+from __future__ import annotations
+
+import pytest
+
+from backend.evaluation import evaluate, format_report
+from backend.sim import simulate
+
+
+@pytest.fixture(scope="module", params=[0, 1, 2, 3], ids=lambda s: f"seed{s}")
+def evaluation(request):
+    return evaluate(simulate("circuit", seed=request.param))
+
+
+def test_attitude_within_the_bar(evaluation) -> None:
+    assert evaluation.roll_rms <= 1.0
+    assert evaluation.pitch_rms <= 1.0
+    assert evaluation.yaw_rms <= 2.0
+
+
+def test_position_within_the_bar(evaluation) -> None:
+    assert evaluation.horizontal_rms <= 1.0
+    assert evaluation.vertical_rms <= 0.5
+
+
+def test_barometer_fault_switches_to_gps_height(evaluation) -> None:
+    assert evaluation.switch_delay is not None and 0.0 <= evaluation.switch_delay <= 1.0
+    assert evaluation.fault_vertical_max <= 1.5
+
+
+def test_periodic_correction_removes_the_heave(evaluation) -> None:
+    """Without it the estimate rides the fuselage's heave (0.5 m/s RMS of vertical velocity at 4 Hz)."""
+    assert evaluation.climb_rms_without_periodic > 0.4
+    assert evaluation.periodic_climb_gain >= 0.8
+    assert evaluation.vertical_rms <= evaluation.vertical_rms_without_periodic * 1.1
+
+
+def test_report_names_every_figure(evaluation) -> None:
+    report = format_report(evaluation)
+    for label in ("roll RMS", "yaw RMS", "horizontal position RMS", "vertical position RMS",
+                  "cut by the periodic correction", "baro fault -> GPS height after"):
+        assert label in report

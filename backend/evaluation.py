@@ -104,14 +104,15 @@ def _errors(flight: SimResult, track: StateTrack) -> tuple[np.ndarray, np.ndarra
     and the score mask.
 
     Horizontal position is absolute: our NED origin (the first GPS fix) is placed in the truth's frame.
-    Height is relative to the start, as the barometer knows it (zeroed at the origin, as a GCS's home):
-    our down minus our down at the first estimate, against the truth's change since that moment.
+    Height is relative to the ground before launch, as the barometer knows it (a GCS's home): both our
+    height and the truth are zeroed by their mean difference over the still seconds before launch.
     """
     truth = flight.truth
     idx = np.searchsorted(truth.t, track.t)
-    euler = np.degrees(quaternion.wrap_angle(quaternion.to_euler(track.q) - truth.euler[idx]))
+    euler = np.degrees(quaternion.wrap_angle(quaternion.to_euler(track.q) - quaternion.to_euler(truth.q[idx])))
     offset = lla_to_ned(track.origin_lla, truth.origin_lla)
-    offset[2] = truth.pos_ned[idx[0], 2] - track.pos_ned[0, 2]
+    on_ground = truth.still[idx] & (track.t < track.t[0] + GYRO_CALIBRATION_TIME)
+    offset[2] = np.mean(truth.pos_ned[idx[on_ground], 2] - track.pos_ned[on_ground, 2])
     position = track.pos_ned + offset - truth.centroid_pos_ned[idx]
     velocity = track.vel_ned - truth.centroid_vel_ned[idx]
     return euler, position, velocity, track.t >= track.t[0] + SETTLE_TIME

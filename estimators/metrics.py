@@ -79,6 +79,17 @@ def _mask(n: int, mask: FloatArray | None, *finite: FloatArray) -> FloatArray:
     return keep
 
 
+def _paired(q_est: FloatArray, q_ref: FloatArray, mask: FloatArray | None
+            ) -> tuple[FloatArray, FloatArray] | None:
+    """The rows of both quaternion stacks to score (masked in, both finite); None when none is left."""
+    a = _quats(q_est, "q_est")
+    b = _quats(q_ref, "q_ref")
+    if a.shape != b.shape:
+        raise ValueError(f"q_est and q_ref shapes differ: {a.shape} vs {b.shape}")
+    keep = _mask(a.shape[0], mask, a, b)
+    return (a[keep], b[keep]) if keep.any() else None
+
+
 def attitude_rmse(q_est: FloatArray, q_ref: FloatArray, mask: FloatArray | None = None
                   ) -> dict[str, float]:
     """RMS of the BROAD errors in degrees: keys ``total``, ``heading``, ``inclination``.
@@ -86,14 +97,10 @@ def attitude_rmse(q_est: FloatArray, q_ref: FloatArray, mask: FloatArray | None 
     Samples are used where ``mask`` is true (e.g. BROAD's ``movement``; all when None) and both
     quaternions are finite (NaN truth rows = lost markers are skipped). NaN when nothing is left.
     """
-    a = _quats(q_est, "q_est")
-    b = _quats(q_ref, "q_ref")
-    if a.shape != b.shape:
-        raise ValueError(f"q_est and q_ref shapes differ: {a.shape} vs {b.shape}")
-    keep = _mask(a.shape[0], mask, a, b)
-    if not keep.any():
+    pair = _paired(q_est, q_ref, mask)
+    if pair is None:
         return {"total": float("nan"), "heading": float("nan"), "inclination": float("nan")}
-    err = attitude_errors(a[keep], b[keep])
+    err = attitude_errors(*pair)
     return {k: float(np.degrees(np.sqrt(np.mean(v * v)))) for k, v in err.items()}
 
 
@@ -103,14 +110,10 @@ def euler_rmse(q_est: FloatArray, q_ref: FloatArray, mask: FloatArray | None = N
 
     Differences are wrapped to [-180, 180) deg; rows masked out or non-finite are skipped.
     """
-    a = _quats(q_est, "q_est")
-    b = _quats(q_ref, "q_ref")
-    if a.shape != b.shape:
-        raise ValueError(f"q_est and q_ref shapes differ: {a.shape} vs {b.shape}")
-    keep = _mask(a.shape[0], mask, a, b)
-    if not keep.any():
+    pair = _paired(q_est, q_ref, mask)
+    if pair is None:
         return {"roll": float("nan"), "pitch": float("nan"), "yaw": float("nan")}
-    diff = wrap_angle(to_euler(a[keep]).reshape(-1, 3) - to_euler(b[keep]).reshape(-1, 3))
+    diff = wrap_angle(to_euler(pair[0]).reshape(-1, 3) - to_euler(pair[1]).reshape(-1, 3))
     rms = np.degrees(np.sqrt(np.mean(diff * diff, axis=0)))
     return {"roll": float(rms[0]), "pitch": float(rms[1]), "yaw": float(rms[2])}
 

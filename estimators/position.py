@@ -72,15 +72,15 @@ HEIGHT_SOURCES: tuple[str, ...] = ("baro", "gps")
 # scalar state s[...]
 (S_T, S_HAVE_T, S_HAVE_GPS, S_HAVE_BARO, S_SOURCE, S_FAILS, S_TREND, S_REC_T0, S_REC_N, S_REC_SUM,
  S_OFF, S_OFF_VAR, S_OFF_T, S_BARO_H, S_BARO_T, S_AX, S_AY, S_AZ, S_GAPS, S_BAD_DT, S_REJ_T0, _, _,
- S_REJECTING, _, _, S_GPS_RESETS, S_GBIAS, S_GBIAS_T, S_ANCHOR_N) = range(30)
-N_SCALARS = S_ANCHOR_N + 1  # the last index above: numba does not bounds-check
+ S_REJECTING, _, _, S_GPS_RESETS, S_GBIAS, S_GBIAS_T, S_ANCHOR_N, S_OFF_REF, S_RETURNING) = range(32)
+N_SCALARS = S_RETURNING + 1  # the last index above: numba does not bounds-check
 
 # parameters prm[...] (flattened PositionSettings)
 (P_VARIANT, P_LAMBDA, P_FADE_PERIOD, P_THETA, P_ACC_VAR, _, _, P_BIAS_RW, _, _, P_P0, _, _, _, _, _, _, _,
  _, P_USE_RX, P_R_POS, P_R_VEL, P_R_ALT, P_R_BARO, P_MIN_H, P_MIN_V, P_MIN_SPD, P_GPS_GATE, P_BARO_GATE,
  P_FUSE_VD, P_FAIL_N, P_TREND_TAU, P_TREND_LIM, P_REC_S, P_REC_GATE, P_OFF_RW, P_MAX_GAP,
- P_MAX_LAT, P_GPS_RESET, P_OFF_P0, P_GBIAS_TAU, P_ANCHOR_N) = range(42)
-N_PARAMS = P_ANCHOR_N + 1
+ P_MAX_LAT, P_GPS_RESET, P_OFF_P0, P_GBIAS_TAU, P_ANCHOR_N, P_RETURN_TAU, P_RETURN_MAX) = range(44)
+N_PARAMS = P_RETURN_MAX + 1
 
 # innovation record row rec[...]
 (R_T, R_SRC, R_DIM, R_NU0, R_NU1, R_S00, R_S01, R_S11, R_NIS, R_RATIO, R_ACC, R_BOUND) = range(12)
@@ -124,6 +124,8 @@ class PositionSettings:
     # over tens of minutes: GPS altitude errors are correlated over ~20 s, so a faster offset follows them
     baro_offset_p0: float = 1e-4  # m^2: the baro is zeroed where the filter starts (the origin), as at home
     baro_anchor_samples: int = 25  # baro samples averaged for that zero (not fused meanwhile)
+    baro_return_tau_s: float = 20.0  # s: after a fault, the baro zero glides back to its pre-fault value
+    baro_return_max_m: float = 3.0  # m: ... unless it moved more than this (then the baro changed)
     gps_height_bias_tau_s: float = 10.0  # s, low-pass of GPS down minus the estimate while the baro is used
     max_gap_s: float = 0.5  # s, IMU gap that re-anchors
     max_latency_s: float = 0.5  # s, older (or newer) measurements are rejected
@@ -139,7 +141,8 @@ class PositionSettings:
         positive = ("fading_period_s", "r_gps_pos", "r_gps_vel", "r_gps_alt", "r_baro", "min_h_acc",
                     "min_v_acc", "min_speed_acc", "gps_gate", "baro_gate", "baro_trend_tau_s",
                     "baro_trend_limit", "baro_recover_s", "baro_recover_gate", "baro_offset_rw",
-                    "baro_offset_p0", "gps_height_bias_tau_s", "max_gap_s", "max_latency_s", "gps_reset_s")
+                    "baro_offset_p0", "gps_height_bias_tau_s", "baro_return_tau_s", "baro_return_max_m",
+                    "max_gap_s", "max_latency_s", "gps_reset_s")
         for name in positive:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -175,6 +178,7 @@ class PositionSettings:
         prm[P_OFF_RW], prm[P_OFF_P0] = self.baro_offset_rw, self.baro_offset_p0
         prm[P_GBIAS_TAU] = self.gps_height_bias_tau_s
         prm[P_ANCHOR_N] = self.baro_anchor_samples
+        prm[P_RETURN_TAU], prm[P_RETURN_MAX] = self.baro_return_tau_s, self.baro_return_max_m
         prm[P_MAX_GAP], prm[P_MAX_LAT] = self.max_gap_s, self.max_latency_s
         prm[P_GPS_RESET] = self.gps_reset_s
         return prm
@@ -424,6 +428,9 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
     z = np.array([s[S_OFF] - height])
     r = np.array([[prm[P_R_BARO]]])
     if s[S_SOURCE] == HEIGHT_BARO:
+        if s[S_RETURNING] != 0.0:  # glide the zero back: the estimate follows smoothly, no jump
+            s[S_OFF] += (s[S_OFF_REF] - s[S_OFF]) * min(max(dt_baro, 0.0) / prm[P_RETURN_TAU], 1.0)
+            z[0] = s[S_OFF] - height
         ok = _fuse(x, p, s, prm, 2, t, z, h, r, prm[P_BARO_GATE], SRC_BARO, rec)
         s[S_FAILS] = 0.0 if ok else s[S_FAILS] + 1.0
         if ok:  # trend of the fused innovations (a gated spike is not a trend)
@@ -431,6 +438,7 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
             s[S_TREND] += alpha * (rec[R_NU0] / np.sqrt(rec[R_S00]) - s[S_TREND])
         if s[S_FAILS] >= prm[P_FAIL_N] or abs(s[S_TREND]) > prm[P_TREND_LIM]:
             s[S_SOURCE] = HEIGHT_GPS
+            s[S_OFF_REF], s[S_RETURNING] = s[S_OFF], 0.0  # the healthy zero, to return to
             s[S_FAILS], s[S_TREND], s[S_REC_N], s[S_REC_SUM] = 0.0, 0.0, 0.0, 0.0
             return 1
         return 0
@@ -445,6 +453,9 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
     if t - s[S_REC_T0] >= prm[P_REC_S]:
         s[S_OFF] -= s[S_REC_SUM] / s[S_REC_N]  # re-anchor: the mean innovation becomes zero (no jump)
         s[S_OFF_T] = t
+        # The GPS-held height drifted during the fault; if the baro's own zero is still plausible,
+        # glide back to it (the baro is the better relative height), else keep the new one.
+        s[S_RETURNING] = 1.0 if abs(s[S_OFF] - s[S_OFF_REF]) <= prm[P_RETURN_MAX] else 0.0
         s[S_SOURCE] = HEIGHT_BARO
         s[S_REC_N], s[S_REC_SUM] = 0.0, 0.0
         return 2

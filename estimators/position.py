@@ -72,15 +72,17 @@ HEIGHT_SOURCES: tuple[str, ...] = ("baro", "gps")
 # scalar state s[...]
 (S_T, S_HAVE_T, S_HAVE_GPS, S_HAVE_BARO, S_SOURCE, S_FAILS, S_TREND, S_REC_T0, S_REC_N, S_REC_SUM,
  S_OFF, S_OFF_VAR, S_OFF_T, S_BARO_H, S_BARO_T, S_AX, S_AY, S_AZ, S_GAPS, S_BAD_DT, S_REJ_T0, _, _,
- S_REJECTING, _, _, S_GPS_RESETS, S_GBIAS, S_GBIAS_T, S_ANCHOR_N, S_OFF_REF, S_RETURNING) = range(32)
-N_SCALARS = S_RETURNING + 1  # the last index above: numba does not bounds-check
+ S_REJECTING, _, _, S_GPS_RESETS, S_GBIAS, S_GBIAS_T, S_ANCHOR_N, S_OFF_REF, S_RETURNING,
+ S_GPS_SWITCHED) = range(33)
+N_SCALARS = S_GPS_SWITCHED + 1  # the last index above: numba does not bounds-check
 
 # parameters prm[...] (flattened PositionSettings)
 (P_VARIANT, P_LAMBDA, P_FADE_PERIOD, P_THETA, P_ACC_VAR, _, _, P_BIAS_RW, _, _, P_P0, _, _, _, _, _, _, _,
  _, P_USE_RX, P_R_POS, P_R_VEL, P_R_ALT, P_R_BARO, P_MIN_H, P_MIN_V, P_MIN_SPD, P_GPS_GATE, P_BARO_GATE,
  P_FUSE_VD, P_FAIL_N, P_TREND_TAU, P_TREND_LIM, P_REC_S, P_REC_GATE, P_OFF_RW, P_MAX_GAP,
- P_MAX_LAT, P_GPS_RESET, P_OFF_P0, P_GBIAS_TAU, P_ANCHOR_N, P_RETURN_TAU, P_RETURN_MAX) = range(44)
-N_PARAMS = P_RETURN_MAX + 1
+ P_MAX_LAT, P_GPS_RESET, P_OFF_P0, P_GBIAS_TAU, P_ANCHOR_N, P_RETURN_TAU, P_RETURN_MAX,
+ P_BARO_TIMEOUT) = range(45)
+N_PARAMS = P_BARO_TIMEOUT + 1
 
 # innovation record row rec[...]
 (R_T, R_SRC, R_DIM, R_NU0, R_NU1, R_S00, R_S01, R_S11, R_NIS, R_RATIO, R_ACC, R_BOUND) = range(12)
@@ -126,6 +128,7 @@ class PositionSettings:
     baro_anchor_samples: int = 25  # baro samples averaged for that zero (not fused meanwhile)
     baro_return_tau_s: float = 20.0  # s: after a fault, the baro zero glides back to its pre-fault value
     baro_return_max_m: float = 3.0  # m: ... unless it moved more than this (then the baro changed)
+    baro_timeout_s: float = 1.0  # s without a baro sample (or none at all): GPS height
     gps_height_bias_tau_s: float = 10.0  # s, low-pass of GPS down minus the estimate while the baro is used
     max_gap_s: float = 0.5  # s, IMU gap that re-anchors
     max_latency_s: float = 0.5  # s, older (or newer) measurements are rejected
@@ -142,7 +145,7 @@ class PositionSettings:
                     "min_v_acc", "min_speed_acc", "gps_gate", "baro_gate", "baro_trend_tau_s",
                     "baro_trend_limit", "baro_recover_s", "baro_recover_gate", "baro_offset_rw",
                     "baro_offset_p0", "gps_height_bias_tau_s", "baro_return_tau_s", "baro_return_max_m",
-                    "max_gap_s", "max_latency_s", "gps_reset_s")
+                    "baro_timeout_s", "max_gap_s", "max_latency_s", "gps_reset_s")
         for name in positive:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -179,6 +182,7 @@ class PositionSettings:
         prm[P_GBIAS_TAU] = self.gps_height_bias_tau_s
         prm[P_ANCHOR_N] = self.baro_anchor_samples
         prm[P_RETURN_TAU], prm[P_RETURN_MAX] = self.baro_return_tau_s, self.baro_return_max_m
+        prm[P_BARO_TIMEOUT] = self.baro_timeout_s
         prm[P_MAX_GAP], prm[P_MAX_LAT] = self.max_gap_s, self.max_latency_s
         prm[P_GPS_RESET] = self.gps_reset_s
         return prm
@@ -258,7 +262,7 @@ def imu_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: fl
     """Predict every axis to ``t`` with the NED acceleration (3,).
     Returns 0 predicted, 1 first sample (anchors time), 2 rejected (dt <= 0), 3 gap re-anchor."""
     if s[S_HAVE_T] == 0.0:
-        s[S_T], s[S_HAVE_T] = t, 1.0
+        s[S_T], s[S_HAVE_T], s[S_BARO_T] = t, 1.0, t  # (baro timeout counts from here)
         s[S_AX], s[S_AY], s[S_AZ] = accel[0], accel[1], accel[2]
         return 1
     dt = t - s[S_T]
@@ -364,7 +368,7 @@ def gps_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: fl
     """Fuse one GPS fix (NED position m, velocity m/s, 1-sigma accuracies); fills ``recs`` (3, W) and
     returns the number of records. The first fix initialises position and velocity."""
     if s[S_HAVE_T] == 0.0:
-        s[S_T], s[S_HAVE_T] = t, 1.0
+        s[S_T], s[S_HAVE_T], s[S_BARO_T] = t, 1.0, t  # (baro timeout counts from here)
     use_rx = prm[P_USE_RX] != 0.0
     r_pos = _variance(h_acc, prm[P_MIN_H], prm[P_R_POS], use_rx)
     r_alt = _variance(v_acc, prm[P_MIN_V], prm[P_R_ALT], use_rx)
@@ -379,6 +383,11 @@ def gps_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: fl
         s[S_ANCHOR_N] = 0.0  # zero the baro again, about the position the first fix gave
     else:
         _update_baro_offset(s, prm, t, pos[2], r_alt)
+    baro_fresh = t - s[S_BARO_T] <= prm[P_BARO_TIMEOUT]
+    if s[S_SOURCE] == HEIGHT_BARO and not baro_fresh:  # no baro (at all, or any more): GPS height
+        s[S_SOURCE], s[S_GPS_SWITCHED] = HEIGHT_GPS, 1.0
+        s[S_OFF_REF], s[S_RETURNING] = s[S_OFF], 0.0
+        s[S_REC_N], s[S_REC_SUM] = 0.0, 0.0
     if s[S_SOURCE] == HEIGHT_BARO:  # GPS height's bias against the baro-held estimate, for a fault
         alpha = min(max(t - s[S_GBIAS_T], 0.0) / prm[P_GBIAS_TAU], 1.0) if s[S_GBIAS_T] > 0.0 else 1.0
         s[S_GBIAS] += alpha * (pos[2] - x[2, 0] - s[S_GBIAS])
@@ -412,7 +421,7 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
     """Fuse (or, while the height source is GPS, only check) one baro height (m, up); fills ``rec``.
     Returns 0, or 1 when the height source switched to GPS, 2 when it switched back to baro."""
     if s[S_HAVE_T] == 0.0:
-        s[S_T], s[S_HAVE_T] = t, 1.0
+        s[S_T], s[S_HAVE_T], s[S_BARO_T] = t, 1.0, t  # (baro timeout counts from here)
     dt_baro = t - s[S_BARO_T] if s[S_HAVE_BARO] != 0.0 else 0.0
     s[S_HAVE_BARO] = 1.0
     s[S_BARO_H], s[S_BARO_T] = height, t
@@ -575,6 +584,9 @@ class PositionFilter:
         n = gps_step(self._x, self._p, self._s, self._prm, _scalar("t", t), _vector("pos_ned", pos_ned),
                      _vector("vel_ned", vel_ned), _scalar("h_acc", h_acc), _scalar("v_acc", v_acc),
                      _scalar("speed_acc", speed_acc), self._recs)
+        if self._s[S_GPS_SWITCHED] != 0.0:
+            self.switches.append((float(t), self.height_source))
+            self._s[S_GPS_SWITCHED] = 0.0
         return [_innovation_of_row(self._recs[i]) for i in range(n)]
 
     def update_baro(self, t: float, height_m: float) -> Innovation:
@@ -628,6 +640,10 @@ def _drain(x, p, s, prm, gps_t, gps_pos, gps_vel, gps_acc, baro_t, baro_h, recs,
         if tg <= tb:
             n_rec += gps_step(x, p, s, prm, tg, gps_pos[ig], gps_vel[ig], gps_acc[ig, 0], gps_acc[ig, 1],
                               gps_acc[ig, 2], recs[n_rec:n_rec + 3])
+            if s[S_GPS_SWITCHED] != 0.0:
+                switch_t[n_sw], switch_to[n_sw] = tg, HEIGHT_GPS
+                n_sw += 1
+                s[S_GPS_SWITCHED] = 0.0
             ig += 1
         else:
             if baro_step(x, p, s, prm, tb, baro_h[ib], recs[n_rec]) != 0:
@@ -701,8 +717,8 @@ def run_position(imu_t: FloatArray, accel_ned: FloatArray, gps_t: FloatArray, gp
     out_pdiag = np.empty((n, 3, 3))
     out_src = np.empty(n, dtype=np.int8)
     recs = np.zeros((3 * g + baro_t.shape[0], REC_WIDTH))
-    switch_t = np.zeros(baro_t.shape[0])
-    switch_to = np.zeros(baro_t.shape[0])
+    switch_t = np.zeros(baro_t.shape[0] + g)
+    switch_to = np.zeros(baro_t.shape[0] + g)
     n_rec, n_sw = _run_kernel(x, p, s, prm, imu_t, accel, gps_t[og], np.ascontiguousarray(gps_pos[og]),
                               np.ascontiguousarray(gps_vel[og]), np.ascontiguousarray(gps_accuracy[og]),
                               baro_t[ob], baro_h[ob], out_pos, out_vel, out_bias, out_pdiag, out_src,

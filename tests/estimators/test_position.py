@@ -220,3 +220,14 @@ def test_bad_input_raises() -> None:
         PositionSettings(variant="ukf")  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         PositionSettings(accel_var=(1.0, -1.0, 1.0))
+
+
+def test_without_a_barometer_height_comes_from_gps() -> None:
+    """A log with no baro at all (e.g. a plane logging only IMU and GPS): GPS height after the timeout."""
+    d = flight(40.0, seed=5)
+    tr = run(d, baro_t=np.empty(0), baro_h=np.empty(0))
+    timeout = PositionSettings().baro_timeout_s
+    assert tr.switch_to.tolist() == [HEIGHT_GPS]
+    assert timeout < tr.switch_t[0] <= timeout + 0.2
+    late = d["imu_t"] > 10.0
+    assert rms(tr.pos[late, 2] - d["pos"][late, 2]) < 1.0  # GPS height: 2 m white noise, smoothed

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.tables import TableError, read_numeric_csv, write_json, write_numeric_csv
+from backend.tables import TableError, read_numeric_csv, write_csv, write_json
 
 EXIT_USAGE = 2
 
@@ -72,7 +72,7 @@ def cmd_estimate_attitude(args: argparse.Namespace) -> None:
     _check_time(args.input, table["t"])
     q = estimate_attitude(table["t"], _vectors(table, "gyro"), _vectors(table, "acc"),
                           _vectors(table, "mag"), settings=settings)
-    write_numeric_csv(args.output, {"t": table["t"], "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2],
+    write_csv(args.output, {"t": table["t"], "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2],
                                     "qz": q[:, 3]})
     print(f"wrote {len(q)} attitudes to {args.output}")
 
@@ -96,11 +96,29 @@ def cmd_calibrate(args: argparse.Namespace) -> None:
 
 
 def cmd_sim(args: argparse.Namespace) -> None:
-    """``wingbeat sim --scenario NAME [--duration S] [--seed N] -o DIR``: sensor streams and truth as CSV."""
+    """``wingbeat sim --scenario NAME [--duration S] [--seed N] (-o DIR | --link URL [--speed X])``:
+    sensor streams and truth as CSV, or the vehicle as a MAVLink endpoint."""
     from backend.sim import SCENARIOS, simulate, write_csv
 
     if args.scenario not in SCENARIOS:
         raise CliError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(sorted(SCENARIOS))}")
+    if args.link is not None:
+        from backend.link.spec import LinkSpecError, parse_link
+        from backend.sim.vehicle import run_vehicle
+
+        try:
+            parse_link(args.link)
+        except LinkSpecError as exc:
+            raise CliError(str(exc)) from exc
+        print(f"simulated flapping-wing vehicle ({args.scenario}, seed {args.seed}) on {args.link} "
+              f"at {args.speed}x; Ctrl-C stops it", flush=True)
+        try:
+            run_vehicle(args.link, args.speed, args.scenario, args.seed, args.duration)
+        except KeyboardInterrupt:
+            print("stopped")
+        return
+    if args.output is None:
+        raise CliError("give -o DIR (CSV files) or --link URL (a live MAVLink vehicle)")
     result = simulate(args.scenario, seed=args.seed, duration=args.duration)
     for path in write_csv(result, args.output):
         print(f"wrote {path}")
@@ -115,6 +133,32 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     print(f"simulating {args.scenario!r} (seed {args.seed}) ...", flush=True)
     result = simulate(args.scenario, seed=args.seed, duration=args.duration)
     print(format_report(evaluate(result)))
+
+
+def cmd_analyze(args: argparse.Namespace) -> None:
+    """``wingbeat analyze LOG -o DIR``: the whole pipeline over a .tlog/.bin/.ulg (gzip allowed)."""
+    from tqdm import tqdm
+
+    from backend.analysis import analyze
+    from backend.link.logs import LogError
+
+    with tqdm(total=100, unit="%", desc=f"reading {args.log.name}", bar_format="{l_bar}{bar}| {n:.0f}%") as bar:
+        def progress(fraction: float) -> None:
+            bar.update(100 * fraction - bar.n)
+
+        try:
+            metrics = analyze(args.log, args.output, progress)
+        except LogError as exc:
+            raise CliError(str(exc)) from exc
+    vs = metrics["vs_onboard"]
+    att = vs.get("attitude_deg")
+    print(f"{metrics['format']} log, {metrics['duration_s']:.0f} s; ours vs onboard: "
+          + (f"attitude {att['total']:.2f} deg total RMS" if att else "no onboard attitude")
+          + (f", horizontal {vs['position_m']['horizontal_rms']:.2f} m RMS"
+             if vs["position_m"]["horizontal_rms"] is not None else ""))
+    if "vs_truth" in metrics and metrics["vs_truth"].get("attitude_deg"):
+        print(f"ours vs truth: attitude {metrics['vs_truth']['attitude_deg']['total']:.2f} deg total RMS")
+    print(f"wrote {args.output / 'states.csv'} and {args.output / 'metrics.json'}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,8 +186,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--scenario", default="circuit")
     sim.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's own)")
     sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    sim.add_argument("-o", "--output", type=Path, help="output folder for the CSV files")
+    sim.add_argument("--link", help="stream as a MAVLink vehicle instead, e.g. udpout:127.0.0.1:14550")
+    sim.add_argument("--speed", type=float, default=1.0, help="sim-time speed factor with --link")
     sim.set_defaults(func=cmd_sim)
+
+    an = sub.add_parser("analyze", help="run the estimators over a flight log, beside the onboard estimate")
+    an.add_argument("log", type=Path, help=".tlog, .bin or .ulg (optionally .gz)")
+    an.add_argument("-o", "--output", type=Path, required=True, help="folder for states.csv, metrics.json")
+    an.set_defaults(func=cmd_analyze)
 
     ev = sub.add_parser("evaluate", help="fly a simulated scenario through the estimators, print accuracy")
     ev.add_argument("--scenario", default="circuit")

@@ -94,13 +94,30 @@ def atomic_write(path: Path) -> Iterator[TextIO]:
         raise
 
 
-def write_numeric_csv(path: Path, columns: dict[str, np.ndarray], fmt: str = "%.9g") -> None:
-    """Write equal-length 1-D arrays as a CSV with a header, atomically."""
+def write_csv(path: Path, columns: dict[str, np.ndarray], fmt: str = "%.9g", chunk: int = 50_000) -> None:
+    """Write equal-length 1-D columns as a CSV with a header, atomically.
+
+    Numeric columns use ``fmt`` and leave NaN cells empty (a value that is absent); text columns
+    (numpy string arrays) are written as they are. Rows are formatted in chunks to bound memory.
+    """
     names = list(columns)
-    data = np.column_stack([np.asarray(columns[n], dtype=np.float64) for n in names])
+    arrays = [np.asarray(columns[n]) for n in names]
+    rows = {a.shape[0] for a in arrays}
+    if len(rows) != 1:
+        raise ValueError(f"columns differ in length: {dict(zip(names, (a.shape[0] for a in arrays), strict=True))}")
+    (n,) = rows
     with atomic_write(path) as handle:
         handle.write(",".join(names) + "\n")
-        np.savetxt(handle, data, delimiter=",", fmt=fmt)
+        for start in range(0, n, chunk):
+            cells = [_cells(a[start:start + chunk], fmt) for a in arrays]
+            handle.writelines(",".join(row) + "\n" for row in zip(*cells, strict=True))
+
+
+def _cells(values: np.ndarray, fmt: str) -> list[str]:
+    if values.dtype.kind in "US":
+        return values.astype(str).tolist()
+    text = np.char.mod(fmt, values.astype(np.float64))
+    return np.where(np.isnan(values.astype(np.float64)), "", text).tolist()
 
 
 def write_json(path: Path, payload: Any) -> None:

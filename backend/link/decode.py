@@ -1,0 +1,827 @@
+"""Messages -> typed SI records: the one place where MAVLink, DataFlash and ULog units are converted.
+
+Three decoders, one record vocabulary (``Record``): the sensor samples of :mod:`estimators.samples`
+(``ImuSample`` rad/s and m/s^2 specific force, body FRD; ``MagSample`` gauss; ``BaroSample`` Pa, degC;
+``GpsSample`` deg, m AMSL, NED m/s, 1-sigma m and m/s; ``ThrottleSample`` 0..1) plus the records below
+for the vehicle's own estimate (``OnboardAttitude``, ``OnboardPosition``, ``OnboardLocal``), simulator
+truth (``TruthState``) and housekeeping (``Heartbeat``, ``StatusText``, ``Parameter``, ``Declination``).
+
+* :class:`MavlinkDecoder` - pymavlink message objects, one at a time (a live link and a .tlog take the
+  same path). Stateful per vehicle: which system is the vehicle, its boot clock across reboots, which
+  IMU message is the IMU stream.
+* :class:`DataflashDecoder` - pymavlink ``DFReader`` messages of an ArduPilot .bin (pymavlink has
+  already applied the FMT multipliers: IMU rad/s and m/s^2, MAG mGauss, BARO Pa and degC, GPS deg/m).
+* :class:`UlogDecoder` - a whole ``pyulog.ULog`` (PX4 topics are already SI).
+
+Every record leaves through one gate: a record with a non-finite number, or whose time does not
+increase on its stream, is dropped and counted in ``decoder.rejected`` under ``"stream:reason"``
+(e.g. ``"imu:non_finite"``, ``"gps:no_fix"``, ``"gps:repeat"`` for a fix streamed twice at the same
+time); nothing non-finite is passed on.
+
+Units, per source
+-----------------
+MAVLink (ArduPilot's RAW_IMU is *already scaled*, like SCALED_IMU): acc mG -> x 9.80665e-3 m/s^2,
+gyro mrad/s -> x 1e-3 rad/s, mag mGauss -> x 1e-3 gauss; HIGHRES_IMU is SI (m/s^2, rad/s, gauss);
+SCALED_PRESSURE press_abs hPa -> x 100 Pa, temperature cdegC -> / 100 degC; GPS_RAW_INT lat/lon degE7,
+alt mm AMSL, vel cm/s over ground with cog cdeg (north-east velocity = vel (cos cog, sin cog)),
+h_acc/v_acc mm and vel_acc mm/s (MAVLink 2 extensions, 0 = absent); ATTITUDE and AHRS2 rad;
+ATTITUDE_QUATERNION [w x y z]; GLOBAL_POSITION_INT degE7, mm, cm/s NED; LOCAL_POSITION_NED m, m/s;
+SIMSTATE rad and degE7; VFR_HUD throttle percent.
+
+The magnetometer field (RAW_IMU/SCALED_IMU xmag.., DataFlash MAG MagX..) is what ArduPilot's
+``Compass::get_field`` returns: the *corrected* field, with the vehicle's own COMPASS_OFS offsets,
+COMPASS_DIA/ODI scale and motor compensation already applied. The offsets logged alongside (MAG
+OfsX/Y/Z, SENSOR_OFFSETS mag_ofs) are what was added, so they are not applied again: on the SITL
+flight the logged field rotated into NED by the true attitude holds a 2 mG spread, against 10 mG with
+the offsets taken off again (and on dronekit log171 the field norm varies 14 mG against 104 mG).
+
+Approximations (documented where they are made)
+-----------------------------------------------
+* GPS accuracies: when a receiver gives no 1-sigma accuracy (GPS_RAW_INT without h_acc/v_acc, old
+  DataFlash GPS with HDop only), ``h_acc = uere * HDOP`` and ``v_acc = uere * VDOP`` with a user
+  equivalent range error ``uere`` (1 m by default: GPS_RAW_INT eph/epv are HDOP/VDOP x 100, once
+  documented as cm). Unknown accuracies are 0, which the position filter reads as "use your default".
+* GPS_RAW_INT carries no climb rate: its NED down velocity is the backward difference of successive
+  fix altitudes (0 for the first fix, or after a gap of more than ``climb_gap`` s).
+* Records of messages without a timestamp of their own (HEARTBEAT, SIMSTATE, AHRS2, VFR_HUD, ...) take
+  the vehicle's latest clock reading; they lag their true time by up to one message period.
+
+Time (MAVLink)
+--------------
+``t`` is the vehicle's boot clock in s: ``time_boot_ms / 1e3`` or, for RAW_IMU and HIGHRES_IMU,
+``time_usec / 1e6``. When that clock steps back by more than ``reboot_backstep`` s the vehicle has
+rebooted: the decoder keeps one monotonic base by offsetting the new boot clock so that it continues
+from the last time seen plus the receive-time gap (pymavlink's ``_timestamp``, the GCS clock) between
+the last message before and the first after the reboot; ``decoder.reboots`` lists the times. GPS_RAW_INT
+time_usec is the fix time; it is used when it is a boot time within ``gps_max_lag`` s behind (or 1 s
+ahead of) the clock, else the clock reading is (0 before a fix, or Unix time on some autopilots).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from pymavlink import mavutil
+
+from estimators import quaternion
+from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, Sample, ThrottleSample
+
+FloatArray = np.ndarray
+mavlink = mavutil.mavlink  # the pymavlink dialect module in use (ardupilotmega, MAVLink 2)
+
+G_PER_MILLI_G = 9.80665e-3  # m/s^2 per mG
+MAX_BOOT_S = 1e8  # s; a "boot time" beyond ~3 years is a Unix time (or garbage), not a boot clock
+AUTOPILOT_INVALID = mavlink.MAV_AUTOPILOT_INVALID  # 8: a GCS, radio or other non-autopilot
+AUTOPILOT_ARDUPILOT = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
+AUTOPILOT_PX4 = mavlink.MAV_AUTOPILOT_PX4  # 12
+ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+
+# MAVLink IMU messages in order of preference: HIGHRES_IMU is float SI (no int16 quantisation),
+# SCALED_IMU and RAW_IMU (ArduPilot only: elsewhere RAW_IMU is ADC counts) are the first IMU,
+# SCALED_IMU2/3 the second and third (used only when nothing of the first IMU is streamed).
+IMU_PREFERENCE = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3")
+HIGHRES_MAG_UPDATED = 0b111 << 6  # HIGHRES_IMU fields_updated bits of xmag, ymag, zmag
+
+
+# --------------------------------------------------------------------------- records
+@dataclass(frozen=True, slots=True)
+class OnboardAttitude:
+    """The vehicle's own attitude estimate: q (4,) body FRD -> NED, scalar first.
+
+    source: the message it came from (ATTITUDE_QUATERNION, ATTITUDE, AHRS2 = ArduPilot's DCM backup,
+    ATT, AHR2, vehicle_attitude).
+    """
+
+    t: float
+    q: FloatArray
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class OnboardPosition:
+    """The vehicle's own global position estimate: lat, lon deg (WGS84), alt m AMSL, vel_ned (3,) m/s."""
+
+    t: float
+    lat: float
+    lon: float
+    alt: float
+    vel_ned: FloatArray
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class OnboardLocal:
+    """The vehicle's own local estimate: pos_ned (3,) m about its EKF origin, vel_ned (3,) m/s."""
+
+    t: float
+    pos_ned: FloatArray
+    vel_ned: FloatArray
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class TruthState:
+    """Simulator ground truth (SITL SIMSTATE, DataFlash SIM / SIM2); fields a message lacks are None.
+
+    q (4,) body FRD -> NED; lat, lon deg; alt m AMSL; pos_ned (3,) m about the simulator's home;
+    vel_ned (3,) m/s.
+    """
+
+    t: float
+    q: FloatArray | None
+    lat: float | None
+    lon: float | None
+    alt: float | None
+    pos_ned: FloatArray | None
+    vel_ned: FloatArray | None
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """A HEARTBEAT of the vehicle: MAV_TYPE, MAV_AUTOPILOT, base_mode flags, the autopilot's mode number."""
+
+    t: float
+    sysid: int
+    compid: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    armed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    """A text message of the vehicle; severity is MAV_SEVERITY (0 emergency .. 7 debug), None if unknown."""
+
+    t: float
+    severity: int | None
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class Parameter:
+    """A parameter value the vehicle reported (PARAM_VALUE, DataFlash PARM, ULog parameters)."""
+
+    t: float
+    name: str
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class Declination:
+    """Magnetic declination in rad, east positive (COMPASS_DEC, SENSOR_OFFSETS, EKF2_MAG_DECL)."""
+
+    t: float
+    declination: float
+    source: str
+
+
+Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
+          | Parameter | Declination)
+
+
+# --------------------------------------------------------------------------- shared helpers
+def _finite(record: Record) -> bool:
+    """True when every number (scalar or array field) of the record is finite."""
+    for f in fields(record):
+        v = getattr(record, f.name)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                return False
+        elif isinstance(v, np.ndarray) and not np.isfinite(v).all():
+            return False
+    return True
+
+
+class _Gate:
+    """The exit of a decoder: rejects (and counts) non-finite records and time going back on a stream."""
+
+    def __init__(self) -> None:
+        self.rejected: Counter[str] = Counter()
+        self._last_t: dict[str, float] = {}
+
+    def reject(self, stream: str, reason: str) -> None:
+        self.rejected[f"{stream}:{reason}"] += 1
+
+    def admit(self, out: list[Record], stream: str, record: Record, ordered: bool = True) -> None:
+        """Append ``record`` to ``out`` unless it is non-finite or (``ordered``) not later than the stream's last."""
+        if not _finite(record):
+            self.reject(stream, "non_finite")
+            return
+        if ordered:
+            last = self._last_t.get(stream)
+            if last is not None and record.t <= last:  # equal: the same measurement sent again
+                self.reject(stream, "repeat" if record.t == last else "time_not_increasing")
+                return
+            self._last_t[stream] = record.t
+        out.append(record)
+
+
+def _vec(x: float, y: float, z: float, scale: float = 1.0) -> FloatArray:
+    return np.array([x * scale, y * scale, z * scale], dtype=np.float64)
+
+
+def _euler_q(roll: float, pitch: float, yaw: float) -> FloatArray:
+    """Quaternion body -> NED of ZYX Euler angles in rad (NaN quaternion for non-finite angles)."""
+    if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
+        return np.full(4, np.nan)
+    return quaternion.from_euler_one(float(roll), float(pitch), float(yaw))
+
+
+def _unit_q(w: float, x: float, y: float, z: float) -> FloatArray:
+    """A logged quaternion [w x y z] normalised (NaN when it is zero or not finite)."""
+    q = np.array([w, x, y, z], dtype=np.float64)
+    n = float(np.linalg.norm(q))
+    if not (math.isfinite(n) and n > 0.5):  # a unit quaternion in float32 is never this short
+        return np.full(4, np.nan)
+    return q / n
+
+
+def _ground_velocity(speed: float, course_deg: float, down: float) -> FloatArray:
+    """NED velocity m/s from ground speed m/s, course over ground deg (from north, clockwise), down m/s."""
+    c = math.radians(course_deg)
+    return np.array([speed * math.cos(c), speed * math.sin(c), down])
+
+
+# --------------------------------------------------------------------------- MAVLink
+@dataclass(frozen=True, slots=True)
+class MavlinkDecoderSettings:
+    """How a :class:`MavlinkDecoder` picks its vehicle, clock and sources.
+
+    sysid: the vehicle's system id; None = the first system whose HEARTBEAT names an autopilot
+    (autopilot != MAV_AUTOPILOT_INVALID; a GCS (255) and radios (51) send INVALID).
+    imu_source: one of ``IMU_PREFERENCE``; None = the most preferred one present.
+    reboot_backstep: s the boot clock must step back to count as a reboot.
+    gps_max_lag: s a GPS fix time may lag the clock and still be used as the measurement time.
+    climb_gap: s between fixes beyond which no climb rate is differenced from GPS_RAW_INT altitudes.
+    uere: m of 1-sigma position error per unit DOP, for receivers that report DOP only.
+    max_pending: messages held before the vehicle and its clock are known (older ones are dropped).
+    """
+
+    sysid: int | None = None
+    imu_source: str | None = None
+    reboot_backstep: float = 2.0
+    gps_max_lag: float = 10.0
+    climb_gap: float = 2.0
+    uere: float = 1.0
+    max_pending: int = 20_000
+
+    def __post_init__(self) -> None:
+        if self.imu_source is not None and self.imu_source not in IMU_PREFERENCE:
+            raise ValueError(f"imu_source must be one of {IMU_PREFERENCE} or None, got {self.imu_source!r}")
+        for name in ("reboot_backstep", "gps_max_lag", "climb_gap", "uere"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.max_pending < 1:
+            raise ValueError(f"max_pending must be >= 1, got {self.max_pending}")
+
+
+class _BootClock:
+    """The vehicle's boot clock (s) on one monotonic base across reboots."""
+
+    def __init__(self, backstep: float) -> None:
+        self.backstep = backstep
+        self.offset = 0.0  # s added to the boot clock since the last reboot
+        self.boot: float | None = None  # s, latest boot-clock reading since the last reboot
+        self.now: float | None = None  # s, latest time on the monotonic base
+        self._wall: float | None = None  # receive time (s, GCS clock) of the message that set ``now``
+        self.reboots: list[float] = []
+
+    def observe(self, boot_s: float, wall: float | None) -> float:
+        """A boot-clock reading (s) received at ``wall`` (s, or None): its time on the monotonic base."""
+        if self.boot is not None and self.now is not None and boot_s < self.boot - self.backstep:
+            gap = wall - self._wall if wall is not None and self._wall is not None else 0.0
+            self.offset = self.now + max(gap, 1e-3) - boot_s
+            self.reboots.append(self.now)
+            self.boot = boot_s
+        elif self.boot is None or boot_s > self.boot:
+            self.boot = boot_s
+        t = boot_s + self.offset
+        if self.now is None or t > self.now:
+            self.now, self._wall = t, wall
+        return t
+
+
+def _clock_reading(msg: Any, mtype: str) -> float | None:
+    """The boot time in s a MAVLink message carries (None when it carries none usable)."""
+    ms = getattr(msg, "time_boot_ms", None)
+    if ms is not None:
+        return ms * 1e-3
+    if mtype in ("RAW_IMU", "HIGHRES_IMU"):
+        s = msg.time_usec * 1e-6
+        return s if 0.0 < s < MAX_BOOT_S else None
+    return None
+
+
+class MavlinkDecoder:
+    """pymavlink MAVLink messages of one vehicle -> records (see the module docstring for units and time).
+
+    ``decode(msg)`` returns the records of that message (possibly none). Until the vehicle has been
+    identified by its HEARTBEAT and has sent a message with a clock, messages are held (up to
+    ``max_pending``) and decoded when both are known, so a log loses nothing of its first second.
+    Messages of other systems or components are ignored (counted in ``ignored`` by system id).
+
+    One IMU stream per vehicle: ``imu_source`` is the setting, else the most preferred message of
+    ``IMU_PREFERENCE`` among the held messages, else the first IMU message seen afterwards; the
+    magnetometer stream is that message's mag fields (the compass of the same board).
+    """
+
+    def __init__(self, settings: MavlinkDecoderSettings = MavlinkDecoderSettings()) -> None:
+        self.settings = settings
+        self.ignored: Counter[int] = Counter()
+        self.vehicle: tuple[int, int] | None = None  # (sysid, compid)
+        self.autopilot: int | None = None
+        self.mav_type: int | None = None
+        self.imu_source: str | None = settings.imu_source
+        self._gate = _Gate()
+        self.rejected = self._gate.rejected
+        self._clock = _BootClock(settings.reboot_backstep)
+        self._pending: deque[Any] = deque()
+        self._clocked: set[tuple[int, int]] = set()  # systems that sent a clock while pending
+        self._ready = False
+        self._last_fix: tuple[float, float] | None = None  # (t s, alt m) of the previous GPS fix
+        self._handlers: dict[str, Callable[[Any, str, list[Record], float], None]] = {
+            **{name: self._imu for name in IMU_PREFERENCE},
+            "SCALED_PRESSURE": self._baro,
+            "GPS_RAW_INT": self._gps,
+            "ATTITUDE": self._attitude,
+            "AHRS2": self._attitude,
+            "ATTITUDE_QUATERNION": self._attitude_quaternion,
+            "GLOBAL_POSITION_INT": self._global_position,
+            "LOCAL_POSITION_NED": self._local_position,
+            "SIMSTATE": self._simstate,
+            "HEARTBEAT": self._heartbeat,
+            "STATUSTEXT": self._statustext,
+            "PARAM_VALUE": self._param_value,
+            "SENSOR_OFFSETS": self._sensor_offsets,
+            "VFR_HUD": self._vfr_hud,
+        }
+
+    @property
+    def reboots(self) -> list[float]:
+        """Times (s, monotonic base) of the last message before each detected reboot."""
+        return self._clock.reboots
+
+    @property
+    def now(self) -> float | None:
+        """The vehicle's latest clock reading, s on the monotonic base (None before any)."""
+        return self._clock.now
+
+    def decode(self, msg: Any) -> list[Record]:
+        """Records of one pymavlink message (empty when it holds none, or while held)."""
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self._gate.reject("link", "bad_data")
+            return []
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self._ready:
+            if source != self.vehicle:
+                self.ignored[source[0]] += 1
+                return []
+            return self._decode(msg, mtype)
+        return self._hold(msg, mtype, source)
+
+    def _hold(self, msg: Any, mtype: str, source: tuple[int, int]) -> list[Record]:
+        """Hold a message until the vehicle and its clock are known; then decode everything held."""
+        if self.vehicle is None and mtype == "HEARTBEAT" and msg.autopilot != AUTOPILOT_INVALID and (
+                self.settings.sysid is None or source[0] == self.settings.sysid):
+            self.vehicle, self.autopilot, self.mav_type = source, msg.autopilot, msg.type
+            for other in (m for m in self._pending if (m.get_srcSystem(), m.get_srcComponent()) != source):
+                self.ignored[other.get_srcSystem()] += 1
+            self._pending = deque(m for m in self._pending
+                                  if (m.get_srcSystem(), m.get_srcComponent()) == source)
+        if self.vehicle is not None and source != self.vehicle:
+            self.ignored[source[0]] += 1
+            return []
+        self._pending.append(msg)
+        if len(self._pending) > self.settings.max_pending:
+            self._pending.popleft()
+            self._gate.reject("link", "unidentified_vehicle")
+        if _clock_reading(msg, mtype) is not None:
+            self._clocked.add(source)
+        if self.vehicle is None or self.vehicle not in self._clocked:
+            return []
+        self._ready = True
+        held, self._pending = list(self._pending), deque()
+        if self.imu_source is None:
+            present = {m.get_type() for m in held}
+            self.imu_source = next((name for name in IMU_PREFERENCE
+                                    if name in present and self._imu_allowed(name)), None)
+        first = next(m for m in held if _clock_reading(m, m.get_type()) is not None)
+        self._clock.observe(_clock_reading(first, first.get_type()), getattr(first, "_timestamp", None))
+        out: list[Record] = []
+        for m in held:
+            out.extend(self._decode(m, m.get_type()))
+        return out
+
+    def _decode(self, msg: Any, mtype: str) -> list[Record]:
+        boot = _clock_reading(msg, mtype)
+        t = self._clock.observe(boot, getattr(msg, "_timestamp", None)) if boot is not None else self._clock.now
+        handler = self._handlers.get(mtype)
+        out: list[Record] = []
+        if handler is not None:
+            handler(msg, mtype, out, t)
+        return out
+
+    # ----------------------------------------------------------------- sensors
+    def _imu_allowed(self, mtype: str) -> bool:
+        """RAW_IMU is scaled (mG, mrad/s, mGauss) only on ArduPilot; elsewhere it is ADC counts."""
+        return mtype != "RAW_IMU" or self.autopilot == AUTOPILOT_ARDUPILOT
+
+    def _imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if self.imu_source is None and self._imu_allowed(mtype):
+            self.imu_source = mtype
+        if mtype != self.imu_source or getattr(msg, "id", 0) != 0:
+            return
+        if not self._imu_allowed(mtype):  # imu_source="RAW_IMU" set for a non-ArduPilot vehicle
+            self._gate.reject("imu", "raw_imu_unscaled")
+            return
+        if mtype == "HIGHRES_IMU":
+            gyro = _vec(msg.xgyro, msg.ygyro, msg.zgyro)
+            accel = _vec(msg.xacc, msg.yacc, msg.zacc)
+            updated = msg.fields_updated
+            mag = (_vec(msg.xmag, msg.ymag, msg.zmag)
+                   if updated == 0 or updated & HIGHRES_MAG_UPDATED == HIGHRES_MAG_UPDATED else None)
+        else:
+            gyro = _vec(msg.xgyro, msg.ygyro, msg.zgyro, 1e-3)
+            accel = _vec(msg.xacc, msg.yacc, msg.zacc, G_PER_MILLI_G)
+            mag = _vec(msg.xmag, msg.ymag, msg.zmag, 1e-3)
+        if not accel.any():
+            self._gate.reject("imu", "zero")  # an absent sensor reports zeros
+        else:
+            self._gate.admit(out, "imu", ImuSample(t, gyro, accel))
+        if mag is not None:
+            if not mag.any():
+                self._gate.reject("mag", "zero")  # no compass, or not yet initialised
+            else:
+                self._gate.admit(out, "mag", MagSample(t, mag))
+
+    def _baro(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if msg.press_abs <= 0.0:  # (NaN goes on to the gate)
+            self._gate.reject("baro", "zero")
+            return
+        self._gate.admit(out, "baro", BaroSample(t, float(msg.press_abs) * 100.0, msg.temperature * 0.01))
+
+    def _gps(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if msg.fix_type < 2:
+            self._gate.reject("gps", "no_fix")
+            return
+        if msg.vel == 65535:
+            self._gate.reject("gps", "no_velocity")
+            return
+        fix_boot = msg.time_usec * 1e-6
+        if 0.0 < fix_boot < MAX_BOOT_S and self.now is not None:
+            fix_t = fix_boot + self._clock.offset
+            if self.now - self.settings.gps_max_lag <= fix_t <= self.now + 1.0:
+                t = fix_t
+        alt = msg.alt * 1e-3
+        climb = 0.0
+        if self._last_fix is not None and 0.0 < t - self._last_fix[0] <= self.settings.climb_gap:
+            climb = (alt - self._last_fix[1]) / (t - self._last_fix[0])
+        course = 0.0 if msg.cog == 65535 else msg.cog * 0.01
+        uere = self.settings.uere
+        h_acc = getattr(msg, "h_acc", 0) * 1e-3 or (0.0 if msg.eph == 65535 else msg.eph * 0.01 * uere)
+        v_acc = getattr(msg, "v_acc", 0) * 1e-3 or (0.0 if msg.epv == 65535 else msg.epv * 0.01 * uere)
+        speed_acc = getattr(msg, "vel_acc", 0) * 1e-3
+        sample = GpsSample(t, msg.lat * 1e-7, msg.lon * 1e-7, alt, _ground_velocity(msg.vel * 0.01, course, -climb),
+                           h_acc, v_acc, speed_acc, int(msg.fix_type), int(msg.satellites_visible))
+        before = len(out)
+        self._gate.admit(out, "gps", sample)
+        if len(out) > before:
+            self._last_fix = (t, alt)
+
+    # ----------------------------------------------------------------- onboard estimate, truth
+    def _attitude(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, f"attitude:{mtype}", OnboardAttitude(t, _euler_q(msg.roll, msg.pitch, msg.yaw), mtype))
+
+    def _attitude_quaternion(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, f"attitude:{mtype}", OnboardAttitude(t, _unit_q(msg.q1, msg.q2, msg.q3, msg.q4), mtype))
+
+    def _global_position(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if msg.lat == 0 and msg.lon == 0:
+            self._gate.reject("position", "unset")  # no position yet
+            return
+        self._gate.admit(out, "position", OnboardPosition(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                                                          _vec(msg.vx, msg.vy, msg.vz, 0.01), mtype))
+
+    def _local_position(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "local", OnboardLocal(t, _vec(msg.x, msg.y, msg.z), _vec(msg.vx, msg.vy, msg.vz), mtype))
+
+    def _simstate(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "truth", TruthState(t, _euler_q(msg.roll, msg.pitch, msg.yaw), msg.lat * 1e-7,
+                                                  msg.lng * 1e-7, None, None, None, mtype))
+
+    # ----------------------------------------------------------------- housekeeping
+    def _heartbeat(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        sysid, compid = self.vehicle or (msg.get_srcSystem(), msg.get_srcComponent())
+        self._gate.admit(out, "heartbeat", Heartbeat(t, sysid, compid, msg.type, msg.autopilot, msg.base_mode,
+                                                     msg.custom_mode, bool(msg.base_mode & ARMED_FLAG)),
+                         ordered=False)
+
+    def _statustext(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+        self._gate.admit(out, "text", StatusText(t, int(msg.severity), text.rstrip("\x00")), ordered=False)
+
+    def _param_value(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
+        name = name.rstrip("\x00")
+        self._gate.admit(out, "param", Parameter(t, name, float(msg.param_value)), ordered=False)
+        if name == "COMPASS_DEC":
+            self._gate.admit(out, "declination", Declination(t, float(msg.param_value), name), ordered=False)
+
+    def _sensor_offsets(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "declination", Declination(t, float(msg.mag_declination), mtype), ordered=False)
+
+    def _vfr_hud(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "throttle", ThrottleSample(t, msg.throttle * 0.01))
+
+
+# --------------------------------------------------------------------------- DataFlash
+@dataclass(frozen=True, slots=True)
+class DataflashDecoderSettings:
+    """uere: m of 1-sigma position error per unit DOP, for GPS records without a GPA accuracy record."""
+
+    uere: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.uere > 0.0:
+            raise ValueError(f"uere must be > 0 m, got {self.uere}")
+
+
+EKF_SOURCES = ("XKF1", "NKF1", "EKF1")  # EKF3, EKF2, the old EKF: position/velocity record names
+EKF_OF_AHRS_TYPE = {2: "NKF1", 3: "XKF1"}  # AHRS_EKF_TYPE -> the EKF the vehicle flies on
+
+
+class DataflashDecoder:
+    """ArduPilot DataFlash (.bin) messages from pymavlink's DFReader -> records.
+
+    Instance 0 of every sensor (IMU / MAG / BARO / GPS with field I = 0, or the unnumbered names of old
+    logs: IMU, not IMU2); core 0 of the EKF (C = 0). Time: ``TimeUS / 1e6`` or ``TimeMS / 1e3`` (boot
+    clock); the GPS of old logs carries the GPS time of week in TimeMS and its boot time in ``T`` (ms),
+    which is used. Records without a time field (old PARM, MSG) take the latest time seen (0 before any).
+    The onboard local estimate is the EKF named by AHRS_EKF_TYPE when that parameter precedes it, else
+    the first of EKF_SOURCES seen. A GPS record waits for its GPA record (same TimeUS, HAcc/VAcc/SAcc in
+    m, m, m/s) once the log has shown it writes them; call :meth:`finish` at the end of the log.
+    MagX/Y/Z are the corrected field (module docstring): the logged OfsX/Y/Z are not applied again.
+    """
+
+    MESSAGE_TYPES = ("IMU", "MAG", "BARO", "GPS", "GPA", "ATT", "AHR2", *EKF_SOURCES, "SIM", "SIM2", "PARM", "MSG")
+
+    def __init__(self, settings: DataflashDecoderSettings = DataflashDecoderSettings()) -> None:
+        self.settings = settings
+        self._gate = _Gate()
+        self.rejected = self._gate.rejected
+        self.ekf_source: str | None = None
+        self._t = 0.0
+        self._held_gps: tuple[Any, float] | None = None
+        self._writes_gpa = False
+        self._handlers: dict[str, Callable[[Any, str, list[Record], float], None]] = {
+            "IMU": self._imu, "MAG": self._mag, "BARO": self._baro, "GPS": self._gps, "GPA": self._gpa,
+            "ATT": self._attitude, "AHR2": self._attitude, **{name: self._ekf for name in EKF_SOURCES},
+            "SIM": self._sim, "SIM2": self._sim2, "PARM": self._parm, "MSG": self._msg,
+        }
+
+    def decode(self, msg: Any) -> list[Record]:
+        """Records of one DFReader message (empty when it holds none)."""
+        mtype = msg.get_type()
+        handler = self._handlers.get(mtype)
+        if handler is None:
+            return []
+        if getattr(msg, "I", 0) != 0 or getattr(msg, "C", 0) != 0:
+            return []  # other sensor instances and EKF cores
+        t = self._time(msg, mtype)
+        out: list[Record] = []
+        handler(msg, mtype, out, t)
+        return out
+
+    def finish(self) -> list[Record]:
+        """Records still held at the end of the log (a GPS record whose GPA never came)."""
+        out: list[Record] = []
+        if self._held_gps is not None:
+            self._emit_gps(out, *self._held_gps, None)
+            self._held_gps = None
+        return out
+
+    def _time(self, msg: Any, mtype: str) -> float:
+        if mtype == "GPS" and hasattr(msg, "T"):
+            t = msg.T * 1e-3
+        elif hasattr(msg, "TimeUS"):
+            t = msg.TimeUS * 1e-6
+        elif hasattr(msg, "TimeMS"):
+            t = msg.TimeMS * 1e-3
+        else:
+            return self._t
+        self._t = max(self._t, t)
+        return t
+
+    def _imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        gyro, accel = _vec(msg.GyrX, msg.GyrY, msg.GyrZ), _vec(msg.AccX, msg.AccY, msg.AccZ)
+        self._gate.admit(out, "imu", ImuSample(t, gyro, accel))
+
+    def _mag(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        field_ = _vec(msg.MagX, msg.MagY, msg.MagZ, 1e-3)
+        if not field_.any():
+            self._gate.reject("mag", "zero")
+            return
+        self._gate.admit(out, "mag", MagSample(t, field_))
+
+    def _baro(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if msg.Press <= 0.0:
+            self._gate.reject("baro", "zero")
+            return
+        self._gate.admit(out, "baro", BaroSample(t, float(msg.Press), float(msg.Temp)))
+
+    def _gps(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if self._held_gps is not None:
+            self._emit_gps(out, *self._held_gps, None)
+            self._held_gps = None
+        if self._writes_gpa:
+            self._held_gps = (msg, t)
+        else:
+            self._emit_gps(out, msg, t, None)
+
+    def _gpa(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._writes_gpa = True
+        if self._held_gps is not None and getattr(self._held_gps[0], "TimeUS", None) == msg.TimeUS:
+            self._emit_gps(out, *self._held_gps, msg)
+            self._held_gps = None
+
+    def _emit_gps(self, out: list[Record], msg: Any, t: float, gpa: Any | None) -> None:
+        if msg.Status < 2:
+            self._gate.reject("gps", "no_fix")
+            return
+        uere = self.settings.uere
+        if gpa is not None:
+            h_acc, v_acc, speed_acc = float(gpa.HAcc), float(gpa.VAcc), float(gpa.SAcc)
+        else:
+            h_acc, v_acc, speed_acc = float(msg.HDop) * uere, 0.0, 0.0
+        sats = getattr(msg, "NSats", 0)
+        self._gate.admit(out, "gps", GpsSample(t, float(msg.Lat), float(msg.Lng), float(msg.Alt),
+                                               _ground_velocity(msg.Spd, msg.GCrs, msg.VZ), h_acc, v_acc,
+                                               speed_acc, int(msg.Status), int(sats)))
+
+    def _attitude(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        q = _euler_q(math.radians(msg.Roll), math.radians(msg.Pitch), math.radians(msg.Yaw))
+        self._gate.admit(out, f"attitude:{mtype}", OnboardAttitude(t, q, mtype))
+
+    def _ekf(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if self.ekf_source is None:
+            self.ekf_source = mtype
+        if mtype != self.ekf_source:
+            return
+        self._gate.admit(out, "local", OnboardLocal(t, _vec(msg.PN, msg.PE, msg.PD), _vec(msg.VN, msg.VE, msg.VD),
+                                                    mtype))
+
+    def _sim(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if hasattr(msg, "Q1"):
+            q = _unit_q(msg.Q1, msg.Q2, msg.Q3, msg.Q4)
+        else:
+            q = _euler_q(math.radians(msg.Roll), math.radians(msg.Pitch), math.radians(msg.Yaw))
+        self._gate.admit(out, "truth", TruthState(t, q, float(msg.Lat), float(msg.Lng), float(msg.Alt), None, None,
+                                                  mtype))
+
+    def _sim2(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "truth_local", TruthState(t, None, None, None, None, _vec(msg.PN, msg.PE, msg.PD),
+                                                        _vec(msg.VN, msg.VE, msg.VD), mtype))
+
+    def _parm(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        name, value = str(msg.Name), float(msg.Value)
+        self._gate.admit(out, "param", Parameter(t, name, value), ordered=False)
+        if name == "COMPASS_DEC":
+            self._gate.admit(out, "declination", Declination(t, value, name), ordered=False)
+        elif name == "AHRS_EKF_TYPE" and self.ekf_source is None:
+            self.ekf_source = EKF_OF_AHRS_TYPE.get(int(value))
+
+    def _msg(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "text", StatusText(t, None, str(msg.Message)), ordered=False)
+
+
+# --------------------------------------------------------------------------- ULog
+ULOG_SEVERITY_BASE = ord("0")  # ULog log levels are the ASCII digits '0' (emergency) .. '7' (debug)
+
+
+def _ulog_time(data: dict[str, FloatArray]) -> FloatArray:
+    """Sample times in s: ``timestamp_sample`` (the measurement) where logged and non-zero, else
+    ``timestamp`` (the publication), both on the boot clock in us."""
+    t = data["timestamp"].astype(np.float64)
+    sample = data.get("timestamp_sample")
+    if sample is not None:
+        t = np.where(sample > 0, sample.astype(np.float64), t)
+    return t * 1e-6
+
+
+def _ulog_columns(data: dict[str, FloatArray], names: list[str], scale: float = 1.0) -> FloatArray:
+    return np.column_stack([data[n].astype(np.float64) * scale for n in names])
+
+
+class UlogDecoder:
+    """A PX4 ULog (``pyulog.ULog``) -> time-ordered records (PX4 topics are SI already).
+
+    Topics (instance 0): sensor_combined (gyro_rad rad/s, accelerometer_m_s2 m/s^2, body FRD),
+    vehicle_magnetometer (magnetometer_ga), vehicle_air_data (baro_pressure_pa, baro_temp_celcius),
+    vehicle_gps_position (latitude_deg/longitude_deg/altitude_msl_m, or the older lat/lon degE7 and alt
+    mm; vel_n/e/d_m_s; eph/epv m and s_variance_m_s m/s, PX4's 1-sigma accuracies; fix_type),
+    vehicle_attitude (q [w x y z] body FRD -> NED), vehicle_local_position (x y z m, vx vy vz m/s NED).
+    Parameters become ``Parameter`` records (EKF2_MAG_DECL deg -> a ``Declination`` in rad), logged
+    messages ``StatusText``. The accelerometer of a sensor_combined row is taken at the row's gyro time
+    (its relative timestamp is a fraction of a sample period).
+    """
+
+    TOPICS = ("sensor_combined", "vehicle_magnetometer", "vehicle_air_data", "vehicle_gps_position",
+              "vehicle_attitude", "vehicle_local_position")
+    ACCEL_INVALID = 2147483647  # sensor_combined accelerometer_timestamp_relative: no accelerometer data
+
+    def __init__(self) -> None:
+        self._gate = _Gate()
+        self.rejected = self._gate.rejected
+
+    def decode(self, ulog: Any) -> list[Record]:
+        """All records of the log, sorted by time (stable: within a time, in topic order)."""
+        out: list[Record] = []
+        for dataset in ulog.data_list:
+            if dataset.multi_id == 0 and dataset.name in self.TOPICS:
+                getattr(self, "_" + dataset.name)(dataset.data, out)
+        start = ulog.start_timestamp * 1e-6
+        for name, value in ulog.initial_parameters.items():
+            self._gate.admit(out, "param", Parameter(start, name, float(value)), ordered=False)
+            if name == "EKF2_MAG_DECL":
+                self._gate.admit(out, "declination", Declination(start, math.radians(value), name), ordered=False)
+        for m in ulog.logged_messages:
+            level = m.log_level - ULOG_SEVERITY_BASE if m.log_level >= ULOG_SEVERITY_BASE else m.log_level
+            self._gate.admit(out, "text", StatusText(m.timestamp * 1e-6, int(level), m.message), ordered=False)
+        out.sort(key=lambda r: r.t)
+        return out
+
+    def _sensor_combined(self, d: dict[str, FloatArray], out: list[Record]) -> None:
+        t = d["timestamp"] * 1e-6
+        gyro = _ulog_columns(d, [f"gyro_rad[{i}]" for i in range(3)])
+        accel = _ulog_columns(d, [f"accelerometer_m_s2[{i}]" for i in range(3)])
+        valid = d["accelerometer_timestamp_relative"] != self.ACCEL_INVALID
+        for i in range(t.shape[0]):
+            if valid[i]:
+                self._gate.admit(out, "imu", ImuSample(float(t[i]), gyro[i], accel[i]))
+            else:
+                self._gate.reject("imu", "no_accel")
+
+    def _vehicle_magnetometer(self, d: dict[str, FloatArray], out: list[Record]) -> None:
+        field_ = _ulog_columns(d, [f"magnetometer_ga[{i}]" for i in range(3)])
+        for t, f in zip(_ulog_time(d), field_, strict=True):
+            self._gate.admit(out, "mag", MagSample(float(t), f))
+
+    def _vehicle_air_data(self, d: dict[str, FloatArray], out: list[Record]) -> None:
+        for t, p, temp in zip(_ulog_time(d), d["baro_pressure_pa"], d["baro_temp_celcius"], strict=True):
+            self._gate.admit(out, "baro", BaroSample(float(t), float(p), float(temp)))
+
+    def _vehicle_gps_position(self, d: dict[str, FloatArray], out: list[Record]) -> None:
+        if "latitude_deg" in d:
+            lla = _ulog_columns(d, ["latitude_deg", "longitude_deg", "altitude_msl_m"])
+        else:
+            lla = np.column_stack([_ulog_columns(d, ["lat", "lon"], 1e-7), _ulog_columns(d, ["alt"], 1e-3)])
+        vel = _ulog_columns(d, ["vel_n_m_s", "vel_e_m_s", "vel_d_m_s"])
+        acc = _ulog_columns(d, ["eph", "epv", "s_variance_m_s"])
+        sats = d.get("satellites_used", np.zeros_like(d["fix_type"]))
+        for i, t in enumerate(_ulog_time(d)):
+            if d["fix_type"][i] < 2:
+                self._gate.reject("gps", "no_fix")
+                continue
+            self._gate.admit(out, "gps", GpsSample(float(t), float(lla[i, 0]), float(lla[i, 1]), float(lla[i, 2]),
+                                                   vel[i], float(acc[i, 0]), float(acc[i, 1]), float(acc[i, 2]),
+                                                   int(d["fix_type"][i]), int(sats[i])))
+
+    def _vehicle_attitude(self, d: dict[str, FloatArray], out: list[Record]) -> None:
+        q = _ulog_columns(d, [f"q[{i}]" for i in range(4)])
+        for t, row in zip(_ulog_time(d), q, strict=True):
+            self._gate.admit(out, "attitude:vehicle_attitude",
+                             OnboardAttitude(float(t), _unit_q(*row), "vehicle_attitude"))
+
+    def _vehicle_local_position(self, d: dict[str, FloatArray], out: list[Record]) -> None:
+        pos = _ulog_columns(d, ["x", "y", "z"])
+        vel = _ulog_columns(d, ["vx", "vy", "vz"])
+        for i, t in enumerate(_ulog_time(d)):
+            self._gate.admit(out, "local", OnboardLocal(float(t), pos[i], vel[i], "vehicle_local_position"))
+
+
+def ulog_firmware(ulog: Any) -> str:
+    """A firmware description of a ULog: system name, release (from ver_sw_release 0xAABBCCTT) and board."""
+    info = ulog.msg_info_dict
+    text = str(info.get("sys_name", "PX4"))
+    release = info.get("ver_sw_release")
+    if release:
+        kind = {255: "", 192: " rc", 128: " beta", 64: " alpha"}.get(release & 0xFF, " dev")
+        text += f" v{release >> 24 & 0xFF}.{release >> 16 & 0xFF}.{release >> 8 & 0xFF}{kind}"
+    if "ver_hw" in info:
+        text += f" ({info['ver_hw']})"
+    return text
+
+
+__all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "DataflashDecoder",
+           "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MavlinkDecoder",
+           "MavlinkDecoderSettings", "OnboardAttitude", "OnboardLocal", "OnboardPosition", "Parameter", "Record",
+           "StatusText", "TruthState", "UlogDecoder", "mavlink", "ulog_firmware"]

@@ -1,0 +1,475 @@
+"""Whole flight logs -> :class:`FlightLog`: the sensor streams as columns, the vehicle's own estimate, truth.
+
+``read_log(path, progress)`` reads a MAVLink telemetry log (.tlog), an ArduPilot DataFlash log (.bin),
+a PX4 ULog (.ulg), or a gzip of any of them (decompressed to a temporary file, since pymavlink and
+pyulog read files). The format is chosen by content (gzip 1f 8b, ULog "ULog" magic, DataFlash A3 95,
+a tlog's MAVLink start byte FE/FD after its 8-byte timestamp), then by extension.
+
+Messages go through the decoders of :mod:`backend.link.decode` (units are converted there), and the
+records are gathered into columns:
+
+* ``sensors`` - :class:`~estimators.samples.SensorLog`, time-ordered per stream, ``t`` in s on the log's
+  own boot clock (DataFlash TimeUS/1e6 or TimeMS/1e3, MAVLink time_boot_ms/1e3 kept monotonic across a
+  reboot by an offset - see :class:`~backend.link.decode.MavlinkDecoder` - ULog timestamp/1e6). Only
+  3D fixes (fix_type >= 3) are in its GPS columns (the columns carry no fix type).
+* ``onboard`` - the vehicle's estimate (:class:`StateColumns`): attitude from the first present of
+  ``ATTITUDE_PREFERENCE``; global position from GLOBAL_POSITION_INT; local NED position from
+  LOCAL_POSITION_NED / the EKF's XKF1, NKF1 or EKF1 / vehicle_local_position.
+* ``truth`` - SITL SIMSTATE, or DataFlash SIM + SIM2; None for a real flight.
+
+Bad files raise :class:`LogError` (a ValueError) naming the file and how far it was read: empty, not a
+log, no vehicle (a tlog without an autopilot's HEARTBEAT), no IMU data. A cut file keeps what was read
+before the cut: the log comes back with ``truncated_at`` (byte offset; of the decompressed stream for a
+.gz) and a ``note``, unless nothing usable was read.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+import tempfile
+import zlib
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink import DFReader, mavutil
+from pyulog import ULog
+
+from backend.link.decode import (
+    AUTOPILOT_ARDUPILOT,
+    AUTOPILOT_PX4,
+    DataflashDecoder,
+    Declination,
+    Heartbeat,
+    MavlinkDecoder,
+    OnboardAttitude,
+    OnboardLocal,
+    OnboardPosition,
+    Parameter,
+    Record,
+    StatusText,
+    TruthState,
+    UlogDecoder,
+    ulog_firmware,
+)
+from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, SensorLog, ThrottleSample
+
+FloatArray = np.ndarray
+Progress = Callable[[float], None]
+
+GZIP_MAGIC = b"\x1f\x8b"
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+DATAFLASH_MAGIC = b"\xa3\x95"
+MAVLINK_START = (0xFE, 0xFD)  # MAVLink 1 / 2 start bytes
+FORMAT_OF_SUFFIX = {".tlog": "tlog", ".bin": "dataflash", ".ulg": "ulog"}
+ATTITUDE_PREFERENCE = ("ATTITUDE_QUATERNION", "ATTITUDE", "ATT", "vehicle_attitude", "AHRS2", "AHR2")
+FIRMWARE_PATTERN = re.compile(r"^(APM:\w+|Ardu\w+|PX4\w*)\s+V?\d")  # "ArduPlane V4.7.0-dev (2598e9d4)"
+MIN_FIX_TYPE = 3  # 3D fixes in the SensorLog GPS columns
+PROGRESS_EVERY = 4096  # messages between progress calls
+GZIP_CHUNK = 1 << 20  # bytes
+GZIP_WBITS = zlib.MAX_WBITS | 16  # zlib: expect a gzip header and trailer
+
+
+class LogError(ValueError):
+    """A file that gives no usable flight log; the message names the file and how far it was read."""
+
+
+@dataclass(slots=True)
+class StateColumns:
+    """A state estimate (onboard or truth) as columns; each group has its own time vector (s).
+
+    att_t (N,), q (N, 4) body FRD -> NED scalar first; global_t (M,), lla (M, 3) lat deg, lon deg,
+    alt m AMSL (NaN altitude where the source carries none: SIMSTATE), global_vel (M, 3) NED m/s (NaN
+    where the source carries none); local_t (K,), pos_ned (K, 3) m about the source's origin, vel_ned
+    (K, 3) m/s. ``*_source`` names the message each group came from ("" when the group is empty).
+    """
+
+    att_t: FloatArray = field(default_factory=lambda: np.empty(0))
+    q: FloatArray = field(default_factory=lambda: np.empty((0, 4)))
+    att_source: str = ""
+    global_t: FloatArray = field(default_factory=lambda: np.empty(0))
+    lla: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
+    global_vel: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
+    global_source: str = ""
+    local_t: FloatArray = field(default_factory=lambda: np.empty(0))
+    pos_ned: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
+    vel_ned: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
+    local_source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleInfo:
+    """Who flew: MAVLink system/component id, MAV_TYPE, MAV_AUTOPILOT (None where the log does not say)
+    and the firmware's own version string."""
+
+    sysid: int | None = None
+    compid: int | None = None
+    mav_type: int | None = None
+    autopilot: int | None = None
+    firmware: str | None = None
+
+
+@dataclass(slots=True)
+class FlightLog:
+    """One flight log, decoded (see the module docstring).
+
+    declination: rad east positive, the vehicle's own (SENSOR_OFFSETS, else COMPASS_DEC / EKF2_MAG_DECL);
+    None if absent or if COMPASS_AUTODEC computed it onboard without logging it (COMPASS_DEC 0);
+    params: the last value of every parameter; sysids: every MAVLink system id seen; messages: count by
+    message type (DataFlash: every type in the file; ULog: the topics read); rejected: records dropped by
+    the decoders, by "stream:reason"; reboots: times (s) of the last message before each reboot.
+    """
+
+    source: Path
+    format: str  # "tlog" | "dataflash" | "ulog"
+    compressed: bool
+    sensors: SensorLog
+    onboard: StateColumns
+    truth: StateColumns | None
+    declination: float | None
+    params: dict[str, float]
+    sysids: list[int]
+    vehicle: VehicleInfo
+    messages: dict[str, int]
+    rejected: dict[str, int]
+    status: list[StatusText]
+    reboots: list[float]
+    truncated_at: int | None = None
+    note: str | None = None
+
+    @property
+    def duration(self) -> float:
+        """s spanned by the IMU stream."""
+        t = self.sensors.imu_t
+        return float(t[-1] - t[0]) if t.size else 0.0
+
+
+class _Progress:
+    """Maps a reader's own fraction onto [lo, hi] of the caller's progress bar, at most every 1 %."""
+
+    def __init__(self, callback: Progress | None, lo: float, hi: float) -> None:
+        self.callback, self.lo, self.hi = callback, lo, hi
+        self._last = -1.0
+
+    def __call__(self, fraction: float) -> None:
+        value = self.lo + (self.hi - self.lo) * min(max(fraction, 0.0), 1.0)
+        if self.callback is not None and (value - self._last >= 0.01 or fraction >= 1.0):
+            self._last = value
+            self.callback(value)
+
+
+# --------------------------------------------------------------------------- records -> columns
+def _times(records: list[Any]) -> FloatArray:
+    return np.array([r.t for r in records], dtype=np.float64)
+
+
+def _rows(records: list[Any], name: str, width: int) -> FloatArray:
+    return np.array([getattr(r, name) for r in records], dtype=np.float64).reshape(-1, width)
+
+
+class _Assembler:
+    """Gathers decoder records into the FlightLog's columns."""
+
+    def __init__(self) -> None:
+        self.imu: list[ImuSample] = []
+        self.mag: list[MagSample] = []
+        self.baro: list[BaroSample] = []
+        self.gps: list[GpsSample] = []
+        self.throttle: list[ThrottleSample] = []
+        self.attitude: dict[str, list[OnboardAttitude]] = {}
+        self.position: list[OnboardPosition] = []
+        self.local: list[OnboardLocal] = []
+        self.truth: list[TruthState] = []
+        self.params: dict[str, float] = {}
+        self.declinations: dict[str, float] = {}  # rad, by the message or parameter that gave it
+        self.status: list[StatusText] = []
+        self._add: dict[type, Callable[[Any], None]] = {
+            ImuSample: self.imu.append, MagSample: self.mag.append, BaroSample: self.baro.append,
+            GpsSample: self.gps.append, ThrottleSample: self.throttle.append,
+            OnboardAttitude: lambda r: self.attitude.setdefault(r.source, []).append(r),
+            OnboardPosition: self.position.append, OnboardLocal: self.local.append, TruthState: self.truth.append,
+            Parameter: self._parameter, Declination: self._declination, StatusText: self.status.append,
+            Heartbeat: lambda r: None,  # the vehicle's identity comes from the decoder
+        }
+
+    def add(self, records: Iterable[Record]) -> None:
+        for r in records:
+            self._add[type(r)](r)
+
+    def _parameter(self, r: Parameter) -> None:
+        self.params[r.name] = r.value
+
+    def _declination(self, r: Declination) -> None:
+        self.declinations[r.source] = r.declination
+
+    def declination(self) -> float | None:
+        """The declination the vehicle used: SENSOR_OFFSETS (reported in flight) over the parameters; a
+        COMPASS_DEC of 0 with COMPASS_AUTODEC on is not a value (the vehicle computes its own, unlogged)."""
+        d = self.declinations
+        if "SENSOR_OFFSETS" in d:
+            return d["SENSOR_OFFSETS"]
+        if d.get("COMPASS_DEC") == 0.0 and self.params.get("COMPASS_AUTODEC", 0.0) != 0.0:
+            return None
+        return next(iter(d.values()), None)
+
+    def sensors(self) -> SensorLog:
+        gps = [g for g in self.gps if g.fix_type >= MIN_FIX_TYPE]
+        return SensorLog(
+            imu_t=_times(self.imu), gyro=_rows(self.imu, "gyro", 3), accel=_rows(self.imu, "accel", 3),
+            mag_t=_times(self.mag), mag=_rows(self.mag, "field", 3),
+            baro_t=_times(self.baro), pressure=_rows(self.baro, "pressure", 1)[:, 0],
+            temperature=_rows(self.baro, "temperature", 1)[:, 0],
+            gps_t=_times(gps), gps_lla=np.array([[g.lat, g.lon, g.alt] for g in gps]).reshape(-1, 3),
+            gps_vel=_rows(gps, "vel_ned", 3),
+            gps_acc=np.array([[g.h_acc, g.v_acc, g.speed_acc] for g in gps]).reshape(-1, 3),
+            throttle_t=_times(self.throttle), throttle=_rows(self.throttle, "throttle", 1)[:, 0])
+
+    def onboard(self) -> StateColumns:
+        cols = StateColumns()
+        source = next((s for s in ATTITUDE_PREFERENCE if s in self.attitude), None)
+        if source is not None:
+            att = self.attitude[source]
+            cols.att_t, cols.q, cols.att_source = _times(att), _rows(att, "q", 4), source
+        if self.position:
+            p = self.position
+            cols.global_t, cols.global_source = _times(p), p[0].source
+            cols.lla = np.array([[r.lat, r.lon, r.alt] for r in p])
+            cols.global_vel = _rows(p, "vel_ned", 3)
+        if self.local:
+            loc = self.local
+            cols.local_t, cols.local_source = _times(loc), loc[0].source
+            cols.pos_ned, cols.vel_ned = _rows(loc, "pos_ned", 3), _rows(loc, "vel_ned", 3)
+        return cols
+
+    def truth_columns(self) -> StateColumns | None:
+        if not self.truth:
+            return None
+        cols = StateColumns()
+        att = [r for r in self.truth if r.q is not None]
+        if att:
+            cols.att_t, cols.q, cols.att_source = _times(att), _rows(att, "q", 4), att[0].source
+        geo = [r for r in self.truth if r.lat is not None]
+        if geo:
+            cols.global_t, cols.global_source = _times(geo), geo[0].source
+            cols.lla = np.array([[r.lat, r.lon, np.nan if r.alt is None else r.alt] for r in geo])
+            cols.global_vel = np.array([r.vel_ned if r.vel_ned is not None else np.full(3, np.nan) for r in geo])
+        loc = [r for r in self.truth if r.pos_ned is not None]
+        if loc:
+            cols.local_t, cols.local_source = _times(loc), loc[0].source
+            cols.pos_ned, cols.vel_ned = _rows(loc, "pos_ned", 3), _rows(loc, "vel_ned", 3)
+        return cols
+
+    def firmware(self) -> str | None:
+        return next((s.text for s in self.status if FIRMWARE_PATTERN.match(s.text)), None)
+
+
+@dataclass(slots=True)
+class _Read:
+    """What a format reader hands back to :func:`read_log`."""
+
+    records: _Assembler
+    messages: dict[str, int]
+    rejected: dict[str, int]
+    vehicle: VehicleInfo
+    sysids: list[int] = field(default_factory=list)
+    reboots: list[float] = field(default_factory=list)
+    truncated_at: int | None = None
+    note: str | None = None
+
+
+# --------------------------------------------------------------------------- format readers
+def _read_tlog(path: Path, progress: _Progress, name: str) -> _Read:
+    size = path.stat().st_size
+    conn = mavutil.mavlogfile(str(path), robust_parsing=True)
+    decoder, asm, counts = MavlinkDecoder(), _Assembler(), Counter[str]()
+    end, note = 0, None
+    try:
+        while True:
+            try:
+                msg = conn.recv_msg()
+            except Exception as exc:  # pymavlink on arbitrary bytes: keep what was read before
+                note = f"reading stopped at byte {end} of {size}: {type(exc).__name__}: {exc}"
+                break
+            if msg is None:
+                break
+            mtype = msg.get_type()
+            counts[mtype] += 1
+            if mtype != "BAD_DATA":  # (a cut message at the end comes back as BAD_DATA)
+                end = conn.f.tell() - conn.mav.buf_len()
+            asm.add(decoder.decode(msg))
+            if counts.total() % PROGRESS_EVERY == 0:
+                progress(end / size)
+    finally:
+        conn.close()
+    n = counts.total()
+    if decoder.vehicle is None:
+        raise LogError(f"{name}: no MAVLink vehicle in {n} messages ({end} of {size} bytes read): no HEARTBEAT "
+                       "from an autopilot (is this a telemetry log?)")
+    truncated_at = None
+    if note is None and end < size:
+        truncated_at = end
+        note = f"file ends inside a message: {size - end} bytes after byte {end} are incomplete"
+    sysid, compid = decoder.vehicle
+    vehicle = VehicleInfo(sysid, compid, decoder.mav_type, decoder.autopilot, asm.firmware())
+    sysids = sorted({sysid, *decoder.ignored})
+    return _Read(asm, dict(counts), dict(decoder.rejected), vehicle, sysids, list(decoder.reboots), truncated_at,
+                 note)
+
+
+def _read_dataflash(path: Path, progress: _Progress, name: str) -> _Read:
+    complaints = io.StringIO()
+    with contextlib.redirect_stderr(complaints):  # the indexer prints one line per bad byte
+        reader = DFReader.DFReader_binary(str(path))
+    decoder, asm = DataflashDecoder(), _Assembler()
+    wanted = list(DataflashDecoder.MESSAGE_TYPES)
+    n = 0
+    try:
+        while (msg := reader.recv_match(type=wanted)) is not None:
+            asm.add(decoder.decode(msg))
+            n += 1
+            if n % PROGRESS_EVERY == 0:
+                progress(reader.offset / reader.data_len)
+        asm.add(decoder.finish())
+    finally:
+        reader.close()
+    formats = reader.formats
+    counts = {formats[i].name: c for i, c in enumerate(reader.counts) if c > 0 and i in formats}
+    truncated_at, notes = None, []
+    last = max(((offs[-1], i) for i, offs in enumerate(reader.offsets) if offs and i in formats), default=None)
+    if last is not None:
+        end = last[0] + formats[last[1]].len
+        if end > reader.data_len:
+            truncated_at = last[0]
+            notes.append(f"file ends inside a {formats[last[1]].name} message at byte {last[0]} of "
+                         f"{reader.data_len}")
+        elif end < reader.data_len:
+            notes.append(f"{reader.data_len - end} bytes after the last message are not a message")
+    bad = complaints.getvalue().count("\n")
+    if bad:
+        notes.append(f"pymavlink skipped corrupt data ({bad} reports)")
+    vehicle = VehicleInfo(autopilot=AUTOPILOT_ARDUPILOT, firmware=asm.firmware())
+    if not counts:
+        raise LogError(f"{name}: no DataFlash messages in {reader.data_len} bytes (not a log?)")
+    return _Read(asm, counts, dict(decoder.rejected), vehicle, truncated_at=truncated_at,
+                 note="; ".join(notes) or None)
+
+
+def _read_ulog(path: Path, progress: _Progress, name: str) -> _Read:
+    try:
+        ulog = ULog(str(path), message_name_filter_list=list(UlogDecoder.TOPICS))
+    except Exception as exc:  # pyulog raises assorted errors on damaged input
+        raise LogError(f"{name}: not a readable ULog ({type(exc).__name__}: {exc})") from exc
+    progress(0.8)
+    decoder, asm = UlogDecoder(), _Assembler()
+    asm.add(decoder.decode(ulog))
+    counts = {d.name: len(d.data["timestamp"]) for d in ulog.data_list if d.multi_id == 0}
+    counts["logged_messages"] = len(ulog.logged_messages)
+    mav_type = ulog.initial_parameters.get("MAV_TYPE")
+    vehicle = VehicleInfo(mav_type=None if mav_type is None else int(mav_type), autopilot=AUTOPILOT_PX4,
+                          firmware=ulog_firmware(ulog))
+    note = "pyulog reports a corrupt file (data after the damage may be missing)" if ulog.file_corruption else None
+    return _Read(asm, counts, dict(decoder.rejected), vehicle, note=note)
+
+
+READERS: dict[str, Callable[[Path, _Progress, str], _Read]] = {
+    "tlog": _read_tlog, "dataflash": _read_dataflash, "ulog": _read_ulog}
+
+
+# --------------------------------------------------------------------------- the entry point
+def _sniff(head: bytes, suffix: str) -> str | None:
+    """The log format of a file from its first bytes, else from its extension (None if neither says)."""
+    if head.startswith(ULOG_MAGIC):
+        return "ulog"
+    if head.startswith(DATAFLASH_MAGIC):
+        return "dataflash"
+    if len(head) > 8 and head[8] in MAVLINK_START:
+        return "tlog"
+    return FORMAT_OF_SUFFIX.get(suffix.lower())
+
+
+def _gunzip(path: Path, out: Path, progress: _Progress) -> tuple[int, str | None]:
+    """Decompress ``path`` (gzip, one or more members) into ``out``: the bytes written, and a note when the
+    stream is cut or damaged part-way (None when it is whole). Streams with zlib so that the data before a
+    cut is kept (GzipFile.read discards it)."""
+    size = path.stat().st_size
+    written, damage = 0, None
+    inflate = zlib.decompressobj(GZIP_WBITS)
+    with path.open("rb") as raw, out.open("wb") as dst:
+        try:
+            while block := raw.read(GZIP_CHUNK):
+                while block:
+                    data = inflate.decompress(block)
+                    dst.write(data)
+                    written += len(data)
+                    block = b""
+                    if inflate.eof and inflate.unused_data:  # the next gzip member
+                        block, inflate = inflate.unused_data, zlib.decompressobj(GZIP_WBITS)
+                progress(raw.tell() / size)
+        except zlib.error as exc:
+            damage = str(exc)
+    if written == 0:
+        raise LogError(f"{path}: not a readable gzip file ({damage or 'no data'})")
+    if damage is not None:
+        return written, f"gzip stream damaged after {written} decompressed bytes ({damage})"
+    if not inflate.eof:
+        return written, f"gzip stream ends early after {written} decompressed bytes (a cut .gz)"
+    return written, None
+
+
+def _read_file(path: Path, name: str, progress: _Progress) -> tuple[str, _Read]:
+    with path.open("rb") as f:
+        head = f.read(16)
+    kind = _sniff(head, path.suffix)
+    if kind is None:
+        raise LogError(f"{name}: not a flight log: its first bytes {head[:8]!r} are neither a .tlog, a "
+                       "DataFlash .bin nor a .ulg")
+    return kind, READERS[kind](path, progress, name)
+
+
+def read_log(path: str | Path, progress: Progress | None = None) -> FlightLog:
+    """Read a .tlog / .bin / .ulg flight log, or a gzip of one (see the module docstring).
+
+    progress, if given, is called with the fraction read (0..1, by bytes or file offset) as it reads.
+    Raises :class:`LogError` for an unreadable, empty or non-log file, and for a log without IMU data.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LogError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise LogError(f"{path}: empty file (0 bytes)")
+    with path.open("rb") as f:
+        compressed = f.read(2) == GZIP_MAGIC
+    gz_note, unpacked = None, 0
+    if compressed:
+        with tempfile.TemporaryDirectory(prefix="wingbeat-log-") as tmp:
+            inner = Path(tmp) / (path.stem if path.suffix.lower() == ".gz" else path.name)
+            unpacked, gz_note = _gunzip(path, inner, _Progress(progress, 0.0, 0.3))
+            if unpacked == 0:
+                raise LogError(f"{path}: empty gzip file (0 bytes once decompressed)")
+            kind, read = _read_file(inner, str(path), _Progress(progress, 0.3, 1.0))
+    else:
+        kind, read = _read_file(path, str(path), _Progress(progress, 0.0, 1.0))
+    notes = [n for n in (gz_note, read.note) if n]
+    asm = read.records
+    if not asm.imu:
+        where = f" ({'; '.join(notes)})" if notes else ""
+        raise LogError(f"{path}: no IMU data in {sum(read.messages.values())} {kind} messages{where}; "
+                       f"rejected: {read.rejected or 'none'}")
+    truncated_at = read.truncated_at
+    if truncated_at is None and gz_note is not None:
+        truncated_at = unpacked  # the decompressed stream ends at a message boundary, by chance
+    if progress is not None:
+        progress(1.0)
+    return FlightLog(
+        source=path, format=kind, compressed=compressed, sensors=asm.sensors(), onboard=asm.onboard(),
+        truth=asm.truth_columns(), declination=asm.declination(), params=asm.params, sysids=read.sysids,
+        vehicle=read.vehicle, messages=read.messages, rejected=read.rejected, status=asm.status,
+        reboots=read.reboots, truncated_at=truncated_at, note="; ".join(notes) or None)
+
+
+__all__ = ["ATTITUDE_PREFERENCE", "FlightLog", "LogError", "StateColumns", "VehicleInfo", "read_log"]

@@ -119,7 +119,9 @@ def wingbeat_step(st: FloatArray, prm: FloatArray, t: float, accel_down: float, 
     if st[W_HAVE_T] == 0.0:
         st[W_HAVE_T], st[W_T] = 1.0, t
     dt = t - st[W_T]
-    if dt > prm[Q_GAP]:  # restart the observer from this sample, keep the frequency
+    # A gap, or a step too long to resolve the highest modelled harmonic (4 samples a period: a slow
+    # telemetry-rate IMU), restarts the observer from this sample: no wingbeat is reported.
+    if dt > min(prm[Q_GAP], 0.5 * np.pi / (nh * prm[Q_WMAX])):  # keep the frequency
         st[W_X:] = 0.0
         st[W_T], st[W_DC], st[W_LOCKED] = t, 0.0, 0.0
         dt = 0.0

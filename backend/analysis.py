@@ -1,0 +1,151 @@
+"""``wingbeat analyze``: the whole pipeline over a recorded flight, beside the vehicle's own estimate.
+
+Writes ``states.csv`` (DESIGN.md: ``t,qw,qx,qy,qz,pos_n,pos_e,pos_d,vel_n,vel_e,vel_d,height_source``,
+then the same names prefixed ``onboard_`` for the vehicle's estimate at that time, empty where absent)
+and ``metrics.json`` (ours against the onboard estimate, and against the truth where the log carries it:
+SITL's SIMSTATE or DataFlash SIM/SIM2).
+
+Frames: t is the log's own boot time base (s); positions are NED metres about our origin (the first
+GPS fix). The onboard and truth positions are placed in that frame from their latitude, longitude and
+altitude. Heights differ by design - ours is the barometer's height above the origin, the vehicle's
+may be its EKF's AMSL altitude - so the vertical error is reported both as it is and with the median
+offset removed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from backend.link.logs import FlightLog, StateColumns, read_log
+from backend.tables import write_csv, write_json
+from estimators.attitude import AttitudeSettings
+from estimators.geodesy import lla_to_ned
+from estimators.metrics import attitude_rmse, euler_rmse
+from estimators.periodic import WingbeatSettings
+from estimators.pipeline import PipelineSettings, StateTrack, run_pipeline
+from estimators.position import HEIGHT_SOURCES
+
+MAV_TYPE_FLAPPING_WING = 16
+MAX_AGE = 1.0  # s: a reference sample older than this at one of our times counts as absent
+STATE_NAMES = ("qw", "qx", "qy", "qz", "pos_n", "pos_e", "pos_d", "vel_n", "vel_e", "vel_d")
+
+
+@dataclass(frozen=True, slots=True)
+class Reference:
+    """A reference estimate (onboard or truth) sampled at our times: q (N, 4), pos and vel (N, 3)
+    in our NED frame; NaN rows where absent."""
+
+    q: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    sources: dict[str, str]
+
+
+def sample_at(src_t: np.ndarray, values: np.ndarray, t: np.ndarray, max_age: float = MAX_AGE) -> np.ndarray:
+    """The latest ``values`` row at or before each of ``t`` (s), NaN where none is younger than ``max_age``."""
+    out = np.full((t.size, values.shape[1]), np.nan)
+    if src_t.size == 0:
+        return out
+    idx = np.searchsorted(src_t, t, side="right") - 1
+    ok = (idx >= 0) & (t - src_t[np.maximum(idx, 0)] <= max_age)
+    out[ok] = values[idx[ok]]
+    return out
+
+
+def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | None) -> Reference:
+    """Sample an onboard or truth estimate at our times, positions in our NED frame."""
+    q = sample_at(state.att_t, state.q, t)
+    pos = np.full((t.size, 3), np.nan)
+    vel = np.full((t.size, 3), np.nan)
+    sources = {"attitude": state.att_source}
+    if state.global_t.size and origin_lla is not None:
+        lla = sample_at(state.global_t, state.lla, t)
+        pos = lla_to_ned(np.nan_to_num(lla, nan=origin_lla[2]), origin_lla)
+        pos[np.isnan(lla[:, 0])] = np.nan
+        pos[np.isnan(lla[:, 2]), 2] = np.nan
+        vel = sample_at(state.global_t, state.global_vel, t)
+        sources["position"] = state.global_source
+    if state.local_t.size and np.all(np.isnan(vel)):
+        vel = sample_at(state.local_t, state.vel_ned, t)
+        sources["velocity"] = state.local_source
+    return Reference(q, pos, vel, sources)
+
+
+def _rms(x: np.ndarray) -> float | None:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else None
+
+
+def compare(track: StateTrack, ref: Reference) -> dict:
+    """Ours against a reference: attitude (BROAD metric and Euler, deg), position and velocity (m, m/s)."""
+    finite_q = np.all(np.isfinite(ref.q), axis=1)
+    out: dict = {"sources": ref.sources, "samples": int(track.t.size)}
+    if finite_q.any():
+        out["attitude_deg"] = attitude_rmse(track.q, ref.q, finite_q)
+        out["euler_deg"] = euler_rmse(track.q, ref.q, finite_q)
+        out["attitude_samples"] = int(finite_q.sum())
+    d = track.pos_ned - ref.pos
+    horizontal = np.hypot(d[:, 0], d[:, 1])
+    vertical = d[:, 2]
+    offset = float(np.nanmedian(vertical)) if np.isfinite(vertical).any() else None
+    out["position_m"] = {
+        "horizontal_rms": _rms(horizontal),
+        "vertical_rms": _rms(vertical),
+        "vertical_median_offset": offset,
+        "vertical_rms_offset_removed": _rms(vertical - offset) if offset is not None else None,
+    }
+    out["velocity_rms_mps"] = _rms(np.linalg.norm(track.vel_ned - ref.vel, axis=1))
+    return out
+
+
+def settings_for(log: FlightLog) -> PipelineSettings:
+    """Pipeline settings for a recorded vehicle: its declination; the periodic-equivalent correction only
+    for a flapping wing (on a rotor or a fixed wing it would chase vibration)."""
+    flapping = log.vehicle.mav_type == MAV_TYPE_FLAPPING_WING
+    return PipelineSettings(attitude=AttitudeSettings(declination=log.declination or 0.0),
+                            periodic=WingbeatSettings() if flapping else None)
+
+
+def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:
+    """Read ``path``, run the pipeline, write ``states.csv`` and ``metrics.json`` into ``out_dir``;
+    returns the metrics."""
+    log = read_log(path, progress)
+    track = run_pipeline(log.sensors, settings_for(log))
+    onboard = reference_at(log.onboard, track.t, track.origin_lla)
+    columns: dict[str, np.ndarray] = {"t": track.t}
+    ours = np.column_stack([track.q, track.pos_ned, track.vel_ned])
+    for i, name in enumerate(STATE_NAMES):
+        columns[name] = ours[:, i]
+    columns["height_source"] = np.asarray(HEIGHT_SOURCES)[track.height_source]
+    theirs = np.column_stack([onboard.q, onboard.pos, onboard.vel])
+    for i, name in enumerate(STATE_NAMES):
+        columns[f"onboard_{name}"] = theirs[:, i]
+    metrics = {
+        "log": str(log.source), "format": log.format, "duration_s": log.duration,
+        "vehicle": {"sysid": log.vehicle.sysid, "mav_type": log.vehicle.mav_type,
+                    "firmware": log.vehicle.firmware},
+        "origin_lla": None if track.origin_lla is None else track.origin_lla.tolist(),
+        "declination_rad": log.declination, "periodic_correction": settings_for(log).periodic is not None,
+        "height_source_switches": [{"t": float(t), "to": HEIGHT_SOURCES[int(c)]}
+                                   for t, c in zip(track.position.switch_t, track.position.switch_to,
+                                                   strict=True)],
+        "rejected_samples": log.rejected, "truncated_at": log.truncated_at, "note": log.note,
+        "vs_onboard": compare(track, onboard),
+    }
+    if log.truth is not None:
+        truth = reference_at(log.truth, track.t, track.origin_lla)
+        metrics["vs_truth"] = compare(track, truth)
+        metrics["onboard_vs_truth_attitude_deg"] = _reference_attitude(onboard, truth)
+    out_dir = Path(out_dir)
+    write_csv(out_dir / "states.csv", columns)
+    write_json(out_dir / "metrics.json", metrics)
+    return metrics
+
+
+def _reference_attitude(a: Reference, b: Reference) -> dict | None:
+    both = np.all(np.isfinite(a.q), axis=1) & np.all(np.isfinite(b.q), axis=1)
+    return euler_rmse(a.q, b.q, both) if both.any() else None

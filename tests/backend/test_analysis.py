@@ -1,0 +1,55 @@
+"""``wingbeat analyze``: the pipeline over recorded flights, written as DESIGN.md pins it."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backend.analysis import STATE_NAMES, analyze, sample_at
+from backend.cli import main
+
+LOGS = ["logs/px4-quad-realflight-cubeorange-hop.ulg", "logs/ardupilot-copter-realflight-dronekit-log171.bin",
+        "sitl/arduplane_sitl_flight.tlog"]
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_analyze_writes_states_and_metrics(shared_data: Path, tmp_path: Path, name: str) -> None:
+    metrics = analyze(shared_data / name, tmp_path)
+    with open(tmp_path / "states.csv", newline="") as handle:
+        reader = csv.reader(handle)
+        header = next(reader)
+        rows = [next(reader) for _ in range(200)]
+    expected = ["t", *STATE_NAMES, "height_source", *(f"onboard_{n}" for n in STATE_NAMES)]
+    assert header == expected
+    assert {r[header.index("height_source")] for r in rows} <= {"baro", "gps"}
+    t = np.array([float(r[0]) for r in rows])
+    assert np.all(np.diff(t) > 0)
+    q = np.array([[float(r[i]) for i in range(1, 5)] for r in rows])
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["vs_onboard"]["attitude_samples"] > 0
+    assert saved["vs_onboard"]["euler_deg"]["roll"] == pytest.approx(metrics["vs_onboard"]["euler_deg"]["roll"])
+    if name.startswith("sitl"):
+        assert "vs_truth" in saved and saved["vs_truth"]["attitude_samples"] > 0
+        assert saved["onboard_vs_truth_attitude_deg"]["roll"] < 1.0  # ArduPilot's EKF: the yardstick
+
+
+def test_analyze_refuses_a_file_that_is_not_a_log(tmp_path: Path, capsys) -> None:
+    bogus = tmp_path / "notes.tlog"
+    bogus.write_text("this is not a flight log\n" * 50)
+    assert main(["analyze", str(bogus), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "notes.tlog" in err
+    assert not (tmp_path / "out" / "states.csv").exists()
+
+
+def test_sample_at_takes_the_latest_young_sample() -> None:
+    src_t = np.array([0.0, 1.0, 5.0])
+    values = np.array([[1.0], [2.0], [3.0]])
+    got = sample_at(src_t, values, np.array([-1.0, 0.5, 1.0, 3.5, 5.2]), max_age=1.0)[:, 0]
+    np.testing.assert_array_equal(np.isnan(got), [True, False, False, True, False])
+    np.testing.assert_array_equal(got[[1, 2, 4]], [1.0, 2.0, 3.0])

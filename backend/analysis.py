@@ -103,11 +103,13 @@ def compare(track: StateTrack, ref: Reference) -> dict:
 
 
 def settings_for(log: FlightLog) -> PipelineSettings:
-    """Pipeline settings for a recorded vehicle: its declination; the periodic-equivalent correction only
-    for a flapping wing (on a rotor or a fixed wing it would chase vibration)."""
+    """Pipeline settings for a recorded vehicle: its declination; the periodic-equivalent correction (and
+    no vertical GPS acceleration) only for a flapping wing: on a rotor or a fixed wing the tracker would
+    chase vibration, and the climb-out's vertical acceleration must be compensated."""
     flapping = log.vehicle.mav_type == MAV_TYPE_FLAPPING_WING
     return PipelineSettings(attitude=AttitudeSettings(declination=log.declination or 0.0),
-                            periodic=WingbeatSettings() if flapping else None)
+                            periodic=WingbeatSettings() if flapping else None,
+                            gps_accel_vertical=not flapping)
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:

@@ -56,6 +56,7 @@ class PipelineSettings:
     periodic: WingbeatSettings | None = WingbeatSettings()  # None: no periodic-equivalent correction
     align_time: float = 1.0  # s of samples averaged for the initial attitude
     gps_accel_span: float = 1.0  # s, baseline of the GPS velocity difference (turn compensation)
+    gps_accel_vertical: bool = False  # also its vertical part: not on a flapping wing (aliased heave)
     min_fix_type: int = 3  # GPS_FIX_TYPE below which fixes are ignored (3 = 3D)
 
     def __post_init__(self) -> None:
@@ -104,15 +105,16 @@ class StateTrack:
 
 
 class GpsAcceleration:
-    """The vehicle's horizontal NED acceleration (m/s^2) from GPS velocity differences over ``span`` s.
+    """The vehicle's NED acceleration (m/s^2) from GPS velocity differences over ``span`` s.
 
-    The vertical component is 0: the wingbeat heave dominates vertical GPS velocity and is removed in
-    the attitude filter's NED-frame gravity reference instead. NaN until a baseline of at least half
-    the span exists.
+    On a flapping wing the vertical component is left 0 (``vertical=False``): the wingbeat heave
+    dominates vertical GPS velocity, aliased by the 5 Hz fixes, and the attitude filter's NED-frame
+    gravity reference removes it instead. NaN until a baseline of at least half the span exists.
     """
 
-    def __init__(self, span: float) -> None:
+    def __init__(self, span: float, vertical: bool = False) -> None:
         self.span = span
+        self.vertical = vertical
         self._fixes: deque[tuple[float, FloatArray]] = deque()
 
     def update(self, t: float, vel_ned: FloatArray) -> FloatArray:
@@ -126,7 +128,7 @@ class GpsAcceleration:
         if baseline < 0.5 * self.span:
             return np.full(3, np.nan)
         a = (vel_ned - v0) / baseline
-        return np.array([a[0], a[1], 0.0])
+        return np.array([a[0], a[1], a[2] if self.vertical else 0.0])
 
 
 def _calibrate(result: CalibrationResult | None, raw: FloatArray) -> FloatArray:
@@ -142,7 +144,7 @@ class Pipeline:
         self.position = PositionFilter(settings.position)
         self._mag_filter = SlidingWindowFilter(settings.mag_window) if settings.mag_window else None
         self.wingbeat = WingbeatEstimator(settings.periodic) if settings.periodic else None
-        self._gps_accel = GpsAcceleration(settings.gps_accel_span)
+        self._gps_accel = GpsAcceleration(settings.gps_accel_span, settings.gps_accel_vertical)
         self._accel_ned = np.full(3, np.nan)
         self._pending_mag: FloatArray | None = None
         self._align_accel: list[FloatArray] = []
@@ -266,7 +268,7 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
 
     gps_t, gps_lla, gps_vel, gps_acc = log.gps_t, log.gps_lla, log.gps_vel, log.gps_acc
     origin = gps_lla[0].copy() if gps_t.size else None
-    differ = GpsAcceleration(settings.gps_accel_span)
+    differ = GpsAcceleration(settings.gps_accel_span, settings.gps_accel_vertical)
     gps_accel = np.array([differ.update(float(t), v) for t, v in zip(gps_t, gps_vel, strict=True)]).reshape(-1, 3)
 
     t = imu_t[start:]

@@ -86,9 +86,11 @@ ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 # SCALED_IMU2/3 the second and third (used only when nothing of the first IMU is streamed).
 IMU_PREFERENCE = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3")
 HIGHRES_MAG_UPDATED = 0b111 << 6  # HIGHRES_IMU fields_updated bits of xmag, ymag, zmag
+NULL_ISLAND_DEGE7 = 100_000  # |lat| and |lon| below 0.01 deg: a position an EKF reports before it has an origin
 
 
 # --------------------------------------------------------------------------- records
+
 @dataclass(frozen=True, slots=True)
 class OnboardAttitude:
     """The vehicle's own attitude estimate: q (4,) body FRD -> NED, scalar first.
@@ -505,8 +507,8 @@ class MavlinkDecoder:
         self._gate.admit(out, f"attitude:{mtype}", OnboardAttitude(t, _unit_q(msg.q1, msg.q2, msg.q3, msg.q4), mtype))
 
     def _global_position(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
-        if msg.lat == 0 and msg.lon == 0:
-            self._gate.reject("position", "unset")  # no position yet
+        if abs(msg.lat) < NULL_ISLAND_DEGE7 and abs(msg.lon) < NULL_ISLAND_DEGE7:
+            self._gate.reject("position", "unset")  # no origin yet: ArduPilot reports about (0, 0)
             return
         self._gate.admit(out, "position", OnboardPosition(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
                                                           _vec(msg.vx, msg.vy, msg.vz, 0.01), mtype))

@@ -265,3 +265,10 @@ def test_ulog_topics_and_rejections():
     assert dec.rejected["gps:no_fix"] == 1
     assert of_type(out, Declination)[0].declination == pytest.approx(math.radians(10.0))
     assert [r.t for r in out] == sorted(r.t for r in out)
+
+
+def test_position_before_the_ekf_origin_is_rejected():
+    """ArduPilot reports about (0, 0) (here 990 degE7, -343 degE7) until its EKF has an origin."""
+    dec = ready_decoder()
+    out = dec.decode(wire(mavlink.MAVLink_global_position_int_message(3000, 990, -343, 20, 20, 0, 0, 0, 0)))
+    assert out == [] and dec.rejected["position:unset"] == 1

@@ -1,0 +1,403 @@
+"""The live MAVLink link: one thread owns the connection, decodes what arrives, keeps the vehicle talking.
+
+    with LiveLink("udpin:0.0.0.0:14550", on_record=store.add) as link:   # starts the thread
+        link.health          # LinkHealth(connected=True, state="up", messages_per_s=330.0, ...)
+        link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+
+The loop (thread ``mavlink-live``), one pass per received message or ``recv_timeout``:
+
+1. receive one message (blocking, short timeout); count it for health: sequence gaps per (sysid, compid)
+   mod 256 are losses, ``BAD_DATA`` and pymavlink's ``total_receive_errors`` are CRC / framing errors;
+2. decode it with one :class:`~backend.link.decode.MavlinkDecoder` and hand every record to
+   ``on_record`` (an exception there is counted in ``callback_errors`` and logged; the loop goes on);
+3. a GCS HEARTBEAT every ``heartbeat_interval`` s (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID);
+4. the link state: "waiting" until the vehicle's first HEARTBEAT (an autopilot, not another GCS),
+   "up" while its heartbeats keep coming, "lost" ``lost_after`` s after the last; back to "up" on the
+   next one. Every time the link comes up, the streams the estimators need are requested with
+   MAV_CMD_SET_MESSAGE_INTERVAL (``LiveLinkSettings.rates``), one command in flight at a time, each
+   resent ``ack_retries`` times (confirmation 1, 2, ...) when no ack comes within ``ack_timeout`` s;
+   when an ack is UNSUPPORTED, or one never comes, REQUEST_DATA_STREAM is sent instead: ALL at
+   ``fallback_rate``, then each ArduPilot group at the fastest rate asked of its messages;
+5. drain the outgoing queue of :meth:`LiveLink.send` / :meth:`LiveLink.send_command_long`.
+
+Wall times are ``time.monotonic`` seconds. Thread-safety: the loop thread alone touches the connection;
+other threads enqueue messages and read :attr:`LiveLink.health`, a snapshot taken under a lock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, Literal
+
+from backend.link.decode import AUTOPILOT_INVALID, MavlinkDecoder, MavlinkDecoderSettings, Record
+from backend.link.spec import LinkSpec, bound_port, mavlink, open_link
+
+log = logging.getLogger(__name__)
+
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = 190
+SEQ_MODULUS = 256
+REORDER_GAP = SEQ_MODULUS // 2  # a sequence "gap" this large is a late or repeated packet, not a loss
+
+STREAM_RATES: Mapping[str, float] = MappingProxyType({
+    "HIGHRES_IMU": 200.0, "SCALED_PRESSURE": 50.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 25.0,
+    "GLOBAL_POSITION_INT": 10.0, "SIMSTATE": 25.0})
+"""Message name -> requested rate, Hz: what the estimators need."""
+
+DATA_STREAM_GROUPS: Mapping[int, tuple[str, ...]] = MappingProxyType({
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("HIGHRES_IMU", "SCALED_PRESSURE", "RAW_IMU", "SCALED_IMU"),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("GPS_RAW_INT", "SYS_STATUS"),
+    mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "SIMSTATE", "AHRS2")})
+"""REQUEST_DATA_STREAM group -> the messages ArduPilot streams in it (the fallback's per-group rates)."""
+
+LinkState = Literal["waiting", "up", "lost"]
+StreamRequest = Literal["none", "pending", "interval", "data_stream"]
+
+
+@dataclass(frozen=True)
+class LiveLinkSettings:
+    """How the live link talks to the vehicle. Times in s (wall, monotonic), rates in Hz."""
+
+    rates: Mapping[str, float] = field(default_factory=lambda: STREAM_RATES)  # SET_MESSAGE_INTERVAL requests
+    heartbeat_interval: float = 1.0  # between GCS heartbeats
+    lost_after: float = 3.5  # since the last vehicle heartbeat: the link is "lost"
+    ack_timeout: float = 0.5  # for the ack of one SET_MESSAGE_INTERVAL
+    ack_retries: int = 2  # resends of an unanswered SET_MESSAGE_INTERVAL before REQUEST_DATA_STREAM
+    fallback_rate: float = 10.0  # REQUEST_DATA_STREAM(ALL) rate before the per-group requests
+    rate_window: float = 2.0  # sliding window of messages_per_s
+    recv_timeout: float = 0.02  # longest blocking receive of one loop pass
+    source_system: int = GCS_SYSTEM_ID
+    source_component: int = GCS_COMPONENT_ID
+    decoder: MavlinkDecoderSettings = field(default_factory=MavlinkDecoderSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("heartbeat_interval", "lost_after", "ack_timeout", "fallback_rate", "rate_window",
+                     "recv_timeout"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"LiveLinkSettings.{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.ack_retries, int) and self.ack_retries >= 0):
+            raise ValueError(f"LiveLinkSettings.ack_retries must be an integer >= 0, got {self.ack_retries!r}")
+        for name, hz in self.rates.items():
+            if not hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"):
+                raise ValueError(f"LiveLinkSettings.rates: unknown MAVLink message {name!r}")
+            if not (math.isfinite(hz) and hz > 0.0):
+                raise ValueError(f"LiveLinkSettings.rates[{name!r}] must be a finite rate > 0 Hz, got {hz!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class LinkHealth:
+    """A snapshot of the link. ``vehicle`` is (sysid, compid) of the autopilot once heard, else None.
+
+    messages_per_s: received over the last ``rate_window`` s; received: messages since start (BAD_DATA
+    excluded); lost: packets missing from the per-(sysid, compid) sequence numbers; loss_fraction =
+    lost / (lost + sequenced received), 0 before any; crc_errors: packets pymavlink rejected (bad CRC,
+    bad framing); last_heartbeat_age_s: s since the vehicle's last HEARTBEAT (None before any);
+    stream_request: how the streams were last asked for; acks: SET_MESSAGE_INTERVAL acks of that request;
+    callback_errors: exceptions raised by ``on_record``.
+    """
+
+    connected: bool
+    state: LinkState
+    vehicle: tuple[int, int] | None
+    messages_per_s: float
+    received: int
+    lost: int
+    loss_fraction: float
+    crc_errors: int
+    last_heartbeat_age_s: float | None
+    stream_request: StreamRequest
+    acks: int
+    callback_errors: int
+
+
+class LiveLinkError(RuntimeError):
+    """The live link was used wrongly (started twice, sent to before any vehicle is known)."""
+
+
+class _SequenceCounter:
+    """Losses from MAVLink sequence numbers, per (sysid, compid)."""
+
+    def __init__(self) -> None:
+        self.last: dict[tuple[int, int], int] = {}
+        self.sequenced = 0
+        self.lost = 0
+
+    def observe(self, source: tuple[int, int], seq: int) -> None:
+        previous = self.last.get(source)
+        self.sequenced += 1
+        if previous is None:
+            self.last[source] = seq
+            return
+        gap = (seq - previous - 1) % SEQ_MODULUS
+        if gap >= REORDER_GAP:  # late or duplicated: it was already counted (as lost or received)
+            return
+        self.lost += gap
+        self.last[source] = seq
+
+    def forget(self, source: tuple[int, int]) -> None:
+        """The source restarted (its sequence starts again): do not count the jump as loss."""
+        self.last.pop(source, None)
+
+    @property
+    def loss_fraction(self) -> float:
+        total = self.lost + self.sequenced
+        return self.lost / total if total else 0.0
+
+
+class LiveLink:
+    """A live MAVLink link to one vehicle (see the module docstring).
+
+    ``url`` is a link URL or :class:`LinkSpec` (``udpin:127.0.0.1:0`` binds a free port: read
+    :attr:`local_port` after :meth:`start`); ``on_record`` is called on the link thread with every
+    decoded record. ``decoder`` (its ``rejected``, ``vehicle``, ``reboots``) is written by the link
+    thread: read it from elsewhere as a momentary value only.
+    """
+
+    def __init__(self, url: str | LinkSpec, on_record: Callable[[Record], None],
+                 settings: LiveLinkSettings = LiveLinkSettings()) -> None:
+        self.url = url
+        self.on_record = on_record
+        self.settings = settings
+        self.decoder = MavlinkDecoder(settings.decoder)
+        self._conn: Any = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._outbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        # Concurrency: the loop thread writes every field below; _lock guards them against the
+        # reads of ``health`` (one consistent snapshot) and of ``vehicle`` by send_command_long.
+        self._lock = threading.Lock()
+        self._state: LinkState = "waiting"
+        self._vehicle: tuple[int, int] | None = None
+        self._last_heartbeat: float | None = None
+        self._arrivals: deque[float] = deque()
+        self._received = 0
+        self._bad_data = 0
+        self._receive_errors = 0  # pymavlink's total_receive_errors, copied by the loop
+        self._sequence = _SequenceCounter()
+        self._callback_errors = 0
+        self._stream_request: StreamRequest = "none"
+        self._acks = 0
+        self._ack_result: int | None = None  # the answer to the request in flight, set on receipt
+        # loop thread only: the SET_MESSAGE_INTERVAL request in flight
+        self._to_request: list[str] = []
+        self._tries = 0
+        self._ack_deadline = 0.0
+        self._next_heartbeat = 0.0
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Open the link (raises LinkSpecError / LinkOpenError here) and start the loop thread."""
+        if self._thread is not None:
+            raise LiveLinkError("the live link is already started")
+        s = self.settings
+        self._conn = open_link(self.url, s.source_system, s.source_component)
+        self._thread = threading.Thread(target=self._run, name="mavlink-live", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the loop, join it and close the connection. Idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                raise LiveLinkError(f"live link thread did not stop within {timeout} s")
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def __enter__(self) -> LiveLink:
+        if self._thread is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def local_port(self) -> int | None:
+        """The bound port of a listening link (udpin/tcpin) once started, else None."""
+        return None if self._conn is None else bound_port(self._conn)
+
+    @property
+    def health(self) -> LinkHealth:
+        """A consistent snapshot of the link's state and counters (any thread)."""
+        now = time.monotonic()
+        with self._lock:
+            while self._arrivals and self._arrivals[0] < now - self.settings.rate_window:
+                self._arrivals.popleft()
+            errors = max(self._bad_data, self._receive_errors)  # a BAD_DATA is counted in both
+            age = None if self._last_heartbeat is None else now - self._last_heartbeat
+            return LinkHealth(self._state == "up", self._state, self._vehicle,
+                              len(self._arrivals) / self.settings.rate_window, self._received,
+                              self._sequence.lost, self._sequence.loss_fraction, errors, age,
+                              self._stream_request, self._acks, self._callback_errors)
+
+    # ------------------------------------------------------------------ sending (any thread)
+    def send(self, msg: Any) -> None:
+        """Queue a pymavlink message object (e.g. ``mavlink.MAVLink_set_mode_message(...)``) for the
+        loop to send."""
+        if not hasattr(msg, "pack"):
+            raise TypeError(f"send() takes a MAVLink message object, got {type(msg).__name__}")
+        self._outbox.put(msg)
+
+    def send_command_long(self, command: int, *params: float, confirmation: int = 0,
+                          target: tuple[int, int] | None = None) -> None:
+        """Queue a COMMAND_LONG (up to 7 params, the rest 0) to ``target`` (sysid, compid), by default
+        the vehicle. Raises LiveLinkError before any vehicle is known."""
+        if len(params) > 7:
+            raise ValueError(f"COMMAND_LONG has 7 params, got {len(params)}")
+        if target is None:
+            with self._lock:
+                target = self._vehicle
+            if target is None:
+                raise LiveLinkError("no vehicle heard yet: pass target=(sysid, compid)")
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        if not all(math.isfinite(x) for x in p):
+            raise ValueError(f"COMMAND_LONG params must be finite, got {p}")
+        self.send(mavlink.MAVLink_command_long_message(target[0], target[1], command, confirmation, *p))
+
+    # ------------------------------------------------------------------ the loop
+    def _run(self) -> None:
+        conn = self._conn
+        while not self._stop.is_set():
+            try:
+                msg = conn.recv_match(blocking=True, timeout=self.settings.recv_timeout)
+            except OSError as exc:  # e.g. a serial device unplugged; keep trying until stopped
+                log.warning("live link receive failed: %s", exc)
+                self._stop.wait(0.1)
+                msg = None
+            now = time.monotonic()
+            try:
+                if msg is not None:
+                    self._receive(msg, now)
+                self._housekeeping(conn, now)
+            except Exception:  # a decoder or socket surprise must not end the link either
+                log.exception("live link loop pass failed")
+
+    def _receive(self, msg: Any, now: float) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            with self._lock:
+                self._bad_data += 1
+            return
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        with self._lock:
+            self._received += 1
+            self._arrivals.append(now)
+            while self._arrivals[0] < now - self.settings.rate_window:  # bounded even if health is never read
+                self._arrivals.popleft()
+            if msg.get_msgId() >= 0:
+                self._sequence.observe(source, msg.get_seq())
+            if mtype == "HEARTBEAT":
+                self._heartbeat(msg, source, now)
+            elif mtype == "COMMAND_ACK" and source == self._vehicle:
+                self._command_ack(msg)
+        for record in self.decoder.decode(msg):
+            try:
+                self.on_record(record)
+            except Exception:  # the callback's bug must not kill the link
+                with self._lock:
+                    self._callback_errors += 1
+                    count = self._callback_errors
+                if count == 1 or count % 1000 == 0:
+                    log.exception("on_record raised (%d times so far)", count)
+
+    def _heartbeat(self, msg: Any, source: tuple[int, int], now: float) -> None:
+        """(under _lock) A vehicle heartbeat keeps the link up; the first after waiting/lost brings it up."""
+        if msg.autopilot == AUTOPILOT_INVALID or source[0] == self.settings.source_system:
+            return  # another GCS, a radio, or ourselves echoed
+        if self._vehicle is None:
+            self._vehicle = source
+        if source != self._vehicle:
+            return
+        self._last_heartbeat = now
+        if self._state != "up":
+            if self._state == "lost":
+                self._sequence.forget(source)  # a restarted vehicle starts its sequence again
+            self._state = "up"
+            self._stream_request = "none"  # (re)request the streams in housekeeping
+
+    def _command_ack(self, msg: Any) -> None:
+        """(under _lock) The answer to the SET_MESSAGE_INTERVAL in flight (an ack names the command, not
+        the message: a late ack of an earlier try is taken as this one's)."""
+        if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and self._stream_request == "pending":
+            self._ack_result = int(msg.result)
+
+    def _housekeeping(self, conn: Any, now: float) -> None:
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + self.settings.heartbeat_interval
+            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                    mavlink.MAV_STATE_ACTIVE)
+        with self._lock:
+            self._receive_errors = int(conn.mav.total_receive_errors)
+            if (self._state == "up" and self._last_heartbeat is not None
+                    and now - self._last_heartbeat > self.settings.lost_after):
+                self._state = "lost"
+                log.warning("vehicle %s lost: no heartbeat for %.1f s", self._vehicle, self.settings.lost_after)
+        self._request_streams(conn, now)
+        while True:
+            try:
+                msg = self._outbox.get_nowait()
+            except queue.Empty:
+                break
+            conn.mav.send(msg)
+
+    def _request_streams(self, conn: Any, now: float) -> None:
+        """One SET_MESSAGE_INTERVAL in flight at a time, each retried ``ack_retries`` times; UNSUPPORTED
+        or no answer at all -> REQUEST_DATA_STREAM. FAILED (a message the vehicle does not stream) is an
+        answer: the next message is asked for."""
+        with self._lock:
+            if self._state != "up" or self._vehicle is None:
+                return
+            vehicle, request = self._vehicle, self._stream_request
+            result, self._ack_result = self._ack_result, None
+            if request == "none":
+                self._stream_request, self._acks = "pending", 0
+                self._to_request, self._tries = list(self.settings.rates), 0
+            elif request != "pending":
+                return
+            elif result == mavlink.MAV_RESULT_UNSUPPORTED:
+                self._stream_request = "data_stream"
+            elif result is not None:
+                self._acks += 1
+                self._to_request.pop(0)
+                self._tries = 0
+                if not self._to_request:
+                    self._stream_request = "interval"
+            elif now < self._ack_deadline:
+                return
+            elif self._tries > self.settings.ack_retries:
+                self._stream_request = "data_stream"
+            request = self._stream_request
+        if request == "data_stream":
+            log.info("SET_MESSAGE_INTERVAL refused or not acked by %s: REQUEST_DATA_STREAM instead", vehicle)
+            self._request_data_streams(conn, vehicle)
+        elif request == "pending":
+            name = self._to_request[0]
+            self._tries += 1
+            self._ack_deadline = now + self.settings.ack_timeout
+            conn.mav.command_long_send(vehicle[0], vehicle[1], mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                       self._tries - 1, float(getattr(mavlink, f"MAVLINK_MSG_ID_{name}")),
+                                       1e6 / self.settings.rates[name], 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _request_data_streams(self, conn: Any, vehicle: tuple[int, int]) -> None:
+        conn.mav.request_data_stream_send(vehicle[0], vehicle[1], mavlink.MAV_DATA_STREAM_ALL,
+                                          round(self.settings.fallback_rate), 1)
+        for group, names in DATA_STREAM_GROUPS.items():
+            hz = max((self.settings.rates[n] for n in names if n in self.settings.rates), default=None)
+            if hz is not None:
+                conn.mav.request_data_stream_send(vehicle[0], vehicle[1], group, max(1, round(hz)), 1)
+
+
+__all__ = ["DATA_STREAM_GROUPS", "GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "LinkHealth", "LinkState", "LiveLink",
+           "LiveLinkError", "LiveLinkSettings", "STREAM_RATES", "StreamRequest"]

@@ -1,0 +1,232 @@
+"""The live link against the simulated autopilot over real UDP on 127.0.0.1: link state, streams
+requested and acked, record rates, loss and CRC counters under link faults, lost and recovered, commands."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import pytest
+
+from backend.link.live import LinkHealth, LiveLink, LiveLinkError, LiveLinkSettings
+from backend.link.spec import mavlink, open_link
+from backend.sim import simulate
+from backend.sim.vehicle import LinkFaults, SimVehicle, VehicleSettings
+from estimators.samples import ImuSample
+
+SPEED = 5.0
+IMU_HZ = 40.0  # requested by the link; the vehicle starts at VEHICLE_IMU_HZ, so the request shows
+VEHICLE_IMU_HZ = 10.0
+RATES = {"HIGHRES_IMU": IMU_HZ, "SCALED_PRESSURE": 10.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 5.0,
+         "GLOBAL_POSITION_INT": 5.0, "SIMSTATE": 5.0}
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return simulate("static", seed=4, duration=120.0)
+
+
+class Collector:
+    """on_record: counts records by type, thread-safe; ImuSample arrival times (monotonic s)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.kinds: Counter[str] = Counter()
+        self.imu_wall: list[float] = []
+
+    def __call__(self, record: object) -> None:
+        with self.lock:
+            self.kinds[type(record).__name__] += 1
+            if isinstance(record, ImuSample):
+                self.imu_wall.append(time.monotonic())
+
+    def imu_since(self, t: float) -> int:
+        with self.lock:
+            return sum(1 for w in self.imu_wall if w >= t)
+
+
+def wait_until(condition: Callable[[], bool], timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return condition()
+
+
+@contextmanager
+def live(on_record: Callable, **settings) -> Iterator[LiveLink]:
+    link = LiveLink("udpin:127.0.0.1:0", on_record, LiveLinkSettings(rates=RATES, **settings))
+    with link:
+        yield link
+
+
+@contextmanager
+def vehicle_for(link: LiveLink, flight, faults: LinkFaults | None = None) -> Iterator[SimVehicle]:
+    rates = {"HIGHRES_IMU": VEHICLE_IMU_HZ}
+    with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", VehicleSettings(speed=SPEED, rates=rates),
+                    faults or LinkFaults()) as vehicle:
+        vehicle.start()
+        yield vehicle
+
+
+def up(link: LiveLink) -> Callable[[], bool]:
+    return lambda: link.health.state == "up"
+
+
+# --------------------------------------------------------------------------- tests
+def test_link_comes_up_requests_streams_and_records_flow(flight):
+    records = Collector()
+    with live(records) as link:
+        assert link.health.state == "waiting" and not link.health.connected
+        with vehicle_for(link, flight) as vehicle:
+            assert wait_until(up(link), 5.0), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval", 5.0), link.health
+            health = link.health
+            assert health.vehicle == (1, 1) and health.acks == len(RATES)
+            interval_cmds = [r for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+            assert len(interval_cmds) == len(RATES)
+            assert all(r.result == mavlink.MAV_RESULT_ACCEPTED for r in interval_cmds)
+            time.sleep(0.5)  # let the new rates settle
+            t0 = time.monotonic()
+            time.sleep(2.0)
+            imu_rate = records.imu_since(t0) / (time.monotonic() - t0)
+            health = link.health
+            heard = vehicle.conn.sysid_state.get(255)  # what the vehicle's pymavlink heard from system 255
+            gcs_heartbeat = None if heard is None else heard.messages.get("HEARTBEAT")
+    expected = IMU_HZ * SPEED  # sim-time Hz x sim seconds per wall second
+    assert 0.75 * expected < imu_rate < 1.2 * expected, imu_rate  # not the vehicle's own 10 Hz x 5
+    for kind in ("MagSample", "BaroSample", "GpsSample", "OnboardAttitude", "TruthState", "Heartbeat"):
+        assert records.kinds[kind] > 0, records.kinds
+    assert health.connected and health.lost == 0 and health.crc_errors == 0
+    assert health.messages_per_s > expected  # IMU plus everything else
+    assert health.last_heartbeat_age_s is not None and health.last_heartbeat_age_s < 1.0
+    assert gcs_heartbeat is not None and gcs_heartbeat.get_srcSystem() == 255
+    assert gcs_heartbeat.type == mavlink.MAV_TYPE_GCS and gcs_heartbeat.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+
+
+@pytest.mark.parametrize("answer", [None, mavlink.MAV_RESULT_UNSUPPORTED])
+def test_falls_back_to_request_data_stream(answer):
+    """An autopilot that never acks SET_MESSAGE_INTERVAL, or answers UNSUPPORTED, gets REQUEST_DATA_STREAM."""
+    with live(lambda r: None, ack_timeout=0.3, ack_retries=2) as link:
+        fake = open_link(f"udpout:127.0.0.1:{link.local_port}", 1, 1)
+        try:
+            seen: list = []
+            start = time.monotonic()
+            next_beat = 0.0
+            while time.monotonic() - start < 5.0 and not any(m.get_type() == "REQUEST_DATA_STREAM" for m in seen):
+                if time.monotonic() >= next_beat:
+                    next_beat = time.monotonic() + 0.2
+                    fake.mav.heartbeat_send(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                            0, 0, mavlink.MAV_STATE_STANDBY)
+                msg = fake.recv_match(blocking=True, timeout=0.02)
+                if msg is None:
+                    continue
+                seen.append(msg)
+                if msg.get_type() == "COMMAND_LONG" and answer is not None:
+                    fake.mav.command_ack_send(msg.command, answer, 0, 0, 255, 190)
+            health = link.health
+        finally:
+            fake.close()
+    kinds = Counter(m.get_type() for m in seen)
+    assert kinds["HEARTBEAT"] >= 1, kinds
+    commands = [m for m in seen if m.get_type() == "COMMAND_LONG"]
+    assert all(m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL for m in commands)
+    # unanswered: the first message asked for 1 + ack_retries times, then the fallback; UNSUPPORTED: at once
+    expected = [0, 1, 2] if answer is None else [0]
+    assert [m.confirmation for m in commands] == expected
+    assert commands[0].param1 == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU and commands[0].param2 == 1e6 / IMU_HZ
+    streams = {m.req_stream_id: m.req_message_rate for m in seen if m.get_type() == "REQUEST_DATA_STREAM"}
+    assert mavlink.MAV_DATA_STREAM_ALL in streams, kinds
+    assert health.stream_request == "data_stream" and health.state == "up"
+
+
+def test_loss_fraction_measures_dropped_packets(flight):
+    with live(lambda r: None) as link, vehicle_for(link, flight, LinkFaults(loss=0.2, seed=7)):
+        assert wait_until(up(link), 5.0), link.health
+        assert wait_until(lambda: link.health.received > 1500, 10.0), link.health
+        health = link.health
+    assert 0.15 < health.loss_fraction < 0.25, health
+    assert health.crc_errors == 0
+
+
+def test_corrupt_packets_count_as_crc_errors_and_records_still_flow(flight):
+    records = Collector()
+    with live(records) as link, vehicle_for(link, flight, LinkFaults(corrupt=0.1, seed=8)):
+        assert wait_until(up(link), 5.0), link.health
+        assert wait_until(lambda: link.health.received > 1000, 10.0), link.health
+        health = link.health
+    assert health.crc_errors > 20, health  # ~10 % of > 1000 packets
+    assert health.received > 1000 and records.kinds["ImuSample"] > 500, records.kinds
+
+
+def test_link_lost_after_heartbeats_stop_and_up_again_with_a_new_vehicle(flight):
+    records = Collector()
+    with live(records) as link:
+        with vehicle_for(link, flight):
+            assert wait_until(up(link), 5.0), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval", 5.0), link.health
+        stopped = time.monotonic()
+        assert wait_until(lambda: link.health.state == "lost", 6.0), link.health
+        lost_after = time.monotonic() - stopped
+        lost = link.health
+        assert not lost.connected and lost.last_heartbeat_age_s > 3.5
+        assert 3.0 < lost_after < 4.5, lost_after  # 3.5 s after the last heartbeat (<= 0.2 s before stop)
+        with vehicle_for(link, flight) as vehicle:
+            assert wait_until(up(link), 5.0), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval", 5.0), link.health
+            t0 = time.monotonic()
+            assert wait_until(lambda: records.imu_since(t0) > 50, 5.0), records.kinds
+            requested = [r for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+            health = link.health
+    assert len(requested) == len(RATES)  # asked again after the link came back
+    assert health.connected and health.lost == 0, health  # the new sequence is not counted as a gap
+
+
+def test_callback_errors_are_counted_and_commands_reach_the_vehicle(flight):
+    calls = Counter()
+
+    def failing(record: object) -> None:
+        calls["n"] += 1
+        if calls["n"] % 2:
+            raise RuntimeError("consumer bug")
+
+    with live(failing) as link:
+        with pytest.raises(LiveLinkError):
+            link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        with vehicle_for(link, flight) as vehicle:
+            assert wait_until(up(link), 5.0), link.health
+            link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            assert wait_until(lambda: vehicle.armed, 3.0)
+            link.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                           0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            assert wait_until(lambda: not vehicle.armed, 3.0)
+            n = calls["n"]
+            assert wait_until(lambda: calls["n"] > n + 20, 3.0)  # the thread survived its callback
+            health = link.health
+    assert health.callback_errors >= 10 and health.callback_errors == pytest.approx(calls["n"] / 2, abs=1)
+
+
+def test_stop_closes_the_socket_and_bad_settings_raise():
+    link = LiveLink("udpin:127.0.0.1:0", lambda r: None)
+    link.start()
+    port = link.local_port
+    assert port
+    with pytest.raises(LiveLinkError):
+        link.start()
+    link.stop()
+    link.stop()  # idempotent
+    assert link._thread is not None and not link._thread.is_alive()
+    again = open_link(f"udpin:127.0.0.1:{port}", 255, 190)  # the port is free again
+    again.close()
+    health = link.health  # still readable after stop
+    assert isinstance(health, LinkHealth) and health.state == "waiting" and health.vehicle is None
+    for bad in ({"lost_after": 0.0}, {"ack_timeout": float("nan")}, {"rates": {"NOT_A_MESSAGE": 5.0}},
+                {"rates": {"HIGHRES_IMU": -1.0}}, {"ack_retries": -1}):
+        with pytest.raises(ValueError):
+            LiveLinkSettings(**bad)
+    with pytest.raises(TypeError):
+        link.send("not a message")

@@ -15,7 +15,10 @@ Per sample, in timestamp order (ties: IMU, mag, GPS, baro, throttle - ``SensorLo
 
 Start-up: the first ``align_time`` seconds of IMU and magnetometer samples are averaged for the initial
 attitude (ESTIMATORS.md eq. 20-25); the filters start at the first IMU sample after that window, and
-measurements before it only set the origin and the GPS acceleration history.
+measurements before it only set the origin and the GPS acceleration history. A window that is not
+still (a log that starts on the take-off run: a specific-force sample differs from the window's mean
+by more than ``align_still_tolerance`` g, or the mean is that far off g) cannot give the tilt: the
+vehicle is taken as level, on the ground or a launcher, and the heading still comes from the field.
 
 Two forms, one behaviour: :class:`Pipeline` (streaming, ``step(sample) -> VehicleState``) and
 :func:`run_pipeline` (batch over a :class:`~estimators.samples.SensorLog`) call the same estimator
@@ -55,6 +58,7 @@ class PipelineSettings:
     mag_window: SlidingWindowSettings | None = SlidingWindowSettings(window=5, statistic="mean")
     periodic: WingbeatSettings | None = WingbeatSettings()  # None: no periodic-equivalent correction
     align_time: float = 1.0  # s of samples averaged for the initial attitude
+    align_still_tolerance: float = 0.05  # a sample of f this far (fraction of g) from the mean: not still
     gps_accel_span: float = 1.0  # s, baseline of the GPS velocity difference (turn compensation)
     gps_accel_vertical: bool = False  # also its vertical part: not on a flapping wing (aliased heave)
     min_fix_type: int = 3  # GPS_FIX_TYPE below which fixes are ignored (3 = 3D)
@@ -230,6 +234,10 @@ def _initial_attitude(accel: list[FloatArray], mag: list[FloatArray], fallback_a
     """Eq. 20-25 alignment from the averaged start-up window (the current sample if the window is empty)."""
     a = np.asarray(accel) if accel else np.asarray([fallback_accel])
     m = np.asarray(mag) if mag else None
+    mean = a.mean(axis=0)
+    g, tolerance = settings.attitude.gravity, settings.align_still_tolerance * settings.attitude.gravity
+    if abs(np.linalg.norm(mean) - g) > tolerance or np.max(np.linalg.norm(a - mean, axis=1)) > tolerance:
+        a = np.array([[0.0, 0.0, -g]])  # accelerating: level, f = -g along body z
     return align(a, m, settings.attitude.declination)
 
 

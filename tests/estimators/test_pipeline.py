@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from backend.sim import simulate
+from estimators import quaternion
 from estimators.pipeline import GpsAcceleration, Pipeline, PipelineSettings, run_pipeline
 from estimators.samples import ImuSample, SensorLog
 
@@ -68,3 +69,17 @@ def test_gps_acceleration_of_a_turn() -> None:
     assert np.isnan(GpsAcceleration(1.0).update(0.0, np.zeros(3))).all()
     assert np.hypot(a[0], a[1]) == pytest.approx(speed**2 / radius, rel=0.02)
     assert a[2] == 0.0
+
+
+def test_alignment_on_the_take_off_run_assumes_level() -> None:
+    """A log that starts while accelerating (1 g forward): the tilt cannot come from f, so level."""
+    t = np.arange(0.0, 2.0, 0.01)
+    ramp = np.minimum(t, 1.0) * 9.0
+    accel = np.column_stack([ramp, np.zeros_like(t), np.full_like(t, -9.80665)])
+    log = SensorLog(imu_t=t, gyro=np.zeros((t.size, 3)), accel=accel,
+                    mag_t=t.copy(), mag=np.tile([0.3, 0.0, 0.3], (t.size, 1)))
+    track = run_pipeline(log, PipelineSettings())
+    roll, pitch, yaw = quaternion.to_euler(track.q[0])
+    assert abs(roll) < 1e-9 and abs(pitch) < 1e-9 and abs(yaw) < 1e-6  # field points north: yaw 0
+    tilted = run_pipeline(log, PipelineSettings(align_still_tolerance=10.0))  # trusting f: pitched up
+    assert np.degrees(quaternion.to_euler(tilted.q[0])[1]) > 10.0

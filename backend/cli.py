@@ -161,6 +161,32 @@ def cmd_analyze(args: argparse.Namespace) -> None:
     print(f"wrote {args.output / 'states.csv'} and {args.output / 'metrics.json'}")
 
 
+def cmd_serve(args: argparse.Namespace) -> None:
+    """``wingbeat serve --link URL | --log FILE [--host H] [--port P]``: the ground station server."""
+    from backend.config import Settings
+    from backend.link.spec import LinkSpecError, parse_link
+    from backend.server import serve
+
+    if (args.link is None) == (args.log is None):
+        raise CliError("give exactly one of --link URL or --log FILE")
+    if args.link is not None:
+        try:
+            parse_link(args.link)
+        except LinkSpecError as exc:
+            raise CliError(str(exc)) from exc
+    if args.log is not None and not args.log.is_file():
+        raise CliError(f"{args.log}: no such log file")
+    print(f"Wingbeat: http://{args.host}:{args.port}/ (API docs at /docs)", flush=True)
+    serve(Settings(host=args.host, port=args.port, link=args.link, log=args.log))
+
+
+def cmd_demo(args: argparse.Namespace) -> None:
+    """``wingbeat demo [--host H] [--port P] [--speed X]``: server plus the simulated vehicle over UDP."""
+    from backend.server import demo
+
+    demo(args.host, args.port, args.speed)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``wingbeat`` command."""
     parser = argparse.ArgumentParser(prog="wingbeat", description=__doc__.splitlines()[0])
@@ -195,6 +221,19 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("log", type=Path, help=".tlog, .bin or .ulg (optionally .gz)")
     an.add_argument("-o", "--output", type=Path, required=True, help="folder for states.csv, metrics.json")
     an.set_defaults(func=cmd_analyze)
+
+    srv = sub.add_parser("serve", help="the ground station server on a live link or a log replay")
+    srv.add_argument("--link", help="MAVLink URL, e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760")
+    srv.add_argument("--log", type=Path, help="a .tlog/.bin/.ulg to replay")
+    srv.add_argument("--host", default="127.0.0.1")
+    srv.add_argument("--port", type=int, default=8000)
+    srv.set_defaults(func=cmd_serve)
+
+    dm = sub.add_parser("demo", help="the server with the built-in simulated flapping-wing vehicle")
+    dm.add_argument("--host", default="127.0.0.1")
+    dm.add_argument("--port", type=int, default=8000)
+    dm.add_argument("--speed", type=float, default=1.0, help="sim-time speed factor")
+    dm.set_defaults(func=cmd_demo)
 
     ev = sub.add_parser("evaluate", help="fly a simulated scenario through the estimators, print accuracy")
     ev.add_argument("--scenario", default="circuit")

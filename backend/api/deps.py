@@ -1,0 +1,35 @@
+"""FastAPI dependencies as ``Annotated`` aliases: the settings, the store, the sources (on ``app.state``)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+
+from backend.config import Settings
+from backend.ingest import Sources
+from backend.store import StateStore
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_store(request: Request) -> StateStore:
+    return request.app.state.store
+
+
+def get_sources(request: Request) -> Sources:
+    return request.app.state.sources
+
+
+def require_token(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
+    """With ``settings.token`` set, changes need ``Authorization: Bearer <token>`` (401 otherwise)."""
+    if settings.token is not None and request.headers.get("authorization") != f"Bearer {settings.token}":
+        raise HTTPException(401, "this server needs Authorization: Bearer <WINGBEAT_TOKEN>")
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[StateStore, Depends(get_store)]
+SourcesDep = Annotated[Sources, Depends(get_sources)]
+TokenDep = Annotated[None, Depends(require_token)]

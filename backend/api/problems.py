@@ -1,0 +1,66 @@
+"""JSON problem bodies ``{status, title, detail}`` (RFC 9457 style) for every error; never a stack trace."""
+
+from __future__ import annotations
+
+import logging
+from http import HTTPStatus
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+log = logging.getLogger(__name__)
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+
+
+class Problem(BaseModel):
+    """An error: HTTP status, a short title (the status phrase), a human-readable detail."""
+
+    status: int
+    title: str
+    detail: str
+
+
+def problem(status: int, detail: str, title: str | None = None) -> JSONResponse:
+    """A problem response; ``title`` defaults to the status phrase."""
+    body = Problem(status=status, title=title or HTTPStatus(status).phrase, detail=detail)
+    return JSONResponse(body.model_dump(), status_code=status, media_type=PROBLEM_MEDIA_TYPE)
+
+
+def _validation_detail(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(x) for x in err.get("loc", ()))
+        parts.append(f"{where}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts) or "invalid request"
+
+
+async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+    if exc.status_code == 404 and detail == HTTPStatus.NOT_FOUND.phrase:
+        detail = f"no resource at {request.url.path}"
+    return problem(exc.status_code, detail)
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    return problem(422, _validation_detail(exc))
+
+
+async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error on %s %s", request.method, request.url.path)
+    return problem(500, "unexpected server error; see the server log")
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    """Answer HTTP errors, validation errors and unexpected exceptions with problem bodies."""
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(Exception, _unexpected)
+
+
+PROBLEM_RESPONSES = {422: {"model": Problem, "description": "invalid request"},
+                     404: {"model": Problem, "description": "not found"}}
+"""OpenAPI ``responses=`` of routes that answer with problems."""

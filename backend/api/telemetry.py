@@ -1,0 +1,145 @@
+"""Telemetry: REST reads of the store and the ``/ws/telemetry`` WebSocket.
+
+The WebSocket pushes one JSON frame per tick of ``settings.ws_rate_hz`` to every client:
+``{"type": "telemetry", "seq", "dropped", "time", "link", "vehicle", "trajectory"}`` where ``vehicle``
+is the snapshot of ``GET /api/state`` and ``trajectory`` the points since the client's cursor (as
+``GET /api/trajectory``; connect with ``?cursor=K`` to resume). One :class:`TelemetryHub` task takes
+the snapshot once per tick for all clients; each client task sends the newest snapshot when its
+previous send is done, so a slow client skips frames (counted in ``dropped``) and never slows the
+others or the ingestion (which runs on the source's thread and only meets readers at the store's lock).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect
+
+from backend.api.deps import SettingsDep, SourcesDep, StoreDep
+from backend.api.problems import PROBLEM_RESPONSES
+from backend.ingest import Sources
+from backend.store import StateStore
+
+
+def state_body(store: StateStore, sysid: int | None = None) -> dict[str, Any]:
+    """What ``GET /api/state`` answers: server time (Unix s), link health, one vehicle's snapshot."""
+    return {"time": time.time(), "link": store.link, "vehicle": store.snapshot(sysid)}
+
+router = APIRouter(responses=PROBLEM_RESPONSES)
+
+TRAJECTORY_LIMIT = 10_000  # points per trajectory read (REST default and per WebSocket frame)
+
+SysidQuery = Annotated[int | None, Query(ge=0, le=255, description="vehicle system id; default: the last heard")]
+
+
+class TelemetryHub:
+    """Takes one snapshot of the store per tick (and copies the source's health into the store every
+    ``health_interval`` s); client tasks wait for the next snapshot with :meth:`next_after`."""
+
+    def __init__(self, store: StateStore, sources: Sources, rate_hz: float, health_interval: float) -> None:
+        self.store = store
+        self.sources = sources
+        self.period = 1.0 / rate_hz
+        self.health_interval = health_interval
+        self.clients = 0
+        self._seq = 0
+        self._frame: dict[str, Any] = {}
+        self._tick = asyncio.Condition()
+
+    async def run(self) -> None:
+        """The ticking loop (a lifespan task, cancelled at shutdown)."""
+        next_health = 0.0
+        loop = asyncio.get_running_loop()
+        next_tick = loop.time()
+        while True:
+            now = loop.time()
+            if now >= next_health:
+                self.store.set_link(self.sources.health())
+                next_health = now + self.health_interval
+            frame = state_body(self.store)
+            async with self._tick:
+                self._seq += 1
+                self._frame = frame
+                self._tick.notify_all()
+            next_tick = max(next_tick + self.period, loop.time())  # behind: skip ticks, do not burst
+            await asyncio.sleep(next_tick - loop.time())
+
+    async def next_after(self, seq: int) -> tuple[int, dict[str, Any]]:
+        """The newest frame with a sequence number above ``seq`` (waits for the next tick if none)."""
+        async with self._tick:
+            await self._tick.wait_for(lambda: self._seq > seq)
+            return self._seq, self._frame
+
+
+def _not_found(what: str) -> HTTPException:
+    return HTTPException(404, f"no {what} yet: no vehicle has sent data (or that sysid is unknown)")
+
+
+@router.get("/api/health")
+def health(sources: SourcesDep, settings: SettingsDep, store: StoreDep) -> dict[str, Any]:
+    """Server status and the source's live health (None without a source)."""
+    return {"status": "ok", "time": time.time(), "link": sources.health(), "vehicles": store.sysids(),
+            "ws_rate_hz": settings.ws_rate_hz}
+
+
+@router.get("/api/vehicles")
+def vehicles(store: StoreDep) -> list[dict[str, Any]]:
+    """Known vehicles: sysid, mav_type, custom_mode, armed, last time (s, vehicle clock)."""
+    return store.vehicles()
+
+
+@router.get("/api/state")
+def state(store: StoreDep, sysid: SysidQuery = None) -> dict[str, Any]:
+    """Latest state: ours and onboard side by side, crosscheck_deg, height source, heartbeat, link health."""
+    return state_body(store, sysid)
+
+
+@router.get("/api/history")
+def history(store: StoreDep, settings: SettingsDep,
+            seconds: Annotated[float, Query(gt=0.0, description="s of history before the newest row")] = 60.0,
+            sysid: SysidQuery = None) -> dict[str, Any]:
+    """Decimated history columns (``backend.store.HISTORY_COLUMNS``) over the last ``seconds`` s."""
+    out = store.history(min(seconds, settings.history_s), sysid)
+    if out is None:
+        raise _not_found("history")
+    return out
+
+
+@router.get("/api/trajectory")
+def trajectory(store: StoreDep, cursor: Annotated[int, Query(ge=0, description="points already received")] = 0,
+               limit: Annotated[int, Query(ge=1, le=100_000)] = TRAJECTORY_LIMIT,
+               sysid: SysidQuery = None) -> dict[str, Any]:
+    """Trajectory points (ours, onboard, gps; NED m about our origin) from ``cursor`` on; pass
+    ``next_cursor`` next time."""
+    out = store.trajectory(cursor, limit, sysid)
+    if out is None:
+        raise _not_found("trajectory")
+    return out
+
+
+@router.websocket("/ws/telemetry")
+async def telemetry_ws(websocket: WebSocket, cursor: Annotated[int, Query(ge=0)] = 0) -> None:
+    """Frames at ``ws_rate_hz`` (module docstring)."""
+    hub: TelemetryHub = websocket.app.state.hub
+    store: StateStore = websocket.app.state.store
+    await websocket.accept()
+    hub.clients += 1
+    seq = 0
+    dropped = 0
+    try:
+        while True:
+            newest, frame = await hub.next_after(seq)
+            if seq:
+                dropped += newest - seq - 1
+            seq = newest
+            points = store.trajectory(cursor, TRAJECTORY_LIMIT)
+            if points is not None:
+                cursor = points["next_cursor"]
+            await websocket.send_json({"type": "telemetry", "seq": seq, "dropped": dropped, **frame,
+                                       "trajectory": points})
+    except (WebSocketDisconnect, RuntimeError, ConnectionError):
+        pass  # the client went away
+    finally:
+        hub.clients -= 1

@@ -1,0 +1,76 @@
+"""The FastAPI application: ``create_app(settings)`` wires the store, the source, the routers, the
+WebSocket hub and the dashboard.
+
+Lifespan: create the :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources`; start the
+source (``settings.link`` -> a live link, else ``settings.log`` -> a log replay, else none: connect one
+with ``POST /api/links``); run the :class:`~backend.api.telemetry.TelemetryHub`; at shutdown stop both.
+``/`` serves ``frontend/dist`` when it is built, else a page saying so (with a link to ``/docs``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import HTMLResponse
+from fastapi.staticfiles import StaticFiles
+
+from backend.api import links, telemetry
+from backend.api.problems import install_problem_handlers
+from backend.api.telemetry import TelemetryHub
+from backend.config import Settings
+from backend.ingest import LogFactory, SourceFactory, Sources, live_link_factory, log_replay_factory
+from backend.store import StateStore
+from estimators.pipeline import PipelineSettings
+
+FRONTEND_DIST = Path(__file__).resolve().parent.parent / "frontend" / "dist"
+
+NOT_BUILT_PAGE = """<!doctype html><html><head><meta charset="utf-8"><title>Wingbeat</title></head>
+<body><h1>Wingbeat ground station</h1><p>The dashboard is not built (run <code>make run</code>, or
+<code>npm run build</code> in <code>frontend/</code>). The API is up: see <a href="/docs">/docs</a>.</p>
+</body></html>"""
+
+
+def create_app(settings: Settings | None = None, source_factory: SourceFactory | None = None,
+               log_factory: LogFactory | None = None,
+               pipeline_settings: PipelineSettings | None = None,
+               frontend_dist: Path = FRONTEND_DIST) -> FastAPI:
+    """The application. ``source_factory(url, on_record)`` makes the source of a link URL (default a
+    LiveLink), ``log_factory(path, on_record, on_seek)`` the source of a log (default ``LogReplay``)."""
+    settings = settings or Settings()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = StateStore(settings.history_s, settings.history_rate_hz)
+        sources = Sources(store, pipeline_settings, source_factory or live_link_factory,
+                          log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz)
+        hub = TelemetryHub(store, sources, settings.ws_rate_hz, settings.health_interval_s)
+        app.state.settings, app.state.store, app.state.sources, app.state.hub = settings, store, sources, hub
+        if settings.link is not None:
+            await run_in_threadpool(sources.connect, settings.link)
+        elif settings.log is not None:
+            await run_in_threadpool(sources.open_log, settings.log)
+        task = asyncio.create_task(hub.run(), name="telemetry-hub")
+        try:
+            yield
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            await run_in_threadpool(sources.disconnect)
+
+    app = FastAPI(title="Wingbeat", summary="Ground station for flapping-wing robots", lifespan=lifespan)
+    install_problem_handlers(app)
+    app.include_router(telemetry.router)
+    app.include_router(links.router)
+    if (frontend_dist / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=frontend_dist, html=True), name="dashboard")
+    else:
+        @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+        def not_built() -> str:
+            return NOT_BUILT_PAGE
+    return app

@@ -1,0 +1,31 @@
+"""The server's one Settings object (pydantic-settings): environment variables ``WINGBEAT_*``.
+
+    WINGBEAT_LINK=udpin:0.0.0.0:14550 WINGBEAT_PORT=8080 wingbeat serve
+
+Times in s, rates in Hz. The server binds 127.0.0.1 unless told otherwise.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Server configuration; every field can be set as ``WINGBEAT_<NAME>`` (e.g. ``WINGBEAT_WS_RATE_HZ``)."""
+
+    model_config = SettingsConfigDict(env_prefix="WINGBEAT_", frozen=True, extra="forbid")
+
+    host: str = "127.0.0.1"  # interface the HTTP server binds
+    port: int = Field(8000, ge=0, le=65535)  # HTTP port
+    link: str | None = None  # MAVLink URL of the live source (udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/..:BAUD)
+    log: Path | None = None  # a .tlog/.bin/.ulg replayed as the source when no link is given
+    ws_rate_hz: float = Field(25.0, gt=0.0, le=200.0)  # WebSocket frames per second per client
+    history_s: float = Field(600.0, gt=0.0, le=86_400.0)  # span of the decimated history ring buffers
+    history_rate_hz: float = Field(50.0, gt=0.0, le=1000.0)  # decimated history rate (vehicle time)
+    trajectory_rate_hz: float = Field(10.0, gt=0.0, le=1000.0)  # rate of our and onboard trajectory points
+    health_interval_s: float = Field(0.5, gt=0.0, le=60.0)  # link health is copied into the store this often
+    data_dir: Path = Path("data")  # recordings and flight library
+    token: str | None = None  # API token for commands (None: no authentication)

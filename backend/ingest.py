@@ -1,0 +1,314 @@
+"""Records in, estimates out: the ONE code path of live links, log replay and the simulator.
+
+:class:`Ingest` is the ``on_record`` callback of any source (``LiveLink``, ``LogReplay``, a test's fake):
+sensor samples (IMU, magnetometer, GPS, barometer) go to a per-vehicle
+:class:`~estimators.pipeline.Pipeline` and its state to the :class:`~backend.store.StateStore` (every
+sample for the latest state; history rows decimated to ``history_rate_hz`` and our trajectory to
+``trajectory_rate_hz``, both in vehicle time); the vehicle's own estimate, truth, heartbeats and status
+texts go to the store as they are. It runs on the source's thread and never raises into it: a record
+with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged).
+
+:class:`Sources` owns the one running source of the server and its Ingest: connect a link URL, open a
+log, disconnect, read its health.
+
+Vehicles are told apart by system id: records carry none, so they belong to the vehicle of the last
+HEARTBEAT (``default_sysid`` before any; the MAVLink decoder only passes on one vehicle's records).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from backend.link.decode import Heartbeat, OnboardAttitude, OnboardPosition, Record, StatusText, TruthState
+from backend.link.spec import parse_link
+from backend.store import StateStore
+from estimators import quaternion
+from estimators.geodesy import lla_to_ned, pressure_altitude
+from estimators.pipeline import HEIGHT_SOURCES, Pipeline, PipelineSettings, VehicleState
+from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample
+
+log = logging.getLogger(__name__)
+
+PIPELINE_SAMPLES = (ImuSample, MagSample, GpsSample, BaroSample)
+
+
+def is_finite_record(record: Any) -> bool:
+    """True when every float and float array field of a record dataclass is finite."""
+    for f in dataclasses.fields(record):
+        v = getattr(record, f.name)
+        if isinstance(v, float) and not math.isfinite(v):
+            return False
+        if isinstance(v, np.ndarray) and v.dtype.kind == "f" and not np.isfinite(v).all():
+            return False
+    return True
+
+
+@dataclass
+class _Track:
+    """Per-vehicle ingest state: the pipeline and the latest side values of the history rows."""
+
+    pipeline: Pipeline
+    onboard_euler: np.ndarray
+    onboard_alt: float = math.nan
+    gps_alt: float = math.nan
+    baro_alt: float = math.nan
+    next_history_t: float = -math.inf
+    next_ours_t: float = -math.inf
+    next_onboard_t: float = -math.inf
+    last_imu_t: float = -math.inf  # of the last aligned IMU sample
+    last_onboard_t: float = -math.inf  # of the last onboard position
+
+
+TIME_TOLERANCE = 1e-6  # s: a sample this close to its decimation slot is on it (float jitter of t)
+
+
+def _due(t: float, next_t: float, last_t: float) -> bool:
+    """Decimation: t reached the next slot, or time stepped back (a new flight or a seek)."""
+    return t >= next_t - TIME_TOLERANCE or t < last_t
+
+
+class Ingest:
+    """The ``on_record`` callback that feeds the pipeline and the store (module docstring).
+
+    ``history_rate_hz`` / ``trajectory_rate_hz``: decimation of history rows and of our and the
+    onboard trajectory points, Hz of vehicle time (GPS fixes are all kept).
+    """
+
+    def __init__(self, store: StateStore, pipeline_settings: PipelineSettings | None = None,
+                 history_rate_hz: float = 50.0, trajectory_rate_hz: float = 10.0, default_sysid: int = 1) -> None:
+        if not (history_rate_hz > 0.0 and trajectory_rate_hz > 0.0):
+            raise ValueError(f"rates must be > 0 Hz, got {history_rate_hz}, {trajectory_rate_hz}")
+        self.store = store
+        self.pipeline_settings = pipeline_settings or PipelineSettings()
+        self._history_dt = 1.0 / history_rate_hz
+        self._trajectory_dt = 1.0 / trajectory_rate_hz
+        self._default_sysid = default_sysid
+        self._sysid = default_sysid
+        self._tracks: dict[int, _Track] = {}
+        # written by the source thread only; other threads read momentary values
+        self.records = 0
+        self.by_type: Counter[str] = Counter()
+        self.rejected = 0
+        self.errors = 0
+
+    @property
+    def counters(self) -> dict[str, Any]:
+        """records, rejected (non-finite), errors (exceptions), by_type (record class name -> count)."""
+        return {"records": self.records, "rejected": self.rejected, "errors": self.errors,
+                "by_type": dict(self.by_type)}
+
+    def reset(self) -> None:
+        """Forget every vehicle's pipeline (e.g. after a replay seek); the store is left as it is."""
+        self._tracks.clear()
+        self._sysid = self._default_sysid
+
+    def on_record(self, record: Record) -> None:
+        """Route one record (any thread, one at a time); never raises."""
+        self.records += 1
+        self.by_type[type(record).__name__] += 1
+        try:
+            if not is_finite_record(record):
+                self.rejected += 1
+                return
+            self._route(record)
+        except Exception:
+            self.errors += 1
+            log.exception("ingest failed on %s", type(record).__name__)
+
+    def _track(self) -> _Track:
+        track = self._tracks.get(self._sysid)
+        if track is None:
+            track = self._tracks[self._sysid] = _Track(Pipeline(self.pipeline_settings), np.full(3, np.nan))
+        return track
+
+    def _route(self, record: Record) -> None:
+        if isinstance(record, Heartbeat):
+            self._sysid = record.sysid
+            self.store.set_heartbeat(record.sysid, record)
+        elif isinstance(record, PIPELINE_SAMPLES):
+            self._sample(record)
+        elif isinstance(record, OnboardAttitude):
+            self._track().onboard_euler = quaternion.to_euler(record.q)
+            self.store.set_onboard_attitude(self._sysid, record)
+        elif isinstance(record, OnboardPosition):
+            self._onboard_position(record)
+        elif isinstance(record, TruthState):
+            self.store.set_truth(self._sysid, record)
+        elif isinstance(record, StatusText):
+            self.store.add_status(self._sysid, record)
+
+    def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
+        track = self._track()
+        pipeline = track.pipeline
+        state = pipeline.step(sample)
+        self.store.set_state(self._sysid, state)
+        if isinstance(sample, GpsSample):
+            track.gps_alt = sample.alt
+            if state.origin_lla is not None and sample.fix_type >= self.pipeline_settings.min_fix_type:
+                ned = lla_to_ned(np.array([sample.lat, sample.lon, sample.alt]), state.origin_lla)
+                self.store.append_trajectory(self._sysid, "gps", sample.t, ned)
+        elif isinstance(sample, BaroSample):
+            track.baro_alt = float(pressure_altitude(sample.pressure))
+        elif isinstance(sample, ImuSample) and state.aligned:
+            self._imu_outputs(track, state)
+
+    def _imu_outputs(self, track: _Track, state: VehicleState) -> None:
+        t, last_t = state.t, track.last_imu_t
+        track.last_imu_t = t
+        if _due(t, track.next_history_t, last_t):
+            track.next_history_t = t + self._history_dt
+            alt = math.nan if state.origin_lla is None else float(state.origin_lla[2] - state.pos_ned[2])
+            roll, pitch, yaw = state.euler
+            o_roll, o_pitch, o_yaw = track.onboard_euler
+            self.store.append_history(self._sysid, {
+                "t": t, "roll": roll, "pitch": pitch, "yaw": yaw, "onboard_roll": o_roll,
+                "onboard_pitch": o_pitch, "onboard_yaw": o_yaw, "alt": alt, "onboard_alt": track.onboard_alt,
+                "gps_alt": track.gps_alt, "baro_alt": track.baro_alt, "vel_n": state.vel_ned[0],
+                "vel_e": state.vel_ned[1], "vel_d": state.vel_ned[2],
+                "height_source": float(HEIGHT_SOURCES.index(state.height_source))})
+        if state.origin_lla is not None and _due(t, track.next_ours_t, last_t):
+            track.next_ours_t = t + self._trajectory_dt
+            self.store.append_trajectory(self._sysid, "ours", t, state.pos_ned)
+
+    def _onboard_position(self, record: OnboardPosition) -> None:
+        track = self._track()
+        track.onboard_alt = record.alt
+        self.store.set_onboard_position(self._sysid, record)
+        origin, last_t = track.pipeline.origin_lla, track.last_onboard_t
+        track.last_onboard_t = record.t
+        if origin is not None and _due(record.t, track.next_onboard_t, last_t):
+            track.next_onboard_t = record.t + self._trajectory_dt
+            ned = lla_to_ned(np.array([record.lat, record.lon, record.alt]), origin)
+            self.store.append_trajectory(self._sysid, "onboard", record.t, ned)
+
+
+# --------------------------------------------------------------------------- the server's source
+
+
+class Source(Protocol):
+    """What the server runs: a LiveLink, a LogReplay, or a test's fake (calls on_record from its thread)."""
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+SourceFactory = Callable[[str, Callable[[Record], None]], Source]
+"""(canonical link URL, on_record) -> a not yet started source."""
+
+LogFactory = Callable[[Path, Callable[[Record], None], Callable[[float], None]], Source]
+"""(log path, on_record) -> a not yet started source."""
+
+
+def live_link_factory(url: str, on_record: Callable[[Record], None]) -> Source:
+    """The default source of a link URL: a :class:`~backend.link.live.LiveLink`."""
+    from backend.link.live import LiveLink
+
+    return LiveLink(url, on_record)
+
+
+def log_replay_factory(path: Path, on_record: Callable[[Record], None], on_seek: Callable[[float], None]) -> Source:
+    """The default source of a log file: ``backend.link.replay.LogReplay``; ``on_seek`` is told of every
+    jump so the estimators restart there."""
+    from backend.link.replay import LogReplay
+
+    return LogReplay(path, on_record, on_seek=on_seek)
+
+
+def jsonable(value: Any) -> Any:
+    """Dataclasses, mappings, sequences and numbers as JSON values (NaN and inf -> None)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | np.ndarray):
+        return [jsonable(v) for v in value]
+    if isinstance(value, bool | int | str) or value is None:
+        return value
+    if isinstance(value, float | np.floating | np.integer):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    return str(value)
+
+
+class Sources:
+    """The server's one source at a time, with the Ingest that feeds ``store`` from it.
+
+    Thread-safety: connect/open_log/disconnect are serialised by a lock (they block while the old
+    source stops); ``health`` may be read from any thread.
+    """
+
+    def __init__(self, store: StateStore, pipeline_settings: PipelineSettings | None = None,
+                 link_factory: SourceFactory = live_link_factory, log_factory: LogFactory = log_replay_factory,
+                 history_rate_hz: float = 50.0, trajectory_rate_hz: float = 10.0) -> None:
+        self.store = store
+        self.pipeline_settings = pipeline_settings or PipelineSettings()
+        self.link_factory = link_factory
+        self.log_factory = log_factory
+        self._rates = (history_rate_hz, trajectory_rate_hz)
+        self._lock = threading.Lock()
+        self.source: Source | None = None
+        self.ingest: Ingest | None = None
+        self.kind: str | None = None  # "link" | "log"
+        self.target: str | None = None  # the link URL or log path
+
+    def connect(self, url: str) -> None:
+        """Replace the source by a link to ``url``. Raises LinkSpecError for a bad URL (nothing is
+        changed then), LinkOpenError (or the factory's error) when it cannot be opened (no source then)."""
+        spec = parse_link(url)
+        self._replace("link", spec.url, lambda ingest: self.link_factory(spec.url, ingest.on_record))
+
+    def open_log(self, path: Path) -> None:
+        """Replace the source by a replay of the log at ``path``."""
+        self._replace("log", str(path),
+                      lambda ingest: self.log_factory(path, ingest.on_record, lambda _t: ingest.reset()))
+
+    def _replace(self, kind: str, target: str, make: Callable[[Ingest], Source]) -> None:
+        with self._lock:
+            self._stop_current()
+            self.store.clear()
+            ingest = Ingest(self.store, self.pipeline_settings, *self._rates)
+            source = make(ingest)
+            source.start()
+            self.source, self.ingest, self.kind, self.target = source, ingest, kind, target
+        self.store.set_link(self.health())
+
+    def disconnect(self) -> bool:
+        """Stop the source (True) or do nothing when there is none (False)."""
+        with self._lock:
+            had = self.source is not None
+            self._stop_current()
+        self.store.set_link(None)
+        return had
+
+    def _stop_current(self) -> None:  # with the lock held
+        source, kind = self.source, self.kind
+        self.source, self.ingest, self.kind, self.target = None, None, None, None
+        if source is not None:
+            try:
+                source.stop()
+            except Exception:  # a source that fails to stop must not keep the server from replacing it
+                log.exception("stopping the %s source failed", kind)
+
+    def health(self) -> dict[str, Any] | None:
+        """The source's kind, target, its own health (LiveLink ``health`` / replay ``status``) and the
+        ingest counters, JSON-ready; None without a source."""
+        source, ingest, kind, target = self.source, self.ingest, self.kind, self.target
+        if source is None or ingest is None:
+            return None
+        detail = getattr(source, "health", None)
+        if detail is None:
+            detail = getattr(source, "status", None)
+        if callable(detail):
+            detail = detail()
+        return {"kind": kind, "target": target, "source": jsonable(detail), "ingest": ingest.counters}

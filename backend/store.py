@@ -1,0 +1,303 @@
+"""StateStore: what the server knows about each vehicle, written by one ingest thread, read by many.
+
+Per system id (``sysid``): the pipeline's latest :class:`~estimators.pipeline.VehicleState`, the
+vehicle's own latest attitude and position, simulator truth, the last HEARTBEAT (mode, armed, type),
+recent STATUSTEXTs, a decimated history in fixed-capacity numpy ring buffers (``HISTORY_COLUMNS``) and
+an append-only trajectory (``TRAJECTORY_KINDS`` points in chunks, read with a cursor so a client fetches
+only the points it has not seen). Plus one link-health snapshot for the whole store.
+
+Units: s (vehicle time), rad inside, deg only where a name says so (``crosscheck_deg``), m, m/s, NED
+about the pipeline's origin (its first GPS fix); altitudes m up (AMSL for ours/onboard/GPS, ISA pressure
+altitude for the baro).
+
+Concurrency: one lock guards everything; writers hold it for O(1) work (a row copy), readers hold it
+only while copying what they return, so a reader never makes a writer wait longer than a copy and a
+writer never waits for a reader's I/O. Read methods return plain JSON-ready values (NaN -> None).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from backend.link.decode import Heartbeat, OnboardAttitude, OnboardPosition, StatusText, TruthState
+from estimators import quaternion
+from estimators.pipeline import HEIGHT_SOURCES, VehicleState
+
+FloatArray = np.ndarray
+
+HISTORY_COLUMNS: tuple[str, ...] = (
+    "t", "roll", "pitch", "yaw", "onboard_roll", "onboard_pitch", "onboard_yaw",
+    "alt", "onboard_alt", "gps_alt", "baro_alt", "vel_n", "vel_e", "vel_d", "height_source", "wingbeat_freq")
+"""History columns: t s; Euler rad (ours, onboard); altitudes m up by source; our NED velocity m/s;
+height_source index into ``HEIGHT_SOURCES``; wingbeat frequency Hz (NaN when not estimated)."""
+
+TRAJECTORY_KINDS: tuple[str, ...] = ("ours", "onboard", "gps")
+"""Trajectory point kinds: our position, the vehicle's own position, raw GPS fixes."""
+
+TRAJECTORY_CHUNK = 4096  # rows per trajectory chunk
+STATUS_KEEP = 50  # STATUSTEXT messages kept per vehicle
+
+
+def _num(x: Any) -> float | None:
+    """A finite float, or None (JSON has no NaN)."""
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+def _vec(a: FloatArray | None) -> list[float | None] | None:
+    return None if a is None else [_num(v) for v in a]
+
+
+class RingBuffer:
+    """A fixed-capacity ring of float rows (capacity, width); the oldest rows are overwritten. Not
+    thread-safe by itself (the store's lock guards it)."""
+
+    def __init__(self, capacity: int, width: int) -> None:
+        if capacity < 1 or width < 1:
+            raise ValueError(f"capacity and width must be >= 1, got {capacity}, {width}")
+        self._data = np.full((capacity, width), np.nan)
+        self._next = 0
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def append(self, row: FloatArray) -> None:
+        self._data[self._next] = row
+        self._next = (self._next + 1) % self._data.shape[0]
+        self._count = min(self._count + 1, self._data.shape[0])
+
+    def ordered(self) -> FloatArray:
+        """A copy of the rows, oldest first."""
+        n, cap = self._count, self._data.shape[0]
+        if n < cap:
+            return self._data[:n].copy()
+        return np.concatenate([self._data[self._next:], self._data[:self._next]])
+
+
+class Trajectory:
+    """Append-only rows (kind index, t, n, e, d) in fixed-size chunks; the cursor is a row count."""
+
+    def __init__(self) -> None:
+        self._chunks: list[FloatArray] = []
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def append(self, kind: int, t: float, ned: FloatArray) -> None:
+        i = self._count % TRAJECTORY_CHUNK
+        if i == 0:
+            self._chunks.append(np.empty((TRAJECTORY_CHUNK, 5)))
+        self._chunks[-1][i] = (kind, t, ned[0], ned[1], ned[2])
+        self._count += 1
+
+    def since(self, cursor: int, limit: int) -> FloatArray:
+        """A copy of at most ``limit`` rows from row ``cursor`` on (empty past the end)."""
+        stop = min(self._count, cursor + limit)
+        if cursor >= stop:
+            return np.empty((0, 5))
+        first, last = cursor // TRAJECTORY_CHUNK, (stop - 1) // TRAJECTORY_CHUNK
+        rows = np.concatenate(self._chunks[first:last + 1])
+        offset = first * TRAJECTORY_CHUNK
+        return rows[cursor - offset:stop - offset].copy()
+
+
+@dataclass
+class _Vehicle:
+    """Everything kept about one system id (guarded by the store's lock)."""
+
+    history: RingBuffer
+    trajectory: Trajectory = field(default_factory=Trajectory)
+    state: VehicleState | None = None
+    onboard_attitude: OnboardAttitude | None = None
+    onboard_position: OnboardPosition | None = None
+    truth: TruthState | None = None
+    heartbeat: Heartbeat | None = None
+    status: deque[StatusText] = field(default_factory=lambda: deque(maxlen=STATUS_KEEP))
+    wingbeat_freq: float = math.nan
+
+
+class StateStore:
+    """Thread-safe latest state, history ring buffers and trajectories per vehicle (module docstring).
+
+    ``history_s`` x ``history_rate_hz`` rows of history are kept per vehicle (the writer decimates).
+    """
+
+    def __init__(self, history_s: float = 600.0, history_rate_hz: float = 50.0) -> None:
+        if not (history_s > 0.0 and history_rate_hz > 0.0):
+            raise ValueError(f"history_s and history_rate_hz must be > 0, got {history_s}, {history_rate_hz}")
+        self._capacity = max(1, math.ceil(history_s * history_rate_hz))
+        self._lock = threading.Lock()
+        self._vehicles: dict[int, _Vehicle] = {}
+        self._primary: int | None = None  # the sysid last written: the default vehicle of readers
+        self._link: dict[str, Any] | None = None
+
+    # ------------------------------------------------------------------ writing (the ingest thread)
+    def _vehicle(self, sysid: int) -> _Vehicle:  # call with the lock held
+        v = self._vehicles.get(sysid)
+        if v is None:
+            v = self._vehicles[sysid] = _Vehicle(RingBuffer(self._capacity, len(HISTORY_COLUMNS)))
+        self._primary = sysid
+        return v
+
+    def set_state(self, sysid: int, state: VehicleState, wingbeat_freq: float | None = None) -> None:
+        """The pipeline's state after a sample; ``wingbeat_freq`` Hz when the pipeline reports one."""
+        with self._lock:
+            v = self._vehicle(sysid)
+            v.state = state
+            if wingbeat_freq is not None:
+                v.wingbeat_freq = wingbeat_freq
+
+    def set_onboard_attitude(self, sysid: int, rec: OnboardAttitude) -> None:
+        with self._lock:
+            self._vehicle(sysid).onboard_attitude = rec
+
+    def set_onboard_position(self, sysid: int, rec: OnboardPosition) -> None:
+        with self._lock:
+            self._vehicle(sysid).onboard_position = rec
+
+    def set_truth(self, sysid: int, rec: TruthState) -> None:
+        with self._lock:
+            self._vehicle(sysid).truth = rec
+
+    def set_heartbeat(self, sysid: int, rec: Heartbeat) -> None:
+        with self._lock:
+            self._vehicle(sysid).heartbeat = rec
+
+    def add_status(self, sysid: int, rec: StatusText) -> None:
+        with self._lock:
+            self._vehicle(sysid).status.append(rec)
+
+    def append_history(self, sysid: int, values: Mapping[str, float]) -> None:
+        """One history row: ``values`` maps ``HISTORY_COLUMNS`` names to floats (missing ones NaN)."""
+        unknown = set(values) - set(HISTORY_COLUMNS)
+        if unknown:
+            raise ValueError(f"unknown history columns {sorted(unknown)}; expected {HISTORY_COLUMNS}")
+        row = np.array([values.get(name, math.nan) for name in HISTORY_COLUMNS], dtype=np.float64)
+        with self._lock:
+            self._vehicle(sysid).history.append(row)
+
+    def append_trajectory(self, sysid: int, kind: str, t: float, ned: FloatArray) -> None:
+        """One trajectory point of ``kind`` (``TRAJECTORY_KINDS``): t s, NED m about our origin."""
+        if kind not in TRAJECTORY_KINDS:
+            raise ValueError(f"unknown trajectory kind {kind!r}; expected one of {TRAJECTORY_KINDS}")
+        with self._lock:
+            self._vehicle(sysid).trajectory.append(TRAJECTORY_KINDS.index(kind), t, ned)
+
+    def set_link(self, health: Mapping[str, Any] | None) -> None:
+        """The source's health snapshot (JSON-ready), or None when there is no source."""
+        with self._lock:
+            self._link = None if health is None else dict(health)
+
+    def clear(self) -> None:
+        """Forget every vehicle (a new source starts from nothing)."""
+        with self._lock:
+            self._vehicles.clear()
+            self._primary = None
+
+    # ------------------------------------------------------------------ reading (any thread)
+    @property
+    def link(self) -> dict[str, Any] | None:
+        with self._lock:
+            return None if self._link is None else dict(self._link)
+
+    def sysids(self) -> list[int]:
+        """Known system ids, the default (last written) first."""
+        with self._lock:
+            rest = sorted(s for s in self._vehicles if s != self._primary)
+            return rest if self._primary is None else [self._primary, *rest]
+
+    def _pick(self, sysid: int | None) -> tuple[int, _Vehicle] | None:  # call with the lock held
+        key = self._primary if sysid is None else sysid
+        v = None if key is None else self._vehicles.get(key)
+        return None if v is None else (key, v)
+
+    def vehicles(self) -> list[dict[str, Any]]:
+        """One summary per vehicle: sysid, mav_type, mode (custom_mode), armed, last time s."""
+        out = []
+        with self._lock:
+            for sysid, v in sorted(self._vehicles.items()):
+                hb = v.heartbeat
+                out.append({"sysid": sysid, "mav_type": None if hb is None else hb.mav_type,
+                            "custom_mode": None if hb is None else hb.custom_mode,
+                            "armed": None if hb is None else hb.armed,
+                            "t": None if v.state is None else _num(v.state.t)})
+        return out
+
+    def snapshot(self, sysid: int | None = None) -> dict[str, Any] | None:
+        """The latest of one vehicle (default: the last written), ours and onboard side by side, or None.
+
+        ``crosscheck_deg``: total angle between our attitude and the onboard one (deg), None until both.
+        """
+        with self._lock:
+            picked = self._pick(sysid)
+            if picked is None:
+                return None
+            key, v = picked
+            state, att, pos, truth, hb = v.state, v.onboard_attitude, v.onboard_position, v.truth, v.heartbeat
+            freq, status = v.wingbeat_freq, [(s.t, s.severity, s.text) for s in v.status]
+            points = len(v.trajectory)
+        ours = None
+        crosscheck = None
+        if state is not None:
+            ours = {"t": _num(state.t), "aligned": state.aligned, "q": _vec(state.q), "euler": _vec(state.euler),
+                    "gyro_bias": _vec(state.gyro_bias), "pos_ned": _vec(state.pos_ned),
+                    "vel_ned": _vec(state.vel_ned), "height_source": state.height_source,
+                    "origin_lla": _vec(state.origin_lla), "wingbeat_freq": _num(freq)}
+            if state.aligned and att is not None:
+                crosscheck = _num(np.degrees(quaternion.angle_between(state.q, att.q)))
+        onboard = {"attitude": None if att is None else {"t": att.t, "q": _vec(att.q),
+                                                          "euler": _vec(quaternion.to_euler(att.q)),
+                                                          "source": att.source},
+                   "position": None if pos is None else {"t": pos.t, "lat": pos.lat, "lon": pos.lon,
+                                                         "alt": pos.alt, "vel_ned": _vec(pos.vel_ned),
+                                                         "source": pos.source}}
+        return {"sysid": key, "ours": ours, "onboard": onboard, "crosscheck_deg": crosscheck,
+                "height_source": None if state is None else state.height_source,
+                "truth": None if truth is None else {"t": truth.t, "q": _vec(truth.q), "pos_ned": _vec(truth.pos_ned),
+                                                     "lat": truth.lat, "lon": truth.lon, "alt": truth.alt},
+                "heartbeat": None if hb is None else {"t": hb.t, "mav_type": hb.mav_type, "autopilot": hb.autopilot,
+                                                      "base_mode": hb.base_mode, "custom_mode": hb.custom_mode,
+                                                      "armed": hb.armed},
+                "status": [{"t": t, "severity": sev, "text": text} for t, sev, text in status],
+                "trajectory_points": points}
+
+    def history(self, seconds: float, sysid: int | None = None) -> dict[str, Any] | None:
+        """The last ``seconds`` s (vehicle time, before the newest row) of history as columns, or None."""
+        with self._lock:
+            picked = self._pick(sysid)
+            if picked is None:
+                return None
+            key, v = picked
+            rows = v.history.ordered()
+        if rows.shape[0]:
+            rows = rows[rows[:, 0] >= rows[-1, 0] - seconds]
+        columns = {name: [_num(x) for x in rows[:, i]] for i, name in enumerate(HISTORY_COLUMNS)}
+        return {"sysid": key, "columns": columns, "height_sources": list(HEIGHT_SOURCES)}
+
+    def trajectory(self, cursor: int = 0, limit: int = 10_000, sysid: int | None = None) -> dict[str, Any] | None:
+        """Trajectory points from row ``cursor`` on, grouped by kind ({"t": [...], "ned": [[n, e, d]...]}),
+        and ``next_cursor`` to pass next time; None when the vehicle is unknown."""
+        if cursor < 0 or limit < 1:
+            raise ValueError(f"cursor must be >= 0 and limit >= 1, got {cursor}, {limit}")
+        with self._lock:
+            picked = self._pick(sysid)
+            if picked is None:
+                return None
+            key, v = picked
+            rows = v.trajectory.since(cursor, limit)
+            total = len(v.trajectory)
+        points = {}
+        for i, kind in enumerate(TRAJECTORY_KINDS):
+            sel = rows[rows[:, 0] == i]
+            points[kind] = {"t": sel[:, 1].tolist(), "ned": sel[:, 2:].tolist()}
+        return {"sysid": key, "cursor": cursor, "next_cursor": min(total, cursor + rows.shape[0]),
+                "total": total, "points": points}

@@ -3,7 +3,9 @@ WebSocket hub and the dashboard.
 
 Lifespan: create the :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources`; start the
 source (``settings.link`` -> a live link, else ``settings.log`` -> a log replay, else none: connect one
-with ``POST /api/links``); run the :class:`~backend.api.telemetry.TelemetryHub`; at shutdown stop both.
+with ``POST /api/links``); run the :class:`~backend.api.telemetry.TelemetryHub` and the
+:class:`~backend.scene.SceneController` (viser on 127.0.0.1, any free port, bridged at ``/viser/``); at
+shutdown stop them all.
 ``/`` serves ``frontend/dist`` when it is built, else a page saying so (with a link to ``/docs``).
 """
 
@@ -19,11 +21,12 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import links, telemetry
+from backend.api import links, telemetry, viser_bridge
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
 from backend.config import Settings
 from backend.ingest import LogFactory, SourceFactory, Sources, live_link_factory, log_replay_factory
+from backend.scene import SceneController
 from backend.store import StateStore
 from estimators.pipeline import PipelineSettings
 
@@ -54,10 +57,13 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
             await run_in_threadpool(sources.connect, settings.link)
         elif settings.log is not None:
             await run_in_threadpool(sources.open_log, settings.log)
+        app.state.scene = scene = await run_in_threadpool(SceneController, store)
+        scene.start()
         task = asyncio.create_task(hub.run(), name="telemetry-hub")
         try:
             yield
         finally:
+            await run_in_threadpool(scene.stop)
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
@@ -67,6 +73,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     install_problem_handlers(app)
     app.include_router(telemetry.router)
     app.include_router(links.router)
+    app.include_router(viser_bridge.router)
     if (frontend_dist / "index.html").is_file():
         app.mount("/", StaticFiles(directory=frontend_dist, html=True), name="dashboard")
     else:

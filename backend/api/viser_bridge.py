@@ -66,7 +66,7 @@ async def viser_ws(websocket: WebSocket, path: str = "") -> None:
     try:
         upstream = await websockets.connect(url, subprotocols=offered or None,  # type: ignore[arg-type]
                                             max_size=None, compression=None, open_timeout=10)
-    except (OSError, websockets.exceptions.WebSocketException, asyncio.TimeoutError):
+    except (TimeoutError, OSError, websockets.exceptions.WebSocketException):
         await websocket.close(code=1011)
         return
     await websocket.accept(subprotocol=upstream.subprotocol)

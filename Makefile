@@ -17,7 +17,20 @@ setup: $(STAMP)
 run: $(STAMP)
 	$(VENV)/bin/wingbeat evaluate --scenario circuit
 
-test: $(STAMP)
+# The dashboard: npm ci when the lock changes, vite build when a source changes (dist/index.html is the stamp).
+FRONTEND_SRC := $(wildcard frontend/src/*.ts frontend/src/*.css) frontend/index.html frontend/vite.config.ts \
+	frontend/tsconfig.json frontend/package.json
+frontend/node_modules/.package-lock.json: frontend/package-lock.json
+	cd frontend && npm ci --no-audit --no-fund
+frontend/dist/index.html: frontend/node_modules/.package-lock.json $(FRONTEND_SRC)
+	cd frontend && npm run build
+
+# Browser tests drive Debian's chromium (installed here when missing; never a Playwright browser download).
+test: $(STAMP) frontend/dist/index.html
+	@if [ ! -x /usr/bin/chromium ]; then \
+		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+		$$SUDO apt-get update && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y chromium; \
+	fi
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

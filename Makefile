@@ -14,8 +14,6 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-run: $(STAMP)
-	$(VENV)/bin/wingbeat evaluate --scenario circuit
 
 # The dashboard: npm ci when the lock changes, vite build when a source changes (dist/index.html is the stamp).
 FRONTEND_SRC := $(wildcard frontend/src/*.ts frontend/src/*.css) frontend/index.html frontend/vite.config.ts \
@@ -24,6 +22,10 @@ frontend/node_modules/.package-lock.json: frontend/package-lock.json
 	cd frontend && npm ci --no-audit --no-fund
 frontend/dist/index.html: frontend/node_modules/.package-lock.json $(FRONTEND_SRC)
 	cd frontend && npm run build
+
+# The ground station with the built-in simulated flapping-wing vehicle (dashboard on 127.0.0.1:8000).
+run: $(STAMP) frontend/dist/index.html
+	$(VENV)/bin/wingbeat demo
 
 # Browser tests drive Debian's chromium (installed here when missing; never a Playwright browser download).
 test: $(STAMP) frontend/dist/index.html

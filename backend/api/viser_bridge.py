@@ -57,6 +57,7 @@ async def viser_http(path: str, request: Request) -> StreamingResponse:
                              background=BackgroundTask(close))
 
 
+@router.websocket("/viser")  # viser's client opens ws://host:port/viser (the page URL without its slash)
 @router.websocket("/viser/")
 @router.websocket("/viser/{path:path}")
 async def viser_ws(websocket: WebSocket, path: str = "") -> None:

@@ -1,0 +1,87 @@
+// The JSON the server sends: GET /api/state and the /ws/telemetry frames (backend/api/telemetry.py,
+// backend/store.py). Angles in rad, positions in m NED about our origin, velocities m/s NED.
+
+export type Vec3 = [number | null, number | null, number | null];
+
+/** LiveLink health (backend/link/live.py LinkHealth); a log replay sends its own status instead. */
+export interface LinkSourceHealth {
+  connected?: boolean;
+  state?: string; // "up" | "lost" | "waiting" ...
+  messages_per_s?: number;
+  received?: number;
+  lost?: number;
+  loss_fraction?: number;
+  crc_errors?: number;
+  last_heartbeat_age_s?: number | null;
+  [key: string]: unknown;
+}
+
+export interface Link {
+  kind: string; // "link" | "log"
+  target: string;
+  source: LinkSourceHealth | null;
+  ingest: { records: number; rejected: number; errors: number } | null;
+}
+
+export interface Ours {
+  t: number | null;
+  aligned: boolean;
+  q: number[] | null;
+  euler: Vec3 | null; // roll, pitch, yaw rad (ZYX)
+  pos_ned: Vec3 | null;
+  vel_ned: Vec3 | null;
+  height_source: string | null;
+  origin_lla: Vec3 | null; // deg, deg, m AMSL
+  wingbeat_freq: number | null; // Hz
+}
+
+export interface Onboard {
+  attitude: { t: number; euler: Vec3 | null; source: string } | null;
+  position: { t: number; lat: number; lon: number; alt: number; vel_ned: Vec3 | null; source: string } | null;
+}
+
+export interface Heartbeat {
+  t: number;
+  mav_type: number;
+  autopilot: number;
+  base_mode: number;
+  custom_mode: number;
+  armed: boolean;
+}
+
+export interface Vehicle {
+  sysid: number;
+  ours: Ours | null;
+  onboard: Onboard;
+  crosscheck_deg: number | null;
+  height_source: string | null;
+  heartbeat: Heartbeat | null;
+  status: { t: number; severity: number; text: string }[];
+  trajectory_points: number;
+  /** Innovation records (name -> value) if a future frame carries them. */
+  innovations?: Record<string, number | null>;
+}
+
+export interface TelemetryFrame {
+  type: "telemetry";
+  seq: number;
+  dropped: number;
+  time: number; // server Unix s
+  link: Link | null;
+  vehicle: Vehicle | null;
+  trajectory: { next_cursor: number } | null;
+}
+
+/** GET /api/history: decimated columns (t s, Euler rad, altitudes m up, velocity m/s NED). */
+export interface History {
+  sysid: number;
+  columns: Record<string, (number | null)[]>;
+  height_sources: string[];
+}
+
+/** Error bodies of the API (backend/api/problems.py). */
+export interface Problem {
+  status: number;
+  title: string;
+  detail: string;
+}

@@ -1,0 +1,96 @@
+// Rendering a telemetry frame into the page (stable element ids, used by tests/browser).
+
+import { deg, fixed, modeName } from "./format";
+import type { LinkSourceHealth, TelemetryFrame, Vec3, Vehicle } from "./types";
+
+/** Cross-check angle (deg) above which the cross-check shows the warning colour. */
+export const CROSSCHECK_WARN_DEG = 5;
+
+function el(id: string): HTMLElement {
+  const e = document.getElementById(id);
+  if (!e) throw new Error(`dashboard element #${id} is missing`);
+  return e;
+}
+
+function setText(id: string, text: string): void {
+  const e = el(id);
+  if (e.textContent !== text) e.textContent = text;
+}
+
+/** Our altitude (m AMSL) from the origin altitude and the NED down position. */
+export function oursAltitude(v: Vehicle): number | null {
+  const o = v.ours;
+  const h0 = o?.origin_lla?.[2];
+  const d = o?.pos_ned?.[2];
+  return h0 == null || d == null ? null : h0 - d;
+}
+
+function component(v: Vec3 | null | undefined, i: number): number | null {
+  return v?.[i] ?? null;
+}
+
+export function renderLink(frame: TelemetryFrame): void {
+  const link = frame.link;
+  const src: LinkSourceHealth | null = link?.source ?? null;
+  const state = link == null ? "none" : (src?.state ?? (link.kind === "log" ? "replay" : "unknown"));
+  const pill = el("link-state");
+  pill.dataset.state = state;
+  setText("link-state", state);
+  setText("link-target", link ? `${link.kind} ${link.target}` : "-");
+  setText("msg-rate", fixed(src?.messages_per_s, 0));
+  setText("loss", src?.loss_fraction == null ? "-" : `${(src.loss_fraction * 100).toFixed(2)} %`);
+  setText("crc-errors", src?.crc_errors == null ? "-" : String(src.crc_errors));
+  setText("heartbeat-age", src?.last_heartbeat_age_s == null ? "-" : `${src.last_heartbeat_age_s.toFixed(1)} s`);
+  setText("ws-dropped", String(frame.dropped));
+}
+
+export function renderVehicle(v: Vehicle | null): void {
+  const hb = v?.heartbeat ?? null;
+  setText("sysid", v ? String(v.sysid) : "-");
+  setText("mode", hb ? modeName(hb.autopilot, hb.custom_mode) : "-");
+  setText("armed", hb ? (hb.armed ? "ARMED" : "disarmed") : "-");
+  el("armed").dataset.armed = hb ? String(hb.armed) : "";
+  const hs = v?.height_source ?? "-";
+  setText("height-source", hs);
+  el("height-source").dataset.source = hs;
+  const f = v?.ours?.wingbeat_freq;
+  setText("wingbeat-freq", f == null ? "-" : `${f.toFixed(2)} Hz`);
+  setText("vehicle-time", v?.ours?.t == null ? "-" : `${v.ours.t.toFixed(2)} s`);
+
+  const ours = v?.ours?.euler;
+  const onboard = v?.onboard.attitude?.euler;
+  ["roll", "pitch", "yaw"].forEach((name, i) => {
+    setText(`${name}-ours`, fixed(deg(component(ours, i)), 2));
+    setText(`${name}-onboard`, fixed(deg(component(onboard, i)), 2));
+  });
+  setText("alt-ours", v ? fixed(oursAltitude(v), 2) : "-");
+  setText("alt-onboard", fixed(v?.onboard.position?.alt, 2));
+  ["vn", "ve", "vd"].forEach((name, i) => {
+    setText(`${name}-ours`, fixed(component(v?.ours?.vel_ned, i), 2));
+    setText(`${name}-onboard`, fixed(component(v?.onboard.position?.vel_ned, i), 2));
+  });
+
+  const cc = v?.crosscheck_deg ?? null;
+  const ccEl = el("crosscheck");
+  ccEl.dataset.level = cc == null ? "none" : cc > CROSSCHECK_WARN_DEG ? "warn" : "ok";
+  setText("crosscheck", cc == null ? "-" : `${cc.toFixed(2)} deg`);
+  ccEl.title = `warning above ${CROSSCHECK_WARN_DEG} deg between our attitude and the onboard one`;
+
+  const log = el("status-log");
+  const lines = (v?.status ?? []).slice(-5).map((s) => `${s.t.toFixed(1)} s [${s.severity}] ${s.text}`);
+  if (log.dataset.lines !== lines.join("\n")) {
+    log.dataset.lines = lines.join("\n");
+    log.replaceChildren(...lines.map((l) => Object.assign(document.createElement("li"), { textContent: l })));
+  }
+}
+
+export function renderSocketState(state: string, retryInMs?: number): void {
+  const e = el("ws-state");
+  e.dataset.state = state;
+  if (state === "closed") {
+    // the server is unreachable: the last link state it sent is stale
+    el("link-state").dataset.state = "lost";
+    setText("link-state", "no server");
+  }
+  setText("ws-state", state === "closed" && retryInMs != null ? `offline, retry in ${(retryInMs / 1000).toFixed(1)} s` : state === "open" ? "live" : state);
+}

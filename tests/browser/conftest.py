@@ -1,0 +1,136 @@
+"""Browser-test fixtures: the built dashboard, a ``wingbeat demo`` server on a free port (a bounded
+subprocess, killed at the end) and Debian's Chromium driven by Python Playwright (never a browser
+download: ``executable_path=/usr/bin/chromium``).
+
+Every test here skips, with the reason, when Chromium, Playwright or the dashboard build is absent;
+``make test`` installs Chromium and builds the dashboard first, so CI runs these tests.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = Path(os.environ.get("WINGBEAT_CHROMIUM", "/usr/bin/chromium"))
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run", "--disable-quic"]
+DASHBOARD_INDEX = REPO_ROOT / "frontend" / "dist" / "index.html"
+ARTIFACTS = REPO_ROOT / "artifacts"
+SERVER_START_TIMEOUT_S = 90.0  # the demo simulates its flight before it listens
+
+
+def skip_reason() -> str | None:
+    """Why the browser tests cannot run here, or None."""
+    if not CHROMIUM.is_file():
+        return f"{CHROMIUM} is absent (`make test` installs Debian's chromium; no browser is downloaded)"
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "the Python package playwright is not installed (pip install -e '.[dev]')"
+    if not DASHBOARD_INDEX.is_file():
+        return f"{DASHBOARD_INDEX} is not built (`make test` or `npm ci && npm run build` in frontend/)"
+    return None
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _browser_prerequisites() -> None:
+    """Skip every browser test, with the reason, when Chromium, Playwright or the build is missing."""
+    reason = skip_reason()
+    if reason is not None:
+        pytest.skip(reason)
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
+
+
+class DemoServer:
+    """``wingbeat demo`` on ``port`` in a subprocess; output goes to ``artifacts/demo-server.log``."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.url = f"http://127.0.0.1:{port}"
+        self.proc: subprocess.Popen[bytes] | None = None
+        ARTIFACTS.mkdir(exist_ok=True)
+        self.log_path = ARTIFACTS / "demo-server.log"
+
+    def start(self) -> None:
+        log = self.log_path.open("ab")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "backend.cli", "demo", "--host", "127.0.0.1", "--port", str(self.port)],
+            cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        log.close()
+        deadline = time.monotonic() + SERVER_START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the demo server exited with {self.proc.returncode}; see {self.log_path}")
+            try:
+                with urllib.request.urlopen(f"{self.url}/api/health", timeout=2):
+                    return
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                time.sleep(0.3)
+        self.stop()
+        raise RuntimeError(f"the demo server did not answer within {SERVER_START_TIMEOUT_S} s; see {self.log_path}")
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+        self.proc = None
+
+    def status(self, path: str) -> int:
+        """The HTTP status of GET ``path``."""
+        try:
+            with urllib.request.urlopen(f"{self.url}{path}", timeout=5) as resp:
+                return resp.status
+        except urllib.error.HTTPError as exc:
+            return exc.code
+
+
+@pytest.fixture(scope="module")
+def demo_server() -> Iterator[DemoServer]:
+    server = DemoServer(free_tcp_port())
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture
+def page(browser: object) -> Iterator[object]:
+    context = browser.new_context(viewport={"width": 1280, "height": 1400})  # type: ignore[attr-defined]
+    pg = context.new_page()
+    try:
+        yield pg
+    finally:
+        context.close()

@@ -12,6 +12,7 @@ others or the ingestion (which runs on the source's thread and only meets reader
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from typing import Annotated, Any
 
@@ -36,7 +37,8 @@ SysidQuery = Annotated[int | None, Query(ge=0, le=255, description="vehicle syst
 
 class TelemetryHub:
     """Takes one snapshot of the store per tick (and copies the source's health into the store every
-    ``health_interval`` s); client tasks wait for the next snapshot with :meth:`next_after`."""
+    ``health_interval`` s) and encodes it as JSON once, whatever the number of clients; client tasks
+    wait for the next snapshot with :meth:`next_after`."""
 
     def __init__(self, store: StateStore, sources: Sources, rate_hz: float, health_interval: float) -> None:
         self.store = store
@@ -45,7 +47,7 @@ class TelemetryHub:
         self.health_interval = health_interval
         self.clients = 0
         self._seq = 0
-        self._frame: dict[str, Any] = {}
+        self._frame = "{}"  # the snapshot's JSON object, encoded once per tick
         self._tick = asyncio.Condition()
 
     async def run(self) -> None:
@@ -58,7 +60,7 @@ class TelemetryHub:
             if now >= next_health:
                 self.store.set_link(self.sources.health())
                 next_health = now + self.health_interval
-            frame = state_body(self.store)
+            frame = json.dumps(state_body(self.store), separators=(",", ":"))
             async with self._tick:
                 self._seq += 1
                 self._frame = frame
@@ -66,8 +68,9 @@ class TelemetryHub:
             next_tick = max(next_tick + self.period, loop.time())  # behind: skip ticks, do not burst
             await asyncio.sleep(next_tick - loop.time())
 
-    async def next_after(self, seq: int) -> tuple[int, dict[str, Any]]:
-        """The newest frame with a sequence number above ``seq`` (waits for the next tick if none)."""
+    async def next_after(self, seq: int) -> tuple[int, str]:
+        """The newest frame (JSON text of an object) with a sequence number above ``seq`` (waits for the
+        next tick if none)."""
         async with self._tick:
             await self._tick.wait_for(lambda: self._seq > seq)
             return self._seq, self._frame
@@ -137,8 +140,10 @@ async def telemetry_ws(websocket: WebSocket, cursor: Annotated[int, Query(ge=0)]
             points = store.trajectory(cursor, TRAJECTORY_LIMIT)
             if points is not None:
                 cursor = points["next_cursor"]
-            await websocket.send_json({"type": "telemetry", "seq": seq, "dropped": dropped, **frame,
-                                       "trajectory": points})
+            head = json.dumps({"type": "telemetry", "seq": seq, "dropped": dropped, "trajectory": points},
+                              separators=(",", ":"))
+            body = head[:-1] + ("," + frame[1:] if frame != "{}" else "}")  # the shared frame, not re-encoded
+            await websocket.send_text(body)
     except (WebSocketDisconnect, RuntimeError, ConnectionError):
         pass  # the client went away
     finally:

@@ -175,7 +175,8 @@ class Ingest:
                 "onboard_pitch": o_pitch, "onboard_yaw": o_yaw, "alt": alt, "onboard_alt": track.onboard_alt,
                 "gps_alt": track.gps_alt, "baro_alt": track.baro_alt, "vel_n": state.vel_ned[0],
                 "vel_e": state.vel_ned[1], "vel_d": state.vel_ned[2],
-                "height_source": float(HEIGHT_SOURCES.index(state.height_source))})
+                "height_source": float(HEIGHT_SOURCES.index(state.height_source)),
+                "wingbeat_freq": state.wingbeat_freq})
         if state.origin_lla is not None and _due(t, track.next_ours_t, last_t):
             track.next_ours_t = t + self._trajectory_dt
             self.store.append_trajectory(self._sysid, "ours", t, state.pos_ned)

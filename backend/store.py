@@ -122,7 +122,6 @@ class _Vehicle:
     truth: TruthState | None = None
     heartbeat: Heartbeat | None = None
     status: deque[StatusText] = field(default_factory=lambda: deque(maxlen=STATUS_KEEP))
-    wingbeat_freq: float = math.nan
 
 
 class StateStore:
@@ -148,13 +147,10 @@ class StateStore:
         self._primary = sysid
         return v
 
-    def set_state(self, sysid: int, state: VehicleState, wingbeat_freq: float | None = None) -> None:
-        """The pipeline's state after a sample; ``wingbeat_freq`` Hz when the pipeline reports one."""
+    def set_state(self, sysid: int, state: VehicleState) -> None:
+        """The pipeline's state after a sample."""
         with self._lock:
-            v = self._vehicle(sysid)
-            v.state = state
-            if wingbeat_freq is not None:
-                v.wingbeat_freq = wingbeat_freq
+            self._vehicle(sysid).state = state
 
     def set_onboard_attitude(self, sysid: int, rec: OnboardAttitude) -> None:
         with self._lock:
@@ -243,7 +239,7 @@ class StateStore:
                 return None
             key, v = picked
             state, att, pos, truth, hb = v.state, v.onboard_attitude, v.onboard_position, v.truth, v.heartbeat
-            freq, status = v.wingbeat_freq, [(s.t, s.severity, s.text) for s in v.status]
+            status = [(s.t, s.severity, s.text) for s in v.status]
             points = len(v.trajectory)
         ours = None
         crosscheck = None
@@ -251,7 +247,7 @@ class StateStore:
             ours = {"t": _num(state.t), "aligned": state.aligned, "q": _vec(state.q), "euler": _vec(state.euler),
                     "gyro_bias": _vec(state.gyro_bias), "pos_ned": _vec(state.pos_ned),
                     "vel_ned": _vec(state.vel_ned), "height_source": state.height_source,
-                    "origin_lla": _vec(state.origin_lla), "wingbeat_freq": _num(freq)}
+                    "origin_lla": _vec(state.origin_lla), "wingbeat_freq": _num(state.wingbeat_freq)}
             if state.aligned and att is not None:
                 crosscheck = _num(np.degrees(quaternion.angle_between(state.q, att.q)))
         onboard = {"attitude": None if att is None else {"t": att.t, "q": _vec(att.q),

@@ -76,6 +76,7 @@ class VehicleState:
 
     t: s; q: body -> NED (4,), scalar first; euler: roll, pitch, yaw rad; gyro_bias rad/s body;
     pos_ned m, vel_ned m/s, accel_bias m/s^2 (NED, about ``origin_lla``); height_source "baro"|"gps";
+    wingbeat_freq: Hz while the periodic-equivalent tracker is locked on a wingbeat, else NaN;
     aligned: False until the initial attitude is set (then everything else is meaningless).
     """
 
@@ -89,6 +90,7 @@ class VehicleState:
     accel_bias: FloatArray
     height_source: str
     origin_lla: FloatArray | None
+    wingbeat_freq: float = float("nan")
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +150,7 @@ class Pipeline:
         self.position = PositionFilter(settings.position)
         self._mag_filter = SlidingWindowFilter(settings.mag_window) if settings.mag_window else None
         self.wingbeat = WingbeatEstimator(settings.periodic) if settings.periodic else None
+        self._wingbeat_freq = np.nan
         self._gps_accel = GpsAcceleration(settings.gps_accel_span, settings.gps_accel_vertical)
         self._accel_ned = np.full(3, np.nan)
         self._pending_mag: FloatArray | None = None
@@ -176,7 +179,8 @@ class Pipeline:
         q = self.attitude.q
         pos = self.position.state
         return VehicleState(self._t, self._aligned, q, quaternion.to_euler(q), self.attitude.gyro_bias,
-                            pos.pos, pos.vel, pos.bias, self.position.height_source, self.origin_lla)
+                            pos.pos, pos.vel, pos.bias, self.position.height_source, self.origin_lla,
+                            self._wingbeat_freq)
 
     def _imu(self, s: ImuSample) -> None:
         gyro = _calibrate(self.settings.gyro_calibration, s.gyro)
@@ -195,7 +199,9 @@ class Pipeline:
         q = self.attitude.step(s.t, gyro, accel, mag, self._accel_ned)
         a_ned = quaternion.rotate(q, accel) + GRAVITY_NED
         if self.wingbeat is not None:
-            a_ned[2] -= self.wingbeat.update(s.t, a_ned[2]).accel_correction
+            beat = self.wingbeat.update(s.t, a_ned[2])
+            a_ned[2] -= beat.accel_correction
+            self._wingbeat_freq = beat.freq_hz if beat.locked else np.nan
         self.position.predict(s.t, a_ned)
 
     def _mag(self, s: MagSample) -> None:

@@ -21,10 +21,11 @@ from estimators.pipeline import VehicleState
 SYSID = 3
 
 
-def state(t: float, q: np.ndarray, pos_ned: np.ndarray) -> VehicleState:
+def state(t: float, q: np.ndarray, pos_ned: np.ndarray, wingbeat_freq: float = float("nan")) -> VehicleState:
     z = np.zeros(3)
     return VehicleState(t=t, aligned=True, q=q, euler=quaternion.to_euler(q), gyro_bias=z, pos_ned=pos_ned,
-                        vel_ned=z, accel_bias=z, height_source="gps", origin_lla=np.array([22.5, 114.0, 50.0]))
+                        vel_ned=z, accel_bias=z, height_source="gps", origin_lla=np.array([22.5, 114.0, 50.0]),
+                        wingbeat_freq=wingbeat_freq)
 
 
 def yaw_q(deg: float) -> np.ndarray:
@@ -62,7 +63,7 @@ def test_controller_poses_vehicle_and_grows_trajectories():
         assert scene.grid is not None and scene.home is not None
         assert not scene.vehicle.root.visible  # nothing known yet
         q = yaw_q(90.0)
-        store.set_state(SYSID, state(1.0, q, np.array([10.0, 5.0, -2.0])), wingbeat_freq=5.0)
+        store.set_state(SYSID, state(1.0, q, np.array([10.0, 5.0, -2.0]), wingbeat_freq=5.0))
         store.set_onboard_attitude(SYSID, OnboardAttitude(1.0, yaw_q(80.0), "ATTITUDE"))
         assert wait_for(lambda: scene.vehicle.root.visible and scene.ghost.root.visible)
         np.testing.assert_allclose(scene.vehicle.root.position, [5.0, 10.0, 2.0], atol=1e-6)

@@ -83,3 +83,20 @@ def test_alignment_on_the_take_off_run_assumes_level() -> None:
     assert abs(roll) < 1e-9 and abs(pitch) < 1e-9 and abs(yaw) < 1e-6  # field points north: yaw 0
     tilted = run_pipeline(log, PipelineSettings(align_still_tolerance=10.0))  # trusting f: pitched up
     assert np.degrees(quaternion.to_euler(tilted.q[0])[1]) > 10.0
+
+
+def test_streaming_state_reports_the_wingbeat(short_flight) -> None:
+    """Mid-flight the tracker is locked and reports the simulated wingbeat frequency (Hz)."""
+    truth = short_flight.truth
+    pipeline = Pipeline()
+    seen = []
+    for sample in short_flight.sensors.samples():
+        state = pipeline.step(sample)
+        if isinstance(sample, ImuSample) and 40.0 <= sample.t <= 50.0:
+            seen.append((state.wingbeat_freq, truth.wingbeat_freq[np.searchsorted(truth.t, sample.t)]))
+        if sample.t > 50.0:
+            break
+    est, true = np.array(seen).T
+    assert np.all(np.isfinite(est))
+    assert np.max(np.abs(est - true)) < 0.2
+    assert np.isnan(Pipeline(PipelineSettings(periodic=None)).state.wingbeat_freq)

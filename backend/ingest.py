@@ -29,7 +29,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from backend.link.decode import Heartbeat, OnboardAttitude, OnboardPosition, Record, StatusText, TruthState
+from backend.link.decode import (
+    Heartbeat,
+    OnboardAttitude,
+    OnboardPosition,
+    Record,
+    StatusText,
+    TruthState,
+    is_finite_record,
+)
 from backend.link.spec import parse_link
 from backend.store import StateStore
 from estimators import quaternion
@@ -40,17 +48,6 @@ from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample
 log = logging.getLogger(__name__)
 
 PIPELINE_SAMPLES = (ImuSample, MagSample, GpsSample, BaroSample)
-
-
-def is_finite_record(record: Any) -> bool:
-    """True when every float and float array field of a record dataclass is finite."""
-    for f in dataclasses.fields(record):
-        v = getattr(record, f.name)
-        if isinstance(v, float) and not math.isfinite(v):
-            return False
-        if isinstance(v, np.ndarray) and v.dtype.kind == "f" and not np.isfinite(v).all():
-            return False
-    return True
 
 
 @dataclass

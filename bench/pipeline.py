@@ -15,6 +15,7 @@ import numpy as np
 
 from backend.evaluation import calibrate_vehicle, pipeline_settings
 from backend.sim import simulate
+from bench.attitude import imufusion_default
 from estimators.pipeline import Pipeline, run_pipeline
 from estimators.samples import ImuSample
 
@@ -33,18 +34,12 @@ def best_of(n: int, func) -> float:
     return min(times)
 
 
-def imufusion_rate(gyro: np.ndarray, accel: np.ndarray, mag: np.ndarray, dt: float) -> float:
-    """imufusion.Ahrs (default settings) per-sample updates per second over the given samples."""
-    import imufusion
-
-    ahrs = imufusion.Ahrs()
-    g, a, m = np.degrees(gyro), accel / 9.80665, np.ascontiguousarray(mag)
+def imufusion_rate(gyro: np.ndarray, accel: np.ndarray, mag: np.ndarray, rate_hz: float) -> float:
+    """imufusion.Ahrs (default settings, bench.attitude's harness) per-sample updates per second."""
+    trial = {"imu_gyr": gyro, "imu_acc": accel, "imu_mag": mag, "sampling_rate": rate_hz, "frd_body": True}
     start = time.perf_counter()
-    for i in range(g.shape[0]):
-        ahrs.set_sample_period(dt)
-        ahrs.update(g[i], a[i], m[i])
-        ahrs.get_quaternion()
-    return g.shape[0] / (time.perf_counter() - start)
+    imufusion_default(trial)
+    return gyro.shape[0] / (time.perf_counter() - start)
 
 
 def run() -> dict:
@@ -69,7 +64,7 @@ def run() -> dict:
 
     held = np.clip(np.searchsorted(log.mag_t, log.imu_t[:ANCHOR_SAMPLES], side="right") - 1, 0, None)
     anchor = imufusion_rate(log.gyro[:ANCHOR_SAMPLES], log.accel[:ANCHOR_SAMPLES], log.mag[held],
-                            float(np.median(np.diff(log.imu_t))))
+                            1.0 / float(np.median(np.diff(log.imu_t))))
     ours = n / batch_s
     print(f"one-hour flight: {n} IMU, {log.gps_t.size} GPS, {log.baro_t.size} baro, {log.mag_t.size} mag samples")
     print(f"{'what':44s} {'seconds':>8s} {'IMU samples/s':>14s} {'vs imufusion':>13s}")

@@ -190,7 +190,7 @@ Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState
 
 
 # --------------------------------------------------------------------------- shared helpers
-def _finite(record: Record) -> bool:
+def is_finite_record(record: Record) -> bool:
     """True when every number (scalar or array field) of the record is finite."""
     for f in fields(record):
         v = getattr(record, f.name)
@@ -214,7 +214,7 @@ class _Gate:
 
     def admit(self, out: list[Record], stream: str, record: Record, ordered: bool = True) -> None:
         """Append ``record`` to ``out`` unless it is non-finite or (``ordered``) not later than the stream's last."""
-        if not _finite(record):
+        if not is_finite_record(record):
             self.reject(stream, "non_finite")
             return
         if ordered:

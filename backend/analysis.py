@@ -107,9 +107,8 @@ def settings_for(log: FlightLog) -> PipelineSettings:
     no vertical GPS acceleration) only for a flapping wing: on a rotor or a fixed wing the tracker would
     chase vibration, and the climb-out's vertical acceleration must be compensated."""
     flapping = log.vehicle.mav_type == MAV_TYPE_FLAPPING_WING
-    return PipelineSettings(attitude=AttitudeSettings(declination=log.declination or 0.0),
-                            periodic=WingbeatSettings() if flapping else None,
-                            gps_accel_vertical=not flapping)
+    return PipelineSettings(attitude=AttitudeSettings(declination=log.declination or 0.0, gps_vertical=not flapping),
+                            periodic=WingbeatSettings() if flapping else None)
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:

@@ -29,9 +29,16 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
   out of the gravity reference; ``accel_gate`` - the gravity correction is rejected while the
   reference is more than this angle from the estimated vertical (bounded gain), and accepted again
   after ``accel_recovery_time`` of continuous rejection, so the filter can never lock out for good.
-* linear-acceleration compensation - the caller may pass the vehicle's own NED acceleration
-  (e.g. differentiated GPS velocity); it is subtracted from the rotated specific force before that is
-  used as the gravity reference (``R f - a_ned = -g`` when the attitude is right).
+* ``gps_compensation`` - with GPS velocity fixes (``vel_ned``, given on the first sample after each
+  fix), the vehicle's own acceleration is removed from the gravity reference over matched intervals,
+  as ArduPilot's DCM does: the rotated specific force is integrated between two fixes and the
+  velocity change over that interval taken off, ``(sum(R f dt) - dv) / T = -g`` when the attitude is
+  right; the reference is then updated once per fix with that interval's mean. A causal difference of
+  the velocities would lag the acceleration by half its baseline, which in a fixed-wing turn (14 m/s^2
+  rotating at 0.6 rad/s) leaves several degrees of false tilt; matching the intervals leaves none (on
+  the ArduPlane SITL flight, with the true attitude: 5-7 deg RMS -> 1.0 deg). Without fixes for
+  ``gps_timeout`` the reference goes back to per-sample updates. ``gps_vertical`` off keeps the
+  vertical velocity change out (a flapping wing's heave, aliased by 5 Hz fixes).
 * ``mag_rejection`` - the field is used for heading only (e2 is about NED down), and rejected when its
   norm or dip angle departs from a reference learned while undisturbed; a disturbance that outlasts
   ``mag_max_rejection_time`` becomes the new reference.
@@ -81,7 +88,11 @@ class AttitudeSettings:
     accel_norm_tolerance: float = np.inf  # reject samples with ||f|/g - 1| above this (inf = off)
     accel_gate: float = np.inf  # reject the correction while the reference is this far off, rad
     accel_recovery_time: float = 5.0  # accept the gravity correction after this much rejection, s
-    linear_accel_compensation: bool = True  # subtract a given vehicle NED acceleration from R f
+    gps_compensation: bool = True  # remove the GPS-measured acceleration from the reference (matched intervals)
+    gps_vertical: bool = False  # ... and its vertical part (on for rotors and fixed wings; a flapping wing's
+    # heave is sampled by 5 Hz fixes, so it is left to the reference's low-pass)
+    gps_timeout: float = 1.0  # s without a fix (or a longer interval) before per-sample updates resume
+    gps_delay: float = 0.1  # s the GPS velocity lags its delivery (u-blox, ArduPilot SITL: 0.1-0.2)
     mag_rejection: bool = True  # reject fields whose norm or dip departs from the reference
     mag_norm_tolerance: float = 0.06  # relative deviation of |m| from the reference norm
     mag_dip_tolerance: float = np.radians(10.0)  # deviation of the dip angle from the reference, rad
@@ -92,6 +103,7 @@ class AttitudeSettings:
     rest_accel_threshold: float = 0.5  # max |f - lowpass(f)| at rest, m/s^2
     rest_min_time: float = 1.5  # stillness needed before the bias is learned, s
     rest_tau: float = 0.5  # low-pass time constant of the rest detector and bias update, s
+    rest_max_speed: float = 1.0  # m/s: a GPS speed above this is not rest (a steady turn looks still)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -108,7 +120,7 @@ class AttitudeSettings:
 #: The paper's filter as written: one gain for gravity and heading, all robustness options off.
 PAPER_SETTINGS = AttitudeSettings(
     kp=0.74, kp_mag=0.74, ki=0.0012, bias_limit=np.inf, accel_tau=0.0,
-    accel_norm_tolerance=np.inf, accel_gate=np.inf, linear_accel_compensation=False,
+    accel_norm_tolerance=np.inf, accel_gate=np.inf, gps_compensation=False,
     mag_rejection=False, rest_bias=False)
 
 
@@ -130,7 +142,8 @@ _P_KP, _P_KPM, _P_KI, _P_BLIM, _P_DECL, _P_G, _P_MAXDT = 0, 1, 2, 3, 4, 5, 6
 _P_ATAU, _P_ANORM, _P_AGATE, _P_AREC, _P_LINACC = 7, 8, 9, 10, 11
 _P_MREJ, _P_MNORM, _P_MDIP, _P_MTAU, _P_MMAXREJ = 12, 13, 14, 15, 16
 _P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
-_N_PARAMS = 22
+_P_GPSV, _P_GPST, _P_RVEL, _P_GPSD = 22, 23, 24, 25
+_N_PARAMS = _P_GPSD + 1
 
 # state vector indices
 _S_Q = 0  # 0..3 quaternion body -> NED
@@ -145,7 +158,14 @@ _S_RGYR = 18  # 18..20 low-passed gyro (rest detector), rad/s
 _S_RACC = 21  # 21..23 low-passed accel (rest detector), m/s^2
 _S_REST_T = 24  # time at rest, s
 _S_RESTOK = 25  # 1 once the rest low-passes hold a sample
-_N_STATE = 26
+_S_FSUM = 26  # 26..28 integral of R f dt since the last GPS fix, m/s
+_S_FSUMT = 29  # time integrated since the last fix, s
+_S_VPREV = 30  # 30..32 velocity of the last fix, NED m/s
+_S_VOK = 33  # 1 once a fix was seen
+_S_GPSAGE = 34  # time since the last fix, s
+_S_PSUM = 35  # 35..37 the previous interval's integral of R f dt, m/s
+_S_PSUMT = 38  # the previous interval's length, s
+_N_STATE = _S_PSUMT + 1
 
 # flag bits returned by the step kernel
 _F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP = 1, 2, 4, 8, 16
@@ -156,17 +176,20 @@ def _params(s: AttitudeSettings) -> FloatArray:
     p[_P_KP], p[_P_KPM], p[_P_KI], p[_P_BLIM] = s.kp, s.kp_mag, s.ki, s.bias_limit
     p[_P_DECL], p[_P_G], p[_P_MAXDT] = s.declination, s.gravity, s.max_dt
     p[_P_ATAU], p[_P_ANORM], p[_P_AGATE] = s.accel_tau, s.accel_norm_tolerance, s.accel_gate
-    p[_P_AREC], p[_P_LINACC] = s.accel_recovery_time, float(s.linear_accel_compensation)
+    p[_P_AREC], p[_P_LINACC] = s.accel_recovery_time, float(s.gps_compensation)
     p[_P_MREJ], p[_P_MNORM], p[_P_MDIP] = float(s.mag_rejection), s.mag_norm_tolerance, s.mag_dip_tolerance
     p[_P_MTAU], p[_P_MMAXREJ] = s.mag_ref_tau, s.mag_max_rejection_time
     p[_P_REST], p[_P_RGYR], p[_P_RACC] = float(s.rest_bias), s.rest_gyro_threshold, s.rest_accel_threshold
     p[_P_RMINT], p[_P_RTAU] = s.rest_min_time, s.rest_tau
+    p[_P_GPSV], p[_P_GPST], p[_P_RVEL] = float(s.gps_vertical), s.gps_timeout, s.rest_max_speed
+    p[_P_GPSD] = s.gps_delay
     return p
 
 
 def _new_state(q: FloatArray) -> FloatArray:
     s = np.zeros(_N_STATE)
     s[_S_Q:_S_Q + 4] = q
+    s[_S_GPSAGE] = np.inf
     return s
 
 
@@ -202,6 +225,19 @@ def _mag_reference(s: FloatArray, norm: float, dip: float, alpha: float) -> None
 
 
 @njit(cache=True)
+def _low_pass(s: FloatArray, p: FloatArray, dt: float, fn: float, fe: float, fd: float) -> None:
+    """Update the NED gravity reference with ``f`` (m/s^2) held for ``dt`` s (first order, accel_tau)."""
+    if p[_P_ATAU] > 0.0 and s[_S_LPOK] > 0.0:
+        k = 1.0 - np.exp(-dt / p[_P_ATAU])
+        s[_S_LP] += k * (fn - s[_S_LP])
+        s[_S_LP + 1] += k * (fe - s[_S_LP + 1])
+        s[_S_LP + 2] += k * (fd - s[_S_LP + 2])
+    else:
+        s[_S_LP], s[_S_LP + 1], s[_S_LP + 2] = fn, fe, fd
+        s[_S_LPOK] = 1.0
+
+
+@njit(cache=True)
 def _advance(x: float, y: float, z: float, wx: float, wy: float, wz: float, dt: float
              ) -> tuple[float, float, float]:
     """A body vector one step later, as seen from the start-of-step axes: x + dt (w x x)."""
@@ -210,12 +246,13 @@ def _advance(x: float, y: float, z: float, wx: float, wy: float, wz: float, dt: 
 
 @njit(cache=True)
 def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: FloatArray,
-             mag: FloatArray, accel_ned: FloatArray) -> int:
+             mag: FloatArray, vel_ned: FloatArray) -> int:
     """Advance the filter state ``s`` by one sample in place; returns the flag bits.
 
     ``dt`` s since the previous sample; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` (any
-    unit, NaN = no new field), all body (3,); ``accel_ned`` the vehicle's NED acceleration m/s^2
-    (NaN = unknown). Non-finite gyro, dt <= 0 or dt > max_dt: nothing changes but the flag.
+    unit, NaN = no new field), all body (3,); ``vel_ned`` a GPS velocity fix received since the
+    previous sample, NED m/s (NaN = none). Non-finite gyro, dt <= 0 or dt > max_dt: nothing changes
+    but the flag.
     """
     gx, gy, gz = gyro[0], gyro[1], gyro[2]
     if not (dt > 0.0 and dt <= p[_P_MAXDT] and np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
@@ -234,6 +271,8 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
     r22 = 2.0 * (q0 * q0 + q3 * q3) - 1.0
     ax, ay, az = accel[0], accel[1], accel[2]
     acc_ok = np.isfinite(ax) and np.isfinite(ay) and np.isfinite(az)
+    has_fix = np.isfinite(vel_ned[0]) and np.isfinite(vel_ned[1]) and np.isfinite(vel_ned[2])
+    s[_S_GPSAGE] += dt
 
     # ---- rest detection and rest gyro bias
     if p[_P_REST] > 0.0 and acc_ok:
@@ -250,7 +289,9 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
         s[_S_RACC + 2] += k * (az - s[_S_RACC + 2])
         dg = (gx - s[_S_RGYR]) ** 2 + (gy - s[_S_RGYR + 1]) ** 2 + (gz - s[_S_RGYR + 2]) ** 2
         da = (ax - s[_S_RACC]) ** 2 + (ay - s[_S_RACC + 1]) ** 2 + (az - s[_S_RACC + 2]) ** 2
-        if dg < p[_P_RGYR] ** 2 and da < p[_P_RACC] ** 2:
+        moving = s[_S_GPSAGE] <= p[_P_GPST] and \
+            s[_S_VPREV] ** 2 + s[_S_VPREV + 1] ** 2 + s[_S_VPREV + 2] ** 2 > p[_P_RVEL] ** 2
+        if dg < p[_P_RGYR] ** 2 and da < p[_P_RACC] ** 2 and not moving:
             s[_S_REST_T] += dt
         else:
             s[_S_REST_T] = 0.0
@@ -274,20 +315,32 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
     if acc_ok:
         fn, fe, fd = r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, \
             r20 * ax + r21 * ay + r22 * az
-        if p[_P_LINACC] > 0.0 and np.isfinite(accel_ned[0]) and np.isfinite(accel_ned[1]) \
-                and np.isfinite(accel_ned[2]):
-            fn -= accel_ned[0]
-            fe -= accel_ned[1]
-            fd -= accel_ned[2]
-        if p[_P_ATAU] > 0.0 and s[_S_LPOK] > 0.0:
-            k = 1.0 - np.exp(-dt / p[_P_ATAU])
-            s[_S_LP] += k * (fn - s[_S_LP])
-            s[_S_LP + 1] += k * (fe - s[_S_LP + 1])
-            s[_S_LP + 2] += k * (fd - s[_S_LP + 2])
-        else:
-            s[_S_LP], s[_S_LP + 1], s[_S_LP + 2] = fn, fe, fd
-            s[_S_LPOK] = 1.0
-        fnorm = np.sqrt(fn * fn + fe * fe + fd * fd)  # |f| or, compensated, |R f - a_ned|
+        fnorm = np.sqrt(fn * fn + fe * fe + fd * fd)  # |f|, or with GPS the interval's |mean(R f) - dv/T|
+        s[_S_FSUM] += fn * dt
+        s[_S_FSUM + 1] += fe * dt
+        s[_S_FSUM + 2] += fd * dt
+        s[_S_FSUMT] += dt
+        if has_fix:
+            span = s[_S_FSUMT]
+            if p[_P_LINACC] > 0.0 and s[_S_VOK] > 0.0 and span <= p[_P_GPST]:
+                # the fixes' interval is [t_prev - delay, t - delay]: the last `delay` s of the previous
+                # interval and this one's but its last `delay` s (each at its mean rate)
+                lag = min(p[_P_GPSD], span, s[_S_PSUMT])
+                wp = lag / s[_S_PSUMT] if s[_S_PSUMT] > 0.0 else 0.0
+                wc = 1.0 - lag / span
+                xn = (wp * s[_S_PSUM] + wc * s[_S_FSUM] - (vel_ned[0] - s[_S_VPREV])) / span
+                xe = (wp * s[_S_PSUM + 1] + wc * s[_S_FSUM + 1] - (vel_ned[1] - s[_S_VPREV + 1])) / span
+                xd = (wp * s[_S_PSUM + 2] + wc * s[_S_FSUM + 2]
+                      - p[_P_GPSV] * (vel_ned[2] - s[_S_VPREV + 2])) / span
+                _low_pass(s, p, span, xn, xe, xd)
+                fnorm = np.sqrt(xn * xn + xe * xe + xd * xd)
+            s[_S_PSUM], s[_S_PSUM + 1], s[_S_PSUM + 2] = s[_S_FSUM], s[_S_FSUM + 1], s[_S_FSUM + 2]
+            s[_S_PSUMT] = span
+            s[_S_FSUM], s[_S_FSUM + 1], s[_S_FSUM + 2], s[_S_FSUMT] = 0.0, 0.0, 0.0, 0.0
+            s[_S_VPREV], s[_S_VPREV + 1], s[_S_VPREV + 2] = vel_ned[0], vel_ned[1], vel_ned[2]
+            s[_S_VOK], s[_S_GPSAGE] = 1.0, 0.0  # this fix starts the next interval
+        if not (p[_P_LINACC] > 0.0 and s[_S_GPSAGE] <= p[_P_GPST] and s[_S_LPOK] > 0.0):
+            _low_pass(s, p, dt, fn, fe, fd)  # no fixes: every sample updates the reference
         ln = np.sqrt(s[_S_LP] ** 2 + s[_S_LP + 1] ** 2 + s[_S_LP + 2] ** 2)
         if ln > 0.0:
             # u_ned = -lp/|lp|; u x [0 0 1] = [u_e, -u_n, 0]
@@ -382,15 +435,15 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
 
 @njit(cache=True)
 def _run(s: FloatArray, p: FloatArray, t: FloatArray, gyro: FloatArray, accel: FloatArray,
-         mag: FloatArray, accel_ned: FloatArray, out: FloatArray) -> None:
+         mag: FloatArray, vel_ned: FloatArray, out: FloatArray) -> None:
     """Batch loop over :func:`step_one`: row 0 is the initial q, then one step per sample."""
     nan3 = np.full(3, np.nan)
     has_mag = mag.shape[0] > 0
-    has_ned = accel_ned.shape[0] > 0
+    has_vel = vel_ned.shape[0] > 0
     out[0] = s[:4]
     for i in range(1, t.shape[0]):
         step_one(s, p, t[i] - t[i - 1], gyro[i], accel[i], mag[i] if has_mag else nan3,
-                 accel_ned[i] if has_ned else nan3)
+                 vel_ned[i] if has_vel else nan3)
         out[i] = s[:4]
 
 
@@ -479,19 +532,19 @@ class AttitudeFilter:
         return self.q
 
     def step(self, t: float, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,
-             accel_ned: FloatArray | None = None) -> FloatArray:
+             vel_ned: FloatArray | None = None) -> FloatArray:
         """Process one sample and return q (4,), body -> NED.
 
         ``t`` s; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` any unit (None or NaN: no new
-        field this sample), all body (3,); ``accel_ned``: the vehicle's own NED acceleration, m/s^2,
-        or None. Non-finite gyro, or a time step <= 0 or > ``max_dt``: q is kept (flag
-        ``sample_skipped``).
+        field this sample), all body (3,); ``vel_ned``: a GPS velocity fix (NED m/s) received since the
+        previous sample, or None. Non-finite gyro, or a time step <= 0 or > ``max_dt``: q is kept
+        (flag ``sample_skipped``).
         """
         t = float(t)
         if not np.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
         g, f = _vector(gyro, "gyro"), _vector(accel, "accel")
-        m, a = _vector(mag, "mag"), _vector(accel_ned, "accel_ned")
+        m, v = _vector(mag, "mag"), _vector(vel_ned, "vel_ned")
         if not self._initialised:
             if not (np.all(np.isfinite(f)) and np.linalg.norm(f) > 0.0):
                 self._bits = _F_SKIP
@@ -501,7 +554,7 @@ class AttitudeFilter:
         if self._t is None:
             self._t, self._bits = t, 0
             return self.q
-        self._bits = step_one(self._s, self._p, t - self._t, g, f, m, a)
+        self._bits = step_one(self._s, self._p, t - self._t, g, f, m, v)
         if t > self._t:
             self._t = t
         return self.q
@@ -518,12 +571,12 @@ def _rows(x: FloatArray, n: int, name: str, allow_nan: bool) -> FloatArray:
 
 def estimate_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,
                       settings: AttitudeSettings = AttitudeSettings(),
-                      accel_ned: FloatArray | None = None, q0: FloatArray | None = None) -> FloatArray:
+                      vel_ned: FloatArray | None = None, q0: FloatArray | None = None) -> FloatArray:
     """Batch form: attitude q (N, 4), body -> NED, for a whole recording (same kernel as the stream).
 
     ``t`` (N,) s, finite; ``gyro`` (N, 3) rad/s; ``accel`` (N, 3) specific force, m/s^2; ``mag``
-    (N, 3) any unit with NaN rows where no new field, or None; ``accel_ned`` (N, 3) vehicle NED
-    acceleration, m/s^2 (NaN rows = unknown), or None; ``q0`` initial attitude, or None to align on
+    (N, 3) any unit with NaN rows where no new field, or None; ``vel_ned`` (N, 3) GPS velocity fixes,
+    NED m/s, on the first sample after each (NaN rows elsewhere), or None; ``q0`` initial attitude, or None to align on
     the first sample (eq. 20-25). Row 0 is the initial attitude. Non-finite gyro/accel rows and
     non-increasing or over-long time steps keep the previous attitude, as in the streaming filter.
     """
@@ -536,7 +589,7 @@ def estimate_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: F
     g = _rows(gyro, n, "gyro", True)
     f = _rows(accel, n, "accel", True)
     m = np.empty((0, 3)) if mag is None else _rows(mag, n, "mag", True)
-    a = np.empty((0, 3)) if accel_ned is None else _rows(accel_ned, n, "accel_ned", True)
+    v = np.empty((0, 3)) if vel_ned is None else _rows(vel_ned, n, "vel_ned", True)
     if q0 is None:
         if not (np.all(np.isfinite(f[0])) and np.linalg.norm(f[0]) > 0.0):
             raise ValueError("the first accel sample is not usable for alignment: give q0")
@@ -544,5 +597,5 @@ def estimate_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: F
     else:
         start = _quaternion(q0, "q0")
     out = np.empty((n, 4))
-    _run(_new_state(start), _params(settings), tt, g, f, m, a, out)
+    _run(_new_state(start), _params(settings), tt, g, f, m, v, out)
     return out

@@ -27,7 +27,6 @@ kernels in the same order; a test holds them equal.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,15 +58,11 @@ class PipelineSettings:
     periodic: WingbeatSettings | None = WingbeatSettings()  # None: no periodic-equivalent correction
     align_time: float = 1.0  # s of samples averaged for the initial attitude
     align_still_tolerance: float = 0.05  # a sample of f this far (fraction of g) from the mean: not still
-    gps_accel_span: float = 1.0  # s, baseline of the GPS velocity difference (turn compensation)
-    gps_accel_vertical: bool = False  # also its vertical part: not on a flapping wing (aliased heave)
     min_fix_type: int = 3  # GPS_FIX_TYPE below which fixes are ignored (3 = 3D)
 
     def __post_init__(self) -> None:
         if not self.align_time >= 0.0:
             raise ValueError(f"align_time must be >= 0 s, got {self.align_time}")
-        if not self.gps_accel_span > 0.0:
-            raise ValueError(f"gps_accel_span must be > 0 s, got {self.gps_accel_span}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,33 +105,6 @@ class StateTrack:
     extras: dict[str, FloatArray] = field(default_factory=dict)
 
 
-class GpsAcceleration:
-    """The vehicle's NED acceleration (m/s^2) from GPS velocity differences over ``span`` s.
-
-    On a flapping wing the vertical component is left 0 (``vertical=False``): the wingbeat heave
-    dominates vertical GPS velocity, aliased by the 5 Hz fixes, and the attitude filter's NED-frame
-    gravity reference removes it instead. NaN until a baseline of at least half the span exists.
-    """
-
-    def __init__(self, span: float, vertical: bool = False) -> None:
-        self.span = span
-        self.vertical = vertical
-        self._fixes: deque[tuple[float, FloatArray]] = deque()
-
-    def update(self, t: float, vel_ned: FloatArray) -> FloatArray:
-        """Add a fix (t s, NED velocity m/s); returns the acceleration estimate at t (3,)."""
-        self._fixes.append((t, vel_ned))
-        while len(self._fixes) > 1 and (t - self._fixes[1][0] >= self.span
-                                        or t - self._fixes[0][0] > 2.0 * self.span):
-            self._fixes.popleft()
-        t0, v0 = self._fixes[0]
-        baseline = t - t0
-        if baseline < 0.5 * self.span:
-            return np.full(3, np.nan)
-        a = (vel_ned - v0) / baseline
-        return np.array([a[0], a[1], a[2] if self.vertical else 0.0])
-
-
 def _calibrate(result: CalibrationResult | None, raw: FloatArray) -> FloatArray:
     return raw if result is None else result.apply(raw)
 
@@ -151,8 +119,7 @@ class Pipeline:
         self._mag_filter = SlidingWindowFilter(settings.mag_window) if settings.mag_window else None
         self.wingbeat = WingbeatEstimator(settings.periodic) if settings.periodic else None
         self._wingbeat_freq = np.nan
-        self._gps_accel = GpsAcceleration(settings.gps_accel_span, settings.gps_accel_vertical)
-        self._accel_ned = np.full(3, np.nan)
+        self._pending_vel: FloatArray | None = None  # a GPS velocity for the attitude filter's next step
         self._pending_mag: FloatArray | None = None
         self._align_accel: list[FloatArray] = []
         self._align_mag: list[FloatArray] = []
@@ -196,7 +163,8 @@ class Pipeline:
                                                          self.settings))
             self._aligned = True
         mag, self._pending_mag = self._pending_mag, None
-        q = self.attitude.step(s.t, gyro, accel, mag, self._accel_ned)
+        vel, self._pending_vel = self._pending_vel, None
+        q = self.attitude.step(s.t, gyro, accel, mag, vel)
         a_ned = quaternion.rotate(q, accel) + GRAVITY_NED
         if self.wingbeat is not None:
             beat = self.wingbeat.update(s.t, a_ned[2])
@@ -219,7 +187,7 @@ class Pipeline:
         lla = np.array([s.lat, s.lon, s.alt])
         if self.origin_lla is None:
             self.origin_lla = lla
-        self._accel_ned = self._gps_accel.update(s.t, s.vel_ned)
+        self._pending_vel = s.vel_ned
         if self._aligned:
             pos, vel = lla_to_ned(lla, self.origin_lla), s.vel_ned.copy()
             if self.wingbeat is not None:  # the antenna heaves with the fuselage: NED down = -height
@@ -282,14 +250,13 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
 
     gps_t, gps_lla, gps_vel, gps_acc = log.gps_t, log.gps_lla, log.gps_vel, log.gps_acc
     origin = gps_lla[0].copy() if gps_t.size else None
-    differ = GpsAcceleration(settings.gps_accel_span, settings.gps_accel_vertical)
-    gps_accel = np.array([differ.update(float(t), v) for t, v in zip(gps_t, gps_vel, strict=True)]).reshape(-1, 3)
 
     t = imu_t[start:]
     mag_at = _latest(log.mag_t, mag, imu_t, fresh_only=True)[start:]
     mag_at[0] = np.nan  # magnetometer samples before the first filtered one went into the alignment
-    accel_at = _latest(gps_t, gps_accel, imu_t, fresh_only=False)[start:]
-    q = estimate_attitude(t, gyro[start:], accel[start:], mag_at, settings.attitude, accel_at, q0)
+    vel_at = _latest(gps_t, gps_vel, imu_t, fresh_only=True)[start:]
+    vel_at[0] = np.nan  # fixes before the first step are not an interval's end
+    q = estimate_attitude(t, gyro[start:], accel[start:], mag_at, settings.attitude, vel_at, q0)
     a_ned = quaternion.rotate(q, accel[start:]) + GRAVITY_NED
 
     use_gps = gps_t >= t[0]
@@ -311,5 +278,5 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
     return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin, extras)
 
 
-__all__ = ["HEIGHT_SOURCES", "GpsAcceleration", "Pipeline", "PipelineSettings", "StateTrack", "VehicleState",
+__all__ = ["HEIGHT_SOURCES", "Pipeline", "PipelineSettings", "StateTrack", "VehicleState",
            "run_pipeline"]

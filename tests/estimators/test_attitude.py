@@ -104,24 +104,24 @@ def test_batch_non_finite_rows_keep_previous_q():
 
 
 def random_flight(n: int = 3000, seed: int = 1):
-    """Noisy tumbling motion with gaps in the magnetometer and an optional NED acceleration."""
+    """Noisy tumbling motion with gaps in the magnetometer and GPS velocity fixes on a fifth of the samples."""
     rng = np.random.default_rng(seed)
     t = np.cumsum(rng.uniform(0.004, 0.006, n))
     g = np.cumsum(rng.normal(0.0, 0.05, (n, 3)), axis=0) + 0.01
     f = np.array([0.0, 0.0, -G]) + rng.normal(0.0, 2.0, (n, 3))
     m = rng.normal(0.0, 0.3, (n, 3)) + [0.2, 0.0, 0.4]
     m[rng.random(n) < 0.8] = np.nan
-    a = rng.normal(0.0, 1.0, (n, 3))
-    a[rng.random(n) < 0.5] = np.nan
-    return t, g, f, m, a
+    v = rng.normal(0.0, 3.0, (n, 3))
+    v[rng.random(n) < 0.8] = np.nan
+    return t, g, f, m, v
 
 
 @pytest.mark.parametrize("settings", [AttitudeSettings(), PAPER_SETTINGS], ids=["ours", "paper"])
 def test_streaming_equals_batch(settings):
-    t, g, f, m, a = random_flight()
-    batch = estimate_attitude(t, g, f, m, settings, accel_ned=a)
+    t, g, f, m, v = random_flight()
+    batch = estimate_attitude(t, g, f, m, settings, vel_ned=v)
     filt = AttitudeFilter(settings)
-    stream = np.array([filt.step(t[i], g[i], f[i], m[i], a[i]) for i in range(t.shape[0])])
+    stream = np.array([filt.step(t[i], g[i], f[i], m[i], v[i]) for i in range(t.shape[0])])
     np.testing.assert_allclose(stream, batch, rtol=0.0, atol=1e-12)
 
 
@@ -150,18 +150,46 @@ def test_rest_detection_learns_gyro_bias():
     np.testing.assert_allclose(filt.gyro_bias, bias, atol=1e-4)
 
 
-def test_linear_acceleration_compensation_removes_turn_lean():
-    # level, steady 3 m/s^2 acceleration to the east (a turn's centripetal part) for 20 s
-    n, rate = 2000, 100.0
+def circling(n: int = 6000, rate: float = 100.0, accel: float = 5.0, omega: float = 0.5):
+    """Level, not rotating, flown round a circle: centripetal ``accel`` m/s^2 turning at ``omega`` rad/s
+    (a fixed wing's turn, whose lagged GPS difference would point the wrong way); GPS velocity at 5 Hz,
+    delivered ``AttitudeSettings().gps_delay`` after the time it is valid for."""
+    t = np.arange(n) / rate
+    speed = accel / omega
+    a_ned = -accel * np.column_stack([np.cos(omega * t), np.sin(omega * t), np.zeros(n)])
+    f = a_ned - [0.0, 0.0, G]
+    v = np.full((n, 3), np.nan)
+    fix = np.arange(0, n, int(rate / 5.0))
+    valid = t[fix] - AttitudeSettings().gps_delay
+    v[fix] = speed * np.column_stack([-np.sin(omega * valid), np.cos(omega * valid), np.zeros(fix.size)])
+    return t, np.zeros((n, 3)), f, v
+
+
+def test_gps_compensation_removes_turn_lean():
     q_true = np.array([1.0, 0.0, 0.0, 0.0])
-    a_ned = np.array([0.0, 3.0, 0.0])
-    t, g, _, m = still(q_true, n, rate)
-    f = np.tile(a_ned - [0.0, 0.0, G], (n, 1))
-    leaning = estimate_attitude(t, g, f, m, AttitudeSettings(), q0=q_true)
-    compensated = estimate_attitude(t, g, f, m, AttitudeSettings(), accel_ned=np.tile(a_ned, (n, 1)),
-                                    q0=q_true)
-    assert np.degrees(angle_between(leaning[-1], q_true)) > 10.0  # pulled to atan(3/9.8) = 17 deg
-    assert np.degrees(angle_between(compensated[-1], q_true)) < 0.01
+    t, g, f, v = circling()
+    settings = dataclasses.replace(AttitudeSettings(), rest_bias=False)
+    leaning = estimate_attitude(t, g, f, None, settings, q0=q_true)
+    compensated = estimate_attitude(t, g, f, None, settings, vel_ned=v, q0=q_true)
+    second_half = slice(t.size // 2, None)
+    assert np.degrees(angle_between(leaning[second_half], q_true)).max() > 5.0
+    assert np.degrees(angle_between(compensated[second_half], q_true)).max() < 0.3
+
+
+def test_a_steady_turn_over_ground_is_not_rest():
+    """Constant rates and specific force look still; a GPS speed says otherwise, so no bias is learned."""
+    n, rate, yaw_rate = 2000, 100.0, 0.2
+    t = np.arange(n) / rate
+    g = np.tile([0.0, 0.0, yaw_rate], (n, 1))
+    f = np.tile([0.0, 0.0, -G], (n, 1))
+    v = np.full((n, 3), np.nan)
+    v[::20] = [20.0, 0.0, 0.0]
+    without_gps, with_gps = AttitudeFilter(), AttitudeFilter()
+    for i in range(n):
+        without_gps.step(t[i], g[i], f[i])
+        with_gps.step(t[i], g[i], f[i], None, v[i])
+    assert without_gps.gyro_bias[2] > 0.1  # the detector alone takes the turn rate for a bias
+    assert abs(with_gps.gyro_bias[2]) < 1e-3 and not with_gps.flags.at_rest
 
 
 def flapping(n: int = 3000, rate: float = 200.0):

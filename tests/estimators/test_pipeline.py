@@ -7,7 +7,7 @@ import pytest
 
 from backend.sim import simulate
 from estimators import quaternion
-from estimators.pipeline import GpsAcceleration, Pipeline, PipelineSettings, run_pipeline
+from estimators.pipeline import Pipeline, PipelineSettings, run_pipeline
 from estimators.samples import ImuSample, SensorLog
 
 
@@ -55,20 +55,6 @@ def test_log_shorter_than_alignment_is_refused() -> None:
                     accel=np.tile([0.0, 0.0, -9.81], (10, 1)))
     with pytest.raises(ValueError, match="alignment"):
         run_pipeline(log, PipelineSettings(align_time=1.0))
-
-
-def test_gps_acceleration_of_a_turn() -> None:
-    """Uniform circular motion: the difference estimate points to the centre with v^2/r."""
-    speed, radius = 6.5, 39.0
-    omega = speed / radius
-    diff = GpsAcceleration(span=1.0)
-    a = None
-    for t in np.arange(0.0, 5.0, 0.2):
-        vel = speed * np.array([-np.sin(omega * t), np.cos(omega * t), 0.3])
-        a = diff.update(float(t), vel)
-    assert np.isnan(GpsAcceleration(1.0).update(0.0, np.zeros(3))).all()
-    assert np.hypot(a[0], a[1]) == pytest.approx(speed**2 / radius, rel=0.02)
-    assert a[2] == 0.0
 
 
 def test_alignment_on_the_take_off_run_assumes_level() -> None:

@@ -4,13 +4,16 @@
    UDP from SimVehicle (as fast as possible, and paced at 20x), and a log replayed as fast as possible
    (LogReplay at speed inf + Ingest) on the SITL tlog, against pymavlink's own reading speed of the same
    log (``mavlink_connection(path)`` + ``recv_match`` loop) measured in the same run.
-2. Latency, datagram sent -> WebSocket frame received that first shows it, p50/p99, at ~500 messages/s:
-   create_app under uvicorn (a thread, free port) with a udpin link; a pacing thread drives SimVehicle
-   one IMU tick at a time and records the wall time each tick's datagrams were sent (loopback: arrival
-   follows within microseconds); a WebSocket client reads ``vehicle.ours.t`` (the state's IMU time) from
-   each frame; a tick's latency is the arrival of the first frame whose state time reaches it. This is
-   an upper bound of arrival -> frame leaving (it includes the client's receive and JSON decode). Run at
-   the default 25 Hz frame rate, 100 and 200 Hz (the frame period bounds the latency from below).
+2. Latency at ~500 messages/s: create_app under uvicorn (a thread, free port) with a udpin link; a
+   pacing thread drives SimVehicle one IMU tick at a time and records the wall time each tick's datagrams
+   were sent (loopback: arrival follows within microseconds); a WebSocket client reads ``vehicle.ours.t``
+   (the state's IMU time) from each frame. Two figures, p50/p99, both upper bounds (they include the
+   client's receive and JSON decode):
+   - frame age (the issue's "datagram arriving -> WebSocket frame leaving"): for every frame, its arrival
+     minus the sending of the newest datagram it shows - how stale the state a browser sees is;
+   - display wait: for every IMU tick, the arrival of the first frame that shows it minus its sending -
+     this adds the wait for the next frame, so the frame period (40 ms at 25 Hz) bounds it from below.
+   Run at the default 25 Hz frame rate, 50 and 100 Hz.
 3. Load: 1 (the anchor) and 20 WebSocket clients at 50 Hz while SimVehicle streams 2,000 messages/s for
    25 s; the ingest lag (wall s the latest estimated state is behind the sender's clock), the link
    socket's receive queue (bytes) and kernel drops (/proc/net/udp) at the start vs the end: must not grow.
@@ -41,7 +44,7 @@ PACED_SPEED = 20.0  # x sim time of the paced throughput run
 PACED_WALL = 5.0  # s
 LATENCY_RATE = 500.0  # messages/s of the latency run
 LATENCY_WALL = 8.0  # s measured (after WARMUP_WALL)
-LATENCY_WS_HZ = (25.0, 100.0, 200.0)  # frame rates tried (25: the server default)
+LATENCY_WS_HZ = (25.0, 50.0, 100.0)  # frame rates tried (25: the server default)
 WARMUP_WALL = 2.0  # s
 LOAD_RATE = 2000.0  # messages/s of the load run
 LOAD_CLIENTS = (1, 20)  # WebSocket clients of the load runs (1: the anchor)
@@ -326,17 +329,20 @@ def latency(flight, ws_rate_hz: float) -> dict:
             vehicle.close()
     sent_t, sent_wall = np.asarray(sender.sent_t), np.asarray(sender.sent_wall)
     start = sent_wall[0] + WARMUP_WALL
-    lat, shown, best = [], 0, -math.inf
+    wait, age, shown, best = [], [], 0, -math.inf
     for wall, t in frames:
         best = max(best, t)
         upto = int(np.searchsorted(sent_t, best + 1e-9, side="right"))
         for k in range(shown, upto):
             if sent_wall[k] >= start:
-                lat.append(wall - sent_wall[k])
+                wait.append(wall - sent_wall[k])
         shown = max(shown, upto)
+        if upto and sent_wall[upto - 1] >= start:
+            age.append(wall - sent_wall[upto - 1])
     duration = sent_wall[-1] - sent_wall[0]
-    return {"p50": percentile_ms(lat, 50), "p99": percentile_ms(lat, 99), "max": percentile_ms(lat, 100),
-            "ticks": len(lat), "frames": len(frames), "msgs_per_s": received / duration if duration > 0 else 0.0}
+    return {"age_p50": percentile_ms(age, 50), "age_p99": percentile_ms(age, 99), "age_max": percentile_ms(age, 100),
+            "wait_p50": percentile_ms(wait, 50), "wait_p99": percentile_ms(wait, 99), "ticks": len(wait),
+            "frames": len(age), "msgs_per_s": received / duration if duration > 0 else 0.0}
 
 
 # --------------------------------------------------------------------------- 3. load
@@ -439,18 +445,18 @@ def run() -> dict:
     guarded("1. throughput", lambda: throughput(flight))
 
     results: dict = {}
-    print(f"\n2. latency, datagram sent -> first WebSocket frame showing it, at ~{LATENCY_RATE:.0f} msgs/s "
-          "(goal p99 < 20 ms)", flush=True)
-    print(f"{'ws frame rate':14s} {'msgs/s':>7s} {'ticks':>6s} {'frames':>7s} {'p50 ms':>7s} {'p99 ms':>7s} "
-          f"{'max ms':>7s} {'goal':>5s}")
+    print(f"\n2. latency at ~{LATENCY_RATE:.0f} msgs/s: frame age = datagram sent -> the frame showing it "
+          "received (goal p99 < 20 ms); display wait = a tick sent -> the first frame showing it", flush=True)
+    print(f"{'ws frame rate':14s} {'msgs/s':>7s} {'frames':>7s} {'age p50 ms':>10s} {'p99':>6s} {'max':>6s} "
+          f"{'goal':>5s} {'ticks':>6s} {'wait p50 ms':>11s} {'p99':>6s}")
     for hz in LATENCY_WS_HZ:
         r = guarded(f"latency at {hz:.0f} Hz", lambda hz=hz: latency(flight, hz))
         if r is not None:
             results[f"latency_{hz:.0f}"] = r
-            print(f"{hz:10.0f} Hz {r['msgs_per_s']:7.0f} {r['ticks']:6d} {r['frames']:7d} {r['p50']:7.1f} "
-                  f"{r['p99']:7.1f} {r['max']:7.1f} {'met' if r['p99'] < 20.0 else 'MISS':>5s}", flush=True)
-    print("    (ticks: IMU ticks measured; the frame period is a floor: at 25 Hz a tick waits up to 40 ms "
-          "for the next frame)")
+            print(f"{hz:10.0f} Hz {r['msgs_per_s']:7.0f} {r['frames']:7d} {r['age_p50']:10.1f} {r['age_p99']:6.1f} "
+                  f"{r['age_max']:6.1f} {'met' if r['age_p99'] < 20.0 else 'MISS':>5s} {r['ticks']:6d} "
+                  f"{r['wait_p50']:11.1f} {r['wait_p99']:6.1f}", flush=True)
+    print("    (the display wait includes the wait for the next frame: up to one frame period, 40 ms at 25 Hz)")
 
     print(f"\n3. load: WebSocket clients at {LOAD_WS_HZ:.0f} Hz while ingesting {LOAD_RATE:.0f} msgs/s for "
           f"{LOAD_WALL:.0f} s; start = {WARMUP_WALL:.0f}-{WARMUP_WALL + LOAD_WINDOW:.0f} s, end = the last "

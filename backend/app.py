@@ -3,9 +3,9 @@ WebSocket hub and the dashboard.
 
 Lifespan: create the :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources`; start the
 source (``settings.link`` -> a live link, else ``settings.log`` -> a log replay, else none: connect one
-with ``POST /api/links``); run the :class:`~backend.api.telemetry.TelemetryHub` and the
-:class:`~backend.scene.SceneController` (viser on 127.0.0.1, any free port, bridged at ``/viser/``); at
-shutdown stop them all.
+with ``POST /api/links`` or open a log of ``settings.log_dir`` with ``POST /api/replay``); run the
+:class:`~backend.api.telemetry.TelemetryHub` and the :class:`~backend.scene.SceneController` (viser on
+127.0.0.1, any free port, bridged at ``/viser/``); at shutdown stop them all.
 ``/`` serves ``frontend/dist`` when it is built, else a page saying so (with a link to ``/docs``).
 """
 
@@ -21,7 +21,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import links, telemetry, viser_bridge
+from backend.api import links, replay, telemetry, viser_bridge
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
 from backend.config import Settings
@@ -43,7 +43,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
                pipeline_settings: PipelineSettings | None = None,
                frontend_dist: Path = FRONTEND_DIST) -> FastAPI:
     """The application. ``source_factory(url, on_record)`` makes the source of a link URL (default a
-    LiveLink), ``log_factory(path, on_record, on_seek)`` the source of a log (default ``LogReplay``)."""
+    LiveLink), ``log_factory(path, on_record, on_seek, speed)`` the replay of a log (default ``LogReplay``)."""
     settings = settings or Settings()
 
     @contextlib.asynccontextmanager
@@ -73,6 +73,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     install_problem_handlers(app)
     app.include_router(telemetry.router)
     app.include_router(links.router)
+    app.include_router(replay.router)
     app.include_router(viser_bridge.router)
     if (frontend_dist / "index.html").is_file():
         app.mount("/", StaticFiles(directory=frontend_dist, html=True), name="dashboard")

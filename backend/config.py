@@ -28,4 +28,7 @@ class Settings(BaseSettings):
     trajectory_rate_hz: float = Field(10.0, gt=0.0, le=1000.0)  # rate of our and onboard trajectory points
     health_interval_s: float = Field(0.5, gt=0.0, le=60.0)  # link health is copied into the store this often
     data_dir: Path = Path("data")  # recordings and flight library
+    # replayable logs (GET /api/logs, POST /api/replay, uploads); created on the first upload
+    log_dir: Path = Field(default_factory=lambda values: values["data_dir"] / "logs")
+    max_upload_mb: float = Field(1024.0, gt=0.0)  # largest log upload, MiB (2**20 bytes)
     token: str | None = None  # API token for commands (None: no authentication)

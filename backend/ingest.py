@@ -9,7 +9,7 @@ texts go to the store as they are. It runs on the source's thread and never rais
 with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged).
 
 :class:`Sources` owns the one running source of the server and its Ingest: connect a link URL, open a
-log, disconnect, read its health.
+log (read on the replay's thread), disconnect, read its health, reach the current replay.
 
 Vehicles are told apart by system id: records carry none, so they belong to the vehicle of the last
 HEARTBEAT (``default_sysid`` before any; the MAVLink decoder only passes on one vehicle's records).
@@ -25,7 +25,7 @@ from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from backend.link.decode import (
     TruthState,
     is_finite_record,
 )
+from backend.link.replay import ReplayStatus, validate_speed
 from backend.link.spec import parse_link
 from backend.store import StateStore
 from estimators import quaternion
@@ -201,11 +202,34 @@ class Source(Protocol):
     def stop(self) -> None: ...
 
 
+class ReplaySource(Source, Protocol):
+    """A log replay as the server drives it: a :class:`~backend.link.replay.LogReplay` (or a test's fake)."""
+
+    path: Path  # the log file
+
+    def start(self, paused: bool = False, background: bool = False) -> None: ...
+
+    def pause(self) -> None: ...
+
+    def resume(self) -> None: ...
+
+    def seek(self, t: float) -> None: ...
+
+    def set_speed(self, speed: float) -> None: ...
+
+    def wait_loaded(self, timeout: float | None = None) -> bool: ...
+
+    @property
+    def status(self) -> ReplayStatus: ...
+
+
+AnySource = TypeVar("AnySource", bound=Source)
+
 SourceFactory = Callable[[str, Callable[[Record], None]], Source]
 """(canonical link URL, on_record) -> a not yet started source."""
 
-LogFactory = Callable[[Path, Callable[[Record], None], Callable[[float], None]], Source]
-"""(log path, on_record) -> a not yet started source."""
+LogFactory = Callable[[Path, Callable[[Record], None], Callable[[float], None], float], ReplaySource]
+"""(log path, on_record, on_seek, speed) -> a not yet started replay."""
 
 
 def live_link_factory(url: str, on_record: Callable[[Record], None]) -> Source:
@@ -215,12 +239,13 @@ def live_link_factory(url: str, on_record: Callable[[Record], None]) -> Source:
     return LiveLink(url, on_record)
 
 
-def log_replay_factory(path: Path, on_record: Callable[[Record], None], on_seek: Callable[[float], None]) -> Source:
-    """The default source of a log file: ``backend.link.replay.LogReplay``; ``on_seek`` is told of every
-    jump so the estimators restart there."""
+def log_replay_factory(path: Path, on_record: Callable[[Record], None], on_seek: Callable[[float], None],
+                       speed: float = 1.0) -> ReplaySource:
+    """The default source of a log file: ``backend.link.replay.LogReplay`` at ``speed`` (x log time, or
+    math.inf); ``on_seek`` is told of every jump so the estimators restart there."""
     from backend.link.replay import LogReplay
 
-    return LogReplay(path, on_record, on_seek=on_seek)
+    return LogReplay(path, on_record, speed=speed, on_seek=on_seek)
 
 
 def jsonable(value: Any) -> Any:
@@ -243,7 +268,7 @@ class Sources:
     """The server's one source at a time, with the Ingest that feeds ``store`` from it.
 
     Thread-safety: connect/open_log/disconnect are serialised by a lock (they block while the old
-    source stops); ``health`` may be read from any thread.
+    source stops); ``health`` and ``replay`` may be read from any thread.
     """
 
     def __init__(self, store: StateStore, pipeline_settings: PipelineSettings | None = None,
@@ -264,30 +289,55 @@ class Sources:
         """Replace the source by a link to ``url``. Raises LinkSpecError for a bad URL (nothing is
         changed then), LinkOpenError (or the factory's error) when it cannot be opened (no source then)."""
         spec = parse_link(url)
-        self._replace("link", spec.url, lambda ingest: self.link_factory(spec.url, ingest.on_record))
 
-    def open_log(self, path: Path) -> None:
-        """Replace the source by a replay of the log at ``path``."""
-        self._replace("log", str(path),
-                      lambda ingest: self.log_factory(path, ingest.on_record, lambda _t: ingest.reset()))
+        def open_link(ingest: Ingest) -> Source:
+            source = self.link_factory(spec.url, ingest.on_record)
+            source.start()
+            return source
 
-    def _replace(self, kind: str, target: str, make: Callable[[Ingest], Source]) -> None:
+        self._replace("link", spec.url, open_link)
+
+    def open_log(self, path: Path, speed: float = 1.0, paused: bool = False) -> ReplaySource:
+        """Replace the source by a replay of the log at ``path`` at ``speed`` (x log time, or math.inf),
+        waiting at its start when ``paused``, and return it. The log is read on the replay's thread: the
+        replay is "loading" on return, then plays (or waits), or is "failed" with ``status.error``.
+        ValueError for a bad speed (nothing is changed then)."""
+        speed = validate_speed(speed)
+
+        def open_replay(ingest: Ingest) -> ReplaySource:
+            replay = self.log_factory(path, ingest.on_record, lambda _t: ingest.reset(), speed)
+            replay.start(paused=paused, background=True)
+            return replay
+
+        return self._replace("log", str(path), open_replay)
+
+    def _replace(self, kind: str, target: str, open_source: Callable[[Ingest], AnySource]) -> AnySource:
         with self._lock:
             self._stop_current()
             self.store.clear()
             ingest = Ingest(self.store, self.pipeline_settings, *self._rates)
-            source = make(ingest)
-            source.start()
+            source = open_source(ingest)
             self.source, self.ingest, self.kind, self.target = source, ingest, kind, target
-        self.store.set_link(self.health())
+        self.publish_health()
+        return source
 
     def disconnect(self) -> bool:
         """Stop the source (True) or do nothing when there is none (False)."""
         with self._lock:
             had = self.source is not None
             self._stop_current()
-        self.store.set_link(None)
+        self.publish_health()
         return had
+
+    def publish_health(self) -> None:
+        """Copy the source's health into the store now (e.g. after a replay control), not only at the
+        telemetry hub's next health interval."""
+        self.store.set_link(self.health())
+
+    def replay(self) -> ReplaySource | None:
+        """The current source when it is a log replay, else None."""
+        source, kind = self.source, self.kind
+        return source if kind == "log" else None  # type: ignore[return-value]  # a "log" source is a ReplaySource
 
     def _stop_current(self) -> None:  # with the lock held
         source, kind = self.source, self.kind
@@ -299,14 +349,25 @@ class Sources:
                 log.exception("stopping the %s source failed", kind)
 
     def health(self) -> dict[str, Any] | None:
-        """The source's kind, target, its own health (LiveLink ``health`` / replay ``status``) and the
-        ingest counters, JSON-ready; None without a source."""
+        """The source's kind ("link" | "log"), target, its own health (LiveLink ``health`` / replay
+        ``status``) and the ingest counters, plus for a log ``replay`` (:func:`replay_body`), JSON-ready;
+        None without a source."""
         source, ingest, kind, target = self.source, self.ingest, self.kind, self.target
-        if source is None or ingest is None:
+        if source is None or ingest is None or target is None:
             return None
         detail = getattr(source, "health", None)
         if detail is None:
             detail = getattr(source, "status", None)
         if callable(detail):
             detail = detail()
-        return {"kind": kind, "target": target, "source": jsonable(detail), "ingest": ingest.counters}
+        out = {"kind": kind, "target": target, "source": jsonable(detail), "ingest": ingest.counters}
+        if kind == "log" and isinstance(detail, ReplayStatus):
+            out["replay"] = replay_body(target, detail)
+        return out
+
+
+def replay_body(path: str | Path, status: ReplayStatus) -> dict[str, Any]:
+    """A replay's status as the API shows it, JSON-ready: ``name`` (the log's file name), state, t, t_start,
+    t_end (s of log time), speed (x log time; None = as fast as possible), emitted, total, callback_errors,
+    error (None unless state "failed")."""
+    return {"name": Path(path).name, **jsonable(status)}

@@ -1,4 +1,5 @@
-"""FastAPI dependencies as ``Annotated`` aliases: the settings, the store, the sources (on ``app.state``)."""
+"""FastAPI dependencies as ``Annotated`` aliases: the settings, the store, the sources (on ``app.state``),
+the current log replay, the token check."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 
 from backend.config import Settings
-from backend.ingest import Sources
+from backend.ingest import ReplaySource, Sources
 from backend.store import StateStore
 
 
@@ -23,6 +24,15 @@ def get_sources(request: Request) -> Sources:
     return request.app.state.sources
 
 
+def get_replay(sources: Annotated[Sources, Depends(get_sources)]) -> ReplaySource:
+    """The current source when it is a log replay; 409 otherwise."""
+    replay = sources.replay()
+    if replay is None:
+        what = "there is no source" if sources.kind is None else f"it is a {sources.kind}: {sources.target}"
+        raise HTTPException(409, f"the source is not a log replay ({what}); open one with POST /api/replay")
+    return replay
+
+
 def require_token(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
     """With ``settings.token`` set, changes need ``Authorization: Bearer <token>`` (401 otherwise)."""
     if settings.token is not None and request.headers.get("authorization") != f"Bearer {settings.token}":
@@ -32,4 +42,5 @@ def require_token(request: Request, settings: Annotated[Settings, Depends(get_se
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[StateStore, Depends(get_store)]
 SourcesDep = Annotated[Sources, Depends(get_sources)]
+ReplayDep = Annotated[ReplaySource, Depends(get_replay)]
 TokenDep = Annotated[None, Depends(require_token)]

@@ -1,19 +1,25 @@
 """Telemetry: REST reads of the store and the ``/ws/telemetry`` WebSocket.
 
 The WebSocket pushes one JSON frame per tick of ``settings.ws_rate_hz`` to every client:
-``{"type": "telemetry", "seq", "dropped", "time", "link", "vehicle", "trajectory"}`` where ``vehicle``
-is the snapshot of ``GET /api/state`` and ``trajectory`` the points since the client's cursor (as
-``GET /api/trajectory``; connect with ``?cursor=K`` to resume). One :class:`TelemetryHub` task takes
-the snapshot once per tick for all clients; each client task sends the newest snapshot when its
-previous send is done, so a slow client skips frames (counted in ``dropped``) and never slows the
-others or the ingestion (which runs on the source's thread and only meets readers at the store's lock).
+``{"type": "telemetry", "seq", "dropped", "time", "link", "vehicle", "vehicles", "trajectory"}`` where
+``link`` is the source's health (``kind`` "link" | "log"; for a log ``link.replay`` is the status of
+``GET /api/replay``), ``vehicle`` the snapshot of ``GET /api/state`` of the client's vehicle
+(``?sysid=N``; default: the last heard), ``vehicles`` the list of ``GET /api/vehicles`` (for a picker)
+and ``trajectory`` that vehicle's points since the client's cursor (as ``GET /api/trajectory``; connect
+with ``?cursor=K`` to resume). One :class:`TelemetryHub` task takes the snapshot and encodes it once per
+tick for each vehicle selection that has clients (not per client); each client task sends the newest
+frame when its previous send is done, so a slow client skips frames (counted in ``dropped``) and never
+slows the others or the ingestion (which runs on the source's thread and only meets readers at the
+store's lock).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
+from collections.abc import Iterator
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect
@@ -36,19 +42,37 @@ SysidQuery = Annotated[int | None, Query(ge=0, le=255, description="vehicle syst
 
 
 class TelemetryHub:
-    """Takes one snapshot of the store per tick (and copies the source's health into the store every
-    ``health_interval`` s) and encodes it as JSON once, whatever the number of clients; client tasks
-    wait for the next snapshot with :meth:`next_after`."""
+    """Takes one snapshot of the store per tick and selected vehicle (and copies the source's health into
+    the store every ``health_interval`` s) and encodes it as JSON once per selection, whatever the number
+    of its clients; a client task joins with :meth:`subscribe` and waits for each next frame with
+    :meth:`next_after`. A selection is a sysid, or None for the last heard vehicle."""
 
     def __init__(self, store: StateStore, sources: Sources, rate_hz: float, health_interval: float) -> None:
         self.store = store
         self.sources = sources
         self.period = 1.0 / rate_hz
         self.health_interval = health_interval
-        self.clients = 0
+        self._selections: dict[int | None, int] = {}  # selection -> clients (only selections with clients)
         self._seq = 0
-        self._frame = "{}"  # the snapshot's JSON object, encoded once per tick
+        self._frames: dict[int | None, str] = {}  # selection -> the tick's JSON object, encoded once
         self._tick = asyncio.Condition()
+
+    @property
+    def clients(self) -> int:
+        """WebSocket clients connected now."""
+        return sum(self._selections.values())
+
+    @contextlib.contextmanager
+    def subscribe(self, sysid: int | None) -> Iterator[None]:
+        """Count a client of vehicle ``sysid`` (None: the last heard) while inside; frames of that selection
+        are encoded from the next tick on."""
+        self._selections[sysid] = self._selections.get(sysid, 0) + 1
+        try:
+            yield
+        finally:
+            self._selections[sysid] -= 1
+            if not self._selections[sysid]:
+                del self._selections[sysid]
 
     async def run(self) -> None:
         """The ticking loop (a lifespan task, cancelled at shutdown)."""
@@ -60,20 +84,22 @@ class TelemetryHub:
             if now >= next_health:
                 self.store.set_link(self.sources.health())
                 next_health = now + self.health_interval
-            frame = json.dumps(state_body(self.store), separators=(",", ":"))
+            vehicles = self.store.vehicles()
+            frames = {sysid: json.dumps({**state_body(self.store, sysid), "vehicles": vehicles}, separators=(",", ":"))
+                      for sysid in list(self._selections)}
             async with self._tick:
                 self._seq += 1
-                self._frame = frame
+                self._frames = frames
                 self._tick.notify_all()
             next_tick = max(next_tick + self.period, loop.time())  # behind: skip ticks, do not burst
             await asyncio.sleep(next_tick - loop.time())
 
-    async def next_after(self, seq: int) -> tuple[int, str]:
-        """The newest frame (JSON text of an object) with a sequence number above ``seq`` (waits for the
-        next tick if none)."""
+    async def next_after(self, seq: int, sysid: int | None = None) -> tuple[int, str]:
+        """The newest frame of selection ``sysid`` (JSON text of an object) with a sequence number above
+        ``seq`` (waits for the next tick that has one; call inside :meth:`subscribe` of ``sysid``)."""
         async with self._tick:
-            await self._tick.wait_for(lambda: self._seq > seq)
-            return self._seq, self._frame
+            await self._tick.wait_for(lambda: self._seq > seq and sysid in self._frames)
+            return self._seq, self._frames[sysid]
 
 
 def _not_found(what: str) -> HTTPException:
@@ -123,28 +149,26 @@ def trajectory(store: StoreDep, cursor: Annotated[int, Query(ge=0, description="
 
 
 @router.websocket("/ws/telemetry")
-async def telemetry_ws(websocket: WebSocket, cursor: Annotated[int, Query(ge=0)] = 0) -> None:
-    """Frames at ``ws_rate_hz`` (module docstring)."""
+async def telemetry_ws(websocket: WebSocket, cursor: Annotated[int, Query(ge=0)] = 0,
+                       sysid: SysidQuery = None) -> None:
+    """Frames at ``ws_rate_hz`` of vehicle ``sysid`` (module docstring)."""
     hub: TelemetryHub = websocket.app.state.hub
     store: StateStore = websocket.app.state.store
     await websocket.accept()
-    hub.clients += 1
     seq = 0
     dropped = 0
-    try:
-        while True:
-            newest, frame = await hub.next_after(seq)
-            if seq:
-                dropped += newest - seq - 1
-            seq = newest
-            points = store.trajectory(cursor, TRAJECTORY_LIMIT)
-            if points is not None:
-                cursor = points["next_cursor"]
-            head = json.dumps({"type": "telemetry", "seq": seq, "dropped": dropped, "trajectory": points},
-                              separators=(",", ":"))
-            body = head[:-1] + ("," + frame[1:] if frame != "{}" else "}")  # the shared frame, not re-encoded
-            await websocket.send_text(body)
-    except (WebSocketDisconnect, RuntimeError, ConnectionError):
-        pass  # the client went away
-    finally:
-        hub.clients -= 1
+    with hub.subscribe(sysid):
+        try:
+            while True:
+                newest, frame = await hub.next_after(seq, sysid)
+                if seq:
+                    dropped += newest - seq - 1
+                seq = newest
+                points = store.trajectory(cursor, TRAJECTORY_LIMIT, sysid)
+                if points is not None:
+                    cursor = points["next_cursor"]
+                head = json.dumps({"type": "telemetry", "seq": seq, "dropped": dropped, "trajectory": points},
+                                  separators=(",", ":"))
+                await websocket.send_text(head[:-1] + "," + frame[1:])  # the shared frame, not re-encoded
+        except (WebSocketDisconnect, RuntimeError, ConnectionError):
+            pass  # the client went away

@@ -2,6 +2,7 @@
 
     replay = LogReplay("flight.tlog", on_record=store.add, speed=10.0, on_seek=pipeline_reset)
     replay.start()          # reads the log here (a bad file raises LogError here), then plays on a thread
+                            # (start(background=True): reads it on the thread; a bad file -> state "failed")
     replay.pause(); replay.seek(120.0); replay.set_speed(math.inf); replay.resume()
     replay.status           # ReplayStatus(state="playing", t=120.4, t_start=..., t_end=..., ...)
     replay.stop()           # joins the thread
@@ -25,6 +26,11 @@ not depend on the speed. An exception raised by ``on_record`` (or ``on_seek``) i
 after the last record before the jump and before the first after it, so a consumer can reset its
 estimator state in order. At the end of the records the state is "finished" and the thread waits: a
 seek plays again from there.
+
+A log that cannot be read leaves the replay in state "failed" with ``status.error`` (the LogError text,
+naming the file and how far it was read): raised by ``start()``, or only recorded when the log is read on
+the thread (``start(background=True)``, state "loading" until then; controls given while loading - pause,
+resume, speed - apply once it is read, a seek is refused).
 
 Not replayed: status texts, parameters and declination (they are in the FlightLog, not in the list).
 """
@@ -51,7 +57,7 @@ from backend.link.decode import (
     Record,
     TruthState,
 )
-from backend.link.logs import FlightLog, Progress, StateColumns, VehicleInfo, read_log
+from backend.link.logs import FlightLog, LogError, Progress, StateColumns, VehicleInfo, read_log
 
 log = logging.getLogger(__name__)
 
@@ -65,11 +71,16 @@ MAV_AUTOPILOT_GENERIC = 0
 MAX_WAIT = 0.1  # s, longest single wait of the thread (it re-checks its state after each)
 RANK_HEARTBEAT, RANK_SENSOR, RANK_ONBOARD, RANK_TRUTH = range(4)
 
-ReplayState = Literal["loading", "playing", "paused", "finished"]
+ReplayState = Literal["loading", "playing", "paused", "finished", "failed"]
 
 
 class ReplayError(RuntimeError):
-    """The replay was used wrongly (started twice, controlled before start, its thread would not stop)."""
+    """The replay was used wrongly (started twice, controlled before start or seeked before the log is read,
+    its thread would not stop)."""
+
+
+class _Stopped(Exception):
+    """Raised through read_log's progress callback to abandon reading when the replay is stopped."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,7 +88,8 @@ class ReplayStatus:
     """A snapshot of a replay. t: log time (s) of the last record emitted (or of the last seek target,
     or t_start before any); t_start, t_end: s, first and last record times (0 while loading); speed: x log
     time (inf = as fast as possible); emitted: records handed to on_record since start (a seek back
-    emits some again); total: records in the list; callback_errors: exceptions of on_record / on_seek."""
+    emits some again); total: records in the list; callback_errors: exceptions of on_record / on_seek;
+    error: why the log could not be read (state "failed"), else None."""
 
     state: ReplayState
     t: float
@@ -87,6 +99,7 @@ class ReplayStatus:
     emitted: int
     total: int
     callback_errors: int
+    error: str | None = None
 
 
 def validate_speed(speed: float) -> float:
@@ -190,22 +203,60 @@ class LogReplay:
         self._seek_to: float | None = None  # a seek the thread has not yet told on_seek about
         self._emitted = 0
         self._callback_errors = 0
+        self._error: str | None = None
+        self._hold = False  # start paused once read (start(paused=True), or pause() while loading)
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self, paused: bool = False) -> None:
-        """Read the log here (LogError for a bad file), then play it on the thread (or wait paused)."""
+    def start(self, paused: bool = False, background: bool = False) -> None:
+        """Read the log here (LogError for a bad file, state "failed"), then play it on the thread (or wait
+        paused). ``background``: return at once and read the log on the thread (state "loading" until it is
+        read; a bad file only sets state "failed" and ``status.error``)."""
         if self._thread is not None:
             raise ReplayError("the replay is already started")
-        flight = read_log(self.path, self.progress)
-        records = replay_records(flight)
+        self._hold = paused
+        if background:
+            self._thread = threading.Thread(target=self._load_and_run, name="log-replay", daemon=True)
+        else:
+            self._load()
+            self._thread = threading.Thread(target=self._run, name="log-replay", daemon=True)
+        self._thread.start()
+
+    def _load(self) -> None:
+        """Read the log and build the record list; on failure record it (state "failed") and raise."""
+        try:
+            flight = read_log(self.path, self._read_progress)
+            records = replay_records(flight)
+        except _Stopped:
+            raise
+        except Exception as exc:  # LogError, or a reader's unexpected error on a damaged file
+            error = str(exc) if isinstance(exc, LogError) else f"{self.path}: {type(exc).__name__}: {exc}"
+            with self._cond:
+                self._state, self._error = "failed", error
+                self._cond.notify_all()
+            raise
         with self._cond:
             self.flight, self._records = flight, records
             self._times = [r.t for r in records]
             self._t = self._times[0] if records else 0.0
             self._anchor = (time.monotonic(), self._t)
-            self._state = "paused" if paused else ("playing" if records else "finished")
-        self._thread = threading.Thread(target=self._run, name="log-replay", daemon=True)
-        self._thread.start()
+            self._state = "paused" if self._hold else ("playing" if records else "finished")
+            self._cond.notify_all()
+
+    def _read_progress(self, fraction: float) -> None:
+        if self._stopping:  # a momentary read of a bool: stop() wins at the next progress call
+            raise _Stopped
+        if self.progress is not None:
+            self.progress(fraction)
+
+    def _load_and_run(self) -> None:
+        try:
+            self._load()
+        except _Stopped:
+            return
+        except Exception:
+            log.warning("replay of %s failed: %s", self.path, self._error)
+            return
+        self._run()
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the thread and join it (it stops between two records). Idempotent."""
@@ -231,6 +282,8 @@ class LogReplay:
         with self._control():
             if self._state == "playing":
                 self._state = "paused"
+            elif self._state == "loading":
+                self._hold = True
 
     def resume(self) -> None:
         """Play on from where the replay paused, keeping the log-time gap to the next record."""
@@ -238,13 +291,18 @@ class LogReplay:
             if self._state == "paused":
                 self._state = "playing" if self._index < len(self._records) else "finished"
                 self._anchor = (time.monotonic(), self._t)
+            elif self._state == "loading":
+                self._hold = False
 
     def seek(self, t: float) -> None:
         """Jump: the next record emitted is the first with record.t >= t (s); on_seek(t) is called on the
-        replay thread first. A paused replay stays paused; a finished one plays again."""
+        replay thread first. A paused replay stays paused; a finished one plays again. ReplayError while
+        the log is not read (loading, failed)."""
         if not (isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)):
             raise ValueError(f"seek time must be a finite number of s, got {t!r}")
         with self._control():
+            if self._state in ("loading", "failed"):
+                raise ReplayError(f"cannot seek a replay that is {self._state}")
             self._index = bisect.bisect_left(self._times, float(t))
             self._t = float(t)
             self._seek_to = float(t)
@@ -265,6 +323,11 @@ class LogReplay:
         with self._cond:
             return self._cond.wait_for(lambda: self._state == "finished" and self._seek_to is None, timeout)
 
+    def wait_loaded(self, timeout: float | None = None) -> bool:
+        """Block until the log is read or failed (True; see ``status.state``) or ``timeout`` s passed (False)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._state != "loading", timeout)
+
     @property
     def status(self) -> ReplayStatus:
         """A consistent snapshot (any thread)."""
@@ -272,7 +335,7 @@ class LogReplay:
             total = len(self._records)
             t_start, t_end = (self._times[0], self._times[-1]) if total else (0.0, 0.0)
             return ReplayStatus(self._state, self._t, t_start, t_end, self._speed, self._emitted, total,
-                                self._callback_errors)
+                                self._callback_errors, self._error)
 
     def _control(self) -> _Notifying:
         """The lock for a control call (which needs a started replay); the thread is woken on release."""

@@ -170,6 +170,7 @@ def test_websocket_frames_reach_two_clients(client):
         assert [f["type"] for f in got] == ["telemetry"] * 5
         assert all(x["seq"] < y["seq"] for x, y in zip(got[:-1], got[1:], strict=True))
         assert got[0]["vehicle"]["crosscheck_deg"] == pytest.approx(ONBOARD_YAW_DEG, abs=1.0)
+        assert [v["sysid"] for v in got[0]["vehicles"]] == [SYSID] and got[0]["link"]["kind"] == "link"
         assert got[0]["trajectory"]["next_cursor"] > 0 and not got[-1]["trajectory"]["points"]["gps"]["t"]
 
 

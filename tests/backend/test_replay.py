@@ -237,10 +237,37 @@ def test_bad_file_raises_log_error_at_start(tmp_path):
     path = tmp_path / "garbage.tlog"
     path.write_bytes(np.random.default_rng(1).bytes(10_000))
     replay = LogReplay(path, print)
-    with pytest.raises(LogError, match=str(path)):
+    with pytest.raises(LogError, match=str(path)) as raised:
         replay.start()
+    assert replay.status.state == "failed" and replay.status.error == str(raised.value)
     with pytest.raises(LogError, match="no such file"):
         LogReplay(tmp_path / "missing.ulg", print).start()
+
+
+def test_a_bad_file_read_in_the_background_fails_in_the_status(tmp_path):
+    path = tmp_path / "garbage.bin"
+    path.write_bytes(np.random.default_rng(2).bytes(10_000))
+    replay = LogReplay(path, print)
+    replay.start(background=True)  # returns at once: the thread reads the log
+    assert replay.wait_loaded(10.0)
+    s = replay.status
+    assert s.state == "failed" and str(path) in s.error and s.total == s.emitted == 0
+    with pytest.raises(ReplayError, match="failed"):
+        replay.seek(1.0)
+    replay.stop()
+
+
+def test_background_load_keeps_a_pause_given_while_loading(synthetic):
+    got = Collector()
+    replay = LogReplay(synthetic, got.record, speed=math.inf, progress=lambda _fraction: replay.pause())
+    replay.start(background=True)  # the progress callback pauses it while it reads
+    assert replay.wait_loaded(10.0)
+    assert replay.status.state == "paused" and replay.status.error is None and not got.records
+    replay.seek(T0 + 2.5)
+    replay.resume()
+    assert replay.wait_finished(10.0)
+    replay.stop()
+    assert got.records and got.records[0].t >= T0 + 2.5
 
 
 def test_stop_midway_is_clean_and_callback_errors_are_counted(synthetic):

@@ -1,0 +1,246 @@
+"""Log replay: the replayable logs of ``settings.log_dir``, opening one (or an upload) as the source, and
+controlling the replay.
+
+    GET   /api/logs                          [{"name", "size" (bytes), "modified" (Unix s)}], newest first
+    POST  /api/replay {"name", "speed", "paused"}   replace the source by a replay of a log of log_dir
+    POST  /api/replay/upload?name=F.bin      body: the raw file (application/octet-stream); saved, then opened
+    GET   /api/replay                        the replay's status
+    PATCH /api/replay {"paused", "speed", "t"}      pause / resume, change the speed, seek; the new status
+
+The status (also ``link.replay`` of ``GET /api/links`` and of every WebSocket frame): ``{"name", "state"
+("loading" | "playing" | "paused" | "finished" | "failed"), "t", "t_start", "t_end" (s of log time),
+"speed" (x log time, null = as fast as possible), "emitted", "total", "callback_errors", "error"}``.
+GET and PATCH answer 409 when the source is not a log replay.
+
+Opening reads the log on the replay's thread; the answer waits up to ``LOAD_WAIT`` s for that: a log that
+fails within it is a 422 problem with the reader's text (the failed replay stays the source, so its status
+says so too; a failed upload is deleted again), a log that takes longer is a 201 in state "loading" whose
+outcome shows in the status later. Log names are plain file names in log_dir with a replayable extension
+(``LOG_SUFFIXES``, optionally + ``.gz``): 422 otherwise (415 for an upload), 404 for a missing file.
+Uploads are streamed to a hidden temporary file in log_dir (created when missing) and linked to a free
+name when complete (``flight.bin``, else ``flight-1.bin``, ...). Over ``settings.max_upload_mb`` the body
+is read to its end (so that the client gets the answer, not a reset connection) but not kept, and the
+answer is a 413 problem with the limit and the bytes received. Changes need the token when
+``settings.token`` is set.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import secrets
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel, ConfigDict, Field
+
+from backend.api.deps import ReplayDep, SettingsDep, SourcesDep, TokenDep
+from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.ingest import ReplaySource, Sources, replay_body
+from backend.link.replay import ReplayError, validate_speed
+
+router = APIRouter(responses=PROBLEM_RESPONSES)
+
+LOG_SUFFIXES = (".tlog", ".bin", ".ulg")
+GZIP_SUFFIX = ".gz"
+LOAD_WAIT = 5.0  # s an open waits for the log to be read before it answers (see the module docstring)
+MIB = 2**20  # bytes
+MAX_NAME = 255  # characters of a log name
+
+CONFLICT = {409: {"model": Problem, "description": "the source is not a log replay, or it cannot seek yet"}}
+UPLOAD_BODY = {"requestBody": {"required": True, "description": "the raw log file",
+                               "content": {"application/octet-stream": {"schema": {"type": "string",
+                                                                                   "format": "binary"}}}}}
+
+
+def log_suffix(name: str) -> str | None:
+    """The replayable extension of a file name as written (".tlog", ".BIN.gz", ...), or None."""
+    lower = name.lower()
+    inner = lower.removesuffix(GZIP_SUFFIX)
+    for suffix in LOG_SUFFIXES:
+        if inner.endswith(suffix) and len(inner) > len(suffix):
+            return name[len(name) - len(lower) + len(inner) - len(suffix):]
+    return None
+
+
+def _plain_name(name: str) -> str:
+    """``name`` when it is a plain, visible file name (422 otherwise: no path, no "..")."""
+    if "/" in name or "\\" in name or "\0" in name or ".." in name or name.startswith(".") or not name.strip():
+        raise HTTPException(422, f"{name!r} is not a plain log file name (no path separators, no '..', "
+                                 "not hidden)")
+    return name
+
+
+def _suffix_problem(name: str) -> str:
+    return (f"{name!r} is not a replayable log name: expected {', '.join(LOG_SUFFIXES)} (optionally "
+            f"{GZIP_SUFFIX})")
+
+
+def list_logs(log_dir: Path) -> list[dict[str, Any]]:
+    """The replayable files of ``log_dir`` (none when it does not exist), newest first."""
+    if not log_dir.is_dir():
+        return []
+    found = []
+    for entry in os.scandir(log_dir):
+        if not entry.name.startswith(".") and log_suffix(entry.name) is not None and entry.is_file():
+            stat = entry.stat()
+            found.append({"name": entry.name, "size": stat.st_size, "modified": stat.st_mtime})
+    return sorted(found, key=lambda f: (-f["modified"], f["name"]))
+
+
+def _speed(speed: float | None) -> float:
+    """A requested speed: None -> math.inf (as fast as possible); 422 with validate_speed's message."""
+    try:
+        return math.inf if speed is None else validate_speed(speed)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from exc
+
+
+async def _open(sources: Sources, path: Path, speed: float, paused: bool) -> dict[str, Any]:
+    """Replace the source by a replay of ``path``; its status after up to LOAD_WAIT s (422 when it failed)."""
+    replay: ReplaySource = await run_in_threadpool(sources.open_log, path, speed, paused)
+    await run_in_threadpool(replay.wait_loaded, LOAD_WAIT)
+    sources.publish_health()
+    status = replay.status
+    if status.state == "failed":
+        raise HTTPException(422, status.error or f"{path.name}: the log could not be read")
+    return replay_body(path, status)
+
+
+class OpenRequest(BaseModel):
+    """A log of the server's log directory to replay."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=MAX_NAME, description="file name in log_dir, as GET /api/logs")
+    speed: float | None = Field(1.0, description="x log time, 0.1..100; null: as fast as possible")
+    paused: bool = Field(False, description="wait at the start of the log")
+
+
+class ReplayChange(BaseModel):
+    """Any of: pause or resume, a new speed, a seek (applied in the order speed, seek, pause/resume)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    paused: bool | None = Field(None, description="true: pause; false: resume")
+    speed: float | None = Field(None, description="x log time, 0.1..100; null: as fast as possible")
+    t: float | None = Field(None, description="seek: s of log time in [t_start, t_end]")
+
+
+@router.get("/api/logs")
+def logs(settings: SettingsDep) -> list[dict[str, Any]]:
+    """The replayable logs (.tlog .bin .ulg, and .gz of them) of the server's log directory, newest first:
+    name, size (bytes), modified (Unix s)."""
+    return list_logs(settings.log_dir)
+
+
+@router.post("/api/replay", status_code=201)
+async def open_replay(body: OpenRequest, settings: SettingsDep, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
+    """Replace the source by a replay of a log of log_dir; its status (422 when the log cannot be read)."""
+    name = _plain_name(body.name)
+    if log_suffix(name) is None:
+        raise HTTPException(422, _suffix_problem(name))
+    path = settings.log_dir / name
+    if not path.is_file():
+        raise HTTPException(404, f"no log {name!r} in the log directory {settings.log_dir} (see GET /api/logs)")
+    return await _open(sources, path, _speed(body.speed), body.paused)
+
+
+@router.post("/api/replay/upload", status_code=201, openapi_extra=UPLOAD_BODY,
+             responses={413: {"model": Problem, "description": "over settings.max_upload_mb"},
+                        415: {"model": Problem, "description": "not a replayable log name"}})
+async def upload_replay(request: Request, settings: SettingsDep, sources: SourcesDep, _: TokenDep,
+                        name: Annotated[str, Query(min_length=1, max_length=MAX_NAME,
+                                                   description="file name to save as, e.g. flight.bin")]
+                        ) -> dict[str, Any]:
+    """Save the request body (the raw log file) into log_dir, then open it as ``POST /api/replay`` does;
+    ``name`` of the status is the name it was saved as."""
+    name = _plain_name(name)
+    if log_suffix(name) is None:
+        raise HTTPException(415, _suffix_problem(name))
+    log_dir = settings.log_dir
+    log_dir.mkdir(parents=True, exist_ok=True)
+    part = log_dir / f".{name}.{secrets.token_hex(4)}.part"
+    limit = int(settings.max_upload_mb * MIB)
+    try:
+        received = await _receive(request, part, limit)
+        if received > limit:
+            raise HTTPException(413, f"the upload is {received} bytes, over the limit of {settings.max_upload_mb:g} "
+                                     f"MiB ({limit} bytes, WINGBEAT_MAX_UPLOAD_MB); it was not kept")
+        path = _link_free_name(part, log_dir, name)
+    finally:
+        part.unlink(missing_ok=True)
+    try:
+        return await _open(sources, path, 1.0, False)
+    except HTTPException:
+        path.unlink(missing_ok=True)  # not a log: not kept
+        raise
+
+
+async def _receive(request: Request, part: Path, limit: int) -> int:
+    """Stream the body into ``part``, deleting it once more than ``limit`` bytes came (the rest is read and
+    dropped); the bytes received."""
+    received = 0
+    out = part.open("wb")
+    try:
+        async for chunk in request.stream():
+            received += len(chunk)
+            if out is not None and received > limit:
+                out.close()
+                part.unlink()
+                out = None
+            if out is not None:
+                out.write(chunk)
+    finally:
+        if out is not None:
+            out.close()
+    return received
+
+
+def _link_free_name(part: Path, log_dir: Path, name: str) -> Path:
+    """Hard-link ``part`` as ``name`` in log_dir, or as ``stem-1.ext``, ``stem-2.ext``... when taken (atomic:
+    two uploads of one name get two files)."""
+    suffix = log_suffix(name) or ""
+    stem = name[:len(name) - len(suffix)]
+    path, k = log_dir / name, 0
+    while True:
+        try:
+            os.link(part, path)
+            return path
+        except FileExistsError:
+            k += 1
+            path = log_dir / f"{stem}-{k}{suffix}"
+
+
+@router.get("/api/replay", responses=CONFLICT)
+def replay_status(replay: ReplayDep) -> dict[str, Any]:
+    """The replay's status (module docstring); 409 when the source is not a log replay."""
+    return replay_body(replay.path, replay.status)
+
+
+@router.patch("/api/replay", responses=CONFLICT)
+def change_replay(body: ReplayChange, replay: ReplayDep, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
+    """Apply any of paused / speed / t (all checked before any is applied); the new status. 422 for a bad
+    speed or a t outside [t_start, t_end]; 409 for a seek while the log is loading or failed."""
+    speed = _speed(body.speed) if "speed" in body.model_fields_set else None
+    status = replay.status
+    if body.t is not None:
+        if status.state in ("loading", "failed"):
+            raise HTTPException(409, f"the replay is {status.state}: it cannot seek")
+        if not status.t_start <= body.t <= status.t_end:
+            raise HTTPException(422, f"t = {body.t} s is outside the log: [{status.t_start}, {status.t_end}] s")
+    if speed is not None:
+        replay.set_speed(speed)
+    if body.t is not None:
+        try:
+            replay.seek(body.t)
+        except ReplayError as exc:
+            raise HTTPException(409, str(exc)) from exc
+    if body.paused is True:
+        replay.pause()
+    elif body.paused is False:
+        replay.resume()
+    sources.publish_health()
+    return replay_body(replay.path, replay.status)

@@ -1,6 +1,7 @@
-// REST calls of the dashboard: link connect/disconnect (POST/DELETE /api/links) and the history seed.
+// REST calls of the dashboard: link connect/disconnect (POST/DELETE /api/links), log replay (/api/logs,
+// /api/replay, upload with progress) and the history reads. Failures carry the server's problem body.
 
-import type { History, Problem } from "./types";
+import type { History, LogFile, Problem, ReplayStatus } from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
 export class ApiError extends Error {
@@ -9,36 +10,85 @@ export class ApiError extends Error {
   }
 }
 
+/** "status title: detail" of an ApiError (the server's problem), else the error's text. */
+export function problemText(e: unknown): string {
+  return e instanceof ApiError ? `${e.problem.status} ${e.problem.title}: ${e.problem.detail}` : String(e);
+}
+
+/** The JSON of a response body, or null when it is empty or not JSON. */
+function parseJson(text: string): unknown {
+  try {
+    return text ? JSON.parse(text) : null;
+  } catch {
+    return null;
+  }
+}
+
+/** An ApiError from a failed response (problem body, else the status text and the raw body). */
+function apiError(status: number, statusText: string, text: string): ApiError {
+  const p = parseJson(text) as Partial<Problem> | null;
+  return new ApiError({ status, title: p?.title ?? statusText, detail: p?.detail ?? (text || "no detail") });
+}
+
+function authHeaders(token: string): Record<string, string> {
+  return token ? { Authorization: `Bearer ${token}` } : {};
+}
+
 async function call<T>(method: string, path: string, token: string, body?: unknown): Promise<T> {
-  const headers: Record<string, string> = { Accept: "application/json" };
+  const headers: Record<string, string> = { Accept: "application/json", ...authHeaders(token) };
   if (body !== undefined) headers["Content-Type"] = "application/json";
-  if (token) headers.Authorization = `Bearer ${token}`;
   const resp = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
   const text = await resp.text();
-  let json: unknown = null;
-  try {
-    json = text ? JSON.parse(text) : null;
-  } catch {
-    json = null;
-  }
-  if (!resp.ok) {
-    const p = json as Partial<Problem> | null;
-    throw new ApiError({
-      status: resp.status,
-      title: p?.title ?? resp.statusText,
-      detail: p?.detail ?? (text || "no detail"),
-    });
-  }
-  return json as T;
+  if (!resp.ok) throw apiError(resp.status, resp.statusText, text);
+  return parseJson(text) as T;
 }
 
 export const connectLink = (url: string, token: string) => call<unknown>("POST", "/api/links", token, { url });
 export const disconnectLink = (token: string) => call<{ disconnected: boolean }>("DELETE", "/api/links", token);
 
-/** The last ``seconds`` s of decimated history, or null when no vehicle has sent data yet (404). */
-export async function fetchHistory(seconds: number): Promise<History | null> {
+/** The replayable files of the server's log directory, newest first. */
+export const listLogs = () => call<LogFile[]>("GET", "/api/logs", "");
+
+/** Replace the source by a replay of the server's log ``name``; ``speed`` null = as fast as possible. */
+export const openReplay = (name: string, speed: number | null, token: string) =>
+  call<ReplayStatus>("POST", "/api/replay", token, { name, speed });
+
+/** Pause / resume, change the speed (null = max) or seek (``t``: log s) the current replay. */
+export interface ReplayControl {
+  paused?: boolean;
+  speed?: number | null;
+  t?: number;
+}
+export const controlReplay = (change: ReplayControl, token: string) =>
+  call<ReplayStatus>("PATCH", "/api/replay", token, change);
+
+/** Upload ``file`` as the raw request body and open it for replay; ``onProgress`` gets the sent
+ * fraction 0..1 (XMLHttpRequest, since fetch reports no upload progress). */
+export function uploadLog(file: File, token: string, onProgress: (fraction: number) => void): Promise<ReplayStatus> {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open("POST", `/api/replay/upload?name=${encodeURIComponent(file.name)}`);
+    xhr.setRequestHeader("Content-Type", "application/octet-stream");
+    xhr.setRequestHeader("Accept", "application/json");
+    for (const [k, v] of Object.entries(authHeaders(token))) xhr.setRequestHeader(k, v);
+    xhr.upload.onprogress = (ev) => {
+      if (ev.lengthComputable && ev.total > 0) onProgress(ev.loaded / ev.total);
+    };
+    xhr.onload = () => {
+      if (xhr.status >= 200 && xhr.status < 300) resolve(parseJson(xhr.responseText) as ReplayStatus);
+      else reject(apiError(xhr.status, xhr.statusText, xhr.responseText));
+    };
+    xhr.onerror = () => reject(new ApiError({ status: 0, title: "network error", detail: "the upload did not reach the server" }));
+    xhr.send(file);
+  });
+}
+
+/** The last ``seconds`` s of decimated history of vehicle ``sysid`` (null: the server's default), or null
+ * when that vehicle has sent no data yet (404). */
+export async function fetchHistory(seconds: number, sysid: number | null): Promise<History | null> {
+  const query = sysid == null ? "" : `&sysid=${sysid}`;
   try {
-    return await call<History>("GET", `/api/history?seconds=${seconds}`, "");
+    return await call<History>("GET", `/api/history?seconds=${seconds}${query}`, "");
   } catch (e) {
     if (e instanceof ApiError && e.problem.status === 404) return null;
     throw e;

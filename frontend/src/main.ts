@@ -1,111 +1,85 @@
-// The Wingbeat dashboard: one reconnecting telemetry socket feeds the panels and the live plots;
-// the link form drives POST/DELETE /api/links. The 3D scene is viser's own page in an iframe (/viser/).
+// The Wingbeat dashboard: one reconnecting telemetry socket (of the picked vehicle) feeds the panels,
+// the replay controls and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
+// viser's own page in an iframe (/viser/).
 
 import "./style.css";
-import { ApiError, connectLink, disconnectLink, fetchHistory } from "./api";
-import { deg } from "./format";
-import { LiveChart, ONBOARD, OURS, PALETTE } from "./plots";
+import { connectLink, disconnectLink, fetchHistory, problemText } from "./api";
+import { DashboardCharts } from "./charts";
+import { byId } from "./dom";
+import { ReplayPanel } from "./replay";
 import { TelemetrySocket } from "./socket";
-import type { History, TelemetryFrame, Vehicle } from "./types";
-import { oursAltitude, renderLink, renderSocketState, renderVehicle } from "./view";
+import type { TelemetryFrame } from "./types";
+import { VehiclePicker } from "./vehicles";
+import { renderLink, renderSocketState, renderVehicle } from "./view";
 
-const HISTORY_SEED_S = 60;
+const HISTORY_SEED_S = 60; // s of history plotted after a (re)connect
+const HISTORY_FOLLOW_S = 3; // s of history read per follow-up (more than its period, so no gap)
+const HISTORY_FOLLOW_MS = 1000; // period of the follow-up reads (the altitude-by-source plot)
 const TOKEN_KEY = "wingbeat.token";
 
-function byId<T extends HTMLElement>(id: string): T {
-  const e = document.getElementById(id);
-  if (!e) throw new Error(`dashboard element #${id} is missing`);
-  return e as T;
-}
-
-const dashed = [6, 4];
-const attitude = new LiveChart(byId("plot-attitude"), "Attitude", "deg", [
-  { label: "roll ours", color: PALETTE[0] }, { label: "roll onboard", color: PALETTE[0], dash: dashed },
-  { label: "pitch ours", color: PALETTE[2] }, { label: "pitch onboard", color: PALETTE[2], dash: dashed },
-  { label: "yaw ours", color: PALETTE[3] }, { label: "yaw onboard", color: PALETTE[3], dash: dashed },
-]);
-const altitude = new LiveChart(byId("plot-altitude"), "Altitude", "m AMSL", [
-  { label: "ours", color: OURS }, { label: "onboard", color: ONBOARD, dash: dashed },
-]);
-const velocity = new LiveChart(byId("plot-velocity"), "Velocity (NED)", "m/s", [
-  { label: "N ours", color: PALETTE[0] }, { label: "N onboard", color: PALETTE[0], dash: dashed },
-  { label: "E ours", color: PALETTE[2] }, { label: "E onboard", color: PALETTE[2], dash: dashed },
-  { label: "D ours", color: PALETTE[3] }, { label: "D onboard", color: PALETTE[3], dash: dashed },
-]);
-const charts = [attitude, altitude, velocity];
-let innovations: { chart: LiveChart; keys: string[] } | null = null;
-
-function clearCharts(): void {
-  for (const c of charts) c.clear();
-  innovations?.chart.clear();
-}
-
-/** Fill the plots from the server's decimated history (after a (re)connect). */
-function seed(h: History): void {
-  const c = h.columns;
-  const t = c.t ?? [];
-  const at = (name: string, i: number) => c[name]?.[i] ?? null;
-  for (let i = 0; i < t.length; i++) {
-    const ti = t[i];
-    if (ti == null) continue;
-    attitude.push(ti, [deg(at("roll", i)), deg(at("onboard_roll", i)), deg(at("pitch", i)),
-      deg(at("onboard_pitch", i)), deg(at("yaw", i)), deg(at("onboard_yaw", i))]);
-    altitude.push(ti, [at("alt", i), at("onboard_alt", i)]);
-    velocity.push(ti, [at("vel_n", i), null, at("vel_e", i), null, at("vel_d", i), null]);
-  }
-}
-
-function plotInnovations(t: number, inn: Record<string, number | null>): void {
-  const keys = Object.keys(inn).sort();
-  if (!innovations || innovations.keys.join() !== keys.join()) {
-    const host = byId("plot-innovations");
-    host.replaceChildren();
-    const chart = new LiveChart(host, "Innovations", "", keys.map((k, i) => ({ label: k, color: PALETTE[i % PALETTE.length] })));
-    innovations = { chart, keys };
-  }
-  innovations.chart.push(t, keys.map((k) => inn[k]));
-}
-
-function plotFrame(v: Vehicle): void {
-  const t = v.ours?.t;
-  if (t == null) return;
-  if (t < attitude.lastT - 1) clearCharts(); // a new source or a restarted vehicle: new time base
-  const oe = v.ours?.euler;
-  const be = v.onboard.attitude?.euler;
-  attitude.push(t, [deg(oe?.[0]), deg(be?.[0]), deg(oe?.[1]), deg(be?.[1]), deg(oe?.[2]), deg(be?.[2])]);
-  altitude.push(t, [oursAltitude(v), v.onboard.position?.alt ?? null]);
-  const ov = v.ours?.vel_ned;
-  const bv = v.onboard.position?.vel_ned;
-  velocity.push(t, [ov?.[0] ?? null, bv?.[0] ?? null, ov?.[1] ?? null, bv?.[1] ?? null, ov?.[2] ?? null, bv?.[2] ?? null]);
-  if (v.innovations) plotInnovations(t, v.innovations);
-}
+const token = byId<HTMLInputElement>("api-token");
+const charts = new DashboardCharts();
+const replay = new ReplayPanel(() => token.value);
+let streaming = false; // the socket is open and its last frame had a vehicle: history reads are worth it
 
 function onFrame(frame: TelemetryFrame): void {
   renderLink(frame);
   renderVehicle(frame.vehicle);
-  if (frame.vehicle) plotFrame(frame.vehicle);
+  replay.render(frame.link);
+  picker.render(frame.vehicles ?? []);
+  streaming = frame.vehicle != null;
+  if (frame.vehicle) charts.pushFrame(frame.vehicle);
 }
 
-async function onOpen(): Promise<void> {
+const socket = new TelemetrySocket({
+  onFrame,
+  onState: (state, retryInMs) => {
+    if (state !== "open") streaming = false;
+    renderSocketState(state, retryInMs);
+  },
+  onOpen: () => void seed(),
+});
+
+const picker = new VehiclePicker(byId<HTMLSelectElement>("vehicle-select"), (sysid) => {
+  charts.clear();
+  socket.selectVehicle(sysid);
+});
+
+/** Fill the plots from the server's history of the streamed vehicle (after a (re)connect). */
+async function seed(): Promise<void> {
   try {
-    const h = await fetchHistory(HISTORY_SEED_S);
+    const h = await fetchHistory(HISTORY_SEED_S, socket.vehicle);
     if (h) {
-      clearCharts(); // the history covers the frames that came in while it was fetched
-      seed(h);
+      charts.clear(); // the history covers the frames that came in while it was fetched
+      charts.pushHistory(h, true);
     }
   } catch {
     // the live frames fill the plots anyway
   }
 }
 
+/** The newest history rows for the plots the frames cannot feed; one read at a time. */
+let following = false;
+async function follow(): Promise<void> {
+  if (following || !streaming) return;
+  following = true;
+  try {
+    const h = await fetchHistory(HISTORY_FOLLOW_S, socket.vehicle);
+    if (h) charts.pushHistory(h, false);
+  } catch {
+    // the next read catches up
+  } finally {
+    following = false;
+  }
+}
+
 function setupLinkForm(): void {
   const form = byId<HTMLFormElement>("link-form");
   const url = byId<HTMLInputElement>("link-url");
-  const token = byId<HTMLInputElement>("api-token");
   const error = byId("link-error");
   token.value = localStorage.getItem(TOKEN_KEY) ?? "";
+  token.addEventListener("change", () => localStorage.setItem(TOKEN_KEY, token.value));
   const run = async (action: () => Promise<unknown>, done: string) => {
-    localStorage.setItem(TOKEN_KEY, token.value);
     error.textContent = "";
     error.dataset.kind = "";
     try {
@@ -113,7 +87,7 @@ function setupLinkForm(): void {
       error.textContent = done;
       error.dataset.kind = "ok";
     } catch (e) {
-      error.textContent = e instanceof ApiError ? `${e.problem.status} ${e.problem.title}: ${e.problem.detail}` : String(e);
+      error.textContent = problemText(e);
       error.dataset.kind = "error";
     }
   };
@@ -125,4 +99,5 @@ function setupLinkForm(): void {
 }
 
 setupLinkForm();
-new TelemetrySocket({ onFrame, onState: renderSocketState, onOpen: () => void onOpen() }).start();
+socket.start();
+window.setInterval(() => void follow(), HISTORY_FOLLOW_MS);

@@ -1,6 +1,8 @@
 // Live uPlot charts over a rolling window of vehicle time. Each chart owns columnar buffers
 // (t plus one column per series); rows are appended per telemetry frame and redrawn at most once per
-// animation frame, so a 25 Hz socket never queues more drawing than the screen shows.
+// animation frame, so a 25 Hz socket never queues more drawing than the screen shows. Each draw writes
+// ``data-rows`` (rows shown) and ``data-filled`` (labels of the series with a value in the newest row)
+// on the chart's element, so what a chart shows can be read from the page (tests/browser).
 
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
@@ -19,7 +21,7 @@ export class LiveChart {
   private readonly plot: uPlot;
   private pending = false;
 
-  constructor(el: HTMLElement, title: string, yLabel: string, series: SeriesSpec[]) {
+  constructor(private readonly el: HTMLElement, title: string, yLabel: string, private readonly series: SeriesSpec[]) {
     this.cols = [[], ...series.map(() => [])];
     const opts: uPlot.Options = {
       title,
@@ -72,6 +74,10 @@ export class LiveChart {
     requestAnimationFrame(() => {
       this.pending = false;
       this.plot.setData(this.cols as uPlot.AlignedData);
+      const last = this.cols[0].length - 1;
+      this.el.dataset.rows = String(last + 1);
+      this.el.dataset.filled = this.series.filter((_, i) => last >= 0 && this.cols[i + 1][last] != null)
+        .map((s) => s.label).join(",");
     });
   }
 }

@@ -1,5 +1,6 @@
 // The /ws/telemetry WebSocket, reconnected by itself with exponential backoff (server restarts,
-// network drops). Resumes the trajectory with ?cursor= so a reconnect does not resend old points.
+// network drops). Resumes the trajectory with ?cursor= so a reconnect does not resend old points;
+// ?sysid= picks the vehicle (none: the server's default, the last heard).
 
 import type { TelemetryFrame } from "./types";
 
@@ -16,7 +17,9 @@ export interface SocketOptions {
 export class TelemetrySocket {
   private delayMs: number;
   private cursor = 0;
+  private sysid: number | null = null;
   private timer: number | undefined;
+  private ws: WebSocket | null = null;
 
   constructor(private readonly opts: SocketOptions) {
     this.delayMs = opts.minDelayMs ?? 500;
@@ -24,12 +27,36 @@ export class TelemetrySocket {
 
   private url(): string {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
-    return `${scheme}://${location.host}/ws/telemetry?cursor=${this.cursor}`;
+    const vehicle = this.sysid == null ? "" : `&sysid=${this.sysid}`;
+    return `${scheme}://${location.host}/ws/telemetry?cursor=${this.cursor}${vehicle}`;
+  }
+
+  /** The selected vehicle (null: the server's default). */
+  get vehicle(): number | null {
+    return this.sysid;
+  }
+
+  /** Stream vehicle ``sysid`` from now on: reconnects at once, its trajectory from the start. */
+  selectVehicle(sysid: number | null): void {
+    if (sysid === this.sysid) return;
+    this.sysid = sysid;
+    this.cursor = 0;
+    const old = this.ws;
+    this.ws = null;
+    if (old) {
+      old.onclose = null; // not a drop: no backoff
+      old.onopen = null;
+      old.onmessage = null;
+      old.close();
+    }
+    window.clearTimeout(this.timer);
+    this.start();
   }
 
   start(): void {
     this.opts.onState("connecting");
     const ws = new WebSocket(this.url());
+    this.ws = ws;
     ws.onopen = () => {
       this.delayMs = this.opts.minDelayMs ?? 500;
       this.opts.onState("open");

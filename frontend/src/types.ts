@@ -16,11 +16,44 @@ export interface LinkSourceHealth {
   [key: string]: unknown;
 }
 
+export type ReplayState = "loading" | "playing" | "paused" | "finished" | "failed";
+
+/** GET /api/replay and ``link.replay`` of a log source: times are log s, speed x log time (null = max). */
+export interface ReplayStatus {
+  name: string;
+  state: ReplayState;
+  t: number;
+  t_start: number;
+  t_end: number;
+  speed: number | null;
+  emitted: number;
+  total: number;
+  error: string | null;
+}
+
 export interface Link {
   kind: string; // "link" | "log"
   target: string;
   source: LinkSourceHealth | null;
   ingest: { records: number; rejected: number; errors: number } | null;
+  /** The replay's status when ``kind`` is "log". */
+  replay?: ReplayStatus | null;
+}
+
+/** One known vehicle (GET /api/vehicles, ``vehicles`` of every frame); null fields until its heartbeat. */
+export interface VehicleSummary {
+  sysid: number;
+  mav_type: number | null;
+  custom_mode: number | null;
+  armed: boolean | null;
+  t: number | null; // s, vehicle clock
+}
+
+/** A replayable file of the server's log directory (GET /api/logs); size bytes, modified Unix s. */
+export interface LogFile {
+  name: string;
+  size: number;
+  modified: number;
 }
 
 export interface Ours {
@@ -69,6 +102,7 @@ export interface TelemetryFrame {
   time: number; // server Unix s
   link: Link | null;
   vehicle: Vehicle | null;
+  vehicles?: VehicleSummary[];
   trajectory: { next_cursor: number } | null;
 }
 

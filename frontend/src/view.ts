@@ -1,24 +1,20 @@
 // Rendering a telemetry frame into the page (stable element ids, used by tests/browser).
 
+import { byId } from "./dom";
 import { deg, fixed, modeName } from "./format";
 import type { LinkSourceHealth, TelemetryFrame, Vec3, Vehicle } from "./types";
 
 /** Cross-check angle (deg) above which the cross-check shows the warning colour. */
 export const CROSSCHECK_WARN_DEG = 5;
 
-function el(id: string): HTMLElement {
-  const e = document.getElementById(id);
-  if (!e) throw new Error(`dashboard element #${id} is missing`);
-  return e;
-}
 
 function setText(id: string, text: string): void {
-  const e = el(id);
+  const e = byId(id);
   if (e.textContent !== text) e.textContent = text;
 }
 
 /** Our altitude (m AMSL) from the origin altitude and the NED down position. */
-export function oursAltitude(v: Vehicle): number | null {
+function oursAltitude(v: Vehicle): number | null {
   const o = v.ours;
   const h0 = o?.origin_lla?.[2];
   const d = o?.pos_ned?.[2];
@@ -33,7 +29,7 @@ export function renderLink(frame: TelemetryFrame): void {
   const link = frame.link;
   const src: LinkSourceHealth | null = link?.source ?? null;
   const state = link == null ? "none" : (src?.state ?? (link.kind === "log" ? "replay" : "unknown"));
-  const pill = el("link-state");
+  const pill = byId("link-state");
   pill.dataset.state = state;
   setText("link-state", state);
   setText("link-target", link ? `${link.kind} ${link.target}` : "-");
@@ -49,10 +45,10 @@ export function renderVehicle(v: Vehicle | null): void {
   setText("sysid", v ? String(v.sysid) : "-");
   setText("mode", hb ? modeName(hb.autopilot, hb.custom_mode) : "-");
   setText("armed", hb ? (hb.armed ? "ARMED" : "disarmed") : "-");
-  el("armed").dataset.armed = hb ? String(hb.armed) : "";
+  byId("armed").dataset.armed = hb ? String(hb.armed) : "";
   const hs = v?.height_source ?? "-";
   setText("height-source", hs);
-  el("height-source").dataset.source = hs;
+  byId("height-source").dataset.source = hs;
   const f = v?.ours?.wingbeat_freq;
   setText("wingbeat-freq", f == null ? "-" : `${f.toFixed(2)} Hz`);
   setText("vehicle-time", v?.ours?.t == null ? "-" : `${v.ours.t.toFixed(2)} s`);
@@ -71,12 +67,12 @@ export function renderVehicle(v: Vehicle | null): void {
   });
 
   const cc = v?.crosscheck_deg ?? null;
-  const ccEl = el("crosscheck");
+  const ccEl = byId("crosscheck");
   ccEl.dataset.level = cc == null ? "none" : cc > CROSSCHECK_WARN_DEG ? "warn" : "ok";
   setText("crosscheck", cc == null ? "-" : `${cc.toFixed(2)} deg`);
   ccEl.title = `warning above ${CROSSCHECK_WARN_DEG} deg between our attitude and the onboard one`;
 
-  const log = el("status-log");
+  const log = byId("status-log");
   const lines = (v?.status ?? []).slice(-5).map((s) => `${s.t.toFixed(1)} s [${s.severity}] ${s.text}`);
   if (log.dataset.lines !== lines.join("\n")) {
     log.dataset.lines = lines.join("\n");
@@ -85,11 +81,11 @@ export function renderVehicle(v: Vehicle | null): void {
 }
 
 export function renderSocketState(state: string, retryInMs?: number): void {
-  const e = el("ws-state");
+  const e = byId("ws-state");
   e.dataset.state = state;
   if (state === "closed") {
     // the server is unreachable: the last link state it sent is stale
-    el("link-state").dataset.state = "lost";
+    byId("link-state").dataset.state = "lost";
     setText("link-state", "no server");
   }
   setText("ws-state", state === "closed" && retryInMs != null ? `offline, retry in ${(retryInMs / 1000).toFixed(1)} s` : state === "open" ? "live" : state);

@@ -65,12 +65,18 @@ class DemoServer:
         self.proc: subprocess.Popen[bytes] | None = None
         ARTIFACTS.mkdir(exist_ok=True)
         self.log_path = ARTIFACTS / "demo-server.log"
+        self.env: dict[str, str] = {}  # extra environment of the server process (WINGBEAT_* settings)
+
+    def command(self) -> list[str]:
+        """The ``wingbeat`` subcommand and its arguments (before --host and --port)."""
+        return ["demo"]
 
     def start(self) -> None:
         log = self.log_path.open("ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "backend.cli", "demo", "--host", "127.0.0.1", "--port", str(self.port)],
-            cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            [sys.executable, "-m", "backend.cli", *self.command(), "--host", "127.0.0.1", "--port", str(self.port)],
+            cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **self.env})
         log.close()
         deadline = time.monotonic() + SERVER_START_TIMEOUT_S
         while time.monotonic() < deadline:
@@ -102,6 +108,26 @@ class DemoServer:
                 return resp.status
         except urllib.error.HTTPError as exc:
             return exc.code
+
+
+class ServeServer(DemoServer):
+    """``wingbeat serve --link udpin:127.0.0.1:PORT`` (a live link no vehicle talks to) with ``log_dir`` as
+    its log directory (WINGBEAT_LOG_DIR) and the extra settings ``env``; output to ``artifacts/serve-server.log``."""
+
+    def __init__(self, port: int, log_dir: Path, env: dict[str, str] | None = None) -> None:
+        super().__init__(port)
+        self.log_path = ARTIFACTS / "serve-server.log"
+        self.link = f"udpin:127.0.0.1:{free_udp_port()}"
+        self.env = {"WINGBEAT_LOG_DIR": str(log_dir), **(env or {})}
+
+    def command(self) -> list[str]:
+        return ["serve", "--link", self.link]
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]
 
 
 @pytest.fixture(scope="module")

@@ -4,6 +4,7 @@ change, the embedded 3D scene, and a screenshot that is not blank (checked by pi
 from __future__ import annotations
 
 import io
+import json
 import time
 
 import numpy as np
@@ -83,3 +84,78 @@ def test_websocket_reconnects_after_server_restart(demo_server: DemoServer, page
     demo_server.start()  # same port
     page.wait_for_function("document.querySelector('#ws-state').dataset.state === 'open'", timeout=30_000)
     page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
+
+
+def test_plots_fill_from_frames_and_history(demo_server: DemoServer, page) -> None:
+    """Every live plot gets rows; the altitude-by-source plot has ours, onboard, GPS and baro; the wingbeat
+    plot has our frequency; mode and armed show the heartbeat's; the picker lists the one vehicle."""
+    page.goto(demo_server.url + "/")
+    page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
+    for plot in ("attitude", "velocity", "height-sources", "wingbeat"):
+        page.wait_for_function(f"Number(document.querySelector('#plot-{plot}').dataset.rows) > 10",
+                               timeout=LIVE_TIMEOUT_MS)
+        assert page.locator(f"#plot-{plot} canvas").count() >= 1
+    page.wait_for_function("document.querySelector('#plot-height-sources').dataset.filled"
+                           " === 'ours (AMSL),onboard (AMSL),GPS (AMSL),baro (pressure alt)'", timeout=LIVE_TIMEOUT_MS)
+    page.wait_for_function("document.querySelector('#plot-wingbeat').dataset.filled === 'ours'",
+                           timeout=LIVE_TIMEOUT_MS)
+    assert page.text_content("#mode") == "AUTO (10)"  # the simulator flies ArduPlane AUTO (custom_mode 10)
+    assert page.text_content("#armed") == "ARMED"
+    assert page.get_attribute("#armed", "data-armed") == "true"
+    page.wait_for_function("document.querySelector('#vehicle-select').options.length === 2")  # auto + sysid 1
+    assert page.text_content("#vehicle-select option[value='1']") == "1: flapping wing, armed"
+
+
+def frame(seq: int, t: float, sysid: int, custom_mode: int, armed: bool) -> str:
+    """A /ws/telemetry frame of vehicle ``sysid`` at vehicle time ``t`` with innovations, beside a second
+    vehicle in ``vehicles``."""
+    vehicle = {
+        "sysid": sysid, "crosscheck_deg": 1.0, "height_source": "baro", "status": [], "trajectory_points": 0,
+        "ours": {"t": t, "aligned": True, "q": [1, 0, 0, 0], "euler": [0.1, 0.2, 0.3], "pos_ned": [0, 0, -5],
+                 "vel_ned": [1, 2, 0], "height_source": "baro", "origin_lla": [47.4, 8.5, 500.0],
+                 "wingbeat_freq": 5.0},
+        "onboard": {"attitude": None, "position": None},
+        "heartbeat": {"t": t, "mav_type": 16, "autopilot": 3, "base_mode": 129, "custom_mode": custom_mode,
+                      "armed": armed},
+        "innovations": {"baro": 0.5 * seq, "gps_n": 1.0},
+    }
+    vehicles = [{"sysid": 1, "mav_type": 16, "custom_mode": 5, "armed": True, "t": t},
+                {"sysid": 2, "mav_type": 1, "custom_mode": 0, "armed": False, "t": t}]
+    return json.dumps({"type": "telemetry", "seq": seq, "dropped": 0, "time": 0.0,
+                       "link": {"kind": "link", "target": "udpin:0.0.0.0:14550", "source": {"state": "up"},
+                                "ingest": None},
+                       "vehicle": vehicle, "vehicles": vehicles, "trajectory": None})
+
+
+def test_vehicle_picker_switches_the_socket(demo_server: DemoServer, page) -> None:
+    """Frames of two vehicles (served to the page by Playwright instead of the server's socket): the
+    picker lists both; picking 2 reconnects with ?sysid=2, clears the plots (history reads answer 404),
+    shows vehicle 2's mode and armed state; the innovations plot fills from the frames' innovations."""
+    urls: list[str] = []
+
+    def serve(ws) -> None:
+        urls.append(ws.url)
+        if "sysid=2" in ws.url:  # one row, older than vehicle 1's last: kept only if the plots were cleared
+            ws.send(frame(1, 11.5, 2, 0, False))
+        else:
+            for seq in (1, 2):
+                ws.send(frame(seq, 10.0 + seq, 1, 5, True))
+
+    page.route_web_socket("**/ws/telemetry*", serve)
+    page.route("**/api/history*", lambda route: route.fulfill(
+        status=404, content_type="application/problem+json",
+        body=json.dumps({"status": 404, "title": "Not Found", "detail": "no history"})))
+    page.goto(demo_server.url + "/")
+    page.wait_for_function("document.querySelector('#vehicle-select').options.length === 3")
+    assert page.text_content("#mode") == "FBWA (5)"
+    assert page.text_content("#armed") == "ARMED"
+    page.wait_for_function("document.querySelector('#plot-innovations').dataset.filled === 'baro,gps_n'")
+    page.wait_for_function("document.querySelector('#plot-attitude').dataset.rows === '2'")
+
+    page.select_option("#vehicle-select", "2")
+    page.wait_for_function("document.querySelector('#sysid').textContent === '2'")
+    assert "sysid=2" in urls[-1], urls
+    assert page.text_content("#mode") == "MANUAL (0)"
+    assert page.text_content("#armed") == "disarmed"
+    page.wait_for_function("document.querySelector('#plot-attitude').dataset.rows === '1'")
+    assert page.input_value("#vehicle-select") == "2"

@@ -121,6 +121,7 @@ class _Vehicle:
     onboard_position: OnboardPosition | None = None
     truth: TruthState | None = None
     heartbeat: Heartbeat | None = None
+    declination: tuple[float, str] | None = None  # (rad east positive, source) the pipeline uses
     status: deque[StatusText] = field(default_factory=lambda: deque(maxlen=STATUS_KEEP))
 
 
@@ -167,6 +168,12 @@ class StateStore:
     def set_heartbeat(self, sysid: int, rec: Heartbeat) -> None:
         with self._lock:
             self._vehicle(sysid).heartbeat = rec
+
+    def set_declination(self, sysid: int, rad: float, source: str) -> None:
+        """The magnetic declination the vehicle's pipeline uses (rad, east positive) and where it came
+        from ("WMM", or the vehicle's own: "COMPASS_DEC", "SENSOR_OFFSETS", "EKF2_MAG_DECL", "log")."""
+        with self._lock:
+            self._vehicle(sysid).declination = (float(rad), source)
 
     def add_status(self, sysid: int, rec: StatusText) -> None:
         with self._lock:
@@ -232,6 +239,8 @@ class StateStore:
         """The latest of one vehicle (default: the last written), ours and onboard side by side, or None.
 
         ``crosscheck_deg``: total angle between our attitude and the onboard one (deg), None until both.
+        ``declination``: {"rad", "source"} the pipeline uses (``set_declination``), None until one is chosen
+        (the pipeline's configured default applies then).
         """
         with self._lock:
             picked = self._pick(sysid)
@@ -239,6 +248,7 @@ class StateStore:
                 return None
             key, v = picked
             state, att, pos, truth, hb = v.state, v.onboard_attitude, v.onboard_position, v.truth, v.heartbeat
+            declination = v.declination
             status = [(s.t, s.severity, s.text) for s in v.status]
             points = len(v.trajectory)
         ours = None
@@ -258,6 +268,8 @@ class StateStore:
                                                          "source": pos.source}}
         return {"sysid": key, "ours": ours, "onboard": onboard, "crosscheck_deg": crosscheck,
                 "height_source": None if state is None else state.height_source,
+                "declination": None if declination is None else {"rad": _num(declination[0]),
+                                                                  "source": declination[1]},
                 "truth": None if truth is None else {"t": truth.t, "q": _vec(truth.q), "pos_ned": _vec(truth.pos_ned),
                                                      "lat": truth.lat, "lon": truth.lon, "alt": truth.alt},
                 "heartbeat": None if hb is None else {"t": hb.t, "mav_type": hb.mav_type, "autopilot": hb.autopilot,

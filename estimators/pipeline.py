@@ -27,7 +27,7 @@ kernels in the same order; a test holds them equal.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -139,6 +139,14 @@ class Pipeline:
         elif isinstance(sample, BaroSample):
             self._baro(sample)
         return self.state
+
+    def set_declination(self, declination: float) -> None:
+        """Use the magnetic declination ``declination`` (rad, east positive) from now on (e.g. the one a
+        link reports, or the World Magnetic Model's at the first GPS fix). Before alignment the initial
+        heading is taken with it; after, the attitude turns about NED down by the change
+        (:meth:`AttitudeFilter.set_declination`), so the heading is not left on the old declination."""
+        self.attitude.set_declination(declination)
+        self.settings = replace(self.settings, attitude=self.attitude.settings)
 
     @property
     def state(self) -> VehicleState:

@@ -11,7 +11,9 @@
 ordered by ``t`` (s, the log's boot clock). At equal ``t`` the order is fixed (a stable sort):
 
 1. a synthetic :class:`~backend.link.decode.Heartbeat` (one per second of log time from the first record,
-   from the log's :class:`~backend.link.logs.VehicleInfo`, so a dashboard sees the vehicle);
+   from the log's :class:`~backend.link.logs.VehicleInfo`, so a dashboard sees the vehicle); after the
+   first one, the log's declination (``FlightLog.declination``) once, as a
+   :class:`~backend.link.decode.Declination` with source ``DECLINATION_SOURCE``, when the log has one;
 2. the sensor samples, in :meth:`SensorLog.samples` order (ties: IMU, mag, GPS, baro, throttle);
 3. the onboard estimate rebuilt from its :class:`~backend.link.logs.StateColumns`: OnboardAttitude,
    OnboardPosition, OnboardLocal;
@@ -32,7 +34,7 @@ naming the file and how far it was read): raised by ``start()``, or only recorde
 the thread (``start(background=True)``, state "loading" until then; controls given while loading - pause,
 resume, speed - apply once it is read, a seek is refused).
 
-Not replayed: status texts, parameters and declination (they are in the FlightLog, not in the list).
+Not replayed: status texts and parameters (they are in the FlightLog, not in the list).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from typing import Any, Literal
 import numpy as np
 
 from backend.link.decode import (
+    Declination,
     Heartbeat,
     OnboardAttitude,
     OnboardLocal,
@@ -70,6 +73,7 @@ MAV_TYPE_GENERIC = 0
 MAV_AUTOPILOT_GENERIC = 0
 MAX_WAIT = 0.1  # s, longest single wait of the thread (it re-checks its state after each)
 RANK_HEARTBEAT, RANK_SENSOR, RANK_ONBOARD, RANK_TRUTH = range(4)
+DECLINATION_SOURCE = "log"  # the source of the replayed declination: the vehicle's own, as its log kept it
 
 ReplayState = Literal["loading", "playing", "paused", "finished", "failed"]
 
@@ -169,6 +173,8 @@ def replay_records(flight: FlightLog) -> list[Record]:
     if ranked:
         times = [r.t for _, r in ranked]
         ranked += [(RANK_HEARTBEAT, r) for r in _heartbeats(flight.vehicle, min(times), max(times))]
+        if flight.declination is not None:  # after the first heartbeat (stable sort), before the sensors
+            ranked.append((RANK_HEARTBEAT, Declination(min(times), flight.declination, DECLINATION_SOURCE)))
     ranked.sort(key=lambda item: (item[1].t, item[0]))  # stable: each group keeps its own order
     return [r for _, r in ranked]
 

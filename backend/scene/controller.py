@@ -2,7 +2,8 @@
 
 What the scene shows (world ENU, z up, metres about our origin; see :mod:`backend.scene.frames`):
 
-- ``/grid``: the ground plane (z = 0, 1 m cells, 10 m sections); ``/home``: a sphere and label at the
+- ``/grid``: the ground plane (z = 0, 1 m cells, 10 m sections, unbounded, fading with distance from
+  the camera, so it is under the vehicle wherever it flies); ``/home``: a sphere and label at the
   origin (our first GPS fix).
 - ``/vehicle``: our estimate - a body, a tail and two wings (boxes, drawn in body FRD) posed by our
   attitude at our position. The wings (``/vehicle/wing_left``, ``/vehicle/wing_right``) beat about the
@@ -16,7 +17,11 @@ What the scene shows (world ENU, z up, metres about our origin; see :mod:`backen
   ``CHUNK_POINTS``: full chunks are sent once and frozen; only the open (last) chunk is re-sent as it
   grows, so the whole path is never re-sent. A cleared store (new source) or a new vehicle resets them.
 - Camera follow (GUI checkbox "Follow vehicle", on by default): every client's camera looks at the
-  vehicle and moves with it, keeping the user's viewing offset.
+  vehicle and moves with it. A client seen for the first time is placed ``CAMERA_OFFSET_ENU`` from the
+  vehicle; later ticks keep the viewing offset (camera position minus look-at point) the client last
+  reported, so a user's orbit or zoom stays. The camera is set absolutely each tick, never moved by a
+  delta: a client reports its camera late, and deltas added to a stale position would leave the camera
+  further and further behind a moving vehicle.
 
 Threading: viser's API may be called from any thread; this controller's state (cursor, chunks, phase)
 is touched only by its own thread, after ``start``.
@@ -44,10 +49,13 @@ FloatArray = np.ndarray
 CHUNK_POINTS = 512  # trajectory points per scene node
 FETCH_LIMIT = 10_000  # trajectory rows read from the store per tick
 WING_AMPLITUDE_RAD = 0.6  # wing beat half-amplitude about the body x axis
-CAMERA_OFFSET_ENU = np.array([-6.0, -6.0, 4.0])  # m, a new client's camera from the vehicle
+GRID_FADE_M = 150.0  # m from the camera where the (infinite) ground grid fades out
+WINGSPAN_M = 2.2  # the drawn model's span, wing tip to wing tip
+CAMERA_OFFSET_ENU = np.array([-4.5, -4.5, 3.0])  # m, a new client's camera from the vehicle (7.0 m away)
 
 COLORS: dict[str, tuple[int, int, int]] = {"ours": (230, 60, 40), "onboard": (40, 110, 230), "gps": (40, 180, 70)}
-BODY_COLOR, WING_COLOR, GHOST_COLOR = (90, 90, 100), (230, 140, 40), (120, 170, 255)
+BODY_COLOR, WING_COLOR = (90, 90, 100), (230, 140, 40)
+GHOST_COLOR, GHOST_OPACITY = COLORS["onboard"], 0.45  # the onboard attitude, in the onboard track's colour
 
 
 @dataclass
@@ -85,14 +93,14 @@ class SceneController:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         scene = self.server.scene
         scene.set_up_direction("+z")
-        self.grid = scene.add_grid("/grid", width=200.0, height=200.0, plane="xy", cell_size=1.0,
-                                   section_size=10.0)
+        self.grid = scene.add_grid("/grid", plane="xy", cell_size=1.0, section_size=10.0, infinite_grid=True,
+                                   fade_distance=GRID_FADE_M)
         self.home = scene.add_icosphere("/home", radius=0.15, color=(250, 200, 0))
         scene.add_label("/home/label", "home", position=(0.0, 0.0, 0.3))
         self.vehicle = self._add_model("/vehicle", BODY_COLOR, WING_COLOR, opacity=None)
-        self.ghost = self._add_model("/ghost", GHOST_COLOR, GHOST_COLOR, opacity=0.3)
+        self.ghost = self._add_model("/ghost", GHOST_COLOR, GHOST_COLOR, opacity=GHOST_OPACITY)
         self.follow = self.server.gui.add_checkbox("Follow vehicle", initial_value=True)
-        self.server.on_client_connect(self._on_client_connect)
+        self._placed: set[int] = set()  # client ids whose camera has been put behind the vehicle
         self._tracks = {kind: _TrackNodes() for kind in TRAJECTORY_KINDS}
         self._cursor = 0
         self._sysid: int | None = None
@@ -136,24 +144,22 @@ class SceneController:
     # ------------------------------------------------------------------ drawing
     def _add_model(self, name: str, body_color: tuple[int, int, int], wing_color: tuple[int, int, int],
                    opacity: float | None) -> _Model:
-        """A flapping-wing vehicle in body FRD (m): body along x, tail aft, wings hinged at the body sides."""
+        """A flapping-wing vehicle in body FRD (m), ``WINGSPAN_M`` across: body along x, tail aft, wings hinged
+        at the body sides."""
         scene = self.server.scene
         root = scene.add_frame(name, show_axes=False, visible=False)
-        scene.add_box(f"{name}/body", body_color, (0.8, 0.12, 0.12), opacity=opacity)
-        scene.add_box(f"{name}/tail", body_color, (0.2, 0.4, 0.02), position=(-0.45, 0.0, 0.0), opacity=opacity)
+        width = 0.14  # m, the body's square section
+        scene.add_box(f"{name}/body", body_color, (1.0, width, width), opacity=opacity)
+        scene.add_box(f"{name}/tail", body_color, (0.3, 0.6, 0.03), position=(-0.6, 0.0, 0.0), opacity=opacity)
+        wing_length = (WINGSPAN_M - width) / 2.0
         wings = []
         for side, sign in (("left", -1.0), ("right", 1.0)):
-            hinge = scene.add_frame(f"{name}/wing_{side}", show_axes=False, position=(0.1, sign * 0.06, -0.04))
-            scene.add_box(f"{name}/wing_{side}/panel", wing_color, (0.3, 0.8, 0.01),
-                          position=(0.0, sign * 0.4, 0.0), opacity=opacity)
+            hinge = scene.add_frame(f"{name}/wing_{side}", show_axes=False,
+                                    position=(0.12, sign * width / 2.0, -0.05))
+            scene.add_box(f"{name}/wing_{side}/panel", wing_color, (0.4, wing_length, 0.02),
+                          position=(0.0, sign * wing_length / 2.0, 0.0), opacity=opacity)
             wings.append(hinge)
         return _Model(root, wings[0], wings[1])
-
-    def _on_client_connect(self, client: viser.ClientHandle) -> None:
-        target = np.asarray(self.vehicle.root.position, dtype=np.float64)
-        with client.atomic():
-            client.camera.position = target + CAMERA_OFFSET_ENU
-            client.camera.look_at = target
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -171,11 +177,10 @@ class SceneController:
         snap = self._store.snapshot()
         if snap is None:
             return
-        moved_from = np.asarray(self.vehicle.root.position, dtype=np.float64)
         self._pose(snap, dt)
         self._grow_trajectories()
         if self.follow.value and self.vehicle.root.visible:
-            self._follow(moved_from, np.asarray(self.vehicle.root.position, dtype=np.float64))
+            self._follow(np.asarray(self.vehicle.root.position, dtype=np.float64))
 
     def _pose(self, snap: dict[str, Any], dt: float) -> None:
         ours = snap["ours"]
@@ -245,12 +250,17 @@ class SceneController:
         return self.server.scene.add_line_segments(name, segments.astype(np.float32), COLORS[kind],
                                                    thickness=2.0, thickness_units="screen")
 
-    def _follow(self, before: FloatArray, after: FloatArray) -> None:
-        delta = after - before
-        for client in self.server.get_clients().values():
-            try:
-                with client.atomic():
-                    client.camera.look_at = after
-                    client.camera.position = np.asarray(client.camera.position) + delta
-            except Exception:  # a client that has not reported its camera yet
-                log.debug("camera follow skipped for client %s", client.client_id, exc_info=True)
+    def _follow(self, target: FloatArray) -> None:
+        """Every client's camera looks at ``target`` (ENU m) from its viewing offset (module docstring)."""
+        clients = self.server.get_clients()
+        self._placed &= set(clients)  # forget clients that left
+        for client_id, client in clients.items():
+            camera = client.camera
+            if client_id in self._placed:
+                offset = np.asarray(camera.position) - np.asarray(camera.look_at)
+            else:
+                offset = CAMERA_OFFSET_ENU
+            with client.atomic():
+                camera.position = target + offset  # viser shifts look_at with the position ...
+                camera.look_at = target  # ... so the look-at point is set after it
+            self._placed.add(client_id)

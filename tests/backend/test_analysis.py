@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend.analysis import STATE_NAMES, analyze, sample_at
+from backend.analysis import STATE_NAMES, analyze, declination_for, sample_at, settings_for
 from backend.cli import main
+from backend.geomag import WMM_SOURCE
+from backend.link.logs import read_log
 
 LOGS = ["logs/px4-quad-realflight-cubeorange-hop.ulg", "logs/ardupilot-copter-realflight-dronekit-log171.bin",
         "sitl/arduplane_sitl_flight.tlog"]
@@ -53,3 +55,19 @@ def test_sample_at_takes_the_latest_young_sample() -> None:
     got = sample_at(src_t, values, np.array([-1.0, 0.5, 1.0, 3.5, 5.2]), max_age=1.0)[:, 0]
     np.testing.assert_array_equal(np.isnan(got), [True, False, False, True, False])
     np.testing.assert_array_equal(got[[1, 2, 4]], [1.0, 2.0, 3.0])
+
+
+def test_declination_is_the_logs_own_else_the_world_magnetic_model(shared_data: Path) -> None:
+    """log171 (Canberra) has no COMPASS_DEC (COMPASS_AUTODEC computed it unlogged): the WMM at its first
+    fix stands in, close to what ArduPilot's own tables give there (SITL at the same field, CMAC, logged
+    COMPASS_DEC 0.2234 rad in sitl/arduplane_sitl_flight.BIN.gz)."""
+    log = read_log(shared_data / "logs/ardupilot-copter-realflight-dronekit-log171.bin")
+    assert log.declination is None
+    chosen = declination_for(log)
+    assert chosen["source"] == WMM_SOURCE
+    assert chosen["rad"] == pytest.approx(0.2234, abs=np.radians(1.0))
+    assert settings_for(log).attitude.declination == pytest.approx(chosen["rad"], abs=1e-9)
+
+    own = read_log(shared_data / "logs/ardupilot-sub-realdive-ardusub-small.bin")  # COMPASS_DEC 15 deg
+    assert declination_for(own) == {"rad": pytest.approx(0.2618, abs=1e-4), "source": "log"}
+    assert settings_for(own).attitude.declination == pytest.approx(0.2618, abs=1e-4)

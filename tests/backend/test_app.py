@@ -7,6 +7,7 @@ import math
 import socket
 import threading
 import time
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from fastapi.testclient import TestClient
 
 from backend.app import create_app
 from backend.config import Settings
+from backend.geomag import declination_rad
 from backend.ingest import Ingest
 from backend.link.decode import Heartbeat, OnboardAttitude, OnboardPosition, StatusText
 from backend.store import HISTORY_COLUMNS, StateStore
@@ -24,7 +26,8 @@ SYSID = 7
 ONBOARD_YAW_DEG = 10.0  # the fake vehicle's own attitude is yawed by this against the truth (level, north)
 DURATION = 4.0  # s of fake flight
 LAT, LON, ALT = 22.5, 114.0, 50.0
-FIELD_NED = np.array([0.2, 0.0, 0.4])  # gauss; level, heading north: the body reads the same
+DECLINATION = declination_rad(LAT, LON, ALT, datetime.now(UTC))  # rad: the WMM's at the fix, as the server applies
+FIELD_NED = np.array([0.2 * math.cos(DECLINATION), 0.2 * math.sin(DECLINATION), 0.4])  # gauss; level, heading north
 G = 9.80665
 
 

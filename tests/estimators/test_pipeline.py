@@ -7,8 +7,9 @@ import pytest
 
 from backend.sim import simulate
 from estimators import quaternion
+from estimators.attitude import AttitudeSettings
 from estimators.pipeline import Pipeline, PipelineSettings, run_pipeline
-from estimators.samples import ImuSample, SensorLog
+from estimators.samples import ImuSample, MagSample, SensorLog
 
 
 @pytest.fixture(scope="module")
@@ -86,3 +87,65 @@ def test_streaming_state_reports_the_wingbeat(short_flight) -> None:
     assert np.all(np.isfinite(est))
     assert np.max(np.abs(est - true)) < 0.2
     assert np.isnan(Pipeline(PipelineSettings(periodic=None)).state.wingbeat_freq)
+
+
+def still_samples(yaw_deg: float, declination: float, seconds: float, rate: float = 100.0) -> list:
+    """A level vehicle at rest heading ``yaw_deg`` (true), in a field pointing ``declination`` rad east
+    of north (dip 60 deg): IMU and magnetometer samples at ``rate`` Hz."""
+    q = quaternion.from_euler(np.array([0.0]), np.array([0.0]), np.radians([yaw_deg]))[0]
+    dip = np.radians(60.0)
+    field_ned = np.array([np.cos(dip) * np.cos(declination), np.cos(dip) * np.sin(declination), np.sin(dip)])
+    accel = quaternion.rotate(q, np.array([0.0, 0.0, -9.80665]), inverse=True)
+    field = quaternion.rotate(q, field_ned, inverse=True)
+    out: list = []
+    for t in np.arange(0.0, seconds, 1.0 / rate):
+        out += [ImuSample(float(t), np.zeros(3), accel), MagSample(float(t), field)]
+    return out
+
+
+def yaw_deg(state) -> float:
+    return float(np.degrees(state.euler[2]))
+
+
+def test_set_declination_before_and_after_alignment() -> None:
+    declination = 0.2  # rad east
+    before = Pipeline()
+    before.set_declination(declination)  # before alignment: the initial heading uses it
+    for sample in still_samples(30.0, declination, 3.0):
+        state = before.step(sample)
+    assert state.aligned and yaw_deg(state) == pytest.approx(30.0, abs=1e-6)
+    assert before.settings.attitude.declination == declination
+
+    after = Pipeline()  # aligned on declination 0: the heading is the magnetic one, 0.2 rad short
+    samples = still_samples(30.0, declination, 6.0)
+    for sample in samples[:300]:
+        state = after.step(sample)
+    assert state.aligned and yaw_deg(state) == pytest.approx(30.0 - np.degrees(declination), abs=1e-3)
+    bias = after.attitude.gyro_bias
+    after.set_declination(declination)  # the attitude turns by the change at once ...
+    assert yaw_deg(after.state) == pytest.approx(30.0, abs=1e-3)
+    np.testing.assert_array_equal(after.attitude.gyro_bias, bias)
+    for sample in samples[300:]:  # ... and stays there: the field now agrees with the heading
+        state = after.step(sample)
+    assert yaw_deg(state) == pytest.approx(30.0, abs=1e-3)
+    with pytest.raises(ValueError):
+        after.set_declination(float("nan"))
+
+
+def test_set_declination_mid_flight_fixes_the_heading(short_flight) -> None:
+    """A pipeline that learns the declination 20 s into a flight is, from then on, as good as one that
+    had it from the start (the heading is turned, not left to converge at kp_mag)."""
+    truth, log = short_flight.truth, short_flight.sensors
+    informed = Pipeline(PipelineSettings(attitude=AttitudeSettings(declination=truth.declination)))
+    late = Pipeline()  # declination 0 until t = 20 s
+    errors = []
+    for sample in log.samples():
+        if sample.t >= 20.0 and late.settings.attitude.declination == 0.0:
+            late.set_declination(truth.declination)
+        a, b = informed.step(sample), late.step(sample)
+        if isinstance(sample, ImuSample) and b.aligned and sample.t > 20.0:
+            errors.append(float(np.degrees(quaternion.angle_between(a.q, b.q))))
+        if sample.t > 40.0:
+            break
+    assert abs(np.degrees(truth.declination)) > 2.0  # the flight's declination is worth correcting
+    assert max(errors) < 0.5, f"the late pipeline's attitude differs from the informed one by up to {max(errors)} deg"

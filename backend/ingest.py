@@ -5,14 +5,19 @@ sensor samples (IMU, magnetometer, GPS, barometer) go to a per-vehicle
 :class:`~estimators.pipeline.Pipeline` and its state to the :class:`~backend.store.StateStore` (every
 sample for the latest state; history rows decimated to ``history_rate_hz`` and our trajectory to
 ``trajectory_rate_hz``, both in vehicle time); the vehicle's own estimate, truth, heartbeats and status
-texts go to the store as they are. It runs on the source's thread and never raises into it: a record
+texts go to the store as they are. Magnetic declination (DESIGN: the vehicle's own, else the World
+Magnetic Model at the first fix): a ``Declination`` record (a link's COMPASS_DEC / SENSOR_OFFSETS, a
+replayed log's) is applied to the vehicle's pipeline at once and kept for it across ``reset``; a vehicle
+without one gets :func:`backend.geomag.declination_rad` at its first GPS fix (dated now: samples carry no
+date). The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
 with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged).
 
 :class:`Sources` owns the one running source of the server and its Ingest: connect a link URL, open a
 log (read on the replay's thread), disconnect, read its health, reach the current replay.
 
-Vehicles are told apart by system id: records carry none, so they belong to the vehicle of the last
-HEARTBEAT (``default_sysid`` before any; the MAVLink decoder only passes on one vehicle's records).
+Vehicles are told apart by system id: records carry none, so they belong to the vehicle named by the last
+``VehicleTag`` (which a live link's router puts before each change of vehicle) or HEARTBEAT
+(``default_sysid`` before any).
 """
 
 from __future__ import annotations
@@ -24,18 +29,22 @@ import threading
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
+from backend.geomag import WMM_SOURCE, declination_rad
 from backend.link.decode import (
+    Declination,
     Heartbeat,
     OnboardAttitude,
     OnboardPosition,
     Record,
     StatusText,
     TruthState,
+    VehicleTag,
     is_finite_record,
 )
 from backend.link.replay import ReplayStatus, validate_speed
@@ -65,6 +74,7 @@ class _Track:
     next_onboard_t: float = -math.inf
     last_imu_t: float = -math.inf  # of the last aligned IMU sample
     last_onboard_t: float = -math.inf  # of the last onboard position
+    declination_source: str | None = None  # where the pipeline's declination came from (None: its default)
 
 
 TIME_TOLERANCE = 1e-6  # s: a sample this close to its decimation slot is on it (float jitter of t)
@@ -93,6 +103,7 @@ class Ingest:
         self._default_sysid = default_sysid
         self._sysid = default_sysid
         self._tracks: dict[int, _Track] = {}
+        self._declinations: dict[int, Declination] = {}  # the vehicle's own, by sysid (kept across reset)
         # written by the source thread only; other threads read momentary values
         self.records = 0
         self.by_type: Counter[str] = Counter()
@@ -106,7 +117,8 @@ class Ingest:
                 "by_type": dict(self.by_type)}
 
     def reset(self) -> None:
-        """Forget every vehicle's pipeline (e.g. after a replay seek); the store is left as it is."""
+        """Forget every vehicle's pipeline (e.g. after a replay seek); the store is left as it is, and so is
+        each vehicle's own declination (a new pipeline starts with it)."""
         self._tracks.clear()
         self._sysid = self._default_sysid
 
@@ -127,10 +139,27 @@ class Ingest:
         track = self._tracks.get(self._sysid)
         if track is None:
             track = self._tracks[self._sysid] = _Track(Pipeline(self.pipeline_settings), np.full(3, np.nan))
+            own = self._declinations.get(self._sysid)
+            if own is not None:
+                self._set_declination(track, own.declination, own.source)
         return track
 
+    def _set_declination(self, track: _Track, rad: float, source: str) -> None:
+        track.pipeline.set_declination(rad)
+        track.declination_source = source
+        self.store.set_declination(self._sysid, rad, source)
+
+    def _declination(self, record: Declination) -> None:
+        """The vehicle's own declination: over the model's, from now on (the heading turns with it)."""
+        if record.source == "COMPASS_DEC" and record.declination == 0.0:
+            return  # ArduPilot's unset value, before COMPASS_AUTODEC computes its own: not a declination
+        self._declinations[self._sysid] = record
+        self._set_declination(self._track(), record.declination, record.source)
+
     def _route(self, record: Record) -> None:
-        if isinstance(record, Heartbeat):
+        if isinstance(record, VehicleTag):
+            self._sysid = record.sysid
+        elif isinstance(record, Heartbeat):
             self._sysid = record.sysid
             self.store.set_heartbeat(record.sysid, record)
         elif isinstance(record, PIPELINE_SAMPLES):
@@ -144,11 +173,18 @@ class Ingest:
             self.store.set_truth(self._sysid, record)
         elif isinstance(record, StatusText):
             self.store.add_status(self._sysid, record)
+        elif isinstance(record, Declination):
+            self._declination(record)
 
     def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
         track = self._track()
         pipeline = track.pipeline
+        first_fix = isinstance(sample, GpsSample) and pipeline.origin_lla is None
         state = pipeline.step(sample)
+        if first_fix and pipeline.origin_lla is not None and track.declination_source is None:
+            lat, lon, alt = pipeline.origin_lla  # this fix: the model's value there, today
+            self._set_declination(track, declination_rad(lat, lon, alt, datetime.now(UTC)), WMM_SOURCE)
+            state = pipeline.state
         self.store.set_state(self._sysid, state)
         if isinstance(sample, GpsSample):
             track.gps_alt = sample.alt

@@ -4,11 +4,14 @@ Three decoders, one record vocabulary (``Record``): the sensor samples of :mod:`
 (``ImuSample`` rad/s and m/s^2 specific force, body FRD; ``MagSample`` gauss; ``BaroSample`` Pa, degC;
 ``GpsSample`` deg, m AMSL, NED m/s, 1-sigma m and m/s; ``ThrottleSample`` 0..1) plus the records below
 for the vehicle's own estimate (``OnboardAttitude``, ``OnboardPosition``, ``OnboardLocal``), simulator
-truth (``TruthState``) and housekeeping (``Heartbeat``, ``StatusText``, ``Parameter``, ``Declination``).
+truth (``TruthState``) and housekeeping (``Heartbeat``, ``StatusText``, ``Parameter``, ``Declination``,
+``VehicleTag``).
 
 * :class:`MavlinkDecoder` - pymavlink message objects, one at a time (a live link and a .tlog take the
   same path). Stateful per vehicle: which system is the vehicle, its boot clock across reboots, which
   IMU message is the IMU stream.
+* :class:`MavlinkRouter` - several vehicles on one link: one ``MavlinkDecoder`` per system id, and a
+  ``VehicleTag`` record before the records of each change of vehicle.
 * :class:`DataflashDecoder` - pymavlink ``DFReader`` messages of an ArduPilot .bin (pymavlink has
   already applied the FMT multipliers: IMU rad/s and m/s^2, MAG mGauss, BARO Pa and degC, GPS deg/m).
 * :class:`UlogDecoder` - a whole ``pyulog.ULog`` (PX4 topics are already SI).
@@ -62,7 +65,7 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -185,8 +188,20 @@ class Declination:
     source: str
 
 
+@dataclass(frozen=True, slots=True)
+class VehicleTag:
+    """The records after this one, up to the next tag, are of the vehicle with system id ``sysid``.
+
+    Emitted by :class:`MavlinkRouter` before the first record of each change of vehicle (t: that
+    record's time, s on the vehicle's clock), so records stay unwrapped and in arrival order.
+    """
+
+    t: float
+    sysid: int
+
+
 Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
-          | Parameter | Declination)
+          | Parameter | Declination | VehicleTag)
 
 
 # --------------------------------------------------------------------------- shared helpers
@@ -545,6 +560,82 @@ class MavlinkDecoder:
         self._gate.admit(out, "throttle", ThrottleSample(t, msg.throttle * 0.01))
 
 
+class MavlinkRouter:
+    """pymavlink MAVLink messages of any number of vehicles on one link -> records, kept apart by system id.
+
+    Each system id gets its own :class:`MavlinkDecoder` (its own clock and reboots, IMU source and
+    gate) on its first message; that decoder holds the system's messages (up to ``max_pending``) until
+    its HEARTBEAT names an autopilot, then picks that component as the vehicle, as for a log. A source
+    (sysid, compid) whose latest HEARTBEAT says MAV_AUTOPILOT_INVALID (a GCS (255), a radio (51), a
+    companion computer) is a bystander: its messages are ignored, not held, so it never becomes a
+    vehicle (what it sent before its first HEARTBEAT stays held, bounded, like any unidentified
+    system's). With ``settings.sysid`` set only that system is decoded.
+
+    ``decode(msg)`` returns the records of that message, preceded by a :class:`VehicleTag` when they
+    are of another vehicle than the records it returned last (records are not wrapped, order is kept).
+
+    Counters: ``ignored`` (messages not decoded, by system id: bystanders, systems other than
+    ``settings.sysid``, other components of a vehicle's system) and ``rejected`` (``"stream:reason"``)
+    are the router's own plus every decoder's; ``decoders[sysid]`` holds one system's. They and
+    ``vehicles`` are new copies on each read, safe to take from another thread than the decoding one.
+    """
+
+    def __init__(self, settings: MavlinkDecoderSettings = MavlinkDecoderSettings()) -> None:
+        self.settings = settings
+        self.decoders: dict[int, MavlinkDecoder] = {}  # sysid -> its decoder, in the order first heard
+        self._ignored: Counter[int] = Counter()
+        self._rejected: Counter[str] = Counter()
+        self._bystanders: set[tuple[int, int]] = set()
+        self._current: int | None = None  # sysid of the records returned last
+
+    @property
+    def vehicles(self) -> dict[int, tuple[int, int]]:
+        """Identified vehicles: sysid -> (sysid, compid) of the autopilot, systems in the order first heard."""
+        return {sysid: d.vehicle for sysid, d in list(self.decoders.items()) if d.vehicle is not None}
+
+    @property
+    def ignored(self) -> Counter[int]:
+        """Messages not decoded, by system id (a new Counter: the sum over the router and its decoders)."""
+        total = Counter(self._ignored)
+        for decoder in list(self.decoders.values()):  # copies first: the link thread may be adding
+            total.update(dict(decoder.ignored))
+        return total
+
+    @property
+    def rejected(self) -> Counter[str]:
+        """Rejected records and messages by ``"stream:reason"``, summed over every vehicle (a new Counter)."""
+        total = Counter(self._rejected)
+        for decoder in list(self.decoders.values()):
+            total.update(dict(decoder.rejected))
+        return total
+
+    def decode(self, msg: Any) -> list[Record]:
+        """Records of one pymavlink message (empty when it holds none, is ignored or held), a
+        ``VehicleTag`` first when its vehicle differs from the last records' one."""
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self._rejected["link:bad_data"] += 1
+            return []
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if mtype == "HEARTBEAT":
+            if msg.autopilot == AUTOPILOT_INVALID:
+                self._bystanders.add(source)
+            else:
+                self._bystanders.discard(source)
+        sysid = source[0]
+        if source in self._bystanders or self.settings.sysid not in (None, sysid):
+            self._ignored[sysid] += 1
+            return []
+        decoder = self.decoders.get(sysid)
+        if decoder is None:
+            decoder = self.decoders[sysid] = MavlinkDecoder(replace(self.settings, sysid=sysid))
+        out = decoder.decode(msg)
+        if out and sysid != self._current:
+            self._current = sysid
+            out.insert(0, VehicleTag(out[0].t, sysid))
+        return out
+
+
 # --------------------------------------------------------------------------- DataFlash
 @dataclass(frozen=True, slots=True)
 class DataflashDecoderSettings:
@@ -825,5 +916,6 @@ def ulog_firmware(ulog: Any) -> str:
 
 __all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "DataflashDecoder",
            "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MavlinkDecoder",
-           "MavlinkDecoderSettings", "OnboardAttitude", "OnboardLocal", "OnboardPosition", "Parameter", "Record",
-           "StatusText", "TruthState", "UlogDecoder", "mavlink", "ulog_firmware"]
+           "MavlinkDecoderSettings", "MavlinkRouter", "OnboardAttitude", "OnboardLocal", "OnboardPosition",
+           "Parameter", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag", "mavlink",
+           "ulog_firmware"]

@@ -1,22 +1,24 @@
-"""The live MAVLink link: one thread owns the connection, decodes what arrives, keeps the vehicle talking.
+"""The live MAVLink link: one thread owns the connection, decodes what arrives, keeps the vehicles talking.
 
     with LiveLink("udpin:0.0.0.0:14550", on_record=store.add) as link:   # starts the thread
-        link.health          # LinkHealth(connected=True, state="up", messages_per_s=330.0, ...)
-        link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        link.health          # LinkHealth(connected=True, state="up", vehicles=(1, 2), messages_per_s=330.0, ...)
+        link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=(2, 1))
 
 The loop (thread ``mavlink-live``), one pass per received message or ``recv_timeout``:
 
 1. receive one message (blocking, short timeout); count it for health: sequence gaps per (sysid, compid)
    mod 256 are losses, ``BAD_DATA`` and pymavlink's ``total_receive_errors`` are CRC / framing errors;
-2. decode it with one :class:`~backend.link.decode.MavlinkDecoder` and hand every record to
+2. decode it with one :class:`~backend.link.decode.MavlinkRouter` (one decoder per vehicle system id,
+   a ``VehicleTag`` record before the records of each change of vehicle) and hand every record to
    ``on_record`` (an exception there is counted in ``callback_errors`` and logged; the loop goes on);
 3. a GCS HEARTBEAT every ``heartbeat_interval`` s (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID);
-4. the link state: "waiting" until the vehicle's first HEARTBEAT (an autopilot, not another GCS),
-   "up" while its heartbeats keep coming, "lost" ``lost_after`` s after the last; back to "up" on the
-   next one. Every time the link comes up, the streams the estimators need are requested with
-   MAV_CMD_SET_MESSAGE_INTERVAL (``LiveLinkSettings.rates``), one command in flight at a time, each
-   resent ``ack_retries`` times (confirmation 1, 2, ...) when no ack comes within ``ack_timeout`` s;
-   when an ack is UNSUPPORTED, or one never comes, REQUEST_DATA_STREAM is sent instead: ALL at
+4. per vehicle (an autopilot the router identified: one per system id, never a GCS or a radio): "up"
+   from its first HEARTBEAT and while its heartbeats keep coming, "lost" ``lost_after`` s after the
+   last, back "up" on the next one. The link is "waiting" before any vehicle, "up" while any vehicle
+   is, else "lost". Every time a vehicle comes up, the streams the estimators need are requested of it
+   with MAV_CMD_SET_MESSAGE_INTERVAL (``LiveLinkSettings.rates``), one command in flight per vehicle,
+   each resent ``ack_retries`` times (confirmation 1, 2, ...) when no ack comes within ``ack_timeout``
+   s; when an ack is UNSUPPORTED, or one never comes, REQUEST_DATA_STREAM is sent instead: ALL at
    ``fallback_rate``, then each ArduPilot group at the fastest rate asked of its messages;
 5. drain the outgoing queue of :meth:`LiveLink.send` / :meth:`LiveLink.send_command_long`.
 
@@ -37,7 +39,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
 
-from backend.link.decode import AUTOPILOT_INVALID, MavlinkDecoder, MavlinkDecoderSettings, Record
+from backend.link.decode import MavlinkDecoderSettings, MavlinkRouter, Record
 from backend.link.spec import LinkSpec, bound_port, mavlink, open_link
 
 log = logging.getLogger(__name__)
@@ -96,19 +98,22 @@ class LiveLinkSettings:
 
 @dataclass(frozen=True, slots=True)
 class LinkHealth:
-    """A snapshot of the link. ``vehicle`` is (sysid, compid) of the autopilot once heard, else None.
+    """A snapshot of the link (module docstring for ``state``).
 
-    messages_per_s: received over the last ``rate_window`` s; received: messages since start (BAD_DATA
-    excluded); lost: packets missing from the per-(sysid, compid) sequence numbers; loss_fraction =
-    lost / (lost + sequenced received), 0 before any; crc_errors: packets pymavlink rejected (bad CRC,
-    bad framing); last_heartbeat_age_s: s since the vehicle's last HEARTBEAT (None before any);
-    stream_request: how the streams were last asked for; acks: SET_MESSAGE_INTERVAL acks of that request;
-    callback_errors: exceptions raised by ``on_record``.
+    vehicle: (sysid, compid) of the first vehicle heard (the default target of commands), else None;
+    vehicles: system ids of the vehicles up now, in the order first heard; messages_per_s: received over the last
+    ``rate_window`` s; received: messages since start (BAD_DATA excluded); lost: packets missing from the
+    per-(sysid, compid) sequence numbers; loss_fraction = lost / (lost + sequenced received), 0 before
+    any; crc_errors: packets pymavlink rejected (bad CRC, bad framing); last_heartbeat_age_s: s since the
+    latest HEARTBEAT of any vehicle (None before any); stream_request: how the streams of ``vehicle``
+    were last asked for; acks: SET_MESSAGE_INTERVAL acks of that request; callback_errors: exceptions
+    raised by ``on_record``.
     """
 
     connected: bool
     state: LinkState
     vehicle: tuple[int, int] | None
+    vehicles: tuple[int, ...]
     messages_per_s: float
     received: int
     lost: int
@@ -118,6 +123,22 @@ class LinkHealth:
     stream_request: StreamRequest
     acks: int
     callback_errors: int
+
+
+@dataclass
+class _Vehicle:
+    """One vehicle of the link: its heartbeats and its stream request (LiveLink's loop thread writes it;
+    the fields up to ``ack_result`` are guarded by LiveLink._lock, the rest are the loop thread's own)."""
+
+    source: tuple[int, int]  # (sysid, compid) of its autopilot
+    last_heartbeat: float  # wall s
+    up: bool = True
+    stream_request: StreamRequest = "none"
+    acks: int = 0
+    ack_result: int | None = None  # the answer to its request in flight, set on receipt
+    to_request: list[str] = field(default_factory=list)  # the SET_MESSAGE_INTERVAL requests still to make
+    tries: int = 0  # of the request in flight
+    ack_deadline: float = 0.0  # wall s
 
 
 class LiveLinkError(RuntimeError):
@@ -155,12 +176,12 @@ class _SequenceCounter:
 
 
 class LiveLink:
-    """A live MAVLink link to one vehicle (see the module docstring).
+    """A live MAVLink link to the vehicles on one connection (see the module docstring).
 
     ``url`` is a link URL or :class:`LinkSpec` (``udpin:127.0.0.1:0`` binds a free port: read
     :attr:`local_port` after :meth:`start`); ``on_record`` is called on the link thread with every
-    decoded record. ``decoder`` (its ``rejected``, ``vehicle``, ``reboots``) is written by the link
-    thread: read it from elsewhere as a momentary value only.
+    decoded record. ``router`` (its ``vehicles``, ``rejected``, ``decoders[sysid].reboots``) is written
+    by the link thread: read it from elsewhere as a momentary value only.
     """
 
     def __init__(self, url: str | LinkSpec, on_record: Callable[[Record], None],
@@ -168,31 +189,22 @@ class LiveLink:
         self.url = url
         self.on_record = on_record
         self.settings = settings
-        self.decoder = MavlinkDecoder(settings.decoder)
+        self.router = MavlinkRouter(settings.decoder)
         self._conn: Any = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._outbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
         # Concurrency: the loop thread writes every field below; _lock guards them against the
-        # reads of ``health`` (one consistent snapshot) and of ``vehicle`` by send_command_long.
+        # reads of ``health`` (one consistent snapshot) and of the first vehicle by send_command_long.
         self._lock = threading.Lock()
-        self._state: LinkState = "waiting"
-        self._vehicle: tuple[int, int] | None = None
-        self._last_heartbeat: float | None = None
+        self._vehicles: dict[int, _Vehicle] = {}  # sysid -> vehicle, in the order heard
         self._arrivals: deque[float] = deque()
         self._received = 0
         self._bad_data = 0
         self._receive_errors = 0  # pymavlink's total_receive_errors, copied by the loop
         self._sequence = _SequenceCounter()
         self._callback_errors = 0
-        self._stream_request: StreamRequest = "none"
-        self._acks = 0
-        self._ack_result: int | None = None  # the answer to the request in flight, set on receipt
-        # loop thread only: the SET_MESSAGE_INTERVAL request in flight
-        self._to_request: list[str] = []
-        self._tries = 0
-        self._ack_deadline = 0.0
-        self._next_heartbeat = 0.0
+        self._next_heartbeat = 0.0  # loop thread only
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -236,11 +248,15 @@ class LiveLink:
             while self._arrivals and self._arrivals[0] < now - self.settings.rate_window:
                 self._arrivals.popleft()
             errors = max(self._bad_data, self._receive_errors)  # a BAD_DATA is counted in both
-            age = None if self._last_heartbeat is None else now - self._last_heartbeat
-            return LinkHealth(self._state == "up", self._state, self._vehicle,
+            first = next(iter(self._vehicles.values()), None)
+            up = tuple(sysid for sysid, v in self._vehicles.items() if v.up)
+            state: LinkState = "waiting" if first is None else "up" if up else "lost"
+            age = None if first is None else now - max(v.last_heartbeat for v in self._vehicles.values())
+            return LinkHealth(state == "up", state, None if first is None else first.source, up,
                               len(self._arrivals) / self.settings.rate_window, self._received,
                               self._sequence.lost, self._sequence.loss_fraction, errors, age,
-                              self._stream_request, self._acks, self._callback_errors)
+                              "none" if first is None else first.stream_request, 0 if first is None else first.acks,
+                              self._callback_errors)
 
     # ------------------------------------------------------------------ sending (any thread)
     def send(self, msg: Any) -> None:
@@ -253,12 +269,13 @@ class LiveLink:
     def send_command_long(self, command: int, *params: float, confirmation: int = 0,
                           target: tuple[int, int] | None = None) -> None:
         """Queue a COMMAND_LONG (up to 7 params, the rest 0) to ``target`` (sysid, compid), by default
-        the vehicle. Raises LiveLinkError before any vehicle is known."""
+        the first vehicle heard. Raises LiveLinkError before any vehicle is known."""
         if len(params) > 7:
             raise ValueError(f"COMMAND_LONG has 7 params, got {len(params)}")
         if target is None:
             with self._lock:
-                target = self._vehicle
+                first = next(iter(self._vehicles.values()), None)
+            target = None if first is None else first.source
             if target is None:
                 raise LiveLinkError("no vehicle heard yet: pass target=(sysid, compid)")
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -291,6 +308,7 @@ class LiveLink:
                 self._bad_data += 1
             return
         source = (msg.get_srcSystem(), msg.get_srcComponent())
+        records = self.router.decode(msg)  # first: a vehicle's HEARTBEAT identifies it in the router
         with self._lock:
             self._received += 1
             self._arrivals.append(now)
@@ -299,10 +317,10 @@ class LiveLink:
             if msg.get_msgId() >= 0:
                 self._sequence.observe(source, msg.get_seq())
             if mtype == "HEARTBEAT":
-                self._heartbeat(msg, source, now)
-            elif mtype == "COMMAND_ACK" and source == self._vehicle:
-                self._command_ack(msg)
-        for record in self.decoder.decode(msg):
+                self._heartbeat(source, now)
+            elif mtype == "COMMAND_ACK":
+                self._command_ack(msg, source)
+        for record in records:
             try:
                 self.on_record(record)
             except Exception:  # the callback's bug must not kill the link
@@ -312,26 +330,27 @@ class LiveLink:
                 if count == 1 or count % 1000 == 0:
                     log.exception("on_record raised (%d times so far)", count)
 
-    def _heartbeat(self, msg: Any, source: tuple[int, int], now: float) -> None:
-        """(under _lock) A vehicle heartbeat keeps the link up; the first after waiting/lost brings it up."""
-        if msg.autopilot == AUTOPILOT_INVALID or source[0] == self.settings.source_system:
-            return  # another GCS, a radio, or ourselves echoed
-        if self._vehicle is None:
-            self._vehicle = source
-        if source != self._vehicle:
+    def _heartbeat(self, source: tuple[int, int], now: float) -> None:
+        """(under _lock) A vehicle's heartbeat keeps it up; its first, or its first after being lost, brings
+        it up (and has its streams requested in housekeeping)."""
+        if source[0] == self.settings.source_system or self.router.vehicles.get(source[0]) != source:
+            return  # ourselves echoed, a GCS, a radio, another component of a vehicle's system
+        vehicle = self._vehicles.get(source[0])
+        if vehicle is None:
+            self._vehicles[source[0]] = _Vehicle(source, now)
+            log.info("vehicle %s heard", source)
             return
-        self._last_heartbeat = now
-        if self._state != "up":
-            if self._state == "lost":
-                self._sequence.forget(source)  # a restarted vehicle starts its sequence again
-            self._state = "up"
-            self._stream_request = "none"  # (re)request the streams in housekeeping
+        vehicle.last_heartbeat = now
+        if not vehicle.up:
+            vehicle.up, vehicle.stream_request = True, "none"
 
-    def _command_ack(self, msg: Any) -> None:
-        """(under _lock) The answer to the SET_MESSAGE_INTERVAL in flight (an ack names the command, not
-        the message: a late ack of an earlier try is taken as this one's)."""
-        if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and self._stream_request == "pending":
-            self._ack_result = int(msg.result)
+    def _command_ack(self, msg: Any, source: tuple[int, int]) -> None:
+        """(under _lock) The answer to the SET_MESSAGE_INTERVAL a vehicle has in flight (an ack names the
+        command, not the message: a late ack of an earlier try is taken as this one's)."""
+        vehicle = self._vehicles.get(source[0])
+        if (vehicle is not None and vehicle.source == source and msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+                and vehicle.stream_request == "pending"):
+            vehicle.ack_result = int(msg.result)
 
     def _housekeeping(self, conn: Any, now: float) -> None:
         if now >= self._next_heartbeat:
@@ -340,11 +359,14 @@ class LiveLink:
                                     mavlink.MAV_STATE_ACTIVE)
         with self._lock:
             self._receive_errors = int(conn.mav.total_receive_errors)
-            if (self._state == "up" and self._last_heartbeat is not None
-                    and now - self._last_heartbeat > self.settings.lost_after):
-                self._state = "lost"
-                log.warning("vehicle %s lost: no heartbeat for %.1f s", self._vehicle, self.settings.lost_after)
-        self._request_streams(conn, now)
+            vehicles = list(self._vehicles.values())
+            for vehicle in vehicles:
+                if vehicle.up and now - vehicle.last_heartbeat > self.settings.lost_after:
+                    vehicle.up = False
+                    self._sequence.forget(vehicle.source)  # a restarted vehicle starts its sequence again
+                    log.warning("vehicle %s lost: no heartbeat for %.1f s", vehicle.source, self.settings.lost_after)
+        for vehicle in vehicles:
+            self._request_streams(conn, vehicle, now)
         while True:
             try:
                 msg = self._outbox.get_nowait()
@@ -352,42 +374,43 @@ class LiveLink:
                 break
             conn.mav.send(msg)
 
-    def _request_streams(self, conn: Any, now: float) -> None:
-        """One SET_MESSAGE_INTERVAL in flight at a time, each retried ``ack_retries`` times; UNSUPPORTED
-        or no answer at all -> REQUEST_DATA_STREAM. FAILED (a message the vehicle does not stream) is an
-        answer: the next message is asked for."""
+    def _request_streams(self, conn: Any, vehicle: _Vehicle, now: float) -> None:
+        """One SET_MESSAGE_INTERVAL in flight at a time per vehicle, each retried ``ack_retries`` times;
+        UNSUPPORTED or no answer at all -> REQUEST_DATA_STREAM. FAILED (a message the vehicle does not
+        stream) is an answer: the next message is asked for."""
         with self._lock:
-            if self._state != "up" or self._vehicle is None:
+            if not vehicle.up:
                 return
-            vehicle, request = self._vehicle, self._stream_request
-            result, self._ack_result = self._ack_result, None
+            request = vehicle.stream_request
+            result, vehicle.ack_result = vehicle.ack_result, None
             if request == "none":
-                self._stream_request, self._acks = "pending", 0
-                self._to_request, self._tries = list(self.settings.rates), 0
+                vehicle.stream_request, vehicle.acks = "pending", 0
+                vehicle.to_request, vehicle.tries = list(self.settings.rates), 0
             elif request != "pending":
                 return
             elif result == mavlink.MAV_RESULT_UNSUPPORTED:
-                self._stream_request = "data_stream"
+                vehicle.stream_request = "data_stream"
             elif result is not None:
-                self._acks += 1
-                self._to_request.pop(0)
-                self._tries = 0
-                if not self._to_request:
-                    self._stream_request = "interval"
-            elif now < self._ack_deadline:
+                vehicle.acks += 1
+                vehicle.to_request.pop(0)
+                vehicle.tries = 0
+                if not vehicle.to_request:
+                    vehicle.stream_request = "interval"
+            elif now < vehicle.ack_deadline:
                 return
-            elif self._tries > self.settings.ack_retries:
-                self._stream_request = "data_stream"
-            request = self._stream_request
+            elif vehicle.tries > self.settings.ack_retries:
+                vehicle.stream_request = "data_stream"
+            request = vehicle.stream_request
+        target = vehicle.source
         if request == "data_stream":
-            log.info("SET_MESSAGE_INTERVAL refused or not acked by %s: REQUEST_DATA_STREAM instead", vehicle)
-            self._request_data_streams(conn, vehicle)
+            log.info("SET_MESSAGE_INTERVAL refused or not acked by %s: REQUEST_DATA_STREAM instead", target)
+            self._request_data_streams(conn, target)
         elif request == "pending":
-            name = self._to_request[0]
-            self._tries += 1
-            self._ack_deadline = now + self.settings.ack_timeout
-            conn.mav.command_long_send(vehicle[0], vehicle[1], mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                       self._tries - 1, float(getattr(mavlink, f"MAVLINK_MSG_ID_{name}")),
+            name = vehicle.to_request[0]
+            vehicle.tries += 1
+            vehicle.ack_deadline = now + self.settings.ack_timeout
+            conn.mav.command_long_send(target[0], target[1], mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                       vehicle.tries - 1, float(getattr(mavlink, f"MAVLINK_MSG_ID_{name}")),
                                        1e6 / self.settings.rates[name], 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def _request_data_streams(self, conn: Any, vehicle: tuple[int, int]) -> None:

@@ -14,11 +14,13 @@ from backend.link.decode import (
     Heartbeat,
     MavlinkDecoder,
     MavlinkDecoderSettings,
+    MavlinkRouter,
     OnboardAttitude,
     OnboardLocal,
     OnboardPosition,
     TruthState,
     UlogDecoder,
+    VehicleTag,
     mavlink,
 )
 from estimators import quaternion
@@ -272,3 +274,79 @@ def test_position_before_the_ekf_origin_is_rejected():
     dec = ready_decoder()
     out = dec.decode(wire(mavlink.MAVLink_global_position_int_message(3000, 990, -343, 20, 20, 0, 0, 0, 0)))
     assert out == [] and dec.rejected["position:unset"] == 1
+
+
+# --------------------------------------------------------------------------- several vehicles on one link
+def scaled_pressure(ms: int, press: float = 945.0):
+    return mavlink.MAVLink_scaled_pressure_message(ms, press, 0.0, 2533)
+
+
+def test_router_keeps_interleaved_vehicles_apart_and_tags_only_the_switches():
+    router = MavlinkRouter()
+    wires = [wire(heartbeat(mav_type=16), sysid=1), wire(attitude(10_000), sysid=1),
+             wire(heartbeat(mav_type=2), sysid=2), wire(attitude(500_000), sysid=2),
+             wire(scaled_pressure(10_100), sysid=1), wire(scaled_pressure(10_200), sysid=1),
+             wire(scaled_pressure(500_100), sysid=2), wire(attitude(10_300), sysid=1)]
+    out = [r for w in wires for r in router.decode(w)]
+    tags = [(i, r.sysid) for i, r in enumerate(out) if isinstance(r, VehicleTag)]
+    assert [sysid for _, sysid in tags] == [1, 2, 1, 2, 1]  # one tag per change of vehicle, none in between
+    owner, by_vehicle = None, {1: [], 2: []}
+    for r in out:
+        if isinstance(r, VehicleTag):
+            owner = r.sysid
+        else:
+            by_vehicle[owner].append(r)
+    assert all(isinstance(out[i + 1], Heartbeat | BaroSample | OnboardAttitude) for i, _ in tags)
+    assert [r.t for r in out if isinstance(r, VehicleTag)] == pytest.approx([10.0, 500.0, 10.1, 500.1, 10.3])
+    # each vehicle on its own clock: 500 s of vehicle 2 does not make vehicle 1's 10.1 s "go back"
+    assert [type(r) for r in by_vehicle[1]] == [Heartbeat, OnboardAttitude, BaroSample, BaroSample, OnboardAttitude]
+    assert [r.t for r in by_vehicle[1]] == pytest.approx([10.0, 10.0, 10.1, 10.2, 10.3])
+    assert [type(r) for r in by_vehicle[2]] == [Heartbeat, OnboardAttitude, BaroSample]
+    assert [r.t for r in by_vehicle[2]] == pytest.approx([500.0, 500.0, 500.1])
+    assert [r.mav_type for r in of_type(out, Heartbeat)] == [16, 2]
+    assert router.vehicles == {1: (1, 1), 2: (2, 1)}
+    assert router.decoders[1].now == pytest.approx(10.3) and router.decoders[2].now == pytest.approx(500.1)
+    assert not router.rejected and not router.ignored
+
+
+def test_router_gcs_and_radio_never_become_vehicles_and_held_messages_wait_for_their_heartbeat():
+    router = MavlinkRouter()
+    gcs = heartbeat(mavlink.MAV_AUTOPILOT_INVALID, mav_type=mavlink.MAV_TYPE_GCS)
+    assert router.decode(wire(gcs, sysid=255, compid=190)) == []
+    assert router.decode(wire(attitude(1000), sysid=255, compid=190)) == []  # a bystander: not held
+    assert router.decode(wire(heartbeat(mavlink.MAV_AUTOPILOT_INVALID, mav_type=0), sysid=51, compid=68)) == []
+    assert router.decode(wire(attitude(2000), sysid=3)) == []  # held until vehicle 3 names its autopilot
+    assert router.decode(wire(heartbeat(mavlink.MAV_AUTOPILOT_INVALID), sysid=3, compid=191)) == []  # companion
+    assert router.decode(wire(attitude(2100), sysid=3, compid=191)) == []
+    out = router.decode(wire(heartbeat(), sysid=3, compid=1))
+    assert isinstance(out[0], VehicleTag) and out[0].sysid == 3 and out[0].t == 2.0
+    assert [type(r) for r in out[1:]] == [OnboardAttitude, Heartbeat]  # the held message, then the heartbeat
+    assert router.vehicles == {3: (3, 1)} and set(router.decoders) == {3}  # no decoder for 255 or 51
+    assert router.ignored == {255: 2, 51: 1, 3: 2}  # the companion computer's two messages too
+    assert router.decode(mavlink.MAVLink_bad_data(b"\xfd\x00", "bad CRC")) == []
+    assert router.rejected == {"link:bad_data": 1}
+
+
+def test_router_counters_sum_over_vehicles_and_each_detects_its_own_reboot():
+    router = MavlinkRouter()
+    for sysid in (1, 2):
+        router.decode(wire(heartbeat(), sysid=sysid, wall=100.0))
+    for ms1, ms2, wall in [(10_000, 20_000, 100.0), (12_000, 22_000, 102.0), (14_000, 500, 105.0)]:
+        router.decode(wire(attitude(ms1), sysid=1, wall=wall))
+        router.decode(wire(attitude(ms2), sysid=2, wall=wall))
+    assert router.decoders[1].reboots == [] and router.decoders[2].reboots == [22.0]
+    for sysid in (1, 2):
+        assert router.decode(wire(scaled_pressure(30_000, float("nan")), sysid=sysid)) == []
+    router.decode(wire(scaled_pressure(30_000, 0.0), sysid=2))
+    assert router.rejected == {"baro:non_finite": 2, "baro:zero": 1}
+    assert router.decoders[1].rejected == {"baro:non_finite": 1}
+
+
+def test_router_with_a_sysid_decodes_only_that_vehicle():
+    router = MavlinkRouter(MavlinkDecoderSettings(sysid=2))
+    out = []
+    for sysid in (1, 2, 1):
+        out += router.decode(wire(heartbeat(), sysid=sysid))
+        out += router.decode(wire(attitude(1000), sysid=sysid))
+    assert [r.sysid for r in of_type(out, VehicleTag)] == [2] and len(of_type(out, OnboardAttitude)) == 1
+    assert router.vehicles == {2: (2, 1)} and router.ignored == {1: 4}

@@ -1,5 +1,6 @@
 """The live link against the simulated autopilot over real UDP on 127.0.0.1: link state, streams
-requested and acked, record rates, loss and CRC counters under link faults, lost and recovered, commands."""
+requested and acked, record rates, loss and CRC counters under link faults, lost and recovered, commands,
+two vehicles and a GCS on one port."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from contextlib import contextmanager
 
 import pytest
 
+from backend.link.decode import VehicleTag
 from backend.link.live import LinkHealth, LiveLink, LiveLinkError, LiveLinkSettings
 from backend.link.spec import mavlink, open_link
 from backend.sim import simulate
@@ -65,10 +67,9 @@ def live(on_record: Callable, **settings) -> Iterator[LiveLink]:
 
 
 @contextmanager
-def vehicle_for(link: LiveLink, flight, faults: LinkFaults | None = None) -> Iterator[SimVehicle]:
-    rates = {"HIGHRES_IMU": VEHICLE_IMU_HZ}
-    with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", VehicleSettings(speed=SPEED, rates=rates),
-                    faults or LinkFaults()) as vehicle:
+def vehicle_for(link: LiveLink, flight, faults: LinkFaults | None = None, system_id: int = 1) -> Iterator[SimVehicle]:
+    settings = VehicleSettings(speed=SPEED, system_id=system_id, rates={"HIGHRES_IMU": VEHICLE_IMU_HZ})
+    with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", settings, faults or LinkFaults()) as vehicle:
         vehicle.start()
         yield vehicle
 
@@ -230,3 +231,83 @@ def test_stop_closes_the_socket_and_bad_settings_raise():
             LiveLinkSettings(**bad)
     with pytest.raises(TypeError):
         link.send("not a message")
+
+
+# --------------------------------------------------------------------------- several vehicles on one port
+class TaggedCollector:
+    """on_record of several vehicles: ImuSamples counted per vehicle, the vehicle being the last VehicleTag's."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.sysid: int | None = None
+        self.imu: Counter[int | None] = Counter()
+
+    def __call__(self, record: object) -> None:
+        with self.lock:
+            if isinstance(record, VehicleTag):
+                self.sysid = record.sysid
+            elif isinstance(record, ImuSample):
+                self.imu[self.sysid] += 1
+
+    def imu_of(self, sysid: int) -> int:
+        with self.lock:
+            return self.imu[sysid]
+
+
+@contextmanager
+def bystander_gcs(port: int, sysid: int = 250) -> Iterator[list]:
+    """Another GCS on the link's port: HEARTBEATs (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID) and a STATUSTEXT
+    every 0.1 s from its own thread; yields the messages it receives (appended by that thread)."""
+    conn = open_link(f"udpout:127.0.0.1:{port}", sysid, 190)
+    heard: list = []
+    stop = threading.Event()
+
+    def run() -> None:
+        while not stop.is_set():
+            conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+            conn.mav.statustext_send(mavlink.MAV_SEVERITY_INFO, b"another ground station")
+            end = time.monotonic() + 0.1
+            while time.monotonic() < end:
+                msg = conn.recv_match(blocking=True, timeout=0.02)
+                if msg is not None:
+                    heard.append(msg)
+
+    thread = threading.Thread(target=run, name="bystander-gcs", daemon=True)
+    thread.start()
+    try:
+        yield heard
+    finally:
+        stop.set()
+        thread.join(5.0)
+        conn.close()
+
+
+def interval_requests(vehicle: SimVehicle) -> list:
+    return [r for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+
+
+def test_two_vehicles_on_one_port_each_get_their_streams_and_a_gcs_is_no_vehicle(flight):
+    records = TaggedCollector()
+    with live(records, lost_after=1.0) as link, bystander_gcs(link.local_port) as gcs_heard:
+        with vehicle_for(link, flight, system_id=1) as one:
+            with vehicle_for(link, flight, system_id=2) as two:
+                assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2], 5.0), link.health
+                for vehicle in (one, two):  # each asked for every stream, each answered every request
+                    assert wait_until(lambda v=vehicle: len(interval_requests(v)) == len(RATES), 5.0)
+                    assert all(r.result == mavlink.MAV_RESULT_ACCEPTED for r in interval_requests(vehicle))
+                n1, n2 = records.imu_of(1), records.imu_of(2)
+                assert wait_until(lambda: records.imu_of(1) > n1 + 50 and records.imu_of(2) > n2 + 50, 5.0)
+            # vehicle 2 is gone: lost on its own, the link stays up on vehicle 1
+            assert wait_until(lambda: link.health.vehicles == (1,), 5.0), link.health
+            assert link.health.state == "up"
+            with vehicle_for(link, flight, system_id=2) as two_again:  # back: its streams asked for again
+                assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2], 5.0), link.health
+                assert wait_until(lambda: len(interval_requests(two_again)) == len(RATES), 5.0)
+                again = len(interval_requests(one))
+        assert again == len(RATES)  # vehicle 1, never lost, was not asked again
+        health = link.health
+        ignored, decoders = link.router.ignored, set(link.router.decoders)
+    assert health.vehicle in ((1, 1), (2, 1)) and health.lost == 0 and health.callback_errors == 0
+    assert decoders == {1, 2} and ignored[250] > 10  # the GCS's heartbeats and texts, never decoded
+    targets = {(m.target_system, m.target_component) for m in gcs_heard if m.get_type() == "COMMAND_LONG"}
+    assert targets == {(1, 1), (2, 1)}  # it overhears the vehicles' requests; none is addressed to it

@@ -16,11 +16,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
+from backend.geomag import WMM_SOURCE, declination_rad
 from backend.link.logs import FlightLog, StateColumns, read_log
+from backend.link.replay import DECLINATION_SOURCE
 from backend.tables import write_csv, write_json
 from estimators.attitude import AttitudeSettings
 from estimators.geodesy import lla_to_ned
@@ -30,6 +33,7 @@ from estimators.pipeline import PipelineSettings, StateTrack, run_pipeline
 from estimators.position import HEIGHT_SOURCES
 
 MAV_TYPE_FLAPPING_WING = 16
+WINGED_MAV_TYPES = (1, MAV_TYPE_FLAPPING_WING, 19, 20, 21)  # fixed wing, flapping wing, VTOL tailsitters, tiltrotor
 MAX_AGE = 1.0  # s: a reference sample older than this at one of our times counts as absent
 STATE_NAMES = ("qw", "qx", "qy", "qz", "pos_n", "pos_e", "pos_d", "vel_n", "vel_e", "vel_d")
 
@@ -102,20 +106,38 @@ def compare(track: StateTrack, ref: Reference) -> dict:
     return out
 
 
+def declination_for(log: FlightLog) -> dict | None:
+    """The declination a recorded vehicle is flown with, as the server's snapshot gives it: {"rad" (east
+    positive), "source"}: the log's own ("log"), else the World Magnetic Model at the first GPS fix (our
+    origin; dated now, as the log's date is not read), else None (no fix: declination 0)."""
+    if log.declination is not None:
+        return {"rad": log.declination, "source": DECLINATION_SOURCE}
+    if log.sensors.gps_t.size:
+        lat, lon, alt = log.sensors.gps_lla[0]
+        return {"rad": declination_rad(lat, lon, alt, datetime.now(UTC)), "source": WMM_SOURCE}
+    return None
+
+
 def settings_for(log: FlightLog) -> PipelineSettings:
-    """Pipeline settings for a recorded vehicle: its declination; the periodic-equivalent correction (and
-    no vertical GPS acceleration) only for a flapping wing: on a rotor or a fixed wing the tracker would
-    chase vibration, and the climb-out's vertical acceleration must be compensated."""
+    """Pipeline settings for a recorded vehicle: its declination (``declination_for``); the
+    periodic-equivalent correction (and no vertical GPS acceleration) only for a flapping wing: on a rotor
+    or a fixed wing the tracker would chase vibration, and the climb-out's vertical acceleration must be
+    compensated; heading from the GPS course (when no magnetometer is logged) only for wings, which fly
+    where they point."""
     flapping = log.vehicle.mav_type == MAV_TYPE_FLAPPING_WING
-    return PipelineSettings(attitude=AttitudeSettings(declination=log.declination or 0.0, gps_vertical=not flapping),
-                            periodic=WingbeatSettings() if flapping else None)
+    winged = log.vehicle.mav_type in WINGED_MAV_TYPES
+    declination = declination_for(log)
+    attitude = AttitudeSettings(declination=0.0 if declination is None else declination["rad"],
+                                gps_vertical=not flapping, gps_heading=winged)
+    return PipelineSettings(attitude=attitude, periodic=WingbeatSettings() if flapping else None)
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:
     """Read ``path``, run the pipeline, write ``states.csv`` and ``metrics.json`` into ``out_dir``;
     returns the metrics."""
     log = read_log(path, progress)
-    track = run_pipeline(log.sensors, settings_for(log))
+    settings = settings_for(log)
+    track = run_pipeline(log.sensors, settings)
     onboard = reference_at(log.onboard, track.t, track.origin_lla)
     columns: dict[str, np.ndarray] = {"t": track.t}
     ours = np.column_stack([track.q, track.pos_ned, track.vel_ned])
@@ -130,7 +152,7 @@ def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None 
         "vehicle": {"sysid": log.vehicle.sysid, "mav_type": log.vehicle.mav_type,
                     "firmware": log.vehicle.firmware},
         "origin_lla": None if track.origin_lla is None else track.origin_lla.tolist(),
-        "declination_rad": log.declination, "periodic_correction": settings_for(log).periodic is not None,
+        "declination": declination_for(log), "periodic_correction": settings.periodic is not None,
         "height_source_switches": [{"t": float(t), "to": HEIGHT_SOURCES[int(c)]}
                                    for t, c in zip(track.position.switch_t, track.position.switch_to,
                                                    strict=True)],

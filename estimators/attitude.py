@@ -39,6 +39,10 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
   the ArduPlane SITL flight, with the true attitude: 5-7 deg RMS -> 1.0 deg). Without fixes for
   ``gps_timeout`` the reference goes back to per-sample updates. ``gps_vertical`` off keeps the
   vertical velocity change out (a flapping wing's heave, aliased by 5 Hz fixes).
+* ``gps_heading`` - a vehicle that logs no magnetometer (and flies where it points: a fixed or
+  flapping wing, not a rotor) takes its heading from the GPS course, as ArduPilot's DCM does: the yaw
+  is set to the first course of a fix faster than ``gps_heading_min_speed``, then corrected towards
+  each new one with ``kp_mag`` (the course is held until the next fix). Wind crab stays as an error.
 * ``mag_rejection`` - the field is used for heading only (e2 is about NED down), and rejected when its
   norm or dip angle departs from a reference learned while undisturbed; a disturbance that outlasts
   ``mag_max_rejection_time`` becomes the new reference.
@@ -58,12 +62,12 @@ The streaming :class:`AttitudeFilter` and the batch :func:`estimate_attitude` ca
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numba import njit
 
-from estimators.quaternion import from_euler_one
+from estimators.quaternion import from_euler_one, multiply_one, normalize_one, rotate_one
 
 FloatArray = np.ndarray
 
@@ -93,6 +97,8 @@ class AttitudeSettings:
     # heave is sampled by 5 Hz fixes, so it is left to the reference's low-pass)
     gps_timeout: float = 1.0  # s without a fix (or a longer interval) before per-sample updates resume
     gps_delay: float = 0.1  # s the GPS velocity lags its delivery (u-blox, ArduPilot SITL: 0.1-0.2)
+    gps_heading: bool = False  # without a magnetometer, heading from the GPS course (wings, not rotors)
+    gps_heading_min_speed: float = 5.0  # m/s of horizontal GPS speed for a course to count
     mag_rejection: bool = True  # reject fields whose norm or dip departs from the reference
     mag_norm_tolerance: float = 0.06  # relative deviation of |m| from the reference norm
     mag_dip_tolerance: float = np.radians(10.0)  # deviation of the dip angle from the reference, rad
@@ -142,8 +148,8 @@ _P_KP, _P_KPM, _P_KI, _P_BLIM, _P_DECL, _P_G, _P_MAXDT = 0, 1, 2, 3, 4, 5, 6
 _P_ATAU, _P_ANORM, _P_AGATE, _P_AREC, _P_LINACC = 7, 8, 9, 10, 11
 _P_MREJ, _P_MNORM, _P_MDIP, _P_MTAU, _P_MMAXREJ = 12, 13, 14, 15, 16
 _P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
-_P_GPSV, _P_GPST, _P_RVEL, _P_GPSD = 22, 23, 24, 25
-_N_PARAMS = _P_GPSD + 1
+_P_GPSV, _P_GPST, _P_RVEL, _P_GPSD, _P_GHDG, _P_GHDGV = 22, 23, 24, 25, 26, 27
+_N_PARAMS = _P_GHDGV + 1
 
 # state vector indices
 _S_Q = 0  # 0..3 quaternion body -> NED
@@ -165,7 +171,11 @@ _S_VOK = 33  # 1 once a fix was seen
 _S_GPSAGE = 34  # time since the last fix, s
 _S_PSUM = 35  # 35..37 the previous interval's integral of R f dt, m/s
 _S_PSUMT = 38  # the previous interval's length, s
-_N_STATE = _S_PSUMT + 1
+_S_MAGSEEN = 39  # 1 once a magnetometer field was given (then GPS course is never the heading)
+_S_CRS = 40  # GPS course of the last fix fast enough to have one, rad
+_S_CRSOK = 41  # 1 when the last fix had a course
+_S_HDGOK = 42  # 1 once the yaw was set from a GPS course
+_N_STATE = _S_HDGOK + 1
 
 # flag bits returned by the step kernel
 _F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP = 1, 2, 4, 8, 16
@@ -182,7 +192,7 @@ def _params(s: AttitudeSettings) -> FloatArray:
     p[_P_REST], p[_P_RGYR], p[_P_RACC] = float(s.rest_bias), s.rest_gyro_threshold, s.rest_accel_threshold
     p[_P_RMINT], p[_P_RTAU] = s.rest_min_time, s.rest_tau
     p[_P_GPSV], p[_P_GPST], p[_P_RVEL] = float(s.gps_vertical), s.gps_timeout, s.rest_max_speed
-    p[_P_GPSD] = s.gps_delay
+    p[_P_GPSD], p[_P_GHDG], p[_P_GHDGV] = s.gps_delay, float(s.gps_heading), s.gps_heading_min_speed
     return p
 
 
@@ -362,7 +372,9 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
     if align_time:
         mx, my, mz = _advance(mx, my, mz, wcx, wcy, wcz, dt)
     edz = 0.0
+    yaw_reset = 0.0
     if np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz):
+        s[_S_MAGSEEN] = 1.0
         mn, me, md = r00 * mx + r01 * my + r02 * mz, r10 * mx + r11 * my + r12 * mz, \
             r20 * mx + r21 * my + r22 * mz
         norm = np.sqrt(mn * mn + me * me + md * md)
@@ -389,6 +401,20 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
                     flags |= _F_MAG_REJ
             if use and mn * mn + me * me > 1e-12 * norm * norm:
                 dpsi = _wrap(np.arctan2(me, mn) - p[_P_DECL])
+                edz = -dpsi
+                flags |= _F_MAG_USED
+    elif p[_P_GHDG] > 0.0 and s[_S_MAGSEEN] == 0.0:
+        if has_fix:
+            fast = vel_ned[0] ** 2 + vel_ned[1] ** 2 >= p[_P_GHDGV] ** 2
+            s[_S_CRSOK] = 1.0 if fast else 0.0
+            if fast:
+                s[_S_CRS] = np.arctan2(vel_ned[1], vel_ned[0])
+        if s[_S_CRSOK] > 0.0 and s[_S_GPSAGE] <= p[_P_GPST]:
+            dpsi = _wrap(np.arctan2(r10, r00) - s[_S_CRS])
+            if s[_S_HDGOK] == 0.0:
+                yaw_reset = -dpsi
+                s[_S_HDGOK] = 1.0
+            else:
                 edz = -dpsi
                 flags |= _F_MAG_USED
     ez = p[_P_KPM] * edz
@@ -430,6 +456,12 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
         s[_S_LP] = lx + dt * (ey * lz - ez * ly)
         s[_S_LP + 1] = ly + dt * (ez * lx - ex * lz)
         s[_S_LP + 2] = lz + dt * (ex * ly - ey * lx)
+    if yaw_reset != 0.0:  # q <- rotation about NED down by yaw_reset (x) q
+        c, z = np.cos(0.5 * yaw_reset), np.sin(0.5 * yaw_reset)
+        q0, q1, q2, q3 = s[0], s[1], s[2], s[3]
+        s[0], s[1], s[2], s[3] = c * q0 - z * q3, c * q1 - z * q2, c * q2 + z * q1, c * q3 + z * q0
+        if s[0] < 0.0:
+            s[0], s[1], s[2], s[3] = -s[0], -s[1], -s[2], -s[3]
     return flags
 
 
@@ -529,6 +561,26 @@ class AttitudeFilter:
         """Start from a known attitude q (4,), body -> NED; the other filter states are reset."""
         self._s = _new_state(_quaternion(q, "q"))
         self._initialised = True
+        return self.q
+
+    def set_declination(self, declination: float) -> FloatArray:
+        """Use the magnetic declination ``declination`` (rad, east positive) from now on; returns q.
+
+        Once initialised, the heading was referred to the old declination: the attitude and the NED
+        vectors the filter holds (gravity reference, GPS-interval integrals) turn about NED down by the
+        change, so the heading agrees with the new declination at once instead of converging to it at
+        ``kp_mag``. The gyro bias and the field reference (norm, dip) do not depend on it."""
+        declination = float(declination)
+        if not np.isfinite(declination):
+            raise ValueError(f"declination must be finite, got {declination}")
+        change = declination - self.settings.declination
+        self.settings = replace(self.settings, declination=declination)
+        self._p[_P_DECL] = declination
+        if self._initialised and change != 0.0:
+            turn = from_euler_one(0.0, 0.0, change)  # about NED down: yaw += change
+            self._s[_S_Q:_S_Q + 4] = normalize_one(multiply_one(turn, self._s[_S_Q:_S_Q + 4]))
+            for i in (_S_LP, _S_FSUM, _S_PSUM):
+                self._s[i:i + 3] = rotate_one(turn, self._s[i:i + 3])
         return self.q
 
     def step(self, t: float, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,

@@ -69,6 +69,17 @@ MAVLINK_START = (0xFE, 0xFD)  # MAVLink 1 / 2 start bytes
 FORMAT_OF_SUFFIX = {".tlog": "tlog", ".bin": "dataflash", ".ulg": "ulog"}
 ATTITUDE_PREFERENCE = ("ATTITUDE_QUATERNION", "ATTITUDE", "ATT", "vehicle_attitude", "AHRS2", "AHR2")
 FIRMWARE_PATTERN = re.compile(r"^(APM:\w+|Ardu\w+|PX4\w*)\s+V?\d")  # "ArduPlane V4.7.0-dev (2598e9d4)"
+# A DataFlash log has no HEARTBEAT: its vehicle type from the firmware name ("ArduPlane", "APM:Copter")
+ARDUPILOT_MAV_TYPES = {"plane": 1, "copter": 2, "heli": 4, "rover": 10, "sub": 12, "blimp": 7}
+
+
+def ardupilot_mav_type(firmware: str | None) -> int | None:
+    """The MAV_TYPE of an ArduPilot firmware name (fixed wing for ArduPlane, quadrotor for ArduCopter...),
+    None when unknown."""
+    if firmware is None:
+        return None
+    name = firmware.split()[0].lower().removeprefix("apm:").removeprefix("ardu")
+    return ARDUPILOT_MAV_TYPES.get(name)
 MIN_FIX_TYPE = 3  # 3D fixes in the SensorLog GPS columns
 PROGRESS_EVERY = 4096  # messages between progress calls
 GZIP_CHUNK = 1 << 20  # bytes
@@ -352,7 +363,8 @@ def _read_dataflash(path: Path, progress: _Progress, name: str) -> _Read:
     bad = complaints.getvalue().count("\n")
     if bad:
         notes.append(f"pymavlink skipped corrupt data ({bad} reports)")
-    vehicle = VehicleInfo(autopilot=AUTOPILOT_ARDUPILOT, firmware=asm.firmware())
+    firmware = asm.firmware()
+    vehicle = VehicleInfo(mav_type=ardupilot_mav_type(firmware), autopilot=AUTOPILOT_ARDUPILOT, firmware=firmware)
     if not counts:
         raise LogError(f"{name}: no DataFlash messages in {reader.data_len} bytes (not a log?)")
     return _Read(asm, counts, dict(decoder.rejected), vehicle, truncated_at=truncated_at,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from backend.link.decode import mavlink
-from backend.link.logs import FlightLog, LogError, read_log
+from backend.link.logs import FlightLog, LogError, ardupilot_mav_type, read_log
 from estimators import quaternion
 
 # file -> (format, duration s, README first fix (lat, lon) or None, README fix>=3 count or None)
@@ -214,3 +214,10 @@ def test_synthetic_tlog_counts_a_non_finite_sample_and_a_log_without_imu_is_refu
     write_tlog(path, [heartbeat, *baro])
     with pytest.raises(LogError, match="no IMU data"):
         read_log(path)
+
+
+@pytest.mark.parametrize(("firmware", "mav_type"), [
+    ("ArduPlane V4.7.0-dev (2598e9d4)", 1), ("APM:Copter V3.3-dev (ae3192b8)", 2), ("ArduSub V4.1.0", 12),
+    ("ArduRover V4.5.0", 10), ("PX4 v1.15", None), (None, None)])
+def test_dataflash_vehicle_type_from_the_firmware_name(firmware, mav_type) -> None:
+    assert ardupilot_mav_type(firmware) == mav_type

@@ -256,3 +256,22 @@ def test_bad_input_raises():
         AttitudeSettings(kp=-1.0)
     with pytest.raises(ValueError):
         align(np.full(3, np.nan))
+
+
+def test_heading_from_gps_course_without_a_magnetometer():
+    """A wing flying north-east with no compass: the yaw is set from the first fast course, then held to it."""
+    n, rate, course = 3000, 100.0, np.radians(45.0)
+    t = np.arange(n) / rate
+    g = np.zeros((n, 3))
+    f = np.tile([0.0, 0.0, -G], (n, 1))
+    v = np.full((n, 3), np.nan)
+    v[::20] = [10.0 * np.cos(course), 10.0 * np.sin(course), 0.0]
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    winged = dataclasses.replace(AttitudeSettings(), gps_heading=True)
+    q = estimate_attitude(t, g, f, None, winged, vel_ned=v, q0=level)
+    assert to_euler(q[-1])[2] == pytest.approx(course, abs=1e-6)
+    rotor = estimate_attitude(t, g, f, None, AttitudeSettings(), vel_ned=v, q0=level)
+    assert to_euler(rotor[-1])[2] == pytest.approx(0.0, abs=1e-9)  # a rotor's course is not its heading
+    m = np.tile([0.2, 0.0, 0.4], (n, 1))  # a compass saying north: the course is never used
+    with_compass = estimate_attitude(t, g, f, m, winged, vel_ned=v, q0=level)
+    assert abs(to_euler(with_compass[-1])[2]) < np.radians(0.5)

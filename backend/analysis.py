@@ -25,15 +25,12 @@ from backend.geomag import WMM_SOURCE, declination_rad
 from backend.link.logs import FlightLog, StateColumns, read_log
 from backend.link.replay import DECLINATION_SOURCE
 from backend.tables import write_csv, write_json
-from estimators.attitude import AttitudeSettings
+from backend.vehicle_types import pipeline_settings_for
 from estimators.geodesy import lla_to_ned
 from estimators.metrics import attitude_rmse, euler_rmse
-from estimators.periodic import WingbeatSettings
 from estimators.pipeline import PipelineSettings, StateTrack, run_pipeline
 from estimators.position import HEIGHT_SOURCES
 
-MAV_TYPE_FLAPPING_WING = 16
-WINGED_MAV_TYPES = (1, MAV_TYPE_FLAPPING_WING, 19, 20, 21)  # fixed wing, flapping wing, VTOL tailsitters, tiltrotor
 MAX_AGE = 1.0  # s: a reference sample older than this at one of our times counts as absent
 STATE_NAMES = ("qw", "qx", "qy", "qz", "pos_n", "pos_e", "pos_d", "vel_n", "vel_e", "vel_d")
 
@@ -119,17 +116,10 @@ def declination_for(log: FlightLog) -> dict | None:
 
 
 def settings_for(log: FlightLog) -> PipelineSettings:
-    """Pipeline settings for a recorded vehicle: its declination (``declination_for``); the
-    periodic-equivalent correction (and no vertical GPS acceleration) only for a flapping wing: on a rotor
-    or a fixed wing the tracker would chase vibration, and the climb-out's vertical acceleration must be
-    compensated; heading from the GPS course (when no magnetometer is logged) only for wings, which fly
-    where they point."""
-    flapping = log.vehicle.mav_type == MAV_TYPE_FLAPPING_WING
-    winged = log.vehicle.mav_type in WINGED_MAV_TYPES
+    """Pipeline settings for a recorded vehicle: those of its type (``pipeline_settings_for``) with its
+    declination (``declination_for``)."""
     declination = declination_for(log)
-    attitude = AttitudeSettings(declination=0.0 if declination is None else declination["rad"],
-                                gps_vertical=not flapping, gps_heading=winged)
-    return PipelineSettings(attitude=attitude, periodic=WingbeatSettings() if flapping else None)
+    return pipeline_settings_for(log.vehicle.mav_type, 0.0 if declination is None else declination["rad"])
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:

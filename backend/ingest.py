@@ -50,6 +50,7 @@ from backend.link.decode import (
 from backend.link.replay import ReplayStatus, validate_speed
 from backend.link.spec import parse_link
 from backend.store import StateStore
+from backend.vehicle_types import pipeline_settings_for
 from estimators import quaternion
 from estimators.geodesy import lla_to_ned, pressure_altitude
 from estimators.pipeline import HEIGHT_SOURCES, Pipeline, PipelineSettings, VehicleState
@@ -88,8 +89,10 @@ def _due(t: float, next_t: float, last_t: float) -> bool:
 class Ingest:
     """The ``on_record`` callback that feeds the pipeline and the store (module docstring).
 
-    ``history_rate_hz`` / ``trajectory_rate_hz``: decimation of history rows and of our and the
-    onboard trajectory points, Hz of vehicle time (GPS fixes are all kept).
+    ``pipeline_settings``: used for every vehicle; None (the server's default) = each vehicle's from its
+    type as its HEARTBEAT gives it (:func:`backend.vehicle_types.pipeline_settings_for`, the rule of
+    ``wingbeat analyze``). ``history_rate_hz`` / ``trajectory_rate_hz``: decimation of history rows and of
+    our and the onboard trajectory points, Hz of vehicle time (GPS fixes are all kept).
     """
 
     def __init__(self, store: StateStore, pipeline_settings: PipelineSettings | None = None,
@@ -97,7 +100,8 @@ class Ingest:
         if not (history_rate_hz > 0.0 and trajectory_rate_hz > 0.0):
             raise ValueError(f"rates must be > 0 Hz, got {history_rate_hz}, {trajectory_rate_hz}")
         self.store = store
-        self.pipeline_settings = pipeline_settings or PipelineSettings()
+        self.pipeline_settings = pipeline_settings
+        self._mav_types: dict[int, int] = {}  # vehicle type by sysid, from its heartbeats
         self._history_dt = 1.0 / history_rate_hz
         self._trajectory_dt = 1.0 / trajectory_rate_hz
         self._default_sysid = default_sysid
@@ -138,7 +142,8 @@ class Ingest:
     def _track(self) -> _Track:
         track = self._tracks.get(self._sysid)
         if track is None:
-            track = self._tracks[self._sysid] = _Track(Pipeline(self.pipeline_settings), np.full(3, np.nan))
+            settings = self.pipeline_settings or pipeline_settings_for(self._mav_types.get(self._sysid))
+            track = self._tracks[self._sysid] = _Track(Pipeline(settings), np.full(3, np.nan))
             own = self._declinations.get(self._sysid)
             if own is not None:
                 self._set_declination(track, own.declination, own.source)
@@ -161,6 +166,7 @@ class Ingest:
             self._sysid = record.sysid
         elif isinstance(record, Heartbeat):
             self._sysid = record.sysid
+            self._mav_types[record.sysid] = record.mav_type
             self.store.set_heartbeat(record.sysid, record)
         elif isinstance(record, PIPELINE_SAMPLES):
             self._sample(record)
@@ -188,7 +194,7 @@ class Ingest:
         self.store.set_state(self._sysid, state)
         if isinstance(sample, GpsSample):
             track.gps_alt = sample.alt
-            if state.origin_lla is not None and sample.fix_type >= self.pipeline_settings.min_fix_type:
+            if state.origin_lla is not None and sample.fix_type >= pipeline.settings.min_fix_type:
                 ned = lla_to_ned(np.array([sample.lat, sample.lon, sample.alt]), state.origin_lla)
                 self.store.append_trajectory(self._sysid, "gps", sample.t, ned)
         elif isinstance(sample, BaroSample):
@@ -311,7 +317,7 @@ class Sources:
                  link_factory: SourceFactory = live_link_factory, log_factory: LogFactory = log_replay_factory,
                  history_rate_hz: float = 50.0, trajectory_rate_hz: float = 10.0) -> None:
         self.store = store
-        self.pipeline_settings = pipeline_settings or PipelineSettings()
+        self.pipeline_settings = pipeline_settings  # None: each vehicle's from its type (Ingest)
         self.link_factory = link_factory
         self.log_factory = log_factory
         self._rates = (history_rate_hz, trajectory_rate_hz)

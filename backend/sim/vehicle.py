@@ -129,11 +129,11 @@ from scipy.signal import lfilter
 
 from backend.link.spec import LinkSpec, bound_port, mavlink, open_link, parse_link
 from backend.sim.simulate import SimResult, simulate
+from backend.vehicle_types import MAV_TYPE_FLAPPING_WING
 from estimators import quaternion as quat
 from estimators.calibration import GyroCalibrationSettings, calibrate_gyro, calibrate_mag, sphere_coverage
 from estimators.geodesy import ned_to_lla, pressure_altitude
 
-MAV_TYPE_FLAPPING_WING = 16
 SYSTEM_ID = 1
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
 

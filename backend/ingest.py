@@ -166,7 +166,11 @@ class Ingest:
             self._sysid = record.sysid
         elif isinstance(record, Heartbeat):
             self._sysid = record.sysid
-            self._mav_types[record.sysid] = record.mav_type
+            if self._mav_types.get(record.sysid) != record.mav_type:
+                # samples decoded before the vehicle's first heartbeat started a pipeline for an unknown
+                # type: start again with the settings of its type
+                self._tracks.pop(record.sysid, None)
+                self._mav_types[record.sysid] = record.mav_type
             self.store.set_heartbeat(record.sysid, record)
         elif isinstance(record, PIPELINE_SAMPLES):
             self._sample(record)
@@ -199,6 +203,8 @@ class Ingest:
                 self.store.append_trajectory(self._sysid, "gps", sample.t, ned)
         elif isinstance(sample, BaroSample):
             track.baro_alt = float(pressure_altitude(sample.pressure))
+        if isinstance(sample, GpsSample | BaroSample):
+            self.store.set_measurements(self._sysid, pipeline.test_ratios, track.gps_alt, track.baro_alt)
         elif isinstance(sample, ImuSample) and state.aligned:
             self._imu_outputs(track, state)
 

@@ -122,6 +122,9 @@ class _Vehicle:
     truth: TruthState | None = None
     heartbeat: Heartbeat | None = None
     declination: tuple[float, str] | None = None  # (rad east positive, source) the pipeline uses
+    test_ratios: dict[str, float] = field(default_factory=dict)  # latest per measurement component
+    gps_alt: float = math.nan  # m AMSL, the latest GPS fix's
+    baro_alt: float = math.nan  # m, the latest barometer's pressure altitude (ISA)
     status: deque[StatusText] = field(default_factory=lambda: deque(maxlen=STATUS_KEEP))
 
 
@@ -164,6 +167,14 @@ class StateStore:
     def set_truth(self, sysid: int, rec: TruthState) -> None:
         with self._lock:
             self._vehicle(sysid).truth = rec
+
+    def set_measurements(self, sysid: int, test_ratios: Mapping[str, float], gps_alt: float,
+                         baro_alt: float) -> None:
+        """After a GPS or barometer sample: the latest test ratio of each fused component and the
+        altitude each sensor gives alone (GPS m AMSL, baro pressure altitude m)."""
+        with self._lock:
+            v = self._vehicle(sysid)
+            v.test_ratios, v.gps_alt, v.baro_alt = dict(test_ratios), gps_alt, baro_alt
 
     def set_heartbeat(self, sysid: int, rec: Heartbeat) -> None:
         with self._lock:
@@ -240,7 +251,9 @@ class StateStore:
 
         ``crosscheck_deg``: total angle between our attitude and the onboard one (deg), None until both.
         ``declination``: {"rad", "source"} the pipeline uses (``set_declination``), None until one is chosen
-        (the pipeline's configured default applies then).
+        (the pipeline's configured default applies then). ``innovations``: the latest test ratio (NIS /
+        gate^2, accepted when <= 1; None = a check only, not fused) of each measurement component;
+        ``measured``: the altitude of the latest GPS fix (m AMSL) and of the barometer (pressure altitude, m).
         """
         with self._lock:
             picked = self._pick(sysid)
@@ -249,6 +262,7 @@ class StateStore:
             key, v = picked
             state, att, pos, truth, hb = v.state, v.onboard_attitude, v.onboard_position, v.truth, v.heartbeat
             declination = v.declination
+            ratios, gps_alt, baro_alt = v.test_ratios, v.gps_alt, v.baro_alt
             status = [(s.t, s.severity, s.text) for s in v.status]
             points = len(v.trajectory)
         ours = None
@@ -268,6 +282,8 @@ class StateStore:
                                                          "source": pos.source}}
         return {"sysid": key, "ours": ours, "onboard": onboard, "crosscheck_deg": crosscheck,
                 "height_source": None if state is None else state.height_source,
+                "innovations": {name: _num(r) for name, r in ratios.items()},
+                "measured": {"gps_alt": _num(gps_alt), "baro_alt": _num(baro_alt)},
                 "declination": None if declination is None else {"rad": _num(declination[0]),
                                                                   "source": declination[1]},
                 "truth": None if truth is None else {"t": truth.t, "q": _vec(truth.q), "pos_ned": _vec(truth.pos_ned),

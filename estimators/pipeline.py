@@ -120,6 +120,9 @@ class Pipeline:
         self.wingbeat = WingbeatEstimator(settings.periodic) if settings.periodic else None
         self._wingbeat_freq = np.nan
         self._pending_vel: FloatArray | None = None  # a GPS velocity for the attitude filter's next step
+        #: the latest test ratio (NIS / gate^2; accepted when <= 1) of each measurement component fused
+        #: (``estimators.position.SOURCE_NAMES``: gps_n, gps_e, gps_d, gps_vd, baro)
+        self.test_ratios: dict[str, float] = {}
         self._pending_mag: FloatArray | None = None
         self._align_accel: list[FloatArray] = []
         self._align_mag: list[FloatArray] = []
@@ -201,14 +204,16 @@ class Pipeline:
             if self.wingbeat is not None:  # the antenna heaves with the fuselage: NED down = -height
                 pos[2] += self.wingbeat.height_correction(s.t)
                 vel[2] += self.wingbeat.velocity_correction(s.t)
-            self.position.update_gps(s.t, pos, vel, s.h_acc, s.v_acc, s.speed_acc)
+            for innovation in self.position.update_gps(s.t, pos, vel, s.h_acc, s.v_acc, s.speed_acc):
+                self.test_ratios[innovation.source] = innovation.test_ratio
 
     def _baro(self, s: BaroSample) -> None:
         if self._aligned:
             height = float(pressure_altitude(s.pressure))
             if self.wingbeat is not None:
                 height -= self.wingbeat.height_correction(s.t)
-            self.position.update_baro(s.t, height)
+            innovation = self.position.update_baro(s.t, height)
+            self.test_ratios[innovation.source] = innovation.test_ratio
 
 
 def _initial_attitude(accel: list[FloatArray], mag: list[FloatArray], fallback_accel: FloatArray,

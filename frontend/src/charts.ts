@@ -1,11 +1,11 @@
-// The dashboard's live plots and what feeds them. Telemetry frames feed attitude, velocity, wingbeat
-// frequency and innovations; GET /api/history seeds every plot after a (re)connect and is the only feed
-// of the altitude-by-source plot (the frames carry no GPS or baro altitude).
+// The dashboard's live plots and what feeds them: telemetry frames feed every plot; GET /api/history
+// seeds them after a (re)connect (the innovations plot only fills from frames).
 
 import { byId } from "./dom";
 import { deg } from "./format";
 import { LiveChart, ONBOARD, OURS, PALETTE } from "./plots";
 import type { History, Vehicle } from "./types";
+import { oursAltitude } from "./view";
 
 const dashed = [6, 4];
 const GPS = PALETTE[2];
@@ -60,13 +60,15 @@ export class DashboardCharts {
     const bv = v.onboard.position?.vel_ned;
     this.velocity.push(t, [ov?.[0] ?? null, bv?.[0] ?? null, ov?.[1] ?? null, bv?.[1] ?? null, ov?.[2] ?? null,
       bv?.[2] ?? null]);
+    this.heights.push(t, [oursAltitude(v), v.onboard.position?.alt ?? null, v.measured?.gps_alt ?? null,
+      v.measured?.baro_alt ?? null]);
     this.wingbeat.push(t, [v.ours?.wingbeat_freq ?? null]);
-    if (v.innovations) this.pushInnovations(t, v.innovations);
+    if (v.innovations && Object.keys(v.innovations).length) this.pushInnovations(t, v.innovations);
   }
 
-  /** History rows of the current run: every plot when ``all`` (the seed after a connect), else only the
-   * altitude-by-source plot (its periodic feed). Rows not newer than a plot's last are skipped. */
-  pushHistory(h: History, all: boolean): void {
+  /** History rows of the current run (the seed after a connect); rows not newer than a plot's last are
+   * skipped. */
+  pushHistory(h: History): void {
     const c = h.columns;
     const t = c.t ?? [];
     const at = (name: string, i: number) => c[name]?.[i] ?? null;
@@ -74,7 +76,6 @@ export class DashboardCharts {
       const ti = t[i];
       if (ti == null) continue;
       this.heights.push(ti, [at("alt", i), at("onboard_alt", i), at("gps_alt", i), at("baro_alt", i)]);
-      if (!all) continue;
       this.attitude.push(ti, [deg(at("roll", i)), deg(at("onboard_roll", i)), deg(at("pitch", i)),
         deg(at("onboard_pitch", i)), deg(at("yaw", i)), deg(at("onboard_yaw", i))]);
       this.velocity.push(ti, [at("vel_n", i), null, at("vel_e", i), null, at("vel_d", i), null]);

@@ -13,30 +13,23 @@ import { VehiclePicker } from "./vehicles";
 import { renderLink, renderSocketState, renderVehicle } from "./view";
 
 const HISTORY_SEED_S = 60; // s of history plotted after a (re)connect
-const HISTORY_FOLLOW_S = 3; // s of history read per follow-up (more than its period, so no gap)
-const HISTORY_FOLLOW_MS = 1000; // period of the follow-up reads (the altitude-by-source plot)
 const TOKEN_KEY = "wingbeat.token";
 
 const token = byId<HTMLInputElement>("api-token");
 const charts = new DashboardCharts();
 const replay = new ReplayPanel(() => token.value);
-let streaming = false; // the socket is open and its last frame had a vehicle: history reads are worth it
 
 function onFrame(frame: TelemetryFrame): void {
   renderLink(frame);
   renderVehicle(frame.vehicle);
   replay.render(frame.link);
   picker.render(frame.vehicles ?? []);
-  streaming = frame.vehicle != null;
   if (frame.vehicle) charts.pushFrame(frame.vehicle);
 }
 
 const socket = new TelemetrySocket({
   onFrame,
-  onState: (state, retryInMs) => {
-    if (state !== "open") streaming = false;
-    renderSocketState(state, retryInMs);
-  },
+  onState: renderSocketState,
   onOpen: () => void seed(),
 });
 
@@ -51,25 +44,10 @@ async function seed(): Promise<void> {
     const h = await fetchHistory(HISTORY_SEED_S, socket.vehicle);
     if (h) {
       charts.clear(); // the history covers the frames that came in while it was fetched
-      charts.pushHistory(h, true);
+      charts.pushHistory(h);
     }
   } catch {
     // the live frames fill the plots anyway
-  }
-}
-
-/** The newest history rows for the plots the frames cannot feed; one read at a time. */
-let following = false;
-async function follow(): Promise<void> {
-  if (following || !streaming) return;
-  following = true;
-  try {
-    const h = await fetchHistory(HISTORY_FOLLOW_S, socket.vehicle);
-    if (h) charts.pushHistory(h, false);
-  } catch {
-    // the next read catches up
-  } finally {
-    following = false;
   }
 }
 
@@ -100,4 +78,3 @@ function setupLinkForm(): void {
 
 setupLinkForm();
 socket.start();
-window.setInterval(() => void follow(), HISTORY_FOLLOW_MS);

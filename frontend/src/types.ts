@@ -91,8 +91,10 @@ export interface Vehicle {
   heartbeat: Heartbeat | null;
   status: { t: number; severity: number; text: string }[];
   trajectory_points: number;
-  /** Innovation records (name -> value) if a future frame carries them. */
-  innovations?: Record<string, number | null>;
+  /** Latest test ratio (NIS / gate^2, accepted when <= 1; null: a check only) per measurement component. */
+  innovations: Record<string, number | null>;
+  /** The altitude each sensor gives alone: the latest GPS fix (m AMSL) and the barometer (pressure alt, m). */
+  measured: { gps_alt: number | null; baro_alt: number | null };
 }
 
 export interface TelemetryFrame {

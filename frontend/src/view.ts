@@ -14,7 +14,7 @@ function setText(id: string, text: string): void {
 }
 
 /** Our altitude (m AMSL) from the origin altitude and the NED down position. */
-function oursAltitude(v: Vehicle): number | null {
+export function oursAltitude(v: Vehicle): number | null {
   const o = v.ours;
   const h0 = o?.origin_lla?.[2];
   const d = o?.pos_ned?.[2];

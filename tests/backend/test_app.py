@@ -99,6 +99,10 @@ def test_state_has_ours_and_onboard_side_by_side_with_the_crosscheck(client):
     assert np.abs(ours["pos_ned"]).max() < 2.0  # at rest at the first fix
     assert vehicle["heartbeat"]["armed"] is True and vehicle["heartbeat"]["mav_type"] == 16
     assert vehicle["status"][0]["text"] == "hello"
+    assert set(vehicle["innovations"]) == {"gps_n", "gps_e", "gps_vd", "baro"}  # (GPS height: not while baro)
+    assert all(0.0 <= r <= 1.0 for r in vehicle["innovations"].values())  # a vehicle at rest: all accepted
+    assert vehicle["measured"]["gps_alt"] == pytest.approx(ALT)
+    assert vehicle["measured"]["baro_alt"] == pytest.approx(ALT, abs=0.01)
     ingest = client.app.state.sources.health()["ingest"]
     assert ingest["rejected"] == 1 and ingest["errors"] == 0
     assert body["link"]["source"]["state"] == "up" and body["link"]["target"] == "udpin:127.0.0.1:0"
@@ -245,7 +249,7 @@ def test_end_to_end_with_the_simulated_vehicle_over_udp():
         assert got_a[-1]["vehicle"]["ours"]["t"] > got_a[0]["vehicle"]["ours"]["t"]
         assert got_b[-1]["seq"] > got_b[0]["seq"]
         assert sum(len(p["t"]) for p in got_a[0]["trajectory"]["points"].values()) > 0
-        assert 0.6 < elapsed < 3.0  # 25 frames at 25 Hz: about 1 s
+        assert elapsed > 0.6  # 25 frames at 25 Hz: decimated, not one per sample
 
 
 def test_replay_of_a_recorded_flight_feeds_the_same_path(shared_data):

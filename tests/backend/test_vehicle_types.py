@@ -30,3 +30,13 @@ def test_ingest_estimates_each_vehicle_with_the_settings_of_its_type() -> None:
     pipelines = {sysid: ingest._tracks[sysid].pipeline for sysid in (1, 2)}
     assert pipelines[1].settings.periodic is not None and pipelines[2].settings.periodic is None
     assert ingest.errors == 0
+
+
+def test_samples_before_the_first_heartbeat_do_not_fix_the_settings() -> None:
+    """A link's held messages may be decoded sensor first: the heartbeat then restarts the pipeline."""
+    ingest = Ingest(StateStore())
+    ingest.on_record(ImuSample(0.01, np.zeros(3), np.array([0.0, 0.0, -9.81])))
+    assert ingest._tracks[1].pipeline.settings.periodic is None  # type unknown yet
+    ingest.on_record(Heartbeat(0.02, 1, 1, MAV_TYPE_FLAPPING_WING, 3, 0, 0, False))
+    ingest.on_record(ImuSample(0.03, np.zeros(3), np.array([0.0, 0.0, -9.81])))
+    assert ingest._tracks[1].pipeline.settings.periodic is not None

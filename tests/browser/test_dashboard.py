@@ -88,7 +88,8 @@ def test_websocket_reconnects_after_server_restart(demo_server: DemoServer, page
 
 def test_plots_fill_from_frames_and_history(demo_server: DemoServer, page) -> None:
     """Every live plot gets rows; the altitude-by-source plot has ours, onboard, GPS and baro; the wingbeat
-    plot has our frequency; mode and armed show the heartbeat's; the picker lists the one vehicle."""
+    plot has our frequency; the innovations plot the server's test ratios; mode and armed show the
+    heartbeat's; the picker lists the one vehicle."""
     page.goto(demo_server.url + "/")
     page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
     for plot in ("attitude", "velocity", "height-sources", "wingbeat"):
@@ -99,6 +100,9 @@ def test_plots_fill_from_frames_and_history(demo_server: DemoServer, page) -> No
                            " === 'ours (AMSL),onboard (AMSL),GPS (AMSL),baro (pressure alt)'", timeout=LIVE_TIMEOUT_MS)
     page.wait_for_function("document.querySelector('#plot-wingbeat').dataset.filled === 'ours'",
                            timeout=LIVE_TIMEOUT_MS)
+    page.wait_for_function("(document.querySelector('#plot-innovations').dataset.filled || '').includes('baro')",
+                           timeout=LIVE_TIMEOUT_MS)  # the server's test ratios, GPS and baro
+    assert "gps_n" in page.get_attribute("#plot-innovations", "data-filled")
     assert page.text_content("#mode") == "AUTO (10)"  # the simulator flies ArduPlane AUTO (custom_mode 10)
     assert page.text_content("#armed") == "ARMED"
     assert page.get_attribute("#armed", "data-armed") == "true"

@@ -57,8 +57,14 @@ def sample_at(src_t: np.ndarray, values: np.ndarray, t: np.ndarray, max_age: flo
     return out
 
 
-def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | None) -> Reference:
-    """Sample an onboard or truth estimate at our times, positions in our NED frame."""
+def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | None,
+                 ours_pos: np.ndarray | None = None) -> Reference:
+    """Sample an onboard or truth estimate at our times, positions in our NED frame.
+
+    Global positions (lat, lon, alt) are placed about our origin. A source with only local positions
+    (EKF1/NKF1/XKF1, LOCAL_POSITION_NED, ULog vehicle_local_position: NED about its own origin, which we do
+    not know) is placed by the per-axis median of ``ours_pos - theirs`` (our (N, 3) NED positions at
+    ``t``): its errors then show how the two tracks differ in shape, not where their origins lie."""
     q = sample_at(state.att_t, state.q, t)
     pos = np.full((t.size, 3), np.nan)
     vel = np.full((t.size, 3), np.nan)
@@ -70,6 +76,12 @@ def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | No
         pos[np.isnan(lla[:, 2]), 2] = np.nan
         vel = sample_at(state.global_t, state.global_vel, t)
         sources["position"] = state.global_source
+    elif state.local_t.size and ours_pos is not None:
+        local = sample_at(state.local_t, state.pos_ned, t)
+        both = np.all(np.isfinite(local), axis=1) & np.all(np.isfinite(ours_pos), axis=1)
+        if both.any():
+            pos = local + np.median(ours_pos[both] - local[both], axis=0)
+            sources["position"] = f"{state.local_source} (local: placed by the median offset to ours)"
     if state.local_t.size and np.all(np.isnan(vel)):
         vel = sample_at(state.local_t, state.vel_ned, t)
         sources["velocity"] = state.local_source
@@ -122,13 +134,37 @@ def settings_for(log: FlightLog) -> PipelineSettings:
     return pipeline_settings_for(log.vehicle.mav_type, 0.0 if declination is None else declination["rad"])
 
 
+MIN_IMU_RATE_HZ = 20.0  # below it, rotations between samples are lost (a telemetry log's 1-10 Hz RAW_IMU)
+
+
+def data_warnings(log: FlightLog, settings: PipelineSettings) -> list[str]:
+    """What in the log limits our estimate, in words for metrics.json and the CLI."""
+    out = []
+    dt = np.diff(log.sensors.imu_t)
+    rate = 1.0 / float(np.median(dt)) if dt.size else 0.0
+    if rate < MIN_IMU_RATE_HZ:
+        out.append(f"IMU at {rate:.1f} Hz (below {MIN_IMU_RATE_HZ:.0f} Hz): rotations between samples are lost, "
+                   "so our attitude is a coarse one (the rate the log kept, not the autopilot's)")
+    gaps = dt > settings.attitude.max_dt
+    if gaps.any():
+        out.append(f"{int(gaps.sum())} IMU gaps over {settings.attitude.max_dt} s ({float(dt[gaps].sum()):.0f} s in "
+                   "all): the attitude is held across them")
+    if log.sensors.mag_t.size == 0:
+        out.append("no magnetometer: heading from the GPS course once flying faster than "
+                   f"{settings.attitude.gps_heading_min_speed:g} m/s" if settings.attitude.gps_heading
+                   else "no magnetometer: our heading is not observable (gyro only)")
+    if log.sensors.gps_t.size == 0:
+        out.append("no GPS: position is dead reckoning, no turn compensation")
+    return out
+
+
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:
     """Read ``path``, run the pipeline, write ``states.csv`` and ``metrics.json`` into ``out_dir``;
     returns the metrics."""
     log = read_log(path, progress)
     settings = settings_for(log)
     track = run_pipeline(log.sensors, settings)
-    onboard = reference_at(log.onboard, track.t, track.origin_lla)
+    onboard = reference_at(log.onboard, track.t, track.origin_lla, track.pos_ned)
     columns: dict[str, np.ndarray] = {"t": track.t}
     ours = np.column_stack([track.q, track.pos_ned, track.vel_ned])
     for i, name in enumerate(STATE_NAMES):
@@ -147,10 +183,11 @@ def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None 
                                    for t, c in zip(track.position.switch_t, track.position.switch_to,
                                                    strict=True)],
         "rejected_samples": log.rejected, "truncated_at": log.truncated_at, "note": log.note,
+        "warnings": data_warnings(log, settings),
         "vs_onboard": compare(track, onboard),
     }
     if log.truth is not None:
-        truth = reference_at(log.truth, track.t, track.origin_lla)
+        truth = reference_at(log.truth, track.t, track.origin_lla, track.pos_ned)
         metrics["vs_truth"] = compare(track, truth)
         metrics["onboard_vs_truth_attitude_deg"] = _reference_attitude(onboard, truth)
     out_dir = Path(out_dir)

@@ -158,6 +158,8 @@ def cmd_analyze(args: argparse.Namespace) -> None:
              if vs["position_m"]["horizontal_rms"] is not None else ""))
     if "vs_truth" in metrics and metrics["vs_truth"].get("attitude_deg"):
         print(f"ours vs truth: attitude {metrics['vs_truth']['attitude_deg']['total']:.2f} deg total RMS")
+    for warning in metrics["warnings"]:
+        print(f"note: {warning}")
     print(f"wrote {args.output / 'states.csv'} and {args.output / 'metrics.json'}")
 
 

@@ -87,7 +87,7 @@ class AttitudeSettings:
     bias_limit: float = 0.35  # bound on each gyro bias component, rad/s (MPU6050 zero-rate offset: +-20 deg/s)
     declination: float = 0.0  # magnetic declination D, rad, east positive (Shenzhen: -0.052)
     gravity: float = STANDARD_GRAVITY  # m/s^2
-    max_dt: float = 0.5  # longer gaps between samples are not integrated, s
+    max_dt: float = 0.5  # longer gaps between samples are not integrated: the sample re-anchors q, s
     accel_tau: float = 2.0  # NED-frame low-pass time constant of the gravity reference, s (0 = off)
     accel_norm_tolerance: float = np.inf  # reject samples with ||f|/g - 1| above this (inf = off)
     accel_gate: float = np.inf  # reject the correction while the reference is this far off, rad
@@ -248,6 +248,28 @@ def _low_pass(s: FloatArray, p: FloatArray, dt: float, fn: float, fe: float, fd:
 
 
 @njit(cache=True)
+def _reanchor(s: FloatArray, p: FloatArray, accel: FloatArray, mag: FloatArray) -> None:
+    """After a gap longer than max_dt the gyro cannot carry the attitude across: take the tilt from this
+    sample's specific force and the heading from its field (eq. 20-25), or keep the heading without one;
+    the gravity reference restarts from this sample."""
+    if not (np.isfinite(accel[0]) and np.isfinite(accel[1]) and np.isfinite(accel[2])) \
+            or accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2 == 0.0:
+        return
+    q = align_one(accel, mag, p[_P_DECL])
+    if not (np.isfinite(mag[0]) and np.isfinite(mag[1]) and np.isfinite(mag[2])):
+        q0, q1, q2, q3 = s[0], s[1], s[2], s[3]
+        yaw = np.arctan2(2.0 * (q1 * q2 + q0 * q3), 2.0 * (q0 * q0 + q1 * q1) - 1.0)
+        roll = np.arctan2(-accel[1], -accel[2])
+        pitch = np.arcsin(min(1.0, max(-1.0, accel[0] / np.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2))))
+        q = from_euler_one(roll, pitch, yaw)
+    s[0], s[1], s[2], s[3] = q[0], q[1], q[2], q[3]
+    # the reference as this sample has it (R f points down by construction), smoothing the next ones
+    s[_S_LP], s[_S_LP + 1] = 0.0, 0.0
+    s[_S_LP + 2] = -np.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2)
+    s[_S_LPOK] = 1.0
+
+
+@njit(cache=True)
 def _advance(x: float, y: float, z: float, wx: float, wy: float, wz: float, dt: float
              ) -> tuple[float, float, float]:
     """A body vector one step later, as seen from the start-of-step axes: x + dt (w x x)."""
@@ -261,11 +283,14 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
 
     ``dt`` s since the previous sample; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` (any
     unit, NaN = no new field), all body (3,); ``vel_ned`` a GPS velocity fix received since the
-    previous sample, NED m/s (NaN = none). Non-finite gyro, dt <= 0 or dt > max_dt: nothing changes
-    but the flag.
+    previous sample, NED m/s (NaN = none). Non-finite gyro or dt <= 0: nothing changes but the flag;
+    dt > max_dt: q is re-anchored on this sample (``_reanchor``, with Kp > 0), flagged skipped too.
     """
     gx, gy, gz = gyro[0], gyro[1], gyro[2]
-    if not (dt > 0.0 and dt <= p[_P_MAXDT] and np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
+    if dt > p[_P_MAXDT] and p[_P_KP] > 0.0:
+        _reanchor(s, p, accel, mag)
+        return _F_SKIP
+    if not (dt > 0.0 and np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
         return _F_SKIP
     flags = 0
     q0, q1, q2, q3 = s[0], s[1], s[2], s[3]
@@ -589,8 +614,8 @@ class AttitudeFilter:
 
         ``t`` s; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` any unit (None or NaN: no new
         field this sample), all body (3,); ``vel_ned``: a GPS velocity fix (NED m/s) received since the
-        previous sample, or None. Non-finite gyro, or a time step <= 0 or > ``max_dt``: q is kept
-        (flag ``sample_skipped``).
+        previous sample, or None. Non-finite gyro, or a time step <= 0: q is kept; a step > ``max_dt``:
+        q is re-anchored on this sample's specific force (and field); both flag ``sample_skipped``.
         """
         t = float(t)
         if not np.isfinite(t):

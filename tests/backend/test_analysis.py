@@ -71,3 +71,25 @@ def test_declination_is_the_logs_own_else_the_world_magnetic_model(shared_data: 
     own = read_log(shared_data / "logs/ardupilot-sub-realdive-ardusub-small.bin")  # COMPASS_DEC 15 deg
     assert declination_for(own) == {"rad": pytest.approx(0.2618, abs=1e-4), "source": "log"}
     assert settings_for(own).attitude.declination == pytest.approx(0.2618, abs=1e-4)
+
+
+@pytest.mark.parametrize(("name", "bounds"), [
+    ("sitl/arduplane_sitl_flight.tlog", (1.5, 1.5, 3.0)),  # measured 0.80 / 0.65 / 1.75 deg
+    ("sitl/arduplane_sitl_flight.BIN.gz", (1.0, 3.0, 3.0)),  # measured 0.50 / 2.38 / 2.23 (take-off pitch)
+])
+def test_ours_against_the_sitl_truth_on_a_fixed_wing_flight(shared_data: Path, tmp_path: Path, name: str,
+                                                            bounds: tuple[float, float, float]) -> None:
+    """55-60 deg banked turns at 25 m/s: only a turn-proof gravity reference (GPS acceleration over
+    matched intervals) and a rest detector that knows a steady turn is not rest stay within a few degrees."""
+    euler = analyze(shared_data / name, tmp_path)["vs_truth"]["euler_deg"]
+    assert all(e <= b for e, b in zip((euler["roll"], euler["pitch"], euler["yaw"]), bounds, strict=True)), euler
+
+
+def test_local_only_positions_and_the_data_warnings(shared_data: Path, tmp_path: Path) -> None:
+    """The erle plane logs EKF1 local positions only and no magnetometer, its IMU at 10 Hz."""
+    metrics = analyze(shared_data / "logs/ardupilot-plane-realflight-erle-pxf-20141205.bin", tmp_path)
+    vs = metrics["vs_onboard"]
+    assert "EKF1 (local" in vs["sources"]["position"] and vs["position_m"]["horizontal_rms"] < 10.0
+    warnings = " ".join(metrics["warnings"])
+    assert "IMU at 10.0 Hz" in warnings and "no magnetometer: heading from the GPS course" in warnings
+    assert vs["euler_deg"]["roll"] < 5.0 and vs["euler_deg"]["pitch"] < 5.0  # measured 2.8 / 2.9 deg

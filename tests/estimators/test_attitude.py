@@ -275,3 +275,19 @@ def test_heading_from_gps_course_without_a_magnetometer():
     m = np.tile([0.2, 0.0, 0.4], (n, 1))  # a compass saying north: the course is never used
     with_compass = estimate_attitude(t, g, f, m, winged, vel_ned=v, q0=level)
     assert abs(to_euler(with_compass[-1])[2]) < np.radians(0.5)
+
+
+def test_a_gap_longer_than_max_dt_reanchors_on_the_next_sample():
+    """Telemetry-rate IMU streams have gaps the gyro cannot bridge: the sample after one sets the tilt
+    from its specific force (and the heading from its field), instead of leaving q frozen."""
+    q_before, q_after = from_euler(0.0, 0.0, 0.0), from_euler(0.3, -0.2, 1.0)
+    t, g, f, m = still(q_before, 50)
+    _, _, f1, m1 = still(q_after, 1)
+    t_all = np.concatenate([t, [t[-1] + 2.0]])  # a 2 s gap, longer than max_dt
+    q = estimate_attitude(t_all, np.vstack([g, [0.0, 0.0, 0.0]]), np.vstack([f, f1]), np.vstack([m, m1]),
+                          AttitudeSettings(), q0=q_before)
+    assert np.degrees(angle_between(q[-1], q_after)) < 0.1
+    without_field = estimate_attitude(t_all, np.vstack([g, [0.0, 0.0, 0.0]]), np.vstack([f, f1]),
+                                      np.vstack([m, np.full((1, 3), np.nan)]), AttitudeSettings(), q0=q_before)
+    roll, pitch, yaw = to_euler(without_field[-1])
+    assert (roll, pitch) == pytest.approx((0.3, -0.2), abs=1e-3) and yaw == pytest.approx(0.0, abs=1e-3)

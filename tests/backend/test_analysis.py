@@ -15,7 +15,10 @@ from backend.geomag import WMM_SOURCE
 from backend.link.logs import read_log
 
 LOGS = ["logs/px4-quad-realflight-cubeorange-hop.ulg", "logs/ardupilot-copter-realflight-dronekit-log171.bin",
-        "sitl/arduplane_sitl_flight.tlog"]
+        "logs/ardupilot-copter-realflight-ubc-mission2.tlog", "logs/ardupilot-plane-realflight-erle-pxf-20141205.bin",
+        "logs/ardupilot-quadplane-sitl-uavlogviewer-vtol.tlog", "logs/ardupilot-sub-realdive-ardusub-small.bin",
+        "sitl/arduplane_sitl_flight.tlog", "sitl/arduplane_sitl_takeoff_speedup.tlog.gz"]  # every shared log
+# (sitl/arduplane_sitl_flight.BIN.gz is analyzed by test_ours_against_the_sitl_truth_on_a_fixed_wing_flight)
 
 
 @pytest.mark.parametrize("name", LOGS)
@@ -38,6 +41,8 @@ def test_analyze_writes_states_and_metrics(shared_data: Path, tmp_path: Path, na
     if name.startswith("sitl"):
         assert "vs_truth" in saved and saved["vs_truth"]["attitude_samples"] > 0
         assert saved["onboard_vs_truth_attitude_deg"]["roll"] < 1.0  # ArduPilot's EKF: the yardstick
+    assert isinstance(saved["warnings"], list)
+    assert saved["declination"] is None or "rad" in saved["declination"]
 
 
 def test_analyze_refuses_a_file_that_is_not_a_log(tmp_path: Path, capsys) -> None:

@@ -24,6 +24,7 @@ import numpy as np
 from backend.geomag import WMM_SOURCE, declination_rad
 from backend.link.logs import FlightLog, StateColumns, read_log
 from backend.link.replay import DECLINATION_SOURCE
+from backend.report import write_report
 from backend.tables import write_csv, write_json
 from backend.vehicle_types import pipeline_settings_for
 from estimators.geodesy import lla_to_ned
@@ -148,7 +149,7 @@ def data_warnings(log: FlightLog, settings: PipelineSettings) -> list[str]:
     gaps = dt > settings.attitude.max_dt
     if gaps.any():
         out.append(f"{int(gaps.sum())} IMU gaps over {settings.attitude.max_dt} s ({float(dt[gaps].sum()):.0f} s in "
-                   "all): the attitude is held across them")
+                   "all): after each the attitude restarts from the accelerometer (and compass)")
     if log.sensors.mag_t.size == 0:
         out.append("no magnetometer: heading from the GPS course once flying faster than "
                    f"{settings.attitude.gps_heading_min_speed:g} m/s" if settings.attitude.gps_heading
@@ -159,8 +160,8 @@ def data_warnings(log: FlightLog, settings: PipelineSettings) -> list[str]:
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:
-    """Read ``path``, run the pipeline, write ``states.csv`` and ``metrics.json`` into ``out_dir``;
-    returns the metrics."""
+    """Read ``path``, run the pipeline, write ``states.csv``, ``metrics.json`` and the plots
+    ``report.png`` (:mod:`backend.report`) into ``out_dir``; returns the metrics."""
     log = read_log(path, progress)
     settings = settings_for(log)
     track = run_pipeline(log.sensors, settings)
@@ -186,13 +187,19 @@ def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None 
         "warnings": data_warnings(log, settings),
         "vs_onboard": compare(track, onboard),
     }
+    estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
     if log.truth is not None:
         truth = reference_at(log.truth, track.t, track.origin_lla, track.pos_ned)
         metrics["vs_truth"] = compare(track, truth)
         metrics["onboard_vs_truth_attitude_deg"] = _reference_attitude(onboard, truth)
+        estimates["truth"] = (truth.q, truth.pos)
     out_dir = Path(out_dir)
     write_csv(out_dir / "states.csv", columns)
     write_json(out_dir / "metrics.json", metrics)
+    gps_ned = (lla_to_ned(log.sensors.gps_lla, track.origin_lla).reshape(-1, 3) if track.origin_lla is not None
+               else np.empty((0, 3)))
+    write_report(out_dir / "report.png", f"{log.source.name} ({log.format}, {log.duration:.0f} s)", track.t,
+                 estimates, gps_ned)
     return metrics
 
 

@@ -160,7 +160,7 @@ def cmd_analyze(args: argparse.Namespace) -> None:
         print(f"ours vs truth: attitude {metrics['vs_truth']['attitude_deg']['total']:.2f} deg total RMS")
     for warning in metrics["warnings"]:
         print(f"note: {warning}")
-    print(f"wrote {args.output / 'states.csv'} and {args.output / 'metrics.json'}")
+    print(f"wrote {args.output / 'states.csv'}, {args.output / 'metrics.json'} and {args.output / 'report.png'}")
 
 
 def cmd_serve(args: argparse.Namespace) -> None:

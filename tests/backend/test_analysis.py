@@ -36,6 +36,7 @@ def test_analyze_writes_states_and_metrics(shared_data: Path, tmp_path: Path, na
     q = np.array([[float(r[i]) for i in range(1, 5)] for r in rows])
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
     saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert (tmp_path / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the plots
     assert saved["vs_onboard"]["attitude_samples"] > 0
     assert saved["vs_onboard"]["euler_deg"]["roll"] == pytest.approx(metrics["vs_onboard"]["euler_deg"]["roll"])
     if name.startswith("sitl"):

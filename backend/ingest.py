@@ -10,10 +10,13 @@ Magnetic Model at the first fix): a ``Declination`` record (a link's COMPASS_DEC
 replayed log's) is applied to the vehicle's pipeline at once and kept for it across ``reset``; a vehicle
 without one gets :func:`backend.geomag.declination_rad` at its first GPS fix (dated now: samples carry no
 date). The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
-with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged).
+with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged). With a
+:class:`~backend.link.commands.CommandService` in ``Ingest.commands`` (a live link's), the vehicle's answers
+(``CommandAck``, ``MagCalProgress``, ``MagCalReport``) and its heartbeats and status texts are fed to it too.
 
-:class:`Sources` owns the one running source of the server and its Ingest: connect a link URL, open a
-log (read on the replay's thread), disconnect, read its health, reach the current replay.
+:class:`Sources` owns the one running source of the server, its Ingest and, for a live link, its command
+service: connect a link URL, open a log (read on the replay's thread), disconnect, read its health, reach
+the current replay or command service.
 
 Vehicles are told apart by system id: records carry none, so they belong to the vehicle named by the last
 ``VehicleTag`` (which a live link's router puts before each change of vehicle) or HEARTBEAT
@@ -36,9 +39,13 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from backend.geomag import WMM_SOURCE, declination_rad
+from backend.link.commands import CommandService
 from backend.link.decode import (
+    CommandAck,
     Declination,
     Heartbeat,
+    MagCalProgress,
+    MagCalReport,
     OnboardAttitude,
     OnboardPosition,
     Record,
@@ -108,6 +115,7 @@ class Ingest:
         self._sysid = default_sysid
         self._tracks: dict[int, _Track] = {}
         self._declinations: dict[int, Declination] = {}  # the vehicle's own, by sysid (kept across reset)
+        self.commands: CommandService | None = None  # fed the vehicle's answers (set once, by Sources)
         # written by the source thread only; other threads read momentary values
         self.records = 0
         self.by_type: Counter[str] = Counter()
@@ -172,6 +180,8 @@ class Ingest:
                 self._tracks.pop(record.sysid, None)
                 self._mav_types[record.sysid] = record.mav_type
             self.store.set_heartbeat(record.sysid, record)
+            if self.commands is not None:
+                self.commands.on_heartbeat(record)
         elif isinstance(record, PIPELINE_SAMPLES):
             self._sample(record)
         elif isinstance(record, OnboardAttitude):
@@ -183,8 +193,18 @@ class Ingest:
             self.store.set_truth(self._sysid, record)
         elif isinstance(record, StatusText):
             self.store.add_status(self._sysid, record)
+            if self.commands is not None:
+                self.commands.on_status(self._sysid, record.text)
         elif isinstance(record, Declination):
             self._declination(record)
+        elif self.commands is None:
+            return  # a command answer without a command service (a replayed log's): nothing asked it
+        elif isinstance(record, CommandAck):
+            self.commands.on_ack(record)
+        elif isinstance(record, MagCalProgress):
+            self.commands.on_mag_progress(self._sysid, record)
+        elif isinstance(record, MagCalReport):
+            self.commands.on_mag_report(self._sysid, record)
 
     def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
         track = self._track()
@@ -279,12 +299,23 @@ SourceFactory = Callable[[str, Callable[[Record], None]], Source]
 LogFactory = Callable[[Path, Callable[[Record], None], Callable[[float], None], float], ReplaySource]
 """(log path, on_record, on_seek, speed) -> a not yet started replay."""
 
+CommandFactory = Callable[[Source, Callable[[list[dict[str, Any]]], None]], CommandService | None]
+"""(a started source, on_change) -> its command service, or None when it takes no commands."""
+
 
 def live_link_factory(url: str, on_record: Callable[[Record], None]) -> Source:
     """The default source of a link URL: a :class:`~backend.link.live.LiveLink`."""
     from backend.link.live import LiveLink
 
     return LiveLink(url, on_record)
+
+
+def live_command_factory(source: Source, on_change: Callable[[list[dict[str, Any]]], None]) -> CommandService | None:
+    """The command service of a :class:`~backend.link.live.LiveLink` (default settings); None for any other
+    source (a log replay, a test's fake): those take no commands."""
+    from backend.link.live import LiveLink
+
+    return CommandService(source, on_change=on_change) if isinstance(source, LiveLink) else None
 
 
 def log_replay_factory(path: Path, on_record: Callable[[Record], None], on_seek: Callable[[float], None],
@@ -315,17 +346,23 @@ def jsonable(value: Any) -> Any:
 class Sources:
     """The server's one source at a time, with the Ingest that feeds ``store`` from it.
 
+    ``command_factory`` gives a started source its command service (None: no source takes commands;
+    the server passes :func:`live_command_factory`); it publishes its records into the store.
+
     Thread-safety: connect/open_log/disconnect are serialised by a lock (they block while the old
-    source stops); ``health`` and ``replay`` may be read from any thread.
+    source stops); ``health``, ``replay`` and ``commands`` may be read from any thread.
     """
 
     def __init__(self, store: StateStore, pipeline_settings: PipelineSettings | None = None,
                  link_factory: SourceFactory = live_link_factory, log_factory: LogFactory = log_replay_factory,
-                 history_rate_hz: float = 50.0, trajectory_rate_hz: float = 10.0) -> None:
+                 history_rate_hz: float = 50.0, trajectory_rate_hz: float = 10.0,
+                 command_factory: CommandFactory | None = None) -> None:
         self.store = store
         self.pipeline_settings = pipeline_settings  # None: each vehicle's from its type (Ingest)
         self.link_factory = link_factory
         self.log_factory = log_factory
+        self.command_factory = command_factory
+        self.commands: CommandService | None = None  # the current source's, if it takes commands
         self._rates = (history_rate_hz, trajectory_rate_hz)
         self._lock = threading.Lock()
         self.source: Source | None = None
@@ -365,7 +402,10 @@ class Sources:
             self.store.clear()
             ingest = Ingest(self.store, self.pipeline_settings, *self._rates)
             source = open_source(ingest)
+            if self.command_factory is not None:
+                ingest.commands = self.command_factory(source, self.store.set_commands)
             self.source, self.ingest, self.kind, self.target = source, ingest, kind, target
+            self.commands = ingest.commands
         self.publish_health()
         return source
 
@@ -388,13 +428,15 @@ class Sources:
         return source if kind == "log" else None  # type: ignore[return-value]  # a "log" source is a ReplaySource
 
     def _stop_current(self) -> None:  # with the lock held
-        source, kind = self.source, self.kind
-        self.source, self.ingest, self.kind, self.target = None, None, None, None
+        source, kind, commands = self.source, self.kind, self.commands
+        self.source, self.ingest, self.kind, self.target, self.commands = None, None, None, None, None
         if source is not None:
             try:
                 source.stop()
             except Exception:  # a source that fails to stop must not keep the server from replacing it
                 log.exception("stopping the %s source failed", kind)
+        if commands is not None:
+            commands.close("the link was closed")
 
     def health(self) -> dict[str, Any] | None:
         """The source's kind ("link" | "log"), target, its own health (LiveLink ``health`` / replay

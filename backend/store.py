@@ -4,7 +4,8 @@ Per system id (``sysid``): the pipeline's latest :class:`~estimators.pipeline.Ve
 vehicle's own latest attitude and position, simulator truth, the last HEARTBEAT (mode, armed, type),
 recent STATUSTEXTs, a decimated history in fixed-capacity numpy ring buffers (``HISTORY_COLUMNS``) and
 an append-only trajectory (``TRAJECTORY_KINDS`` points in chunks, read with a cursor so a client fetches
-only the points it has not seen). Plus one link-health snapshot for the whole store.
+only the points it has not seen). Plus one link-health snapshot and the commands of the link's
+:class:`~backend.link.commands.CommandService` (JSON-ready records, newest first) for the whole store.
 
 Units: s (vehicle time), rad inside, deg only where a name says so (``crosscheck_deg``), m, m/s, NED
 about the pipeline's origin (its first GPS fix); altitudes m up (AMSL for ours/onboard/GPS, ISA pressure
@@ -26,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.link.commands import mode_label, mode_names
 from backend.link.decode import Heartbeat, OnboardAttitude, OnboardPosition, StatusText, TruthState
 from estimators import quaternion
 from estimators.pipeline import HEIGHT_SOURCES, VehicleState
@@ -142,6 +144,7 @@ class StateStore:
         self._vehicles: dict[int, _Vehicle] = {}
         self._primary: int | None = None  # the sysid last written: the default vehicle of readers
         self._link: dict[str, Any] | None = None
+        self._commands: list[dict[str, Any]] = []  # newest first, as the command service published them
 
     # ------------------------------------------------------------------ writing (the ingest thread)
     def _vehicle(self, sysid: int) -> _Vehicle:  # call with the lock held
@@ -211,17 +214,28 @@ class StateStore:
         with self._lock:
             self._link = None if health is None else dict(health)
 
+    def set_commands(self, records: list[dict[str, Any]]) -> None:
+        """The command service's records (JSON-ready ``CommandRecord.as_dict``), newest first; kept as given."""
+        with self._lock:
+            self._commands = records
+
     def clear(self) -> None:
-        """Forget every vehicle (a new source starts from nothing)."""
+        """Forget every vehicle and command (a new source starts from nothing)."""
         with self._lock:
             self._vehicles.clear()
             self._primary = None
+            self._commands = []
 
     # ------------------------------------------------------------------ reading (any thread)
     @property
     def link(self) -> dict[str, Any] | None:
         with self._lock:
             return None if self._link is None else dict(self._link)
+
+    def commands(self, limit: int | None = None) -> list[dict[str, Any]]:
+        """The latest commands, newest first (at most ``limit``); the records are shared: do not modify them."""
+        with self._lock:
+            return self._commands[:limit]
 
     def sysids(self) -> list[int]:
         """Known system ids, the default (last written) first."""
@@ -290,6 +304,8 @@ class StateStore:
                                                      "lat": truth.lat, "lon": truth.lon, "alt": truth.alt},
                 "heartbeat": None if hb is None else {"t": hb.t, "mav_type": hb.mav_type, "autopilot": hb.autopilot,
                                                       "base_mode": hb.base_mode, "custom_mode": hb.custom_mode,
+                                                      "mode": mode_label(hb.custom_mode,
+                                                                         mode_names(hb.autopilot, hb.mav_type)),
                                                       "armed": hb.armed},
                 "status": [{"t": t, "severity": sev, "text": text} for t, sev, text in status],
                 "trajectory_points": points}

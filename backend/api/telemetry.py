@@ -1,16 +1,17 @@
 """Telemetry: REST reads of the store and the ``/ws/telemetry`` WebSocket.
 
 The WebSocket pushes one JSON frame per tick of ``settings.ws_rate_hz`` to every client:
-``{"type": "telemetry", "seq", "dropped", "time", "link", "vehicle", "vehicles", "trajectory"}`` where
-``link`` is the source's health (``kind`` "link" | "log"; for a log ``link.replay`` is the status of
+``{"type": "telemetry", "seq", "dropped", "time", "link", "vehicle", "commands", "vehicles", "trajectory"}``
+where ``link`` is the source's health (``kind`` "link" | "log"; for a log ``link.replay`` is the status of
 ``GET /api/replay``), ``vehicle`` the snapshot of ``GET /api/state`` of the client's vehicle
-(``?sysid=N``; default: the last heard), ``vehicles`` the list of ``GET /api/vehicles`` (for a picker)
-and ``trajectory`` that vehicle's points since the client's cursor (as ``GET /api/trajectory``; connect
-with ``?cursor=K`` to resume). One :class:`TelemetryHub` task takes the snapshot and encodes it once per
-tick for each vehicle selection that has clients (not per client); each client task sends the newest
-frame when its previous send is done, so a slow client skips frames (counted in ``dropped``) and never
-slows the others or the ingestion (which runs on the source's thread and only meets readers at the
-store's lock).
+(``?sysid=N``; default: the last heard), ``commands`` the newest ``COMMANDS_IN_FRAME`` commands of every
+vehicle (as ``GET /api/commands``: the dashboard needs no polling), ``vehicles`` the list of
+``GET /api/vehicles`` (for a picker) and ``trajectory`` that vehicle's points since the client's cursor (as
+``GET /api/trajectory``; connect with ``?cursor=K`` to resume). One :class:`TelemetryHub` task takes the
+snapshot and encodes it once per tick for each vehicle selection that has clients (not per client); each
+client task sends the newest frame when its previous send is done, so a slow client skips frames (counted
+in ``dropped``) and never slows the others or the ingestion (which runs on the source's thread and only
+meets readers at the store's lock).
 """
 
 from __future__ import annotations
@@ -29,10 +30,14 @@ from backend.api.problems import PROBLEM_RESPONSES
 from backend.ingest import Sources
 from backend.store import StateStore
 
+COMMANDS_IN_FRAME = 10  # newest commands in each state body
+
 
 def state_body(store: StateStore, sysid: int | None = None) -> dict[str, Any]:
-    """What ``GET /api/state`` answers: server time (Unix s), link health, one vehicle's snapshot."""
-    return {"time": time.time(), "link": store.link, "vehicle": store.snapshot(sysid)}
+    """What ``GET /api/state`` answers: server time (Unix s), link health, one vehicle's snapshot, the newest
+    commands."""
+    return {"time": time.time(), "link": store.link, "vehicle": store.snapshot(sysid),
+            "commands": store.commands(COMMANDS_IN_FRAME)}
 
 router = APIRouter(responses=PROBLEM_RESPONSES)
 

@@ -4,8 +4,8 @@ Three decoders, one record vocabulary (``Record``): the sensor samples of :mod:`
 (``ImuSample`` rad/s and m/s^2 specific force, body FRD; ``MagSample`` gauss; ``BaroSample`` Pa, degC;
 ``GpsSample`` deg, m AMSL, NED m/s, 1-sigma m and m/s; ``ThrottleSample`` 0..1) plus the records below
 for the vehicle's own estimate (``OnboardAttitude``, ``OnboardPosition``, ``OnboardLocal``), simulator
-truth (``TruthState``) and housekeeping (``Heartbeat``, ``StatusText``, ``Parameter``, ``Declination``,
-``VehicleTag``).
+truth (``TruthState``), housekeeping (``Heartbeat``, ``StatusText``, ``Parameter``, ``Declination``,
+``VehicleTag``) and the vehicle's answers to commands (``CommandAck``, ``MagCalProgress``, ``MagCalReport``).
 
 * :class:`MavlinkDecoder` - pymavlink message objects, one at a time (a live link and a .tlog take the
   same path). Stateful per vehicle: which system is the vehicle, its boot clock across reboots, which
@@ -189,6 +189,52 @@ class Declination:
 
 
 @dataclass(frozen=True, slots=True)
+class CommandAck:
+    """A COMMAND_ACK of the vehicle (sysid, compid): the MAV_CMD answered, its MAV_RESULT, progress
+    (percent with IN_PROGRESS, else 0 or 255 = unknown), result_param2 and the (system, component) it is
+    addressed to (0 = broadcast)."""
+
+    t: float
+    sysid: int
+    compid: int
+    command: int
+    result: int
+    progress: int
+    result_param2: int
+    target_system: int
+    target_component: int
+
+
+@dataclass(frozen=True, slots=True)
+class MagCalProgress:
+    """A MAG_CAL_PROGRESS of the vehicle's compass ``compass_id``: MAG_CAL_STATUS, attempt, completion
+    in percent."""
+
+    t: float
+    compass_id: int
+    cal_status: int
+    attempt: int
+    completion_pct: int
+
+
+@dataclass(frozen=True, slots=True)
+class MagCalReport:
+    """A MAG_CAL_REPORT (the end of a compass calibration) of compass ``compass_id``: MAG_CAL_STATUS,
+    autosaved (the vehicle saved the result itself), fitness mGauss (RMS residual), offsets (3,) mGauss
+    (ArduPilot adds them to the raw field), diag (3,) and offdiag (3,) of the soft-iron matrix, scale_factor."""
+
+    t: float
+    compass_id: int
+    cal_status: int
+    autosaved: bool
+    fitness: float
+    offsets: FloatArray
+    diag: FloatArray
+    offdiag: FloatArray
+    scale_factor: float
+
+
+@dataclass(frozen=True, slots=True)
 class VehicleTag:
     """The records after this one, up to the next tag, are of the vehicle with system id ``sysid``.
 
@@ -201,7 +247,7 @@ class VehicleTag:
 
 
 Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
-          | Parameter | Declination | VehicleTag)
+          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport | VehicleTag)
 
 
 # --------------------------------------------------------------------------- shared helpers
@@ -379,6 +425,9 @@ class MavlinkDecoder:
             "PARAM_VALUE": self._param_value,
             "SENSOR_OFFSETS": self._sensor_offsets,
             "VFR_HUD": self._vfr_hud,
+            "COMMAND_ACK": self._command_ack,
+            "MAG_CAL_PROGRESS": self._mag_cal_progress,
+            "MAG_CAL_REPORT": self._mag_cal_report,
         }
 
     @property
@@ -558,6 +607,25 @@ class MavlinkDecoder:
 
     def _vfr_hud(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         self._gate.admit(out, "throttle", ThrottleSample(t, msg.throttle * 0.01))
+
+    # ----------------------------------------------------------------- command answers (events: unordered)
+    def _command_ack(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        sysid, compid = self.vehicle or (msg.get_srcSystem(), msg.get_srcComponent())
+        self._gate.admit(out, "command_ack", CommandAck(
+            t, sysid, compid, int(msg.command), int(msg.result), int(getattr(msg, "progress", 0)),
+            int(getattr(msg, "result_param2", 0)), int(getattr(msg, "target_system", 0)),
+            int(getattr(msg, "target_component", 0))), ordered=False)
+
+    def _mag_cal_progress(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "mag_cal", MagCalProgress(t, int(msg.compass_id), int(msg.cal_status), int(msg.attempt),
+                                                        int(msg.completion_pct)), ordered=False)
+
+    def _mag_cal_report(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "mag_cal", MagCalReport(
+            t, int(msg.compass_id), int(msg.cal_status), bool(msg.autosaved), float(msg.fitness),
+            _vec(msg.ofs_x, msg.ofs_y, msg.ofs_z), _vec(msg.diag_x, msg.diag_y, msg.diag_z),
+            _vec(msg.offdiag_x, msg.offdiag_y, msg.offdiag_z), float(getattr(msg, "scale_factor", 0.0))),
+            ordered=False)
 
 
 class MavlinkRouter:
@@ -914,8 +982,8 @@ def ulog_firmware(ulog: Any) -> str:
     return text
 
 
-__all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "DataflashDecoder",
-           "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MavlinkDecoder",
-           "MavlinkDecoderSettings", "MavlinkRouter", "OnboardAttitude", "OnboardLocal", "OnboardPosition",
-           "Parameter", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag", "mavlink",
+__all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "CommandAck", "DataflashDecoder",
+           "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MagCalProgress", "MagCalReport",
+           "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter", "OnboardAttitude", "OnboardLocal",
+           "OnboardPosition", "Parameter", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag", "mavlink",
            "ulog_firmware"]

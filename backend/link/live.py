@@ -20,7 +20,8 @@ The loop (thread ``mavlink-live``), one pass per received message or ``recv_time
    each resent ``ack_retries`` times (confirmation 1, 2, ...) when no ack comes within ``ack_timeout``
    s; when an ack is UNSUPPORTED, or one never comes, REQUEST_DATA_STREAM is sent instead: ALL at
    ``fallback_rate``, then each ArduPilot group at the fastest rate asked of its messages;
-5. drain the outgoing queue of :meth:`LiveLink.send` / :meth:`LiveLink.send_command_long`.
+5. call the tick hooks (:meth:`LiveLink.add_tick_hook`, e.g. the command service's retries and timeouts);
+6. drain the outgoing queue of :meth:`LiveLink.send` / :meth:`LiveLink.send_command_long`.
 
 Wall times are ``time.monotonic`` seconds. Thread-safety: the loop thread alone touches the connection;
 other threads enqueue messages and read :attr:`LiveLink.health`, a snapshot taken under a lock.
@@ -205,6 +206,7 @@ class LiveLink:
         self._sequence = _SequenceCounter()
         self._callback_errors = 0
         self._next_heartbeat = 0.0  # loop thread only
+        self._tick_hooks: list[Callable[[float], None]] = []  # appended before use; read by the loop thread
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -257,6 +259,12 @@ class LiveLink:
                               self._sequence.lost, self._sequence.loss_fraction, errors, age,
                               "none" if first is None else first.stream_request, 0 if first is None else first.acks,
                               self._callback_errors)
+
+    def add_tick_hook(self, hook: Callable[[float], None]) -> None:
+        """Call ``hook(now)`` (now: monotonic s) on the loop thread once per loop pass (at least every
+        ``recv_timeout`` s), just before the outgoing queue is sent, so what it queues leaves in the same
+        pass. An exception in a hook is logged; the loop goes on."""
+        self._tick_hooks.append(hook)
 
     # ------------------------------------------------------------------ sending (any thread)
     def send(self, msg: Any) -> None:
@@ -367,6 +375,11 @@ class LiveLink:
                     log.warning("vehicle %s lost: no heartbeat for %.1f s", vehicle.source, self.settings.lost_after)
         for vehicle in vehicles:
             self._request_streams(conn, vehicle, now)
+        for hook in list(self._tick_hooks):
+            try:
+                hook(now)
+            except Exception:  # a hook's bug must not keep the queue from being sent
+                log.exception("live link tick hook failed")
         while True:
             try:
                 msg = self._outbox.get_nowait()

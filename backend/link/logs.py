@@ -43,9 +43,12 @@ from pyulog import ULog
 from backend.link.decode import (
     AUTOPILOT_ARDUPILOT,
     AUTOPILOT_PX4,
+    CommandAck,
     DataflashDecoder,
     Declination,
     Heartbeat,
+    MagCalProgress,
+    MagCalReport,
     MavlinkDecoder,
     OnboardAttitude,
     OnboardLocal,
@@ -206,6 +209,8 @@ class _Assembler:
             OnboardPosition: self.position.append, OnboardLocal: self.local.append, TruthState: self.truth.append,
             Parameter: self._parameter, Declination: self._declination, StatusText: self.status.append,
             Heartbeat: lambda r: None,  # the vehicle's identity comes from the decoder
+            # answers to a GCS's commands (a tlog keeps them): not part of the flight's data
+            CommandAck: lambda r: None, MagCalProgress: lambda r: None, MagCalReport: lambda r: None,
         }
 
     def add(self, records: Iterable[Record]) -> None:

@@ -1,7 +1,8 @@
 // REST calls of the dashboard: link connect/disconnect (POST/DELETE /api/links), log replay (/api/logs,
-// /api/replay, upload with progress) and the history reads. Failures carry the server's problem body.
+// /api/replay, upload with progress), commands to the vehicle (/api/commands, /api/modes) and the history
+// reads. Failures carry the server's problem body.
 
-import type { History, LogFile, Problem, ReplayStatus } from "./types";
+import type { CommandRecord, CommandRequest, History, LogFile, ModeTable, Problem, ReplayStatus } from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
 export class ApiError extends Error {
@@ -94,3 +95,10 @@ export async function fetchHistory(seconds: number, sysid: number | null): Promi
     throw e;
   }
 }
+
+/** Send a command to the vehicle (POST /api/commands): its record, state "queued"; results come in the frames. */
+export const submitCommand = (request: CommandRequest, token: string) =>
+  call<CommandRecord>("POST", "/api/commands", token, request);
+
+/** The flight modes vehicle ``sysid`` offers (GET /api/modes). */
+export const fetchModes = (sysid: number) => call<ModeTable>("GET", `/api/modes?sysid=${sysid}`, "");

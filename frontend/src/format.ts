@@ -12,20 +12,6 @@ export function fixed(x: number | null | undefined, digits = 1): string {
   return x == null || !Number.isFinite(x) ? "-" : x.toFixed(digits);
 }
 
-/** ArduPilot plane mode names by custom_mode (autopilot 3); other autopilots show the number. */
-const ARDUPLANE_MODES: Record<number, string> = {
-  0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB", 7: "CRUISE",
-  8: "AUTOTUNE", 10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF", 14: "AVOID_ADSB", 15: "GUIDED",
-  16: "INITIALISING", 17: "QSTABILIZE", 18: "QHOVER", 19: "QLOITER", 20: "QLAND", 21: "QRTL", 22: "QAUTOTUNE",
-  23: "QACRO", 24: "THERMAL", 25: "LOITER2QLAND",
-};
-const MAV_AUTOPILOT_ARDUPILOTMEGA = 3;
-
-export function modeName(autopilot: number, customMode: number): string {
-  const name = autopilot === MAV_AUTOPILOT_ARDUPILOTMEGA ? ARDUPLANE_MODES[customMode] : undefined;
-  return name ? `${name} (${customMode})` : `custom ${customMode}`;
-}
-
 /** MAV_TYPE names of the vehicles a ground station for flapping wings meets; others show the number. */
 const MAV_TYPES: Record<number, string> = {
   0: "generic", 1: "fixed wing", 2: "quadrotor", 10: "ground rover", 13: "hexarotor", 16: "flapping wing",

@@ -1,10 +1,11 @@
 // The Wingbeat dashboard: one reconnecting telemetry socket (of the picked vehicle) feeds the panels,
-// the replay controls and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
+// the replay controls, the commands panel and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
 // viser's own page in an iframe (/viser/).
 
 import "./style.css";
 import { connectLink, disconnectLink, fetchHistory, problemText } from "./api";
 import { DashboardCharts } from "./charts";
+import { CommandsPanel } from "./commands";
 import { byId } from "./dom";
 import { ReplayPanel } from "./replay";
 import { TelemetrySocket } from "./socket";
@@ -18,11 +19,13 @@ const TOKEN_KEY = "wingbeat.token";
 const token = byId<HTMLInputElement>("api-token");
 const charts = new DashboardCharts();
 const replay = new ReplayPanel(() => token.value);
+const commands = new CommandsPanel(() => token.value);
 
 function onFrame(frame: TelemetryFrame): void {
   renderLink(frame);
   renderVehicle(frame.vehicle);
   replay.render(frame.link);
+  commands.render(frame);
   picker.render(frame.vehicles ?? []);
   if (frame.vehicle) charts.pushFrame(frame.vehicle);
 }

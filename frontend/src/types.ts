@@ -79,6 +79,8 @@ export interface Heartbeat {
   autopilot: number;
   base_mode: number;
   custom_mode: number;
+  /** The mode as the server names it for this autopilot and vehicle type: "AUTO (10)", or "mode 10". */
+  mode: string;
   armed: boolean;
 }
 
@@ -97,6 +99,49 @@ export interface Vehicle {
   measured: { gps_alt: number | null; baro_alt: number | null };
 }
 
+export type CommandState =
+  | "queued" | "sent" | "in_progress" | "accepted" | "denied" | "unsupported" | "temporarily_rejected"
+  | "failed" | "cancelled" | "timed_out";
+
+/** A command to the vehicle and its result (backend/link/commands.py CommandRecord); times Unix s. */
+export interface CommandRecord {
+  id: number;
+  kind: "mode" | "calibrate" | "cancel_mag_cal";
+  params: { mode?: string; custom_mode?: number; sensor?: string };
+  sysid: number;
+  compid: number;
+  command: number;
+  command_name: string;
+  state: CommandState;
+  progress: number | null; // %
+  attempts: number;
+  created: number;
+  sent: number | null;
+  updated: number;
+  finished: number | null;
+  result: string | null; // MAV_RESULT name of the last ACK
+  text: string;
+  vehicle_text: string[];
+  report: { compasses: Record<string, unknown>; progress: Record<string, number>; saved: boolean | null } | null;
+  confirmed: boolean | null;
+}
+
+/** GET /api/modes: the flight modes a vehicle offers (family null: set modes by number). */
+export interface ModeTable {
+  sysid: number;
+  autopilot: number | null;
+  mav_type: number | null;
+  family: string | null;
+  modes: { number: number; name: string }[];
+  current: number | null;
+}
+
+/** POST /api/commands bodies. */
+export type CommandRequest =
+  | { kind: "mode"; mode: string | number; sysid?: number }
+  | { kind: "calibrate"; sensor: "gyro" | "accel" | "baro" | "mag"; confirm: boolean; sysid?: number }
+  | { kind: "cancel_mag_cal"; sysid?: number };
+
 export interface TelemetryFrame {
   type: "telemetry";
   seq: number;
@@ -104,6 +149,8 @@ export interface TelemetryFrame {
   time: number; // server Unix s
   link: Link | null;
   vehicle: Vehicle | null;
+  /** The newest commands (of every vehicle), newest first. */
+  commands?: CommandRecord[];
   vehicles?: VehicleSummary[];
   trajectory: { next_cursor: number } | null;
 }

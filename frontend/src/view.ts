@@ -1,7 +1,7 @@
 // Rendering a telemetry frame into the page (stable element ids, used by tests/browser).
 
 import { byId } from "./dom";
-import { deg, fixed, modeName } from "./format";
+import { deg, fixed } from "./format";
 import type { LinkSourceHealth, TelemetryFrame, Vec3, Vehicle } from "./types";
 
 /** Cross-check angle (deg) above which the cross-check shows the warning colour. */
@@ -43,7 +43,7 @@ export function renderLink(frame: TelemetryFrame): void {
 export function renderVehicle(v: Vehicle | null): void {
   const hb = v?.heartbeat ?? null;
   setText("sysid", v ? String(v.sysid) : "-");
-  setText("mode", hb ? modeName(hb.autopilot, hb.custom_mode) : "-");
+  setText("mode", hb ? hb.mode : "-");
   setText("armed", hb ? (hb.armed ? "ARMED" : "disarmed") : "-");
   byId("armed").dataset.armed = hb ? String(hb.armed) : "";
   const hs = v?.height_source ?? "-";

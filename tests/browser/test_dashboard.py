@@ -120,6 +120,7 @@ def frame(seq: int, t: float, sysid: int, custom_mode: int, armed: bool) -> str:
                  "wingbeat_freq": 5.0},
         "onboard": {"attitude": None, "position": None},
         "heartbeat": {"t": t, "mav_type": 16, "autopilot": 3, "base_mode": 129, "custom_mode": custom_mode,
+                      "mode": {5: "FBWA (5)", 0: "MANUAL (0)"}[custom_mode],
                       "armed": armed},
         "innovations": {"baro": 0.5 * seq, "gps_n": 1.0},
     }

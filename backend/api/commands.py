@@ -1,0 +1,134 @@
+"""Commands to the vehicle: set a flight mode, calibrate a sensor, cancel a compass calibration; read the
+commands and their results; the modes a vehicle offers.
+
+    POST /api/commands {"kind": "mode", "mode": "LOITER"}                       (token required)
+    POST /api/commands {"kind": "calibrate", "sensor": "gyro", "confirm": true}   (gyro, accel, baro, mag)
+    POST /api/commands {"kind": "cancel_mag_cal"}
+    GET  /api/commands, GET /api/commands/{id}, GET /api/modes?sysid=
+
+Every POST takes an optional ``sysid`` (default: the first vehicle heard on the link) and answers 201 with
+the command's record (``backend.link.commands.CommandRecord``, state "queued"); its progress and result
+follow in the telemetry frames (``commands``) and in ``GET /api/commands/{id}``. Calibrations need
+``"confirm": true`` (428 otherwise): the vehicle must be still and disarmed. Only a live link takes
+commands (409 for a log replay or without a source); 409 too while a command of the same MAV_CMD is in
+flight on that vehicle or when the vehicle is lost; 422 for an unknown mode.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Path, Query
+from pydantic import BaseModel, ConfigDict, Field
+
+from backend.api.deps import SourcesDep, StoreDep, TokenDep
+from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.ingest import Sources
+from backend.link.commands import (
+    CommandInvalid,
+    CommandRefused,
+    CommandService,
+    CommandSettings,
+    Sensor,
+    mode_table_body,
+)
+
+router = APIRouter(prefix="/api", responses=PROBLEM_RESPONSES)
+
+COMMANDS_KEPT = CommandSettings().keep  # what GET /api/commands can list
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    sysid: int | None = Field(None, ge=1, le=255, description="target vehicle; default: the first heard")
+    confirm: bool = Field(False, description="the user confirmed a dangerous command (calibrations need it)")
+
+
+class ModeRequest(_Request):
+    """Set the flight mode: a name of the vehicle's table (GET /api/modes) or a custom_mode number."""
+
+    kind: Literal["mode"]
+    mode: str | int = Field(description="e.g. \"LOITER\", or 12")
+
+
+class CalibrateRequest(_Request):
+    """Calibrate a sensor; needs ``confirm``: the vehicle must be still and disarmed."""
+
+    kind: Literal["calibrate"]
+    sensor: Sensor
+
+
+class CancelMagCalRequest(_Request):
+    """Cancel the running compass calibration."""
+
+    kind: Literal["cancel_mag_cal"]
+
+
+CommandRequest = Annotated[ModeRequest | CalibrateRequest | CancelMagCalRequest, Field(discriminator="kind")]
+
+SENSOR_WORDS: dict[Sensor, str] = {"gyro": "gyroscopes", "accel": "accelerometers", "baro": "barometer",
+                                   "mag": "compass"}
+
+
+def get_commands(sources: Sources) -> CommandService:
+    """The live link's command service; 409 when the source takes no commands."""
+    service = sources.commands
+    if service is None:
+        what = "there is no source" if sources.kind is None else f"the source is a {sources.kind}: {sources.target}"
+        raise HTTPException(409, f"commands need a live link to a vehicle ({what}); connect one with POST /api/links")
+    return service
+
+
+def _confirmed(body: ModeRequest | CalibrateRequest | CancelMagCalRequest) -> None:
+    if isinstance(body, CalibrateRequest) and not body.confirm:
+        raise HTTPException(428, f"calibrating the {SENSOR_WORDS[body.sensor]} needs \"confirm\": true - the vehicle "
+                                 "must be still and disarmed (ArduPilot refuses calibration while armed)")
+
+
+@router.post("/commands", status_code=201, responses={
+    409: {"model": Problem, "description": "no live link, the vehicle is lost, or a command of that MAV_CMD is "
+                                           "in flight"},
+    428: {"model": Problem, "description": "a calibration without \"confirm\": true"}})
+def submit(body: CommandRequest, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
+    """Send a command to the vehicle; 201 with its record (state "queued"; results follow in the frames)."""
+    _confirmed(body)
+    service = get_commands(sources)
+    try:
+        if isinstance(body, ModeRequest):
+            record = service.submit_mode(body.mode, body.sysid)
+        elif isinstance(body, CalibrateRequest):
+            record = service.submit_calibration(body.sensor, body.sysid)
+        else:
+            record = service.submit_cancel_mag_cal(body.sysid)
+    except CommandInvalid as exc:
+        raise HTTPException(422, str(exc)) from exc
+    except CommandRefused as exc:
+        raise HTTPException(409, str(exc)) from exc
+    return record.as_dict()
+
+
+@router.get("/commands")
+def recent(store: StoreDep, limit: Annotated[int, Query(ge=1, le=COMMANDS_KEPT)] = COMMANDS_KEPT,
+           ) -> list[dict[str, Any]]:
+    """The latest commands of the current source, newest first (empty for a source without commands)."""
+    return store.commands(limit)
+
+
+@router.get("/commands/{command_id}")
+def one(store: StoreDep, command_id: Annotated[int, Path(ge=1)]) -> dict[str, Any]:
+    """One command's record; 404 when unknown (or forgotten: only the latest are kept)."""
+    record = next((r for r in store.commands() if r["id"] == command_id), None)
+    if record is None:
+        raise HTTPException(404, f"no command {command_id} (only the latest {COMMANDS_KEPT} of this source are kept)")
+    return record
+
+
+@router.get("/modes")
+def modes(store: StoreDep, sysid: Annotated[int | None, Query(ge=0, le=255)] = None) -> dict[str, Any]:
+    """The flight modes the vehicle offers (by its HEARTBEAT's autopilot and type): ``family`` ("ArduPlane",
+    "ArduCopter", or None: set modes by number), ``modes`` [{"number", "name"}], ``current`` custom_mode."""
+    snapshot = store.snapshot(sysid)
+    if snapshot is None:
+        raise HTTPException(404, "no vehicle yet (or that sysid is unknown): its modes are unknown")
+    return mode_table_body(snapshot["sysid"], snapshot["heartbeat"])

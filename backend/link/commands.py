@@ -1,0 +1,661 @@
+"""Commands to a vehicle on a live link: the lifecycle of one command, from the request to a clear result.
+
+    service = CommandService(link, on_change=store.set_commands)   # link: a LiveLink (started or not)
+    record = service.submit_mode("LOITER", sysid=1)                  # a CommandRecord, state "queued"
+    record = service.submit_calibration("gyro")                      # the first vehicle heard
+    service.get(record.id).state                                     # "sent", "in_progress", "accepted", ...
+
+Lifecycle (the MAVLink command protocol, as ArduPilot answers it). A submitted command is ``queued``; the
+link thread's next pass (:meth:`CommandService.tick`, a LiveLink tick hook) sends its COMMAND_LONG:
+``sent``, attempt 1. Without any answer within ``retry_interval`` s it is sent again with ``confirmation``
+1, 2, ... up to ``retries`` times, then it is ``timed_out`` ("no answer after N attempts"). The answer is
+the vehicle's COMMAND_ACK for that MAV_CMD:
+
+* IN_PROGRESS: ``in_progress`` (with the ack's progress %): no more retries, and the command has
+  ``progress_timeout`` s from each IN_PROGRESS (calibrations run for seconds to minutes) before it times out;
+* ACCEPTED -> ``accepted``; DENIED -> ``denied``; UNSUPPORTED -> ``unsupported``; TEMPORARILY_REJECTED ->
+  ``temporarily_rejected``; FAILED (and anything else) -> ``failed``; each with a text saying what it means
+  and the STATUSTEXTs the vehicle sent meanwhile (ArduPilot explains a refusal there, e.g. "Disarm for
+  compass calibration").
+
+An ACK names the command, not the request, so one command per MAV_CMD is in flight per vehicle: a second
+is refused (:class:`CommandRefused`), and a late ACK of an earlier attempt answers the one in flight. A
+vehicle the link reports lost (no HEARTBEAT for ``lost_after`` s) times its commands out with that reason.
+
+Modes: MAV_CMD_DO_SET_MODE, param1 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 the custom mode, named from
+:data:`MODE_TABLES` by the vehicle's HEARTBEAT (ArduPlane's numbers for fixed and flapping wings - the
+simulator is type 16 -, ArduCopter's for rotors; other vehicles take mode numbers). After the ACK the next
+HEARTBEAT confirms it (``confirmed``): ArduPlane accepts AUTO without a mission and falls back to RTL at
+once, which the text then says. A HEARTBEAT that shows the asked mode (changed since the request) before
+any ACK also accepts the command (its ACK was lost).
+
+Calibrations (MAV_CMD_PREFLIGHT_CALIBRATION): gyro param1 = 1; barometer param3 = 1; accelerometer
+param5 = 4, ArduPilot's "simple" one-position calibration (offsets from a still, level vehicle) -
+param5 = 1 starts the 6-position dialogue (ACCELCAL_VEHICLE_POS messages, the GCS prompting each pose),
+which this dashboard does not drive, and 2 is board-level trim only. ArduPilot runs gyro and accel
+calibrations inside the command handler and acks only when done (a few s), and it does not recognise a
+resend as a retry (it would calibrate again), so these are resent only after ``calibration_retry_interval``.
+ArduPilot refuses calibration while armed (TEMPORARILY_REJECTED; the text says to disarm).
+
+Compass (MAV_CMD_DO_START_MAG_CAL: all compasses, retry on failure, no autosave): ``in_progress`` with the
+lowest completion % of the compasses in MAG_CAL_PROGRESS (ArduPilot SITL stays at 0 % if the vehicle is not
+turned), each progress message extending the deadline; the MAG_CAL_REPORT of every compass seen ends it
+(``report``: per compass status, fitness and offsets mGauss, autosaved). All SUCCESS and not autosaved: the
+service sends MAV_CMD_DO_ACCEPT_MAG_CAL and the command is ``accepted`` on its ACK (ArduPilot then wants a
+reboot before arming). A failure is ``failed`` with the statuses. ``submit_cancel_mag_cal`` sends
+MAV_CMD_DO_CANCEL_MAG_CAL; its ACCEPTED ``cancelled`` the running compass calibration.
+
+Thread-safety: one lock guards every command; ``submit_*`` and the readers run on any thread, ``tick`` and
+the ``on_*`` feeds on the link thread (the ingest routes the vehicle's records to them). ``on_change``
+is called with the lock held, so the published lists arrive in order; it must not call back into the service.
+Times: ``created`` .. ``finished`` are Unix s (wall clock, for people); deadlines use ``clock`` (monotonic s).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from types import MappingProxyType
+from typing import Any, Literal, Protocol
+
+from backend.link.decode import CommandAck, Heartbeat, MagCalProgress, MagCalReport, mavlink
+
+log = logging.getLogger(__name__)
+
+CommandKind = Literal["mode", "calibrate", "cancel_mag_cal"]
+Sensor = Literal["gyro", "accel", "baro", "mag"]
+CommandState = Literal["queued", "sent", "in_progress", "accepted", "denied", "unsupported", "temporarily_rejected",
+                       "failed", "cancelled", "timed_out"]
+FINAL_STATES: frozenset[str] = frozenset({"accepted", "denied", "unsupported", "temporarily_rejected", "failed",
+                                          "cancelled", "timed_out"})
+SENSORS: tuple[Sensor, ...] = ("gyro", "accel", "baro", "mag")
+
+ARDUPLANE_MODES: Mapping[int, str] = MappingProxyType({
+    0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB", 7: "CRUISE",
+    8: "AUTOTUNE", 10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF", 15: "GUIDED", 24: "THERMAL"})
+"""ArduPlane custom_mode -> name: the modes a GCS sets on a plane (not INITIALISING 16, AVOID_ADSB 14, the
+QuadPlane Q modes)."""
+ARDUCOPTER_MODES: Mapping[int, str] = MappingProxyType({
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE", 9: "LAND",
+    11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW",
+    20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
+    27: "AUTO_RTL", 28: "TURTLE"})
+"""ArduCopter custom_mode -> name."""
+_PLANE_TYPES = (mavlink.MAV_TYPE_FIXED_WING, 16)  # 16: MAV_TYPE_FLAPPING_WING, the simulator
+_ROTOR_TYPES = (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_COAXIAL, mavlink.MAV_TYPE_HELICOPTER,
+                mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_TYPE_TRICOPTER)
+MODE_TABLES: Mapping[str, Mapping[int, str]] = MappingProxyType({"ArduPlane": ARDUPLANE_MODES,
+                                                                   "ArduCopter": ARDUCOPTER_MODES})
+"""Firmware family -> its mode table (:func:`mode_family` picks one from a HEARTBEAT)."""
+
+_RESULT_STATES: Mapping[int, CommandState] = MappingProxyType({
+    mavlink.MAV_RESULT_ACCEPTED: "accepted", mavlink.MAV_RESULT_DENIED: "denied",
+    mavlink.MAV_RESULT_UNSUPPORTED: "unsupported", mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "temporarily_rejected",
+    mavlink.MAV_RESULT_FAILED: "failed", 6: "cancelled"})  # 6: MAV_RESULT_CANCELLED (newer MAVLink)
+_MEANING: Mapping[str, str] = MappingProxyType({
+    "denied": "the vehicle refuses this command", "unsupported": "the vehicle does not know this command",
+    "temporarily_rejected": "the vehicle refuses it for now", "failed": "the vehicle could not do it",
+    "cancelled": "the vehicle cancelled it"})
+_HINTS: Mapping[tuple[str, str], str] = MappingProxyType({
+    ("calibrate", "temporarily_rejected"): "ArduPilot refuses calibration while armed or while another calibration "
+                                           "runs: disarm, keep the vehicle still and try again",
+    ("calibrate", "failed"): "the vehicle moved or was not level, or is armed (compass): keep it still and disarmed",
+    ("mode", "failed"): "the vehicle has no such mode or cannot enter it now",
+    ("mode", "denied"): "the vehicle refuses custom modes",
+})
+_MAG_CAL_STATUS = {k: v.name.removeprefix("MAG_CAL_") for k, v in mavlink.enums["MAG_CAL_STATUS"].items()}
+VEHICLE_TEXT_KEEP = 10  # STATUSTEXTs kept per command
+
+
+def mode_family(autopilot: int | None, mav_type: int | None) -> str | None:
+    """The firmware family whose mode numbers a vehicle uses ("ArduPlane", "ArduCopter"), None when unknown
+    (not ArduPilot, or a vehicle type without a table)."""
+    if autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return None
+    if mav_type in _PLANE_TYPES:
+        return "ArduPlane"
+    if mav_type in _ROTOR_TYPES:
+        return "ArduCopter"
+    return None
+
+
+def mode_names(autopilot: int | None, mav_type: int | None) -> Mapping[int, str]:
+    """custom_mode -> name of the modes a vehicle offers (empty when unknown: set modes by number)."""
+    family = mode_family(autopilot, mav_type)
+    return MODE_TABLES[family] if family else MappingProxyType({})
+
+
+def mode_label(custom_mode: int, names: Mapping[int, str]) -> str:
+    """A mode as people read it: "LOITER (12)", or "mode 12" without a name."""
+    name = names.get(custom_mode)
+    return f"{name} ({custom_mode})" if name else f"mode {custom_mode}"
+
+
+def result_name(result: int) -> str:
+    """The MAV_RESULT enum name of ``result`` ("MAV_RESULT_ACCEPTED"), or "MAV_RESULT_<n>" for an unknown value."""
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT_{result}"
+
+
+def command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD_{command}"
+
+
+class CommandError(Exception):
+    """A command that cannot be submitted; the message says why."""
+
+
+class CommandRefused(CommandError):
+    """Not now: a command of that MAV_CMD is in flight, or the vehicle is unknown or lost (HTTP 409)."""
+
+
+class CommandInvalid(CommandError, ValueError):
+    """A request that can never be right: an unknown mode name or sensor (HTTP 422)."""
+
+
+@dataclass(frozen=True)
+class CommandSettings:
+    """Retries and timeouts, s (monotonic); ``keep``: commands kept (the oldest finished ones are forgotten)."""
+
+    retry_interval: float = 1.5  # without any answer, before the command is sent again
+    retries: int = 3  # resends after the first attempt
+    calibration_retry_interval: float = 5.0  # the same for gyro and accel calibrations (ArduPilot acks when done)
+    progress_timeout: float = 30.0  # after an IN_PROGRESS or MAG_CAL_PROGRESS, before a running command times out
+    keep: int = 50
+
+    def __post_init__(self) -> None:
+        for name in ("retry_interval", "calibration_retry_interval", "progress_timeout"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"CommandSettings.{name} must be a finite number of s > 0, got {value!r}")
+        if not (isinstance(self.retries, int) and self.retries >= 0):
+            raise ValueError(f"CommandSettings.retries must be an integer >= 0, got {self.retries!r}")
+        if not (isinstance(self.keep, int) and self.keep >= 1):
+            raise ValueError(f"CommandSettings.keep must be an integer >= 1, got {self.keep!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRecord:
+    """One command as the user sees it (a snapshot).
+
+    id: sequential; kind and params: what was asked ({"mode", "custom_mode"} / {"sensor"}); sysid, compid: the
+    target; command: the MAV_CMD being sent (or last sent); state: module docstring; progress: % (None
+    before any); attempts: COMMAND_LONGs sent; created / sent / updated / finished: Unix s (None: not yet);
+    result: the MAV_RESULT name of the last ACK; text: what happened, in words; vehicle_text: the vehicle's
+    STATUSTEXTs while in flight; report: the compass calibration's result; confirmed: for a mode, whether
+    the HEARTBEAT after it shows that mode (None: not seen yet, or not a mode command).
+    """
+
+    id: int
+    kind: CommandKind
+    params: Mapping[str, Any]
+    sysid: int
+    compid: int
+    command: int
+    command_name: str
+    state: CommandState
+    progress: float | None
+    attempts: int
+    created: float
+    sent: float | None
+    updated: float
+    finished: float | None
+    result: str | None
+    text: str
+    vehicle_text: tuple[str, ...]
+    report: Mapping[str, Any] | None
+    confirmed: bool | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        out = asdict(self)
+        out["params"], out["vehicle_text"] = dict(self.params), list(self.vehicle_text)
+        return out
+
+
+class CommandLink(Protocol):
+    """What the service needs of a link (a :class:`~backend.link.live.LiveLink`)."""
+
+    settings: Any  # .source_system, .lost_after
+    router: Any  # .vehicles: sysid -> (sysid, compid)
+
+    @property
+    def health(self) -> Any: ...  # .vehicle (first heard), .vehicles (sysids up)
+
+    def add_tick_hook(self, hook: Callable[[float], None]) -> None: ...
+
+    def send_command_long(self, command: int, *params: float, confirmation: int = 0,
+                          target: tuple[int, int] | None = None) -> None: ...
+
+
+@dataclass
+class _Command:
+    """A command's mutable lifecycle (guarded by the service's lock)."""
+
+    id: int
+    kind: CommandKind
+    params: dict[str, Any]
+    target: tuple[int, int]
+    command: int  # the MAV_CMD sent now
+    mav_params: tuple[float, ...]
+    uses: frozenset[int]  # every MAV_CMD it may be waiting an ACK of (one in flight per MAV_CMD and vehicle)
+    retry_interval: float
+    created: float
+    state: CommandState = "queued"
+    progress: float | None = None
+    attempts: int = 0
+    tries: int = 0  # sends of the current COMMAND_LONG
+    sent: float | None = None
+    updated: float = 0.0
+    finished: float | None = None
+    result: str | None = None
+    text: str = "queued"
+    vehicle_text: list[str] = field(default_factory=list)
+    next_send: float = 0.0  # monotonic s: resend when no answer came by then
+    deadline: float = math.inf  # monotonic s: in progress, time out then
+    custom_mode: int | None = None  # mode: asked
+    mode_before: int | None = None  # mode: the heartbeat's custom_mode at submission
+    confirmed: bool | None = None
+    compasses: dict[int, int] = field(default_factory=dict)  # mag: compass id -> completion %
+    reports: dict[int, dict[str, Any]] = field(default_factory=dict)  # mag: compass id -> its report
+    saved: bool | None = None  # mag: the result is stored on the vehicle
+    summary: str = ""  # mag: the reports in words
+
+    @property
+    def done(self) -> bool:
+        return self.state in FINAL_STATES
+
+    @property
+    def waiting(self) -> bool:
+        """Sent and waiting for an ACK of ``command`` (not a compass calibration collecting samples)."""
+        return self.state == "sent" or (self.state == "in_progress" and self.tries > 0)
+
+    def record(self) -> CommandRecord:
+        report = None
+        if self.reports or self.kind == "calibrate" and self.params.get("sensor") == "mag" and self.compasses:
+            report = {"compasses": {str(k): dict(v) for k, v in sorted(self.reports.items())},
+                      "progress": {str(k): v for k, v in sorted(self.compasses.items())}, "saved": self.saved}
+        return CommandRecord(self.id, self.kind, dict(self.params), self.target[0], self.target[1], self.command,
+                             command_name(self.command), self.state, self.progress, self.attempts, self.created,
+                             self.sent, self.updated, self.finished, self.result, self.text,
+                             tuple(self.vehicle_text), report, self.confirmed)
+
+
+class CommandService:
+    """The command lifecycle on one link (module docstring). Registers :meth:`tick` as the link's tick hook."""
+
+    def __init__(self, link: CommandLink, settings: CommandSettings = CommandSettings(),
+                 on_change: Callable[[list[dict[str, Any]]], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.link = link
+        self.settings = settings
+        self.on_change = on_change
+        self.clock = clock
+        self._lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._commands: list[_Command] = []  # oldest first
+        self._heartbeats: dict[int, Heartbeat] = {}  # sysid -> its latest
+        link.add_tick_hook(self.tick)
+
+    # ------------------------------------------------------------------ reading (any thread)
+    def records(self, limit: int | None = None) -> list[CommandRecord]:
+        """The commands, newest first (at most ``limit``)."""
+        with self._lock:
+            newest = self._commands[::-1][:limit]
+            return [c.record() for c in newest]
+
+    def get(self, command_id: int) -> CommandRecord | None:
+        with self._lock:
+            c = self._find(command_id)
+            return None if c is None else c.record()
+
+    # ------------------------------------------------------------------ submitting (any thread)
+    def submit_mode(self, mode: str | int, sysid: int | None = None) -> CommandRecord:
+        """Set the vehicle's flight mode by name (its family's table) or custom_mode number (any vehicle)."""
+        with self._lock:
+            target = self._target(sysid)
+            hb = self._heartbeats.get(target[0])
+            if hb is None:
+                raise CommandRefused(f"no HEARTBEAT from vehicle {target[0]} yet: its modes are unknown")
+            names = mode_names(hb.autopilot, hb.mav_type)
+            number = _resolve_mode(mode, names, mode_family(hb.autopilot, hb.mav_type))
+            c = self._add("mode", {"mode": names.get(number, str(number)), "custom_mode": number}, target,
+                          mavlink.MAV_CMD_DO_SET_MODE,
+                          (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(number)),
+                          frozenset({mavlink.MAV_CMD_DO_SET_MODE}), self.settings.retry_interval)
+            c.custom_mode, c.mode_before = number, hb.custom_mode
+            return self._changed(c)
+
+    def submit_calibration(self, sensor: Sensor, sysid: int | None = None) -> CommandRecord:
+        """Calibrate ``sensor`` ("gyro", "accel", "baro", "mag"; module docstring for the parameters)."""
+        if sensor not in SENSORS:
+            raise CommandInvalid(f"unknown sensor {sensor!r}; one of {', '.join(SENSORS)}")
+        with self._lock:
+            target = self._target(sysid)
+            if sensor == "mag":
+                # mask 0 = every compass, retry on failure, no autosave (the service accepts), no delay, no reboot
+                c = self._add("calibrate", {"sensor": sensor}, target, mavlink.MAV_CMD_DO_START_MAG_CAL,
+                              (0.0, 1.0, 0.0, 0.0, 0.0),
+                              frozenset({mavlink.MAV_CMD_DO_START_MAG_CAL, mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL}),
+                              self.settings.retry_interval)
+            else:
+                p = {"gyro": (1.0, 0.0, 0.0, 0.0, 0.0), "baro": (0.0, 0.0, 1.0, 0.0, 0.0),
+                     "accel": (0.0, 0.0, 0.0, 0.0, 4.0)}[sensor]
+                s = self.settings
+                interval = s.retry_interval if sensor == "baro" else s.calibration_retry_interval
+                c = self._add("calibrate", {"sensor": sensor}, target, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, p,
+                              frozenset({mavlink.MAV_CMD_PREFLIGHT_CALIBRATION}), interval)
+            return self._changed(c)
+
+    def submit_cancel_mag_cal(self, sysid: int | None = None) -> CommandRecord:
+        """Cancel the vehicle's compass calibration (MAV_CMD_DO_CANCEL_MAG_CAL, every compass)."""
+        with self._lock:
+            target = self._target(sysid)
+            c = self._add("cancel_mag_cal", {}, target, mavlink.MAV_CMD_DO_CANCEL_MAG_CAL, (0.0,),
+                          frozenset({mavlink.MAV_CMD_DO_CANCEL_MAG_CAL}), self.settings.retry_interval)
+            return self._changed(c)
+
+    def close(self, reason: str = "the link was closed") -> None:
+        """Time out every unfinished command with ``reason`` (the link is going away)."""
+        with self._lock:
+            for c in self._commands:
+                if not c.done:
+                    self._finish(c, "timed_out", f"no answer: {reason}")
+            self._publish()
+
+    # ------------------------------------------------------------------ the link thread
+    def tick(self, now: float) -> None:
+        """Send queued commands, resend unanswered ones, time out the overdue and those of lost vehicles.
+        ``now`` is the link's monotonic time; deadlines use ``clock`` (the same clock by default)."""
+        now = self.clock()
+        with self._lock:
+            open_ = [c for c in self._commands if not c.done]
+            if not open_:
+                return
+            up = set(self.link.health.vehicles)
+            changed = False
+            for c in open_:
+                if c.target[0] not in up:
+                    lost_after = getattr(self.link.settings, "lost_after", None)
+                    since = f" for {lost_after:g} s" if lost_after else ""
+                    self._finish(c, "timed_out", f"link lost: no HEARTBEAT from vehicle {c.target[0]}{since}")
+                elif c.state == "queued" or c.state == "sent" and now >= c.next_send:
+                    self._send(c, now)
+                elif c.state == "in_progress" and now >= c.deadline:
+                    self._finish(c, "timed_out", f"no progress for {self.settings.progress_timeout:g} s "
+                                                 f"(last: {c.text})")
+                else:
+                    continue
+                changed = True
+            if changed:
+                self._publish()
+
+    def on_ack(self, ack: CommandAck) -> None:
+        """A COMMAND_ACK of vehicle ``ack.sysid`` (ACKs addressed to another GCS are ignored)."""
+        if ack.target_system not in (0, self.link.settings.source_system):
+            return
+        now = self.clock()
+        with self._lock:
+            c = next((c for c in self._commands if not c.done and c.waiting and c.target[0] == ack.sysid
+                      and c.command == ack.command), None)
+            if c is None:
+                return
+            c.result = result_name(ack.result)
+            c.updated = time.time()
+            if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                c.state, c.deadline = "in_progress", now + self.settings.progress_timeout
+                if 0 <= ack.progress <= 100:
+                    c.progress = float(ack.progress)
+                c.text = "in progress" + ("" if c.progress is None else f": {c.progress:g} %")
+            elif ack.result == mavlink.MAV_RESULT_ACCEPTED:
+                self._accepted(c, now)
+            else:
+                state = _RESULT_STATES.get(ack.result, "failed")
+                hint = _HINTS.get((c.kind, state), _MEANING.get(state, ""))
+                what = "saving the compass calibration" if c.command == mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL else ""
+                self._finish(c, state, f"{c.result.removeprefix('MAV_RESULT_')}"
+                                       f"{' ' + what if what else ''}: {hint}")
+            self._publish()
+
+    def on_heartbeat(self, hb: Heartbeat) -> None:
+        """A HEARTBEAT of vehicle ``hb.sysid``: its modes, and the confirmation of mode commands."""
+        with self._lock:
+            self._heartbeats[hb.sysid] = hb
+            changed = False
+            for c in self._commands:
+                if c.kind != "mode" or c.target[0] != hb.sysid or c.custom_mode is None:
+                    continue
+                if c.done and c.state == "accepted" and c.confirmed is None:
+                    self._confirm(c, hb)
+                    changed = True
+                elif not c.done and c.state != "queued" and hb.custom_mode == c.custom_mode != c.mode_before:
+                    self._finish(c, "accepted", "no ACK came, but the HEARTBEAT shows the mode")
+                    self._confirm(c, hb)
+                    changed = True
+            if changed:
+                self._publish()
+
+    def on_status(self, sysid: int, text: str) -> None:
+        """A STATUSTEXT of vehicle ``sysid``: kept with its commands in flight (ArduPilot explains refusals there)."""
+        with self._lock:
+            changed = False
+            for c in self._commands:
+                if not c.done and c.state != "queued" and c.target[0] == sysid:
+                    c.vehicle_text = (c.vehicle_text + [text])[-VEHICLE_TEXT_KEEP:]
+                    changed = True
+            if changed:
+                self._publish()
+
+    def on_mag_progress(self, sysid: int, progress: MagCalProgress) -> None:
+        """A MAG_CAL_PROGRESS of vehicle ``sysid``: the running compass calibration's completion."""
+        now = self.clock()
+        with self._lock:
+            c = self._mag_cal(sysid)
+            if c is None or c.command != mavlink.MAV_CMD_DO_START_MAG_CAL:
+                return
+            c.compasses[progress.compass_id] = progress.completion_pct
+            c.progress = float(min(c.compasses.values()))
+            c.state, c.tries, c.deadline = "in_progress", 0, now + self.settings.progress_timeout
+            c.updated = time.time()
+            ids = ", ".join(str(k) for k in sorted(c.compasses))
+            c.text = f"turn the vehicle through every orientation: {c.progress:g} % (attempt {progress.attempt}, " \
+                     f"compass {ids})"
+            self._publish()
+
+    def on_mag_report(self, sysid: int, report: MagCalReport) -> None:
+        """A MAG_CAL_REPORT of vehicle ``sysid``: one compass is done; when all are, the result (and the accept)."""
+        now = self.clock()
+        with self._lock:
+            c = self._mag_cal(sysid)
+            if c is None or c.command != mavlink.MAV_CMD_DO_START_MAG_CAL:
+                return
+            c.reports[report.compass_id] = {
+                "status": _MAG_CAL_STATUS.get(report.cal_status, str(report.cal_status)),
+                "autosaved": report.autosaved, "fitness_mgauss": report.fitness,
+                "offsets_mgauss": report.offsets.tolist(), "diag": report.diag.tolist(),
+                "offdiag": report.offdiag.tolist(), "scale_factor": report.scale_factor}
+            c.compasses.setdefault(report.compass_id, 100)
+            c.updated = time.time()
+            if set(c.compasses) - set(c.reports):
+                self._publish()
+                return  # other compasses still running
+            c.summary = summary = "; ".join(
+                f"compass {k}: {r['status']}, fitness {r['fitness_mgauss']:.1f} mG, offsets "
+                f"{', '.join(f'{x:.0f}' for x in r['offsets_mgauss'])} mG" for k, r in sorted(c.reports.items()))
+            if any(r["status"] != "SUCCESS" for r in c.reports.values()):
+                c.saved = False
+                self._finish(c, "failed", f"compass calibration failed: {summary}")
+            elif all(r["autosaved"] for r in c.reports.values()):
+                c.saved, c.progress = True, 100.0
+                self._finish(c, "accepted", f"saved by the vehicle: {summary}; {_REBOOT}")
+            else:  # the vehicle waits for the GCS to accept the result
+                c.progress, c.text = 100.0, f"done, saving: {summary}"
+                c.command, c.mav_params, c.tries, c.state = mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, (0.0,), 0, "sent"
+                c.result = None
+                self._send(c, now)
+            self._publish()
+
+    # ------------------------------------------------------------------ helpers (lock held)
+    def _find(self, command_id: int) -> _Command | None:
+        return next((c for c in self._commands if c.id == command_id), None)
+
+    def _mag_cal(self, sysid: int) -> _Command | None:
+        return next((c for c in self._commands if not c.done and c.target[0] == sysid and c.kind == "calibrate"
+                     and c.params.get("sensor") == "mag"), None)
+
+    def _target(self, sysid: int | None) -> tuple[int, int]:
+        health = self.link.health
+        if sysid is None:
+            if health.vehicle is None:
+                raise CommandRefused("no vehicle heard on the link yet")
+            sysid = health.vehicle[0]
+        target = self.link.router.vehicles.get(sysid)
+        if target is None:
+            raise CommandRefused(f"no vehicle {sysid} heard on the link")
+        if sysid not in health.vehicles:
+            raise CommandRefused(f"vehicle {sysid} is lost (no HEARTBEAT): the command would not reach it")
+        return target
+
+    def _add(self, kind: CommandKind, params: dict[str, Any], target: tuple[int, int], command: int,
+             mav_params: tuple[float, ...], uses: frozenset[int], retry_interval: float) -> _Command:
+        busy = next((c for c in self._commands if not c.done and c.target[0] == target[0] and c.uses & uses), None)
+        if busy is not None:
+            raise CommandRefused(f"command {busy.id} ({_describe(busy)}) is still {busy.state.replace('_', ' ')} on "
+                                 f"vehicle {target[0]}: one {command_name(next(iter(busy.uses & uses)))} at a "
+                                 f"time (an ACK names only the command)")
+        wall = time.time()
+        c = _Command(next(self._ids), kind, params, target, command, mav_params, uses, retry_interval, wall,
+                     updated=wall)
+        self._commands.append(c)
+        done = [x for x in self._commands if x.done]
+        for old in done[:max(0, len(self._commands) - self.settings.keep)]:
+            self._commands.remove(old)
+        return c
+
+    def _changed(self, c: _Command) -> CommandRecord:
+        self._publish()
+        return c.record()
+
+    def _send(self, c: _Command, now: float) -> None:
+        """(Re)send the COMMAND_LONG of ``c``, or time it out after its last retry."""
+        if c.tries > self.settings.retries:
+            waited = c.tries * c.retry_interval
+            self._finish(c, "timed_out", f"no answer after {c.tries} attempts over {waited:g} s")
+            return
+        try:
+            self.link.send_command_long(c.command, *c.mav_params, confirmation=c.tries, target=c.target)
+        except (ValueError, RuntimeError) as exc:  # the link refused to queue it: the user must see why
+            self._finish(c, "failed", f"could not send: {exc}")
+            return
+        c.tries += 1
+        c.attempts += 1
+        c.next_send = now + c.retry_interval
+        wall = time.time()
+        c.sent = c.sent or wall
+        c.updated = wall
+        if c.state == "queued":
+            c.state, c.text = "sent", "sent, waiting for the ACK"
+        elif c.tries > 1:
+            c.text = f"no answer yet: sent again (attempt {c.tries})"
+
+    def _accepted(self, c: _Command, now: float) -> None:
+        if c.command == mavlink.MAV_CMD_DO_START_MAG_CAL:
+            c.state, c.tries, c.deadline = "in_progress", 0, now + self.settings.progress_timeout
+            c.progress = c.progress or 0.0
+            c.text = "started: turn the vehicle through every orientation"
+        elif c.command == mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL:
+            c.saved = True
+            self._finish(c, "accepted", f"saved: {c.summary}; {_REBOOT}")
+        elif c.kind == "cancel_mag_cal":
+            self._finish(c, "accepted", "ACCEPTED")
+            running = self._mag_cal(c.target[0])
+            if running is not None:
+                self._finish(running, "cancelled", f"cancelled by command {c.id} (DO_CANCEL_MAG_CAL accepted)")
+        elif c.kind == "mode":
+            hb = self._heartbeats.get(c.target[0])
+            self._finish(c, "accepted", "ACCEPTED; waiting for the HEARTBEAT to show the mode")
+            if hb is not None and hb.custom_mode == c.custom_mode != c.mode_before:
+                self._confirm(c, hb)  # the heartbeat came first
+        else:
+            self._finish(c, "accepted", "ACCEPTED")
+
+    def _confirm(self, c: _Command, hb: Heartbeat) -> None:
+        names = mode_names(hb.autopilot, hb.mav_type)
+        c.confirmed = hb.custom_mode == c.custom_mode
+        head = c.text.split(";")[0]
+        if c.confirmed:
+            c.text = f"{head}; the HEARTBEAT shows {mode_label(hb.custom_mode, names)}"
+        else:
+            c.text = (f"{head}; but the HEARTBEAT shows {mode_label(hb.custom_mode, names)}, not "
+                      f"{mode_label(c.custom_mode or 0, names)}: the vehicle changed mode by itself (ArduPlane: "
+                      f"AUTO without a mission falls back to RTL)")
+        c.updated = time.time()
+
+    def _finish(self, c: _Command, state: CommandState, text: str) -> None:
+        c.state = state
+        if c.vehicle_text and state != "accepted":
+            text = f"{text} (vehicle: {'; '.join(c.vehicle_text[-3:])})"
+        c.text = text
+        c.finished = c.updated = time.time()
+        log.info("command %d (%s) to %s: %s - %s", c.id, _describe(c), c.target, state, text)
+
+    def _publish(self) -> None:
+        if self.on_change is not None:
+            self.on_change([c.record().as_dict() for c in self._commands[::-1]])
+
+
+_REBOOT = "ArduPilot uses new compass offsets after a reboot"
+
+
+def _describe(c: _Command) -> str:
+    if c.kind == "mode":
+        return f"mode {c.params['mode']}"
+    if c.kind == "calibrate":
+        return f"calibrate {c.params['sensor']}"
+    return "cancel compass calibration"
+
+
+def _resolve_mode(mode: str | int, names: Mapping[int, str], family: str | None) -> int:
+    """The custom_mode of ``mode``: a name of ``names`` (any case), or a number (any number when the vehicle's
+    modes are unknown, else one of its table)."""
+    text = str(mode).strip()
+    number = int(text) if text.isdigit() else None
+    if number is None:
+        by_name = {name: n for n, name in names.items()}
+        number = by_name.get(text.upper())
+        if number is None:
+            offer = f"one of {', '.join(names.values())}" if names else "a custom_mode number (its modes are unknown)"
+            raise CommandInvalid(f"unknown mode {text!r} for this vehicle{' (' + family + ')' if family else ''}: "
+                                 f"{offer}")
+    elif names and number not in names:
+        raise CommandInvalid(f"mode number {number} is not a {family} mode: one of "
+                             f"{', '.join(f'{n} {name}' for n, name in names.items())}")
+    if not 0 <= number <= 0xFFFFFFFF:
+        raise CommandInvalid(f"mode number {number} is out of range")
+    return number
+
+
+def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dict[str, Any]:
+    """``GET /api/modes``: sysid, family, modes [{"number", "name"}], current (custom_mode or None) of a vehicle
+    whose latest HEARTBEAT is ``hb`` (a record or the store's dict; None: unknown, no modes)."""
+    if isinstance(hb, Mapping):
+        autopilot, mav_type, current = hb.get("autopilot"), hb.get("mav_type"), hb.get("custom_mode")
+    elif hb is not None:
+        autopilot, mav_type, current = hb.autopilot, hb.mav_type, hb.custom_mode
+    else:
+        autopilot = mav_type = current = None
+    names = mode_names(autopilot, mav_type)
+    return {"sysid": sysid, "autopilot": autopilot, "mav_type": mav_type, "family": mode_family(autopilot, mav_type),
+            "modes": [{"number": n, "name": name} for n, name in names.items()], "current": current}
+
+
+__all__ = ["ARDUCOPTER_MODES", "ARDUPLANE_MODES", "CommandError", "CommandInvalid", "CommandKind", "CommandLink",
+           "CommandRecord", "CommandRefused", "CommandService", "CommandSettings", "CommandState", "FINAL_STATES",
+           "MODE_TABLES", "SENSORS", "Sensor", "command_name", "mode_family", "mode_label", "mode_names",
+           "mode_table_body", "result_name"]

@@ -1,0 +1,148 @@
+// The Commands panel: the flight-mode select (GET /api/modes of the streamed vehicle) and "Set mode", the
+// sensor calibrations, each behind a confirmation (the vehicle must be still and disarmed), the compass
+// calibration's progress and its cancel, and the command log. The records come in every telemetry frame
+// (``commands``), so nothing polls. The controls are disabled unless the source is a live link with a vehicle.
+
+import { fetchModes, problemText, submitCommand } from "./api";
+import { byId } from "./dom";
+import type { CommandRecord, CommandRequest, TelemetryFrame } from "./types";
+
+type Sensor = "gyro" | "accel" | "baro" | "mag";
+
+/** What each calibration calibrates, for the confirmation. */
+const SENSOR_WORDS: Record<Sensor, string> = {
+  gyro: "gyroscopes",
+  accel: "accelerometers (simple calibration: the vehicle level)",
+  baro: "barometer",
+  mag: "compass (then turn the vehicle through every orientation)",
+};
+const STILL_AND_DISARMED = "The vehicle must be still and disarmed (ArduPilot refuses calibration while armed).";
+const FINAL = new Set(["accepted", "denied", "unsupported", "temporarily_rejected", "failed", "cancelled", "timed_out"]);
+
+/** "mode LOITER", "calibrate gyro", "cancel compass calibration". */
+export function describe(r: CommandRecord): string {
+  if (r.kind === "mode") return `mode ${r.params.mode ?? r.params.custom_mode}`;
+  if (r.kind === "calibrate") return `calibrate ${r.params.sensor}`;
+  return "cancel compass calibration";
+}
+
+function span(className: string, text: string): HTMLSpanElement {
+  return Object.assign(document.createElement("span"), { className, textContent: text });
+}
+
+export class CommandsPanel {
+  private readonly controls = byId<HTMLFieldSetElement>("commands-controls");
+  private readonly modeSelect = byId<HTMLSelectElement>("mode-select");
+  private readonly modeSet = byId<HTMLButtonElement>("mode-set");
+  private readonly magProgress = byId<HTMLProgressElement>("mag-cal-progress");
+  private readonly log = byId<HTMLUListElement>("command-log");
+  private readonly error = byId("command-error");
+  private sysid: number | null = null;
+  private modesFor = ""; // the vehicle (sysid/autopilot/type) whose modes the select shows
+  private logShown = "";
+
+  /** ``token``: the API token to send (the link form's field). */
+  constructor(private readonly token: () => string) {
+    this.modeSet.addEventListener("click", () => {
+      if (this.sysid != null && this.modeSelect.value) {
+        void this.send({ kind: "mode", mode: this.modeSelect.value, sysid: this.sysid });
+      }
+    });
+    for (const sensor of Object.keys(SENSOR_WORDS) as Sensor[]) {
+      byId(`cal-${sensor}`).addEventListener("click", () => this.calibrate(sensor));
+    }
+    byId("cal-mag-cancel").addEventListener("click", () => {
+      if (this.sysid != null) void this.send({ kind: "cancel_mag_cal", sysid: this.sysid });
+    });
+    this.render(null);
+  }
+
+  /** The panel for a frame (null: no frame yet). */
+  render(frame: TelemetryFrame | null): void {
+    const live = frame?.link?.kind === "link";
+    const vehicle = frame?.vehicle ?? null;
+    const hb = vehicle?.heartbeat ?? null;
+    this.sysid = vehicle?.sysid ?? null;
+    this.controls.disabled = !live || this.sysid == null;
+    this.controls.title = !live ? "commands need a live link (not a log replay)" : this.sysid == null ? "no vehicle yet" : "";
+    const key = hb && this.sysid != null ? `${this.sysid}/${hb.autopilot}/${hb.mav_type}` : "";
+    if (live && key && key !== this.modesFor) {
+      this.modesFor = key;
+      void this.loadModes(this.sysid as number, hb?.custom_mode ?? null);
+    }
+    const records = frame?.commands ?? [];
+    this.renderMagProgress(records);
+    this.renderLog(records);
+  }
+
+  private async loadModes(sysid: number, current: number | null): Promise<void> {
+    try {
+      const table = await fetchModes(sysid);
+      const options = table.modes.map((m) =>
+        Object.assign(document.createElement("option"), { value: m.name, textContent: `${m.name} (${m.number})` }));
+      if (options.length === 0) {
+        options.push(Object.assign(document.createElement("option"), { value: "", textContent: "no mode names for this vehicle" }));
+      }
+      this.modeSelect.replaceChildren(...options);
+      const now = table.modes.find((m) => m.number === (current ?? table.current));
+      if (now) this.modeSelect.value = now.name;
+      this.modeSelect.dataset.family = table.family ?? "";
+      this.modeSet.disabled = table.modes.length === 0;
+    } catch (e) {
+      this.modesFor = ""; // try again with the next frame
+      this.show(problemText(e), "error");
+    }
+  }
+
+  private calibrate(sensor: Sensor): void {
+    if (this.sysid == null) return;
+    if (!window.confirm(`Calibrate the ${SENSOR_WORDS[sensor]} of vehicle ${this.sysid}?\n\n${STILL_AND_DISARMED}`)) return;
+    void this.send({ kind: "calibrate", sensor, confirm: true, sysid: this.sysid });
+  }
+
+  private async send(request: CommandRequest): Promise<void> {
+    this.show("", "");
+    try {
+      const record = await submitCommand(request, this.token());
+      this.show(`command ${record.id} (${describe(record)}) sent`, "ok");
+    } catch (e) {
+      this.show(problemText(e), "error");
+    }
+  }
+
+  private show(text: string, kind: string): void {
+    this.error.textContent = text;
+    this.error.dataset.kind = kind;
+  }
+
+  /** The progress of this vehicle's newest compass calibration. */
+  private renderMagProgress(records: CommandRecord[]): void {
+    const mag = records.find((r) => r.sysid === this.sysid && r.kind === "calibrate" && r.params.sensor === "mag");
+    const value = mag?.progress ?? 0;
+    if (this.magProgress.value !== value) this.magProgress.value = value;
+    this.magProgress.dataset.state = mag?.state ?? "none";
+    this.magProgress.title = mag ? `compass calibration ${mag.state.replaceAll("_", " ")}: ${value} %` : "no compass calibration";
+  }
+
+  private renderLog(records: CommandRecord[]): void {
+    const key = JSON.stringify(records.map((r) => [r.id, r.state, r.attempts, r.text, r.progress]));
+    if (key === this.logShown) return;
+    this.logShown = key;
+    this.log.replaceChildren(...records.map((r) => {
+      const li = document.createElement("li");
+      li.dataset.id = String(r.id);
+      li.dataset.state = r.state;
+      const pill = span("pill", r.state.replaceAll("_", " ") + (r.state === "in_progress" && r.progress != null ? ` ${r.progress} %` : ""));
+      pill.dataset.state = r.state;
+      li.append(
+        span("command-time", new Date(r.created * 1000).toLocaleTimeString()),
+        span("command-what", `#${r.id} ${describe(r)} (vehicle ${r.sysid})`),
+        pill,
+        span("command-attempts", `${r.attempts} ${r.attempts === 1 ? "attempt" : "attempts"}`),
+        span("command-text", r.text),
+      );
+      li.title = FINAL.has(r.state) ? `${r.result ?? "no ACK"}; ${r.vehicle_text.join("; ")}` : r.command_name;
+      return li;
+    }));
+  }
+}

@@ -1,0 +1,58 @@
+"""The Commands panel in real headless Chromium against ``wingbeat demo``: set a flight mode and see the log
+say accepted (and the vehicle panel show it), a mode the vehicle refuses shown as failed with the reason,
+and a calibration behind its confirmation dialog (dismissed: nothing sent; accepted: sent, with a result)."""
+
+from __future__ import annotations
+
+from tests.browser.conftest import DemoServer
+
+LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard
+RESULT_TIMEOUT_MS = 20_000  # a command's final state (a deadline, not a timing assertion)
+FINAL = ["accepted", "denied", "unsupported", "temporarily_rejected", "failed", "cancelled", "timed_out"]
+
+
+def log_entry(what: str, states: list[str]) -> str:
+    """A JS predicate: some #command-log entry names ``what`` and is in one of ``states``."""
+    return (f"[...document.querySelectorAll('#command-log li')].some(li => li.textContent.includes({what!r})"
+            f" && {states!r}.includes(li.dataset.state))")
+
+
+def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page) -> None:
+    answers: list[bool] = [False, True]  # the first confirmation is dismissed, the second accepted
+    dialogs: list[str] = []
+
+    def on_dialog(dialog) -> None:
+        dialogs.append(dialog.message)
+        if answers.pop(0):
+            dialog.accept()
+        else:
+            dialog.dismiss()
+
+    page.on("dialog", on_dialog)
+    page.goto(demo_server.url + "/")
+    page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
+    page.wait_for_function("!document.querySelector('#commands-controls').disabled"
+                           " && document.querySelectorAll('#mode-select option').length > 3", timeout=LIVE_TIMEOUT_MS)
+    assert page.get_attribute("#mode-select", "data-family") == "ArduPlane"
+
+    page.select_option("#mode-select", "LOITER")
+    page.click("#mode-set")
+    page.wait_for_function(log_entry("mode LOITER", ["accepted"]), timeout=RESULT_TIMEOUT_MS)
+    page.wait_for_function(log_entry("HEARTBEAT shows LOITER (12)", ["accepted"]), timeout=RESULT_TIMEOUT_MS)
+    page.wait_for_function("document.querySelector('#mode').textContent.startsWith('LOITER')",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert "sent" in page.text_content("#command-error")
+
+    page.select_option("#mode-select", "FBWA")  # ArduPlane's, but not one this simulator flies
+    page.click("#mode-set")
+    page.wait_for_function(log_entry("mode FBWA", ["failed"]), timeout=RESULT_TIMEOUT_MS)
+    assert "no such mode" in page.locator("#command-log li", has_text="mode FBWA").first.text_content()
+
+    page.click("#cal-gyro")  # dismissed: nothing is sent
+    page.click("#cal-gyro")  # accepted
+    page.wait_for_function(log_entry("calibrate gyro", FINAL), timeout=RESULT_TIMEOUT_MS)
+    assert len(dialogs) == 2 and all("still and disarmed" in d for d in dialogs), dialogs
+    assert page.locator("#command-log li", has_text="calibrate gyro").count() == 1
+    first = page.locator("#command-log li").first  # newest first
+    assert "calibrate gyro" in first.text_content() and first.get_attribute("data-state") in FINAL
+    assert page.locator("#mag-cal-progress").count() == 1 and page.locator("#cal-mag-cancel").is_enabled()

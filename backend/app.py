@@ -1,9 +1,11 @@
 """The FastAPI application: ``create_app(settings)`` wires the store, the source, the routers, the
 WebSocket hub and the dashboard.
 
-Lifespan: create the :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources`; start the
-source (``settings.link`` -> a live link, else ``settings.log`` -> a log replay, else none: connect one
-with ``POST /api/links`` or open a log of ``settings.log_dir`` with ``POST /api/replay``); run the
+Lifespan: create the :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources` (a live link
+gets a :class:`~backend.link.commands.CommandService`, ``/api/commands``); compile the estimators
+(:func:`backend.warmup.warm_up`, before any sample arrives); start the source
+(``settings.link`` -> a live link, else ``settings.log`` -> a log replay, else none: connect one with
+``POST /api/links`` or open a log of ``settings.log_dir`` with ``POST /api/replay``); run the
 :class:`~backend.api.telemetry.TelemetryHub` and the :class:`~backend.scene.SceneController` (viser on
 127.0.0.1, any free port, bridged at ``/viser/``); at shutdown stop them all.
 ``/`` serves ``frontend/dist`` when it is built, else a page saying so (with a link to ``/docs``).
@@ -21,13 +23,21 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import links, replay, telemetry, viser_bridge
+from backend.api import commands, links, replay, telemetry, viser_bridge
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
 from backend.config import Settings
-from backend.ingest import LogFactory, SourceFactory, Sources, live_link_factory, log_replay_factory
+from backend.ingest import (
+    LogFactory,
+    SourceFactory,
+    Sources,
+    live_command_factory,
+    live_link_factory,
+    log_replay_factory,
+)
 from backend.scene import SceneController
 from backend.store import StateStore
+from backend.warmup import warm_up
 from estimators.pipeline import PipelineSettings
 
 FRONTEND_DIST = Path(__file__).resolve().parent.parent / "frontend" / "dist"
@@ -50,9 +60,11 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = StateStore(settings.history_s, settings.history_rate_hz)
         sources = Sources(store, pipeline_settings, source_factory or live_link_factory,
-                          log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz)
+                          log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
+                          command_factory=live_command_factory)
         hub = TelemetryHub(store, sources, settings.ws_rate_hz, settings.health_interval_s)
         app.state.settings, app.state.store, app.state.sources, app.state.hub = settings, store, sources, hub
+        await run_in_threadpool(warm_up)  # compile the estimators before a link delivers (backend.warmup)
         if settings.link is not None:
             await run_in_threadpool(sources.connect, settings.link)
         elif settings.log is not None:
@@ -73,6 +85,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     install_problem_handlers(app)
     app.include_router(telemetry.router)
     app.include_router(links.router)
+    app.include_router(commands.router)
     app.include_router(replay.router)
     app.include_router(viser_bridge.router)
     if (frontend_dist / "index.html").is_file():

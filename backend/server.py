@@ -4,11 +4,19 @@ the server plus the simulated flapping-wing vehicle over real MAVLink UDP on 127
 from __future__ import annotations
 
 import socket
+import threading
+import time
+import urllib.request
+from typing import TYPE_CHECKING
 
 import uvicorn
 
 from backend.app import create_app
 from backend.config import Settings
+from backend.warmup import warm_up
+
+if TYPE_CHECKING:
+    from backend.sim.vehicle import SimVehicle
 
 DEMO_SCENARIO = "circuit"
 DEMO_DURATION_S = 1800.0  # sim s of the demo flight
@@ -26,6 +34,21 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
         return sock.getsockname()[1]
 
 
+SERVER_START_TIMEOUT_S = 120.0  # the demo vehicle waits this long for the server to listen
+
+
+def _start_when_serving(vehicle: SimVehicle, health_url: str, timeout: float = SERVER_START_TIMEOUT_S) -> None:
+    """Start ``vehicle`` as soon as ``health_url`` answers (the server's link is open by then)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(health_url, timeout=1.0):
+                break
+        except OSError:
+            time.sleep(0.1)
+    vehicle.start()
+
+
 def demo(host: str = "127.0.0.1", port: int = 8000, speed: float = 1.0, seed: int = 0) -> None:
     """The server with a simulated vehicle (``DEMO_SCENARIO`` at ``speed`` x real time) sending to it
     over UDP; prints the dashboard URL; stops both on Ctrl-C."""
@@ -35,8 +58,13 @@ def demo(host: str = "127.0.0.1", port: int = 8000, speed: float = 1.0, seed: in
     udp_port = free_udp_port()
     settings = Settings(host=host, port=port, link=f"udpin:127.0.0.1:{udp_port}")
     flight = simulate(DEMO_SCENARIO, seed=seed, duration=DEMO_DURATION_S)
+    print("Wingbeat demo: preparing the estimators (compiled on the first run only) ...", flush=True)
+    warm_up()
     with SimVehicle(flight, f"udpout:127.0.0.1:{udp_port}", VehicleSettings(speed=speed)) as vehicle:
-        vehicle.start()
+        # the vehicle takes off once the server listens, so that its still seconds on the ground (where the
+        # gyro bias is learned) reach the estimators, as a real vehicle's would before a flight
+        health = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/api/health"
+        threading.Thread(target=_start_when_serving, args=(vehicle, health), name="demo-vehicle", daemon=True).start()
         print(f"Wingbeat demo: dashboard at http://{host}:{port}/ (simulated vehicle on udp {udp_port}; Ctrl-C stops)",
               flush=True)
         try:

@@ -46,8 +46,9 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
 * ``mag_rejection`` - the field is used for heading only (e2 is about NED down), and rejected when its
   norm or dip angle departs from a reference learned while undisturbed; a disturbance that outlasts
   ``mag_max_rejection_time`` becomes the new reference.
-* ``rest_bias`` - while the gyro and accelerometer are still for ``rest_min_time``, the gyro bias is
-  pulled to the low-passed gyro reading (the only way to learn the vertical bias without a compass).
+* ``rest_bias`` - while the gyro and accelerometer are still for ``rest_min_time`` (and the horizontal
+  GPS speed, when fixes come, is below ``rest_max_speed``), the gyro bias is pulled to the low-passed gyro
+  reading (the only way to learn the vertical bias without a compass).
 
 Input convention: ``accel`` is specific force f = a - g in m/s^2 (it points up at rest: a level FRD
 vehicle reads [0, 0, -9.81]; an IMU whose z axis points up reads +9.81 on z - the same quantity, so
@@ -109,7 +110,8 @@ class AttitudeSettings:
     rest_accel_threshold: float = 0.5  # max |f - lowpass(f)| at rest, m/s^2
     rest_min_time: float = 1.5  # stillness needed before the bias is learned, s
     rest_tau: float = 0.5  # low-pass time constant of the rest detector and bias update, s
-    rest_max_speed: float = 1.0  # m/s: a GPS speed above this is not rest (a steady turn looks still)
+    rest_max_speed: float = 1.0  # m/s: a horizontal GPS speed above this is not rest (a steady turn looks
+    # still); vertical GPS velocity is left out: GPS_RAW_INT has none, differenced altitudes are noisy
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -324,8 +326,7 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
         s[_S_RACC + 2] += k * (az - s[_S_RACC + 2])
         dg = (gx - s[_S_RGYR]) ** 2 + (gy - s[_S_RGYR + 1]) ** 2 + (gz - s[_S_RGYR + 2]) ** 2
         da = (ax - s[_S_RACC]) ** 2 + (ay - s[_S_RACC + 1]) ** 2 + (az - s[_S_RACC + 2]) ** 2
-        moving = s[_S_GPSAGE] <= p[_P_GPST] and \
-            s[_S_VPREV] ** 2 + s[_S_VPREV + 1] ** 2 + s[_S_VPREV + 2] ** 2 > p[_P_RVEL] ** 2
+        moving = s[_S_GPSAGE] <= p[_P_GPST] and s[_S_VPREV] ** 2 + s[_S_VPREV + 1] ** 2 > p[_P_RVEL] ** 2
         if dg < p[_P_RGYR] ** 2 and da < p[_P_RACC] ** 2 and not moving:
             s[_S_REST_T] += dt
         else:

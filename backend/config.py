@@ -2,14 +2,16 @@
 
     WINGBEAT_LINK=udpin:0.0.0.0:14550 WINGBEAT_PORT=8080 wingbeat serve
 
-Times in s, rates in Hz. The server binds 127.0.0.1 unless told otherwise.
+Times in s, rates in Hz. The server binds 127.0.0.1 unless told otherwise; bound anywhere else it needs
+``WINGBEAT_TOKEN`` (changes, replay control and commands then ask for ``Authorization: Bearer <token>``).
 """
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -31,4 +33,20 @@ class Settings(BaseSettings):
     # replayable logs (GET /api/logs, POST /api/replay, uploads); created on the first upload
     log_dir: Path = Field(default_factory=lambda values: values["data_dir"] / "logs")
     max_upload_mb: float = Field(1024.0, gt=0.0)  # largest log upload, MiB (2**20 bytes)
-    token: str | None = None  # API token for commands (None: no authentication)
+    token: str | None = Field(None, min_length=8)  # API token for changes and commands (None: none, loopback only)
+
+    @model_validator(mode="after")
+    def _token_beyond_loopback(self) -> Settings:
+        """Commands reach a real vehicle: a server others can reach must ask them for the token."""
+        if self.token is None and not _is_loopback(self.host):
+            raise ValueError(f"serving on {self.host} (beyond this machine) needs an API token: set WINGBEAT_TOKEN "
+                             "(at least 8 characters), or bind 127.0.0.1")
+        return self
+
+
+def _is_loopback(host: str) -> bool:
+    """``host`` names this machine only ("localhost", 127.x.x.x, ::1)."""
+    try:
+        return host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

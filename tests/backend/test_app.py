@@ -269,3 +269,12 @@ def test_replay_of_a_recorded_flight_feeds_the_same_path(shared_data):
         ours = state["vehicle"]["ours"]
         assert ours["aligned"] and len(ours["q"]) == 4
         assert state["vehicle"]["onboard"]["attitude"] is not None
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.10", "::"])
+def test_a_server_beyond_loopback_needs_a_token(host):
+    """Commands reach a real vehicle: whoever can reach the server must prove who they are."""
+    with pytest.raises(ValueError, match="needs an API token"):
+        Settings(host=host)
+    assert Settings(host=host, token="long-enough").token == "long-enough"
+    assert Settings(host="localhost").token is None and Settings(host="127.0.0.2").token is None

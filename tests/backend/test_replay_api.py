@@ -250,8 +250,8 @@ def test_changes_need_the_token_when_one_is_set(tmp_path, log_bytes):
     logs = tmp_path / "logs"
     logs.mkdir()
     (logs / LOG_NAME).write_bytes(log_bytes)
-    with TestClient(create_app(make_settings(logs, token="s3cret"))) as c:
-        auth = {"authorization": "Bearer s3cret"}
+    with TestClient(create_app(make_settings(logs, token="s3cret-token"))) as c:
+        auth = {"authorization": "Bearer s3cret-token"}
         assert c.post("/api/replay", json={"name": LOG_NAME}).status_code == 401
         assert upload(c, "up.tlog", log_bytes).status_code == 401 and not (logs / "up.tlog").exists()
         assert c.get("/api/logs").status_code == 200

@@ -44,8 +44,11 @@ Approximations (documented where they are made)
   DataFlash GPS with HDop only), ``h_acc = uere * HDOP`` and ``v_acc = uere * VDOP`` with a user
   equivalent range error ``uere`` (1 m by default: GPS_RAW_INT eph/epv are HDOP/VDOP x 100, once
   documented as cm). Unknown accuracies are 0, which the position filter reads as "use your default".
-* GPS_RAW_INT carries no climb rate: its NED down velocity is the backward difference of successive
-  fix altitudes (0 for the first fix, or after a gap of more than ``climb_gap`` s).
+* GPS_RAW_INT carries no climb rate: its NED down velocity is the backward difference of fix altitudes
+  over ``climb_baseline`` s (the newest fix at least that old, else the oldest of the last ``climb_gap``
+  s; 0 for the first fix or after a gap). Successive 5 Hz fixes would turn 0.2 m of altitude noise into
+  +-1.4 m/s; over 1 s the simulated demo flight's vertical error fell from 0.55 to 0.34 m RMS (a
+  receiver-grade climb rate gave 0.39, a 2 s baseline 0.51: lag).
 * Records of messages without a timestamp of their own (HEARTBEAT, SIMSTATE, AHRS2, VFR_HUD, ...) take
   the vehicle's latest clock reading; they lag their true time by up to one message period.
 
@@ -324,6 +327,7 @@ class MavlinkDecoderSettings:
     reboot_backstep: s the boot clock must step back to count as a reboot.
     gps_max_lag: s a GPS fix time may lag the clock and still be used as the measurement time.
     climb_gap: s between fixes beyond which no climb rate is differenced from GPS_RAW_INT altitudes.
+    climb_baseline: s of fixes the GPS_RAW_INT climb rate is differenced over (module docstring).
     uere: m of 1-sigma position error per unit DOP, for receivers that report DOP only.
     max_pending: messages held before the vehicle and its clock are known (older ones are dropped).
     """
@@ -333,13 +337,14 @@ class MavlinkDecoderSettings:
     reboot_backstep: float = 2.0
     gps_max_lag: float = 10.0
     climb_gap: float = 2.0
+    climb_baseline: float = 1.0
     uere: float = 1.0
     max_pending: int = 20_000
 
     def __post_init__(self) -> None:
         if self.imu_source is not None and self.imu_source not in IMU_PREFERENCE:
             raise ValueError(f"imu_source must be one of {IMU_PREFERENCE} or None, got {self.imu_source!r}")
-        for name in ("reboot_backstep", "gps_max_lag", "climb_gap", "uere"):
+        for name in ("reboot_backstep", "gps_max_lag", "climb_gap", "climb_baseline", "uere"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.max_pending < 1:
@@ -409,7 +414,7 @@ class MavlinkDecoder:
         self._pending: deque[Any] = deque()
         self._clocked: set[tuple[int, int]] = set()  # systems that sent a clock while pending
         self._ready = False
-        self._last_fix: tuple[float, float] | None = None  # (t s, alt m) of the previous GPS fix
+        self._fixes: deque[tuple[float, float]] = deque()  # (t s, alt m) of the fixes of the last climb_gap s
         self._handlers: dict[str, Callable[[Any, str, list[Record], float], None]] = {
             **{name: self._imu for name in IMU_PREFERENCE},
             "SCALED_PRESSURE": self._baro,
@@ -548,9 +553,13 @@ class MavlinkDecoder:
             if self.now - self.settings.gps_max_lag <= fix_t <= self.now + 1.0:
                 t = fix_t
         alt = msg.alt * 1e-3
+        while self._fixes and not 0.0 < t - self._fixes[0][0] <= self.settings.climb_gap:
+            self._fixes.popleft()  # too old, or a time step back (a reboot)
         climb = 0.0
-        if self._last_fix is not None and 0.0 < t - self._last_fix[0] <= self.settings.climb_gap:
-            climb = (alt - self._last_fix[1]) / (t - self._last_fix[0])
+        if self._fixes:
+            old = [f for f in self._fixes if t - f[0] >= self.settings.climb_baseline]
+            t0, alt0 = old[-1] if old else self._fixes[0]
+            climb = (alt - alt0) / (t - t0)
         course = 0.0 if msg.cog == 65535 else msg.cog * 0.01
         uere = self.settings.uere
         h_acc = getattr(msg, "h_acc", 0) * 1e-3 or (0.0 if msg.eph == 65535 else msg.eph * 0.01 * uere)
@@ -561,7 +570,7 @@ class MavlinkDecoder:
         before = len(out)
         self._gate.admit(out, "gps", sample)
         if len(out) > before:
-            self._last_fix = (t, alt)
+            self._fixes.append((t, alt))
 
     # ----------------------------------------------------------------- onboard estimate, truth
     def _attitude(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:

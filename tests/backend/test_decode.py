@@ -121,6 +121,21 @@ def test_scaled_pressure_hpa_and_centidegrees():
     assert baro.pressure == pytest.approx(94500.0) and baro.temperature == pytest.approx(25.33)
 
 
+def test_gps_raw_int_climb_is_differenced_over_a_second_not_between_noisy_fixes():
+    """A steady 1 m/s climb at 5 Hz with +-0.2 m of altitude noise: fix to fix that reads -1 +- 2 m/s
+    (NED down), over the 1 s baseline -1 +- 0.4 m/s."""
+    dec = ready_decoder()
+    downs = []
+    for k in range(15):
+        t_us = 1_000_000 + 200_000 * k
+        dec.decode(wire(attitude(t_us // 1000 + 50)))
+        noise_mm = 200 if k % 2 else -200
+        (fix,) = dec.decode(wire(gps_raw(t_us, alt_mm=584_090 + 200 * k + noise_mm)))
+        downs.append(fix.vel_ned[2])
+    assert downs[0] == 0.0  # the first fix has nothing to difference against
+    np.testing.assert_allclose(downs[5:], -1.0, atol=0.41)
+
+
 def test_gps_raw_int_units_accuracies_and_climb():
     dec = ready_decoder(uere=2.0)
     (a,) = dec.decode(wire(gps_raw(900_000, h_acc=300)))

@@ -80,7 +80,7 @@ def test_declination_is_the_logs_own_else_the_world_magnetic_model(shared_data: 
 
 
 @pytest.mark.parametrize(("name", "bounds"), [
-    ("sitl/arduplane_sitl_flight.tlog", (1.5, 1.5, 3.0)),  # measured 0.80 / 0.65 / 1.75 deg
+    ("sitl/arduplane_sitl_flight.tlog", (1.5, 1.5, 3.0)),  # measured 0.80 / 0.64 / 1.74 deg
     ("sitl/arduplane_sitl_flight.BIN.gz", (1.0, 3.0, 3.0)),  # measured 0.50 / 2.38 / 2.23 (take-off pitch)
 ])
 def test_ours_against_the_sitl_truth_on_a_fixed_wing_flight(shared_data: Path, tmp_path: Path, name: str,

@@ -6,8 +6,9 @@ the speed; upload a garbage file, an oversized one and a real log, and see what 
 from __future__ import annotations
 
 import json
+import time
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,15 @@ def serve_server(log_dir: Path) -> Iterator[ServeServer]:
         server.stop()
 
 
+def wait_status(server: ServeServer, ok: Callable[[dict], bool]) -> dict:
+    """The replay status once ``ok`` holds for it (polled; fails after UI_TIMEOUT_MS)."""
+    deadline = time.monotonic() + UI_TIMEOUT_MS / 1000
+    while not ok(status := replay_status(server)):
+        assert time.monotonic() < deadline, status
+        time.sleep(0.1)
+    return status
+
+
 def replay_status(server: ServeServer) -> dict:
     with urllib.request.urlopen(f"{server.url}/api/replay", timeout=5) as resp:
         return json.load(resp)
@@ -96,19 +106,17 @@ def test_replay_open_play_pause_seek_speed(serve_server: ServeServer, page) -> N
     page.mouse.click(box["x"] + 0.75 * box["width"], box["y"] + box["height"] / 2)  # seek to ~3/4
     page.wait_for_function("(() => { const t = document.querySelector('#replay-time').textContent;"
                            " return t.startsWith('01:2') || t.startsWith('01:3'); })()", timeout=UI_TIMEOUT_MS)
-    status = replay_status(serve_server)
-    span = status["t_end"] - status["t_start"]
-    assert abs(status["t"] - status["t_start"] - 0.75 * span) < 0.1 * span, status
+    # the server applies each change once its PATCH lands (the time label and the select are the UI's own)
+    status = wait_status(serve_server, lambda s: abs(s["t"] - s["t_start"] - 0.75 * (s["t_end"] - s["t_start"]))
+                         < 0.1 * (s["t_end"] - s["t_start"]))
     assert status["state"] == "paused", status
 
     page.select_option("#replay-speed", "max")
-    page.wait_for_function("document.querySelector('#replay-speed').value === 'max'")
-    assert replay_status(serve_server)["speed"] is None
+    wait_status(serve_server, lambda s: s["speed"] is None)
     page.select_option("#replay-speed", "10")
     page.click("#replay-play")
     wait_state(page, "playing")
-    status = replay_status(serve_server)
-    assert status["speed"] == 10.0, status
+    wait_status(serve_server, lambda s: s["speed"] == 10.0 and s["state"] == "playing")
     assert page.text_content("#replay-error") == ""
     ARTIFACTS.mkdir(exist_ok=True)
     page.locator("#replay-panel").screenshot(path=str(ARTIFACTS / "replay-panel.png"))

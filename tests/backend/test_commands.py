@@ -10,7 +10,6 @@ import re
 import select
 import socket
 import threading
-import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -38,6 +37,7 @@ from backend.sim import simulate
 from backend.sim.vehicle import MODE_NUMBERS, SimVehicle, VehicleSettings
 from backend.store import StateStore
 from tests.backend.test_replay import write_tlog
+from tests.waiting import wait_until
 
 RATES = {"HIGHRES_IMU": 10.0, "SCALED_PRESSURE": 5.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 5.0,
          "GLOBAL_POSITION_INT": 5.0, "SIMSTATE": 5.0}  # asked of the vehicle: light on the ingest
@@ -54,15 +54,6 @@ def static():
 @pytest.fixture(scope="module")
 def calibration():
     return simulate("calibration", seed=3)
-
-
-def wait_until(condition: Callable[[], bool], timeout: float = WAIT) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
 
 
 # --------------------------------------------------------------------------- a relay that loses one packet

@@ -18,6 +18,7 @@ from backend.link.spec import mavlink, open_link
 from backend.sim import simulate
 from backend.sim.vehicle import LinkFaults, SimVehicle, VehicleSettings
 from estimators.samples import ImuSample
+from tests.waiting import wait_until
 
 SPEED = 5.0
 IMU_HZ = 40.0  # requested by the link; the vehicle starts at VEHICLE_IMU_HZ, so the request shows
@@ -48,15 +49,6 @@ class Collector:
     def imu_since(self, t: float) -> int:
         with self.lock:
             return sum(1 for w in self.imu_wall if w >= t)
-
-
-def wait_until(condition: Callable[[], bool], timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
 
 
 @contextmanager

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import socket
 import threading
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
@@ -22,23 +21,13 @@ from backend.link.live import LiveLink, LiveLinkSettings
 from backend.link.spec import mavlink, open_link
 from backend.sim import ORIGIN_LLA, simulate
 from backend.sim.vehicle import MODE_NUMBERS, SimVehicle, VehicleSettings
+from tests.waiting import wait_until
 
 SPEED = 4.0
 RATES = {"HIGHRES_IMU": 50.0, "SCALED_PRESSURE": 10.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 10.0,
          "GLOBAL_POSITION_INT": 5.0, "SIMSTATE": 5.0}  # asked of each vehicle: light on a shared machine
 ORIGIN_2 = (ORIGIN_LLA[0] + 0.05, ORIGIN_LLA[1] - 0.05, 40.0)  # vehicle 2 flies ~7 km away from vehicle 1
 GCS_SYSID = 250
-WAIT = 20.0
-
-
-def wait_until(condition: Callable[[], bool], timeout: float = WAIT) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.05)
-    return condition()
-
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:

@@ -16,12 +16,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
-from backend.geomag import WMM_SOURCE, declination_rad
+from backend.geomag import WMM_SOURCE, declination_at_fix
 from backend.link.logs import FlightLog, StateColumns, read_log
 from backend.link.replay import DECLINATION_SOURCE
 from backend.report import write_report
@@ -123,8 +122,7 @@ def declination_for(log: FlightLog) -> dict | None:
     if log.declination is not None:
         return {"rad": log.declination, "source": DECLINATION_SOURCE}
     if log.sensors.gps_t.size:
-        lat, lon, alt = log.sensors.gps_lla[0]
-        return {"rad": declination_rad(lat, lon, alt, datetime.now(UTC)), "source": WMM_SOURCE}
+        return {"rad": declination_at_fix(log.sensors.gps_lla[0]), "source": WMM_SOURCE}
     return None
 
 

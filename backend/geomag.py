@@ -12,9 +12,10 @@ Accuracy: WMM2025's declination error is about 0.3-0.5 deg at mid latitudes (mor
 poles, where the horizontal field is weak); pygeomag matches NOAA's published test values to 0.01 deg.
 
 The server's rule (backend.ingest and backend.analysis): the vehicle's own declination when its link or
-log has one, else this model at the first GPS fix (our NED origin), dated by the fix when the sample
-carries a date, else the log's start date or now. ``WMM_SOURCE`` names the model as a declination's
-source next to the vehicle's own source names (COMPASS_DEC, SENSOR_OFFSETS, EKF2_MAG_DECL).
+log has one, else this model at the first GPS fix (our NED origin, :func:`declination_at_fix`), dated now:
+samples and logs carry no date here (a years-old log is off by ~0.1 deg per year). ``WMM_SOURCE`` names the
+model as a declination's source next to the vehicle's own source names (COMPASS_DEC, SENSOR_OFFSETS,
+EKF2_MAG_DECL).
 """
 
 from __future__ import annotations
@@ -74,3 +75,9 @@ def declination_rad(lat_deg: float, lon_deg: float, alt_m: float, when: datetime
 
 
 __all__ = ["WMM_SOURCE", "decimal_year", "declination_rad", "model_epoch"]
+
+
+def declination_at_fix(lla: tuple[float, float, float] | list[float]) -> float:
+    """The model's declination (rad, east positive) at a GPS fix (lat deg, lon deg, alt m), dated now."""
+    lat, lon, alt = lla
+    return declination_rad(float(lat), float(lon), float(alt), datetime.now(UTC))

@@ -8,7 +8,7 @@ sample for the latest state; history rows decimated to ``history_rate_hz`` and o
 texts go to the store as they are. Magnetic declination (DESIGN: the vehicle's own, else the World
 Magnetic Model at the first fix): a ``Declination`` record (a link's COMPASS_DEC / SENSOR_OFFSETS, a
 replayed log's) is applied to the vehicle's pipeline at once and kept for it across ``reset``; a vehicle
-without one gets :func:`backend.geomag.declination_rad` at its first GPS fix (dated now: samples carry no
+without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix (dated now: samples carry no
 date). The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
 with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged). With a
 :class:`~backend.link.commands.CommandService` in ``Ingest.commands`` (a live link's), the vehicle's answers
@@ -32,13 +32,12 @@ import threading
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
-from backend.geomag import WMM_SOURCE, declination_rad
+from backend.geomag import WMM_SOURCE, declination_at_fix
 from backend.link.commands import CommandService
 from backend.link.decode import (
     CommandAck,
@@ -212,8 +211,7 @@ class Ingest:
         first_fix = isinstance(sample, GpsSample) and pipeline.origin_lla is None
         state = pipeline.step(sample)
         if first_fix and pipeline.origin_lla is not None and track.declination_source is None:
-            lat, lon, alt = pipeline.origin_lla  # this fix: the model's value there, today
-            self._set_declination(track, declination_rad(lat, lon, alt, datetime.now(UTC)), WMM_SOURCE)
+            self._set_declination(track, declination_at_fix(pipeline.origin_lla), WMM_SOURCE)  # at this fix
             state = pipeline.state
         self.store.set_state(self._sysid, state)
         if isinstance(sample, GpsSample):

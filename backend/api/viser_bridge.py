@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 
 import httpx
 import websockets
@@ -21,6 +22,8 @@ from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import RedirectResponse, StreamingResponse
 from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketState
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(include_in_schema=False)
 
@@ -67,8 +70,9 @@ async def viser_ws(websocket: WebSocket, path: str = "") -> None:
     try:
         upstream = await websockets.connect(url, subprotocols=offered or None,  # type: ignore[arg-type]
                                             max_size=None, compression=None, open_timeout=10)
-    except (TimeoutError, OSError, websockets.exceptions.WebSocketException):
-        await websocket.close(code=1011)
+    except (TimeoutError, OSError, websockets.exceptions.WebSocketException) as exc:
+        log.warning("viser's WebSocket %s cannot be reached: %r", url, exc)
+        await websocket.close(code=1011, reason="the 3D scene server is not reachable")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
 

@@ -49,8 +49,8 @@ async function seed(): Promise<void> {
       charts.clear(); // the history covers the frames that came in while it was fetched
       charts.pushHistory(h);
     }
-  } catch {
-    // the live frames fill the plots anyway
+  } catch (e) {
+    console.warn("history seed failed; the live frames fill the plots:", e);
   }
 }
 

@@ -9,6 +9,10 @@ gets a :class:`~backend.link.commands.CommandService`, ``/api/commands``); compi
 :class:`~backend.api.telemetry.TelemetryHub` and the :class:`~backend.scene.SceneController` (viser on
 127.0.0.1, any free port, bridged at ``/viser/``); at shutdown stop them all.
 ``/`` serves ``frontend/dist`` when it is built, else a page saying so (with a link to ``/docs``).
+Before any route, :class:`~backend.api.guard.HostOriginGuard` refuses foreign Hosts and cross-origin changes
+and WebSockets, then :class:`~backend.api.auth.PrivateViewGate` asks for the token when viewing is private;
+changes need the token (:func:`backend.api.auth.require_token`); JSON bodies need a JSON content type
+(FastAPI's strict_content_type).
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
 from backend.api import commands, links, replay, telemetry, viser_bridge
+from backend.api.auth import PrivateViewGate
+from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
 from backend.config import Settings
@@ -81,8 +87,11 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
                 await task
             await run_in_threadpool(sources.disconnect)
 
-    app = FastAPI(title="Wingbeat", summary="Ground station for flapping-wing robots", lifespan=lifespan)
+    app = FastAPI(title="Wingbeat", summary="Ground station for flapping-wing robots", lifespan=lifespan,
+                  strict_content_type=True)  # a text/plain body (a form's, a no-cors fetch's) is not JSON
     install_problem_handlers(app)
+    app.add_middleware(PrivateViewGate, settings=settings)
+    app.add_middleware(HostOriginGuard, settings=settings)  # the outermost: added last
     app.include_router(telemetry.router)
     app.include_router(links.router)
     app.include_router(commands.router)

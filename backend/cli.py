@@ -167,7 +167,7 @@ def cmd_serve(args: argparse.Namespace) -> None:
     """``wingbeat serve --link URL | --log FILE [--host H] [--port P]``: the ground station server."""
     from backend.config import Settings
     from backend.link.spec import LinkSpecError, parse_link
-    from backend.server import serve
+    from backend.server import dashboard_url, serve
 
     if (args.link is None) == (args.log is None):
         raise CliError("give exactly one of --link URL or --log FILE")
@@ -178,8 +178,9 @@ def cmd_serve(args: argparse.Namespace) -> None:
             raise CliError(str(exc)) from exc
     if args.log is not None and not args.log.is_file():
         raise CliError(f"{args.log}: no such log file")
-    print(f"Wingbeat: http://{args.host}:{args.port}/ (API docs at /docs)", flush=True)
-    serve(Settings(host=args.host, port=args.port, link=args.link, log=args.log))
+    settings = Settings(host=args.host, port=args.port, link=args.link, log=args.log)
+    print(f"Wingbeat: dashboard at {dashboard_url(settings)} (API docs at /docs; changes need the token)", flush=True)
+    serve(settings)
 
 
 def cmd_demo(args: argparse.Namespace) -> None:

@@ -2,17 +2,30 @@
 
     WINGBEAT_LINK=udpin:0.0.0.0:14550 WINGBEAT_PORT=8080 wingbeat serve
 
-Times in s, rates in Hz. The server binds 127.0.0.1 unless told otherwise; bound anywhere else it needs
-``WINGBEAT_TOKEN`` (changes, replay control and commands then ask for ``Authorization: Bearer <token>``).
+Times in s, rates in Hz. The server binds 127.0.0.1 unless told otherwise. Changes (links, replay,
+commands) always need ``Authorization: Bearer <token>``: ``WINGBEAT_TOKEN``, else a token generated when
+the settings are made (the server prints the dashboard URL carrying it). Viewing (reads, telemetry, the 3D
+scene) needs the token too when ``WINGBEAT_PRIVATE_VIEW`` says so; by default only beyond loopback.
+Requests must name the server by a host it answers to (``host_names``: DNS rebinding is refused).
 """
 
 from __future__ import annotations
 
 import ipaddress
+import secrets
 from pathlib import Path
+from typing import Annotated, Any
 
-from pydantic import Field, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")  # names every server answers to
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")  # binds that name no host
+
+
+def new_token() -> str:
+    """A fresh API token: 32 random bytes, URL-safe (43 characters)."""
+    return secrets.token_urlsafe(32)
 
 
 class Settings(BaseSettings):
@@ -33,18 +46,32 @@ class Settings(BaseSettings):
     # replayable logs (GET /api/logs, POST /api/replay, uploads); created on the first upload
     log_dir: Path = Field(default_factory=lambda values: values["data_dir"] / "logs")
     max_upload_mb: float = Field(1024.0, gt=0.0)  # largest log upload, MiB (2**20 bytes)
-    token: str | None = Field(None, min_length=8)  # API token for changes and commands (None: none, loopback only)
+    token: str = Field(default_factory=new_token, min_length=8)  # API token of changes (default: generated)
+    # names the server answers to besides the bound host and loopback: WINGBEAT_ALLOWED_HOSTS=gcs.local,10.0.0.5
+    allowed_hosts: Annotated[tuple[str, ...], NoDecode] = ()
+    private_view: bool | None = None  # viewing needs the token too (None: only when bound beyond loopback)
 
-    @model_validator(mode="after")
-    def _token_beyond_loopback(self) -> Settings:
-        """Commands reach a real vehicle: a server others can reach must ask them for the token."""
-        if self.token is None and not _is_loopback(self.host):
-            raise ValueError(f"serving on {self.host} (beyond this machine) needs an API token: set WINGBEAT_TOKEN "
-                             "(at least 8 characters), or bind 127.0.0.1")
-        return self
+    @field_validator("allowed_hosts", mode="before")
+    @classmethod
+    def _comma_separated(cls, value: Any) -> Any:
+        """``WINGBEAT_ALLOWED_HOSTS`` is a comma-separated list of names."""
+        if isinstance(value, str):
+            return tuple(name.strip() for name in value.split(",") if name.strip())
+        return value
+
+    @property
+    def host_names(self) -> frozenset[str]:
+        """The names (lower case) a request's Host may carry: the bound host, loopback, ``allowed_hosts``."""
+        bound = () if self.host in WILDCARD_HOSTS else (self.host,)
+        return frozenset(name.lower() for name in (*LOOPBACK_NAMES, *bound, *self.allowed_hosts))
+
+    @property
+    def view_needs_token(self) -> bool:
+        """Whether reads, telemetry and the 3D scene need the token (``private_view``, else beyond loopback)."""
+        return not is_loopback(self.host) if self.private_view is None else self.private_view
 
 
-def _is_loopback(host: str) -> bool:
+def is_loopback(host: str) -> bool:
     """``host`` names this machine only ("localhost", 127.x.x.x, ::1)."""
     try:
         return host == "localhost" or ipaddress.ip_address(host).is_loopback

@@ -1,5 +1,7 @@
 """Running the server: ``serve(settings)`` (``wingbeat serve``) and ``demo(host, port)`` (``wingbeat demo``:
-the server plus the simulated flapping-wing vehicle over real MAVLink UDP on 127.0.0.1)."""
+the server plus the simulated flapping-wing vehicle over real MAVLink UDP on 127.0.0.1). Both print the
+dashboard's URL with the API token (:func:`dashboard_url`): the dashboard keeps the token and takes it out
+of the address bar."""
 
 from __future__ import annotations
 
@@ -8,11 +10,12 @@ import threading
 import time
 import urllib.request
 from typing import TYPE_CHECKING
+from urllib.parse import quote
 
 import uvicorn
 
 from backend.app import create_app
-from backend.config import Settings
+from backend.config import WILDCARD_HOSTS, Settings
 from backend.warmup import warm_up
 
 if TYPE_CHECKING:
@@ -27,6 +30,17 @@ def serve(settings: Settings) -> None:
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
 
 
+def local_base_url(settings: Settings) -> str:
+    """``http://HOST:PORT`` of the server as this machine reaches it (127.0.0.1 for a wildcard bind)."""
+    host = "127.0.0.1" if settings.host in WILDCARD_HOSTS else settings.host
+    return f"http://{f'[{host}]' if ':' in host else host}:{settings.port}"
+
+
+def dashboard_url(settings: Settings) -> str:
+    """The dashboard's URL carrying the API token (``/?token=...``), to print at start."""
+    return f"{local_base_url(settings)}/?token={quote(settings.token, safe='')}"
+
+
 def free_udp_port(host: str = "127.0.0.1") -> int:
     """A UDP port free on ``host`` right now (the OS's pick)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
@@ -37,12 +51,14 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
 SERVER_START_TIMEOUT_S = 120.0  # the demo vehicle waits this long for the server to listen
 
 
-def _start_when_serving(vehicle: SimVehicle, health_url: str, timeout: float = SERVER_START_TIMEOUT_S) -> None:
-    """Start ``vehicle`` as soon as ``health_url`` answers (the server's link is open by then)."""
+def _start_when_serving(vehicle: SimVehicle, settings: Settings, timeout: float = SERVER_START_TIMEOUT_S) -> None:
+    """Start ``vehicle`` as soon as the server's /api/health answers (the server's link is open by then)."""
+    health = urllib.request.Request(f"{local_base_url(settings)}/api/health",
+                                    headers={"Authorization": f"Bearer {settings.token}"})  # a private view too
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
-            with urllib.request.urlopen(health_url, timeout=1.0):
+            with urllib.request.urlopen(health, timeout=1.0):
                 break
         except OSError:
             time.sleep(0.1)
@@ -63,10 +79,10 @@ def demo(host: str = "127.0.0.1", port: int = 8000, speed: float = 1.0, seed: in
     with SimVehicle(flight, f"udpout:127.0.0.1:{udp_port}", VehicleSettings(speed=speed)) as vehicle:
         # the vehicle takes off once the server listens, so that its still seconds on the ground (where the
         # gyro bias is learned) reach the estimators, as a real vehicle's would before a flight
-        health = f"http://{'127.0.0.1' if host in ('0.0.0.0', '::') else host}:{port}/api/health"
-        threading.Thread(target=_start_when_serving, args=(vehicle, health), name="demo-vehicle", daemon=True).start()
-        print(f"Wingbeat demo: dashboard at http://{host}:{port}/ (simulated vehicle on udp {udp_port}; Ctrl-C stops)",
-              flush=True)
+        threading.Thread(target=_start_when_serving, args=(vehicle, settings), name="demo-vehicle",
+                         daemon=True).start()
+        print(f"Wingbeat demo: dashboard at {dashboard_url(settings)} (simulated vehicle on udp {udp_port}; "
+              "Ctrl-C stops)", flush=True)
         try:
             serve(settings)
         finally:

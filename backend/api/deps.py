@@ -1,5 +1,5 @@
 """FastAPI dependencies as ``Annotated`` aliases: the settings, the store, the sources (on ``app.state``),
-the current log replay, the token check."""
+the current log replay, the token check of changes (:mod:`backend.api.auth`)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 
+from backend.api.auth import require_token
 from backend.config import Settings
 from backend.ingest import ReplaySource, Sources
 from backend.store import StateStore
@@ -31,12 +32,6 @@ def get_replay(sources: Annotated[Sources, Depends(get_sources)]) -> ReplaySourc
         what = "there is no source" if sources.kind is None else f"it is a {sources.kind}: {sources.target}"
         raise HTTPException(409, f"the source is not a log replay ({what}); open one with POST /api/replay")
     return replay
-
-
-def require_token(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
-    """With ``settings.token`` set, changes need ``Authorization: Bearer <token>`` (401 otherwise)."""
-    if settings.token is not None and request.headers.get("authorization") != f"Bearer {settings.token}":
-        raise HTTPException(401, "this server needs Authorization: Bearer <WINGBEAT_TOKEN>")
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]

@@ -1,8 +1,10 @@
-"""JSON problem bodies ``{status, title, detail}`` (RFC 9457 style) for every error; never a stack trace."""
+"""JSON problem bodies ``{status, title, detail}`` (RFC 9457 style) for every error; never a stack trace.
+Middleware refuses a request, HTTP or a WebSocket handshake, with :func:`refuse`."""
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from http import HTTPStatus
 
 from fastapi import FastAPI, Request
@@ -10,6 +12,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import Receive, Scope, Send
 
 log = logging.getLogger(__name__)
 
@@ -24,10 +27,25 @@ class Problem(BaseModel):
     detail: str
 
 
-def problem(status: int, detail: str, title: str | None = None) -> JSONResponse:
+def problem(status: int, detail: str, title: str | None = None, headers: Mapping[str, str] | None = None
+            ) -> JSONResponse:
     """A problem response; ``title`` defaults to the status phrase."""
     body = Problem(status=status, title=title or HTTPStatus(status).phrase, detail=detail)
-    return JSONResponse(body.model_dump(), status_code=status, media_type=PROBLEM_MEDIA_TYPE)
+    return JSONResponse(body.model_dump(), status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+WEBSOCKET_POLICY_VIOLATION = 1008  # close code of a refused handshake where no HTTP answer can be sent
+
+
+async def refuse(scope: Scope, receive: Receive, send: Send, status: int, detail: str,
+                 headers: Mapping[str, str] | None = None) -> None:
+    """Answer an HTTP request, or a WebSocket handshake before it is accepted, with a problem. A handshake
+    gets the problem as its HTTP answer where the server offers that (ASGI's WebSocket denial response);
+    elsewhere it is closed with 1008 (the client sees 403)."""
+    if scope["type"] == "websocket" and "websocket.http.response" not in scope.get("extensions", {}):
+        await send({"type": "websocket.close", "code": WEBSOCKET_POLICY_VIOLATION, "reason": detail[:120]})
+        return
+    await problem(status, detail, headers=headers)(scope, receive, send)
 
 
 def _validation_detail(exc: RequestValidationError) -> str:
@@ -42,7 +60,7 @@ async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResp
     detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
     if exc.status_code == 404 and detail == HTTPStatus.NOT_FOUND.phrase:
         detail = f"no resource at {request.url.path}"
-    return problem(exc.status_code, detail)
+    return problem(exc.status_code, detail, headers=exc.headers)
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -12,16 +12,19 @@ The status (also ``link.replay`` of ``GET /api/links`` and of every WebSocket fr
 "speed" (x log time, null = as fast as possible), "emitted", "total", "callback_errors", "error"}``.
 GET and PATCH answer 409 when the source is not a log replay.
 
-Opening reads the log on the replay's thread; the answer waits up to ``LOAD_WAIT`` s for that: a log that
-fails within it is a 422 problem with the reader's text (the failed replay stays the source, so its status
-says so too; a failed upload is deleted again), a log that takes longer is a 201 in state "loading" whose
-outcome shows in the status later. Log names are plain file names in log_dir with a replayable extension
+A log is read in full (``backend.link.logs.read_log``) before it replaces anything: one that cannot be read
+is a 422 problem with the reader's text, the current source (a live link too) runs on untouched, and a
+failed upload is deleted again. Then the replay replaces the source and reads the log on its own thread;
+the answer waits up to ``LOAD_WAIT`` s for that (a log that takes longer is a 201 in state "loading" whose
+outcome shows in the status later). Log names are plain file names in log_dir with a replayable extension
 (``LOG_SUFFIXES``, optionally + ``.gz``): 422 otherwise (415 for an upload), 404 for a missing file.
-Uploads are streamed to a hidden temporary file in log_dir (created when missing) and linked to a free
-name when complete (``flight.bin``, else ``flight-1.bin``, ...). Over ``settings.max_upload_mb`` the body
-is read to its end (so that the client gets the answer, not a reset connection) but not kept, and the
-answer is a 413 problem with the limit and the bytes received. Changes need the token when
-``settings.token`` is set.
+Uploads must be sent as ``Content-Type: application/octet-stream`` (415 otherwise): no plain HTML form can
+send that, so no other site's page can upload without the browser asking the station first (CORS), which
+it refuses. They are streamed to a hidden temporary file in log_dir (created when missing) and linked to a
+free name when complete (``flight.bin``, else ``flight-1.bin``, ...). Over ``settings.max_upload_mb`` the
+body is read to its end (so that the client gets the answer, not a reset connection) but not kept, and the
+answer is a 413 problem with the limit and the bytes received. Changes need the token
+(:mod:`backend.api.auth`).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from backend.api.deps import ReplayDep, SettingsDep, SourcesDep, TokenDep
 from backend.api.problems import PROBLEM_RESPONSES, Problem
 from backend.ingest import ReplaySource, Sources, replay_body
+from backend.link.logs import LogError, read_log
 from backend.link.replay import ReplayError, validate_speed
 
 router = APIRouter(responses=PROBLEM_RESPONSES)
@@ -48,6 +52,7 @@ GZIP_SUFFIX = ".gz"
 LOAD_WAIT = 5.0  # s an open waits for the log to be read before it answers (see the module docstring)
 MIB = 2**20  # bytes
 MAX_NAME = 255  # characters of a log name
+UPLOAD_MEDIA_TYPE = "application/octet-stream"  # the only media type of an upload (not a "simple" one)
 
 CONFLICT = {409: {"model": Problem, "description": "the source is not a log replay, or it cannot seek yet"}}
 UPLOAD_BODY = {"requestBody": {"required": True, "description": "the raw log file",
@@ -98,8 +103,21 @@ def _speed(speed: float | None) -> float:
         raise HTTPException(422, str(exc)) from exc
 
 
+async def _check_log(path: Path) -> None:
+    """Read the log at ``path`` in full, here and not as the source: 422 with the reader's text when it cannot
+    be replayed."""
+    try:
+        await run_in_threadpool(read_log, path)
+    except LogError as exc:
+        raise HTTPException(422, str(exc)) from exc
+    except Exception as exc:  # a reader's unexpected error on a damaged file is the file's fault too
+        raise HTTPException(422, f"{path.name}: {type(exc).__name__}: {exc}") from exc
+
+
 async def _open(sources: Sources, path: Path, speed: float, paused: bool) -> dict[str, Any]:
-    """Replace the source by a replay of ``path``; its status after up to LOAD_WAIT s (422 when it failed)."""
+    """Check the log at ``path`` (422, and the source runs on), then replace the source by its replay; the
+    replay's status after up to LOAD_WAIT s (422 when it failed then)."""
+    await _check_log(path)
     replay: ReplaySource = await run_in_threadpool(sources.open_log, path, speed, paused)
     await run_in_threadpool(replay.wait_loaded, LOAD_WAIT)
     sources.publish_health()
@@ -150,13 +168,18 @@ async def open_replay(body: OpenRequest, settings: SettingsDep, sources: Sources
 
 @router.post("/api/replay/upload", status_code=201, openapi_extra=UPLOAD_BODY,
              responses={413: {"model": Problem, "description": "over settings.max_upload_mb"},
-                        415: {"model": Problem, "description": "not a replayable log name"}})
+                        415: {"model": Problem, "description": "not a replayable log name, or not sent as "
+                                                               "application/octet-stream"}})
 async def upload_replay(request: Request, settings: SettingsDep, sources: SourcesDep, _: TokenDep,
                         name: Annotated[str, Query(min_length=1, max_length=MAX_NAME,
                                                    description="file name to save as, e.g. flight.bin")]
                         ) -> dict[str, Any]:
     """Save the request body (the raw log file) into log_dir, then open it as ``POST /api/replay`` does;
-    ``name`` of the status is the name it was saved as."""
+    ``name`` of the status is the name it was saved as. 415 unless sent as application/octet-stream."""
+    media_type = request.headers.get("content-type", "").partition(";")[0].strip().lower()
+    if media_type != UPLOAD_MEDIA_TYPE:
+        raise HTTPException(415, f"an upload is sent as Content-Type: {UPLOAD_MEDIA_TYPE} (the raw file), not "
+                                 f"{media_type or 'without a content type'}")
     name = _plain_name(name)
     if log_suffix(name) is None:
         raise HTTPException(415, _suffix_problem(name))

@@ -1,5 +1,5 @@
 """The server: REST, problems and the WebSocket over a fake source with known truth, then end to end
-over real MAVLink UDP with the simulated vehicle."""
+over real MAVLink UDP with the simulated vehicle. (The attacks on it: test_web_security.py.)"""
 
 from __future__ import annotations
 
@@ -29,6 +29,8 @@ LAT, LON, ALT = 22.5, 114.0, 50.0
 DECLINATION = declination_rad(LAT, LON, ALT, datetime.now(UTC))  # rad: the WMM's at the fix, as the server applies
 FIELD_NED = np.array([0.2 * math.cos(DECLINATION), 0.2 * math.sin(DECLINATION), 0.4])  # gauss; level, heading north
 G = 9.80665
+TOKEN = "s3cret-token"  # the servers' API token (changes need it)
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 def fake_records() -> list:
@@ -80,8 +82,8 @@ class FakeSource:
 
 @pytest.fixture(scope="module")
 def client():
-    settings = Settings(link="udpin:127.0.0.1:0", ws_rate_hz=50.0, health_interval_s=0.05)
-    with TestClient(create_app(settings, source_factory=FakeSource)) as c:
+    settings = Settings(link="udpin:127.0.0.1:0", ws_rate_hz=50.0, health_interval_s=0.05, token=TOKEN)
+    with TestClient(create_app(settings, source_factory=FakeSource), headers=AUTH) as c:
         assert c.app.state.sources.source.done.wait(20.0)
         yield c
 
@@ -271,10 +273,19 @@ def test_replay_of_a_recorded_flight_feeds_the_same_path(shared_data):
         assert state["vehicle"]["onboard"]["attitude"] is not None
 
 
-@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.10", "::"])
-def test_a_server_beyond_loopback_needs_a_token(host):
-    """Commands reach a real vehicle: whoever can reach the server must prove who they are."""
-    with pytest.raises(ValueError, match="needs an API token"):
-        Settings(host=host)
-    assert Settings(host=host, token="long-enough").token == "long-enough"
-    assert Settings(host="localhost").token is None and Settings(host="127.0.0.2").token is None
+def test_a_token_is_generated_unless_configured(monkeypatch):
+    """Changes need a token even on loopback: each server without WINGBEAT_TOKEN makes its own, unguessable."""
+    monkeypatch.delenv("WINGBEAT_TOKEN", raising=False)
+    first, second = Settings().token, Settings(host="0.0.0.0").token
+    assert first != second and len(first) >= 40 and len(second) >= 40
+    monkeypatch.setenv("WINGBEAT_TOKEN", "from-the-environment")
+    assert Settings().token == "from-the-environment"
+    with pytest.raises(ValueError, match="at least 8 characters"):
+        Settings(token="short")
+
+
+@pytest.mark.parametrize("host, private", [("127.0.0.1", False), ("localhost", False), ("::1", False),
+                                           ("0.0.0.0", True), ("192.168.1.10", True), ("::", True)])
+def test_viewing_is_open_on_loopback_only_unless_configured(host, private):
+    assert Settings(host=host).view_needs_token is private
+    assert Settings(host=host, private_view=not private).view_needs_token is not private

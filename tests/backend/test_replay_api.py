@@ -1,6 +1,7 @@
 """The replay API over a real server app (TestClient) and real files: the log list, opening a log of the log
 directory, pause / resume / seek / speed, 409 on a link, bad names, uploads (kept, oversized, not a log),
-the token, and the WebSocket's vehicle selection with two vehicles on one link."""
+the token, and the WebSocket's vehicle selection with two vehicles on one link. (The attacks on uploads and
+on the live link: test_web_security.py.)"""
 
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ T0 = 1.0  # s, boot time of the log's first IMU sample
 MAX_UPLOAD_MB = 0.05  # 52428 bytes: the generated log (~15 kB) fits, OVERSIZED does not
 OVERSIZED = 100_000  # bytes
 WAIT = 20.0  # s, longest wait for a state (a deadline, not a timing assertion)
+TOKEN = "s3cret-token"  # the servers' API token (changes need it)
+AUTH = {"authorization": f"Bearer {TOKEN}"}
 
 
 def flight_messages() -> list:
@@ -83,7 +86,7 @@ class TwoVehicles:
 
 def make_settings(log_dir: Path, **kwargs) -> Settings:
     return Settings(log_dir=log_dir, max_upload_mb=MAX_UPLOAD_MB, ws_rate_hz=50.0, health_interval_s=0.05,
-                    **kwargs)
+                    token=TOKEN, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +99,7 @@ def log_dir(tmp_path_factory, log_bytes) -> Path:
 
 @pytest.fixture(scope="module")
 def client(log_dir):
-    with TestClient(create_app(make_settings(log_dir), source_factory=TwoVehicles)) as c:
+    with TestClient(create_app(make_settings(log_dir), source_factory=TwoVehicles), headers=AUTH) as c:
         yield c
 
 
@@ -223,19 +226,15 @@ def test_oversized_upload_is_a_413_and_leaves_no_file(client, log_dir):
     assert sorted(p.name for p in log_dir.iterdir()) == before  # neither big.bin nor its partial file
 
 
-def test_upload_of_a_file_that_is_not_a_log_shows_the_reader_error(client, log_dir):
+def test_upload_of_a_file_that_is_not_a_log_is_a_422_and_keeps_the_replay(client, log_dir):
+    assert client.post("/api/replay", json={"name": LOG_NAME, "paused": True}).status_code == 201
+    before = client.app.state.sources.source
     r = upload(client, "garbage.bin", np.random.default_rng(3).bytes(20_000))
-    if r.status_code == 422:  # the read failed within the server's wait: said now, file not kept
-        error = r.json()["detail"]
-        assert not (log_dir / "garbage.bin").exists()
-    else:  # a slow read: 201 "loading", the failure shows in the status
-        assert r.status_code == 201 and r.json()["state"] == "loading"
-        error = wait_status(client, lambda s: s["state"] == "failed")["error"]
-    assert "garbage.bin" in error
+    assert r.status_code == 422 and "garbage.bin" in r.json()["detail"]  # the reader's text, said at once
+    assert client.app.state.sources.source is before  # read before it replaced anything
     status = client.get("/api/replay").json()
-    assert status["state"] == "failed" and status["error"] == error and status["total"] == 0
-    assert client.patch("/api/replay", json={"t": 1.0}).status_code == 409  # nothing to seek in
-    assert not part_files(log_dir)
+    assert status["name"] == LOG_NAME and status["state"] == "paused" and status["error"] is None
+    assert not (log_dir / "garbage.bin").exists() and not part_files(log_dir)
 
 
 def test_upload_with_a_wrong_extension_is_a_415(client, log_dir):
@@ -246,20 +245,23 @@ def test_upload_with_a_wrong_extension_is_a_415(client, log_dir):
 
 
 # --------------------------------------------------------------------------- the token
-def test_changes_need_the_token_when_one_is_set(tmp_path, log_bytes):
+def test_changes_need_the_token_reads_do_not(tmp_path, log_bytes):
     logs = tmp_path / "logs"
     logs.mkdir()
     (logs / LOG_NAME).write_bytes(log_bytes)
-    with TestClient(create_app(make_settings(logs, token="s3cret-token"))) as c:
-        auth = {"authorization": "Bearer s3cret-token"}
+    with TestClient(create_app(make_settings(logs))) as c:
+        wrong = {"authorization": "Bearer not-the-token"}
         assert c.post("/api/replay", json={"name": LOG_NAME}).status_code == 401
+        assert c.post("/api/replay", json={"name": LOG_NAME}, headers=wrong).status_code == 403
         assert upload(c, "up.tlog", log_bytes).status_code == 401 and not (logs / "up.tlog").exists()
+        assert upload(c, "up.tlog", log_bytes, **wrong).status_code == 403 and not (logs / "up.tlog").exists()
         assert c.get("/api/logs").status_code == 200
-        assert c.post("/api/replay", json={"name": LOG_NAME, "paused": True}, headers=auth).status_code == 201
+        assert c.post("/api/replay", json={"name": LOG_NAME, "paused": True}, headers=AUTH).status_code == 201
         assert c.patch("/api/replay", json={"paused": False}).status_code == 401
-        assert c.get("/api/replay").json()["name"] == LOG_NAME  # reads need no token
-        assert c.patch("/api/replay", json={"paused": False}, headers=auth).status_code == 200
-        assert upload(c, "up.tlog", log_bytes, **auth).status_code == 201
+        assert c.patch("/api/replay", json={"paused": False}, headers=wrong).status_code == 403
+        assert c.get("/api/replay").json()["state"] == "paused"  # reads need no token; nothing was changed
+        assert c.patch("/api/replay", json={"paused": False}, headers=AUTH).status_code == 200
+        assert upload(c, "up.tlog", log_bytes, **AUTH).status_code == 201
 
 
 # --------------------------------------------------------------------------- vehicles on the WebSocket

@@ -152,7 +152,8 @@ class TruthState:
 
 @dataclass(frozen=True, slots=True)
 class Heartbeat:
-    """A HEARTBEAT of the vehicle: MAV_TYPE, MAV_AUTOPILOT, base_mode flags, the autopilot's mode number."""
+    """A HEARTBEAT of the vehicle: MAV_TYPE, MAV_AUTOPILOT, base_mode flags, the autopilot's mode number,
+    MAV_STATE system_status."""
 
     t: float
     sysid: int
@@ -162,6 +163,21 @@ class Heartbeat:
     base_mode: int
     custom_mode: int
     armed: bool
+    system_status: int = mavlink.MAV_STATE_ACTIVE
+
+    @property
+    def initialising(self) -> bool:
+        """The vehicle is still booting (:func:`is_initialising`)."""
+        return is_initialising(self.autopilot, self.mav_type, self.custom_mode, self.system_status)
+
+
+@dataclass(frozen=True, slots=True)
+class Reboot:
+    """The vehicle ``sysid`` rebooted: its boot clock went back (t: the first time after it, s on the
+    decoder's monotonic base). Its streams must be asked for again and its estimator restarted."""
+
+    t: float
+    sysid: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,7 +266,29 @@ class VehicleTag:
 
 
 Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
-          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport | VehicleTag)
+          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport | VehicleTag | Reboot)
+
+
+# --------------------------------------------------------------------------- modes
+MAV_TYPE_FLAPPING_WING = 16  # the simulator's type (MAVLink's MAV_TYPE_FLAPPING_WING): ArduPlane's mode numbers
+INITIALISING_MODE = "INITIALISING"
+
+
+def mode_table(autopilot: int | None, mav_type: int | None) -> dict[int, str]:
+    """custom_mode -> name for an ArduPilot vehicle of ``mav_type``, from pymavlink's tables (every
+    ArduPilot firmware: Plane incl. the QuadPlane Q modes, Copter, Rover, Sub, Tracker, Blimp); a flapping
+    wing uses Plane's; empty when unknown (not ArduPilot, or a type pymavlink has no table for)."""
+    if autopilot != AUTOPILOT_ARDUPILOT:
+        return {}
+    kind = mavlink.MAV_TYPE_FIXED_WING if mav_type == MAV_TYPE_FLAPPING_WING else mav_type
+    return dict(mavutil.mode_mapping_bynumber(kind) or {})
+
+
+def is_initialising(autopilot: int | None, mav_type: int | None, custom_mode: int, system_status: int) -> bool:
+    """A HEARTBEAT of a vehicle that is still booting: MAV_STATE_BOOT, or ArduPlane's INITIALISING mode
+    (16, the first second or so; it sends only HEARTBEAT and SYS_STATUS then and ignores mode changes)."""
+    return (system_status == mavlink.MAV_STATE_BOOT
+            or mode_table(autopilot, mav_type).get(custom_mode) == INITIALISING_MODE)
 
 
 # --------------------------------------------------------------------------- shared helpers
@@ -323,7 +361,8 @@ class MavlinkDecoderSettings:
 
     sysid: the vehicle's system id; None = the first system whose HEARTBEAT names an autopilot
     (autopilot != MAV_AUTOPILOT_INVALID; a GCS (255) and radios (51) send INVALID).
-    imu_source: one of ``IMU_PREFERENCE``; None = the most preferred one present.
+    imu_source: one of ``IMU_PREFERENCE``; None = the best one arriving (:class:`_ImuChooser`).
+    imu_rate_window: s of vehicle time over which the IMU messages' rates are compared.
     reboot_backstep: s the boot clock must step back to count as a reboot.
     gps_max_lag: s a GPS fix time may lag the clock and still be used as the measurement time.
     climb_gap: s between fixes beyond which no climb rate is differenced from GPS_RAW_INT altitudes.
@@ -334,6 +373,7 @@ class MavlinkDecoderSettings:
 
     sysid: int | None = None
     imu_source: str | None = None
+    imu_rate_window: float = 2.0
     reboot_backstep: float = 2.0
     gps_max_lag: float = 10.0
     climb_gap: float = 2.0
@@ -344,7 +384,7 @@ class MavlinkDecoderSettings:
     def __post_init__(self) -> None:
         if self.imu_source is not None and self.imu_source not in IMU_PREFERENCE:
             raise ValueError(f"imu_source must be one of {IMU_PREFERENCE} or None, got {self.imu_source!r}")
-        for name in ("reboot_backstep", "gps_max_lag", "climb_gap", "climb_baseline", "uere"):
+        for name in ("imu_rate_window", "reboot_backstep", "gps_max_lag", "climb_gap", "climb_baseline", "uere"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.max_pending < 1:
@@ -388,6 +428,54 @@ def _clock_reading(msg: Any, mtype: str) -> float | None:
     return None
 
 
+class _ImuChooser:
+    """Which IMU message is the vehicle's IMU stream: the one arriving fastest over the last ``window`` s
+    of vehicle time, the more preferred (``IMU_PREFERENCE``) at a like rate. Another message takes over
+    when it arrives 1.5 times as fast as the chosen one, or at 0.9 times its rate and preferred (HIGHRES_IMU
+    over RAW_IMU once a GCS asked for it), or when the chosen one stopped; SCALED_IMU2/3 (other IMUs) only
+    while nothing of the first IMU arrives. A vehicle streams RAW_IMU at 1-4 Hz until asked: the first
+    message seen is rarely the best one."""
+
+    FASTER = 1.5
+    LIKE = 0.9
+
+    def __init__(self, window: float) -> None:
+        self.window = window
+        self._times: dict[str, deque[float]] = {}
+
+    def observe(self, mtype: str, t: float) -> None:
+        times = self._times.setdefault(mtype, deque())
+        times.append(t)
+        while times and times[0] < t - self.window:
+            times.popleft()
+
+    def rate(self, mtype: str, now: float) -> float:
+        """Messages per s of vehicle time over the last window (at vehicle time ``now``)."""
+        times = self._times.get(mtype)
+        if times is None:
+            return 0.0
+        while times and times[0] <= now - self.window:
+            times.popleft()
+        return len(times) / self.window
+
+    def best(self, current: str | None, now: float) -> str | None:
+        """The IMU message to use from now on, given the one in use."""
+        rates = {m: self.rate(m, now) for m in self._times}
+        first = [m for m in IMU_PREFERENCE[:3] if rates.get(m, 0.0) > 0.0]
+        pool = first or [m for m in IMU_PREFERENCE[3:] if rates.get(m, 0.0) > 0.0]
+        if not pool:
+            return current
+        held = rates.get(current, 0.0) if current in pool else 0.0
+        for m in pool:  # in order of preference
+            if m == current:
+                continue
+            r = rates[m]
+            preferred = current is None or IMU_PREFERENCE.index(m) < IMU_PREFERENCE.index(current)
+            if held == 0.0 or r > self.FASTER * held or (preferred and r >= self.LIKE * held):
+                current, held = m, r
+        return current
+
+
 class MavlinkDecoder:
     """pymavlink MAVLink messages of one vehicle -> records (see the module docstring for units and time).
 
@@ -396,9 +484,14 @@ class MavlinkDecoder:
     ``max_pending``) and decoded when both are known, so a log loses nothing of its first second.
     Messages of other systems or components are ignored (counted in ``ignored`` by system id).
 
-    One IMU stream per vehicle: ``imu_source`` is the setting, else the most preferred message of
-    ``IMU_PREFERENCE`` among the held messages, else the first IMU message seen afterwards; the
-    magnetometer stream is that message's mag fields (the compass of the same board).
+    A vehicle's HEARTBEAT is decoded at once, held or not (t: the latest clock reading, 0 before any),
+    so that a booting vehicle - ArduPilot sends only HEARTBEAT and SYS_STATUS while INITIALISING - is
+    seen from its first one. When the boot clock goes back (a reboot) a :class:`Reboot` record comes
+    first.
+
+    One IMU stream per vehicle: ``imu_source`` is the setting, else the message :class:`_ImuChooser`
+    picks as they arrive (switches are listed in ``imu_switches``: (t, message)); the magnetometer
+    stream is that message's mag fields (the compass of the same board).
     """
 
     def __init__(self, settings: MavlinkDecoderSettings = MavlinkDecoderSettings()) -> None:
@@ -408,6 +501,8 @@ class MavlinkDecoder:
         self.autopilot: int | None = None
         self.mav_type: int | None = None
         self.imu_source: str | None = settings.imu_source
+        self.imu_switches: list[tuple[float, str]] = []
+        self._imu_chooser = None if settings.imu_source else _ImuChooser(settings.imu_rate_window)
         self._gate = _Gate()
         self.rejected = self._gate.rejected
         self._clock = _BootClock(settings.reboot_backstep)
@@ -471,32 +566,40 @@ class MavlinkDecoder:
         if self.vehicle is not None and source != self.vehicle:
             self.ignored[source[0]] += 1
             return []
-        self._pending.append(msg)
+        out: list[Record] = []
+        if self.vehicle is not None and mtype == "HEARTBEAT" and self.vehicle not in self._clocked:
+            self._heartbeat(msg, mtype, out, 0.0)  # at once, before any clock: a booting vehicle is seen
+        else:
+            self._pending.append(msg)
         if len(self._pending) > self.settings.max_pending:
             self._pending.popleft()
             self._gate.reject("link", "unidentified_vehicle")
         if _clock_reading(msg, mtype) is not None:
             self._clocked.add(source)
         if self.vehicle is None or self.vehicle not in self._clocked:
-            return []
+            return out
         self._ready = True
         held, self._pending = list(self._pending), deque()
-        if self.imu_source is None:
-            present = {m.get_type() for m in held}
-            self.imu_source = next((name for name in IMU_PREFERENCE
-                                    if name in present and self._imu_allowed(name)), None)
         first = next(m for m in held if _clock_reading(m, m.get_type()) is not None)
         self._clock.observe(_clock_reading(first, first.get_type()), getattr(first, "_timestamp", None))
-        out: list[Record] = []
+        if self._imu_chooser is not None:  # what the first seconds held decides the first choice
+            for m in held:
+                name, boot = m.get_type(), _clock_reading(m, m.get_type())
+                if name in IMU_PREFERENCE and boot is not None and self._imu_allowed(name):
+                    self._imu_chooser.observe(name, boot + self._clock.offset)
+            self._choose_imu(self._clock.now or 0.0)
         for m in held:
             out.extend(self._decode(m, m.get_type()))
         return out
 
     def _decode(self, msg: Any, mtype: str) -> list[Record]:
         boot = _clock_reading(msg, mtype)
+        reboots = len(self._clock.reboots)
         t = self._clock.observe(boot, getattr(msg, "_timestamp", None)) if boot is not None else self._clock.now
-        handler = self._handlers.get(mtype)
         out: list[Record] = []
+        if len(self._clock.reboots) > reboots and self.vehicle is not None:
+            out.append(Reboot(t, self.vehicle[0]))
+        handler = self._handlers.get(mtype)
         if handler is not None:
             handler(msg, mtype, out, t)
         return out
@@ -506,10 +609,20 @@ class MavlinkDecoder:
         """RAW_IMU is scaled (mG, mrad/s, mGauss) only on ArduPilot; elsewhere it is ADC counts."""
         return mtype != "RAW_IMU" or self.autopilot == AUTOPILOT_ARDUPILOT
 
+    def _choose_imu(self, t: float) -> None:
+        best = self._imu_chooser.best(self.imu_source, t)
+        if best != self.imu_source:
+            self.imu_source = best
+            self.imu_switches.append((t, best))
+
     def _imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
-        if self.imu_source is None and self._imu_allowed(mtype):
-            self.imu_source = mtype
-        if mtype != self.imu_source or getattr(msg, "id", 0) != 0:
+        if getattr(msg, "id", 0) != 0:
+            return
+        if self._imu_chooser is not None and self._imu_allowed(mtype):
+            self._imu_chooser.observe(mtype, t)
+            if mtype != self.imu_source:
+                self._choose_imu(t)
+        if mtype != self.imu_source:
             return
         if not self._imu_allowed(mtype):  # imu_source="RAW_IMU" set for a non-ArduPilot vehicle
             self._gate.reject("imu", "raw_imu_unscaled")
@@ -597,8 +710,8 @@ class MavlinkDecoder:
     def _heartbeat(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         sysid, compid = self.vehicle or (msg.get_srcSystem(), msg.get_srcComponent())
         self._gate.admit(out, "heartbeat", Heartbeat(t, sysid, compid, msg.type, msg.autopilot, msg.base_mode,
-                                                     msg.custom_mode, bool(msg.base_mode & ARMED_FLAG)),
-                         ordered=False)
+                                                     msg.custom_mode, bool(msg.base_mode & ARMED_FLAG),
+                                                     msg.system_status), ordered=False)
 
     def _statustext(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
@@ -994,5 +1107,5 @@ def ulog_firmware(ulog: Any) -> str:
 __all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "CommandAck", "DataflashDecoder",
            "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MagCalProgress", "MagCalReport",
            "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter", "OnboardAttitude", "OnboardLocal",
-           "OnboardPosition", "Parameter", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag", "mavlink",
-           "ulog_firmware"]
+           "OnboardPosition", "Parameter", "Reboot", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag",
+           "is_initialising", "mavlink", "mode_table", "ulog_firmware"]

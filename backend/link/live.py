@@ -15,13 +15,23 @@ The loop (thread ``mavlink-live``), one pass per received message or ``recv_time
 4. per vehicle (an autopilot the router identified: one per system id, never a GCS or a radio): "up"
    from its first HEARTBEAT and while its heartbeats keep coming, "lost" ``lost_after`` s after the
    last, back "up" on the next one. The link is "waiting" before any vehicle, "up" while any vehicle
-   is, else "lost". Every time a vehicle comes up, the streams the estimators need are requested of it
-   with MAV_CMD_SET_MESSAGE_INTERVAL (``LiveLinkSettings.rates``), one command in flight per vehicle,
-   each resent ``ack_retries`` times (confirmation 1, 2, ...) when no ack comes within ``ack_timeout``
-   s; when an ack is UNSUPPORTED, or one never comes, REQUEST_DATA_STREAM is sent instead: ALL at
-   ``fallback_rate``, then each ArduPilot group at the fastest rate asked of its messages;
+   is, else "lost" ("closed" while a closed connection is being reopened). Every time a vehicle comes
+   up, reboots (a ``Reboot`` record: its boot clock went back) or the connection is reopened, and once
+   it has left INITIALISING, the streams the estimators need are negotiated (:class:`StreamStatus`):
+   MAV_CMD_SET_MESSAGE_INTERVAL at the rate of ``LiveLinkSettings.rates``, one command in flight per
+   vehicle, each resent ``ack_retries`` times (confirmation 1, 2, ...) when no ack comes within
+   ``ack_timeout`` s. DENIED or FAILED (ArduPilot: "Requested rate ... too fast. Increase
+   SCHED_LOOP_RATE") asks again at ``rate_step`` times the rate, down to ``min_rate``, so the request
+   converges on a rate the vehicle grants; UNSUPPORTED, or no ack at all, falls back to
+   REQUEST_DATA_STREAM: ALL at ``fallback_rate``, then each ArduPilot group at the fastest rate asked
+   of its messages. The rate each message actually arrives at is measured and shown beside the grant;
 5. call the tick hooks (:meth:`LiveLink.add_tick_hook`, e.g. the command service's retries and timeouts);
 6. drain the outgoing queue of :meth:`LiveLink.send` / :meth:`LiveLink.send_command_long`.
+
+A connection that closes (a TCP peer that reboots or dies: :class:`~backend.link.spec.LinkClosedError`;
+a serial device unplugged: OSError) is reopened with a backoff from ``reopen_delay`` doubling to
+``reopen_max_delay`` s, one warning per outage, nothing queued meanwhile is sent late (it is dropped and
+counted: a command must not reach the vehicle seconds after the user saw it time out).
 
 Wall times are ``time.monotonic`` seconds. Thread-safety: the loop thread alone touches the connection;
 other threads enqueue messages and read :attr:`LiveLink.health`, a snapshot taken under a lock.
@@ -40,8 +50,8 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
 
-from backend.link.decode import MavlinkDecoderSettings, MavlinkRouter, Record
-from backend.link.spec import LinkSpec, bound_port, mavlink, open_link
+from backend.link.decode import MavlinkDecoderSettings, MavlinkRouter, Reboot, Record, is_initialising
+from backend.link.spec import LinkClosedError, LinkOpenError, LinkSpec, bound_port, mavlink, open_link
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +72,9 @@ DATA_STREAM_GROUPS: Mapping[int, tuple[str, ...]] = MappingProxyType({
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "SIMSTATE", "AHRS2")})
 """REQUEST_DATA_STREAM group -> the messages ArduPilot streams in it (the fallback's per-group rates)."""
 
-LinkState = Literal["waiting", "up", "lost"]
+LinkState = Literal["waiting", "up", "lost", "closed"]
 StreamRequest = Literal["none", "pending", "interval", "data_stream"]
+StreamState = Literal["waiting", "asking", "granted", "refused", "data_stream"]
 
 
 @dataclass(frozen=True)
@@ -76,7 +87,11 @@ class LiveLinkSettings:
     ack_timeout: float = 0.5  # for the ack of one SET_MESSAGE_INTERVAL
     ack_retries: int = 2  # resends of an unanswered SET_MESSAGE_INTERVAL before REQUEST_DATA_STREAM
     fallback_rate: float = 10.0  # REQUEST_DATA_STREAM(ALL) rate before the per-group requests
-    rate_window: float = 2.0  # sliding window of messages_per_s
+    rate_step: float = 0.7  # a refused rate is asked again at this fraction of it
+    min_rate: float = 1.0  # a message refused at this rate is not asked for again
+    rate_window: float = 2.0  # sliding window of messages_per_s and of each message's measured rate
+    reopen_delay: float = 0.25  # first wait before reopening a closed connection
+    reopen_max_delay: float = 4.0  # the backoff's longest wait
     recv_timeout: float = 0.02  # longest blocking receive of one loop pass
     source_system: int = GCS_SYSTEM_ID
     source_component: int = GCS_COMPONENT_ID
@@ -84,10 +99,12 @@ class LiveLinkSettings:
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_interval", "lost_after", "ack_timeout", "fallback_rate", "rate_window",
-                     "recv_timeout"):
+                     "recv_timeout", "min_rate", "reopen_delay", "reopen_max_delay"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"LiveLinkSettings.{name} must be a finite number > 0, got {value!r}")
+        if not 0.0 < self.rate_step < 1.0:
+            raise ValueError(f"LiveLinkSettings.rate_step must be in (0, 1), got {self.rate_step!r}")
         if not (isinstance(self.ack_retries, int) and self.ack_retries >= 0):
             raise ValueError(f"LiveLinkSettings.ack_retries must be an integer >= 0, got {self.ack_retries!r}")
         for name, hz in self.rates.items():
@@ -95,6 +112,20 @@ class LiveLinkSettings:
                 raise ValueError(f"LiveLinkSettings.rates: unknown MAVLink message {name!r}")
             if not (math.isfinite(hz) and hz > 0.0):
                 raise ValueError(f"LiveLinkSettings.rates[{name!r}] must be a finite rate > 0 Hz, got {hz!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class StreamStatus:
+    """One message stream of a vehicle: asked for at ``wanted_hz``, last asked at ``asked_hz``, granted
+    at ``granted_hz`` (None: not granted), ``state``; ``rate_hz``: measured at the station over the
+    link's ``rate_window`` (vehicle messages per wall s)."""
+
+    name: str
+    wanted_hz: float
+    asked_hz: float
+    granted_hz: float | None
+    state: StreamState
+    rate_hz: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,7 +139,9 @@ class LinkHealth:
     any; crc_errors: packets pymavlink rejected (bad CRC, bad framing); last_heartbeat_age_s: s since the
     latest HEARTBEAT of any vehicle (None before any); stream_request: how the streams of ``vehicle``
     were last asked for; acks: SET_MESSAGE_INTERVAL acks of that request; callback_errors: exceptions
-    raised by ``on_record``.
+    raised by ``on_record``; streams: per vehicle (sysid), each requested message's negotiation and
+    measured rate; reopens: times a closed connection was reopened; link_error: why the connection is
+    closed now (None while it is open); dropped_sends: messages queued while it was closed (not sent).
     """
 
     connected: bool
@@ -124,22 +157,60 @@ class LinkHealth:
     stream_request: StreamRequest
     acks: int
     callback_errors: int
+    streams: Mapping[int, tuple[StreamStatus, ...]] = field(default_factory=dict)
+    reopens: int = 0
+    link_error: str | None = None
+    dropped_sends: int = 0
+
+
+@dataclass
+class _Stream:
+    """The negotiation of one message's rate with one vehicle (guarded by LiveLink._lock)."""
+
+    name: str
+    wanted: float  # Hz
+    asked: float  # Hz, the rate of the latest request
+    granted: float | None = None
+    state: StreamState = "waiting"
 
 
 @dataclass
 class _Vehicle:
-    """One vehicle of the link: its heartbeats and its stream request (LiveLink's loop thread writes it;
-    the fields up to ``ack_result`` are guarded by LiveLink._lock, the rest are the loop thread's own)."""
+    """One vehicle of the link: its heartbeats and its stream requests (LiveLink's loop thread writes it;
+    the fields up to ``streams`` are guarded by LiveLink._lock, the rest are the loop thread's own)."""
 
     source: tuple[int, int]  # (sysid, compid) of its autopilot
     last_heartbeat: float  # wall s
     up: bool = True
+    initialising: bool = False  # its latest HEARTBEAT says it is still booting (no requests then)
     stream_request: StreamRequest = "none"
     acks: int = 0
     ack_result: int | None = None  # the answer to its request in flight, set on receipt
+    streams: dict[str, _Stream] = field(default_factory=dict)  # message name -> its negotiation
     to_request: list[str] = field(default_factory=list)  # the SET_MESSAGE_INTERVAL requests still to make
     tries: int = 0  # of the request in flight
     ack_deadline: float = 0.0  # wall s
+
+
+class _MessageRates:
+    """Arrivals per (sysid, message name) over a sliding window (wall s): each message's measured rate."""
+
+    def __init__(self, window: float) -> None:
+        self.window = window
+        self._arrivals: dict[tuple[int, str], deque[float]] = {}
+
+    def add(self, sysid: int, name: str, now: float) -> None:
+        times = self._arrivals.get((sysid, name))
+        if times is None:
+            times = self._arrivals[(sysid, name)] = deque()
+        times.append(now)
+        while times[0] < now - self.window:
+            times.popleft()
+
+    def rate(self, sysid: int, name: str, now: float) -> float:
+        """Messages per s of ``name`` from ``sysid`` over the last window."""
+        times = self._arrivals.get((sysid, name), ())
+        return sum(1 for t in times if t >= now - self.window) / self.window
 
 
 class LiveLinkError(RuntimeError):
@@ -205,7 +276,14 @@ class LiveLink:
         self._receive_errors = 0  # pymavlink's total_receive_errors, copied by the loop
         self._sequence = _SequenceCounter()
         self._callback_errors = 0
+        self._loop_errors = 0
+        self._rates = _MessageRates(settings.rate_window)
+        self._reopens = 0
+        self._link_error: str | None = None  # why the connection is closed (None while open)
+        self._dropped_sends = 0
         self._next_heartbeat = 0.0  # loop thread only
+        self._next_open = 0.0  # loop thread only: monotonic s of the next reopening attempt
+        self._reopen_wait = settings.reopen_delay  # loop thread only: the backoff's next wait
         self._tick_hooks: list[Callable[[float], None]] = []  # appended before use; read by the loop thread
 
     # ------------------------------------------------------------------ lifecycle
@@ -213,10 +291,12 @@ class LiveLink:
         """Open the link (raises LinkSpecError / LinkOpenError here) and start the loop thread."""
         if self._thread is not None:
             raise LiveLinkError("the live link is already started")
-        s = self.settings
-        self._conn = open_link(self.url, s.source_system, s.source_component)
+        self._conn = self._open()
         self._thread = threading.Thread(target=self._run, name="mavlink-live", daemon=True)
         self._thread.start()
+
+    def _open(self) -> Any:
+        return open_link(self.url, self.settings.source_system, self.settings.source_component)
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the loop, join it and close the connection. Idempotent."""
@@ -252,13 +332,17 @@ class LiveLink:
             errors = max(self._bad_data, self._receive_errors)  # a BAD_DATA is counted in both
             first = next(iter(self._vehicles.values()), None)
             up = tuple(sysid for sysid, v in self._vehicles.items() if v.up)
-            state: LinkState = "waiting" if first is None else "up" if up else "lost"
+            state: LinkState = ("closed" if self._link_error is not None else "waiting" if first is None
+                                else "up" if up else "lost")
             age = None if first is None else now - max(v.last_heartbeat for v in self._vehicles.values())
+            streams = {sysid: tuple(StreamStatus(x.name, x.wanted, x.asked, x.granted, x.state,
+                                                 self._rates.rate(sysid, x.name, now)) for x in v.streams.values())
+                       for sysid, v in self._vehicles.items()}
             return LinkHealth(state == "up", state, None if first is None else first.source, up,
                               len(self._arrivals) / self.settings.rate_window, self._received,
                               self._sequence.lost, self._sequence.loss_fraction, errors, age,
                               "none" if first is None else first.stream_request, 0 if first is None else first.acks,
-                              self._callback_errors)
+                              self._callback_errors, streams, self._reopens, self._link_error, self._dropped_sends)
 
     def add_tick_hook(self, hook: Callable[[float], None]) -> None:
         """Call ``hook(now)`` (now: monotonic s) on the loop thread once per loop pass (at least every
@@ -293,21 +377,62 @@ class LiveLink:
 
     # ------------------------------------------------------------------ the loop
     def _run(self) -> None:
-        conn = self._conn
         while not self._stop.is_set():
+            conn = self._conn
+            if conn is None:
+                self._reopen(time.monotonic())
+                continue
             try:
                 msg = conn.recv_match(blocking=True, timeout=self.settings.recv_timeout)
-            except OSError as exc:  # e.g. a serial device unplugged; keep trying until stopped
-                log.warning("live link receive failed: %s", exc)
-                self._stop.wait(0.1)
-                msg = None
+            except OSError as exc:  # LinkClosedError (a TCP peer closed it), a serial device unplugged, ...
+                self._closed(conn, exc)
+                continue
             now = time.monotonic()
             try:
                 if msg is not None:
                     self._receive(msg, now)
                 self._housekeeping(conn, now)
+            except LinkClosedError as exc:  # found while sending
+                self._closed(conn, exc)
             except Exception:  # a decoder or socket surprise must not end the link either
-                log.exception("live link loop pass failed")
+                self._loop_errors += 1
+                if self._loop_errors == 1 or self._loop_errors % 1000 == 0:
+                    log.exception("live link loop pass failed (%d times so far)", self._loop_errors)
+
+    def _closed(self, conn: Any, exc: OSError) -> None:
+        """The connection closed under us: drop it and reopen it with a backoff (:meth:`_reopen`)."""
+        log.warning("live link %s closed (%s): reopening it", self.url, exc)
+        try:
+            conn.close()
+        except OSError:
+            pass
+        with self._lock:
+            self._conn, self._link_error = None, str(exc) or type(exc).__name__
+        self._next_open, self._reopen_wait = time.monotonic() + self.settings.reopen_delay, self.settings.reopen_delay
+
+    def _reopen(self, now: float) -> None:
+        """One attempt to reopen a closed connection when its backoff has passed; meanwhile vehicles
+        still go lost, tick hooks still run (command time-outs) and queued messages are dropped."""
+        if now < self._next_open:
+            self._stop.wait(min(self._next_open - now, self.settings.recv_timeout * 5))
+            self._housekeeping(None, time.monotonic())
+            return
+        try:
+            conn = self._open()
+        except LinkOpenError as exc:
+            with self._lock:
+                self._link_error = str(exc)
+            self._reopen_wait = min(self._reopen_wait * 2.0, self.settings.reopen_max_delay)
+            self._next_open = now + self._reopen_wait
+            return
+        with self._lock:
+            self._conn, self._link_error = conn, None
+            self._reopens += 1
+            for vehicle in self._vehicles.values():  # a new connection: the vehicle may have restarted
+                vehicle.stream_request = "none"
+                self._sequence.forget(vehicle.source)
+        self._next_heartbeat = now  # say who we are at once (ArduPilot SITL waits for a client)
+        log.info("live link %s reopened", self.url)
 
     def _receive(self, msg: Any, now: float) -> None:
         mtype = msg.get_type()
@@ -324,10 +449,16 @@ class LiveLink:
                 self._arrivals.popleft()
             if msg.get_msgId() >= 0:
                 self._sequence.observe(source, msg.get_seq())
+            if source[0] in self._vehicles:
+                self._rates.add(source[0], mtype, now)
             if mtype == "HEARTBEAT":
-                self._heartbeat(source, now)
+                self._heartbeat(msg, source, now)
             elif mtype == "COMMAND_ACK":
                 self._command_ack(msg, source)
+            for record in records:
+                if isinstance(record, Reboot) and record.sysid in self._vehicles:
+                    log.info("vehicle %d rebooted: asking for its streams again", record.sysid)
+                    self._vehicles[record.sysid].stream_request = "none"
         for record in records:
             try:
                 self.on_record(record)
@@ -338,16 +469,16 @@ class LiveLink:
                 if count == 1 or count % 1000 == 0:
                     log.exception("on_record raised (%d times so far)", count)
 
-    def _heartbeat(self, source: tuple[int, int], now: float) -> None:
+    def _heartbeat(self, msg: Any, source: tuple[int, int], now: float) -> None:
         """(under _lock) A vehicle's heartbeat keeps it up; its first, or its first after being lost, brings
-        it up (and has its streams requested in housekeeping)."""
+        it up (and has its streams requested in housekeeping, once it is no longer initialising)."""
         if source[0] == self.settings.source_system or self.router.vehicles.get(source[0]) != source:
             return  # ourselves echoed, a GCS, a radio, another component of a vehicle's system
         vehicle = self._vehicles.get(source[0])
         if vehicle is None:
-            self._vehicles[source[0]] = _Vehicle(source, now)
+            vehicle = self._vehicles[source[0]] = _Vehicle(source, now)
             log.info("vehicle %s heard", source)
-            return
+        vehicle.initialising = is_initialising(msg.autopilot, msg.type, msg.custom_mode, msg.system_status)
         vehicle.last_heartbeat = now
         if not vehicle.up:
             vehicle.up, vehicle.stream_request = True, "none"
@@ -360,26 +491,32 @@ class LiveLink:
                 and vehicle.stream_request == "pending"):
             vehicle.ack_result = int(msg.result)
 
-    def _housekeeping(self, conn: Any, now: float) -> None:
+    def _housekeeping(self, conn: Any | None, now: float) -> None:
+        """Per pass: GCS heartbeat, lost vehicles, stream requests, tick hooks, the outgoing queue
+        (``conn`` None: the connection is closed; nothing is sent and the queue is dropped)."""
+        if conn is None:
+            self._mark_lost(now)
+            self._run_tick_hooks(now)
+            dropped = 0
+            while True:
+                try:
+                    self._outbox.get_nowait()
+                except queue.Empty:
+                    break
+                dropped += 1
+            if dropped:
+                with self._lock:
+                    self._dropped_sends += dropped
+            return
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + self.settings.heartbeat_interval
             conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                     mavlink.MAV_STATE_ACTIVE)
         with self._lock:
             self._receive_errors = int(conn.mav.total_receive_errors)
-            vehicles = list(self._vehicles.values())
-            for vehicle in vehicles:
-                if vehicle.up and now - vehicle.last_heartbeat > self.settings.lost_after:
-                    vehicle.up = False
-                    self._sequence.forget(vehicle.source)  # a restarted vehicle starts its sequence again
-                    log.warning("vehicle %s lost: no heartbeat for %.1f s", vehicle.source, self.settings.lost_after)
-        for vehicle in vehicles:
+        for vehicle in self._mark_lost(now):
             self._request_streams(conn, vehicle, now)
-        for hook in list(self._tick_hooks):
-            try:
-                hook(now)
-            except Exception:  # a hook's bug must not keep the queue from being sent
-                log.exception("live link tick hook failed")
+        self._run_tick_hooks(now)
         while True:
             try:
                 msg = self._outbox.get_nowait()
@@ -387,44 +524,80 @@ class LiveLink:
                 break
             conn.mav.send(msg)
 
+    def _mark_lost(self, now: float) -> list[_Vehicle]:
+        """Vehicles whose heartbeats stopped ``lost_after`` s ago are lost; returns every vehicle."""
+        with self._lock:
+            vehicles = list(self._vehicles.values())
+            for vehicle in vehicles:
+                if vehicle.up and now - vehicle.last_heartbeat > self.settings.lost_after:
+                    vehicle.up = False
+                    self._sequence.forget(vehicle.source)  # a restarted vehicle starts its sequence again
+                    log.warning("vehicle %s lost: no heartbeat for %.1f s", vehicle.source, self.settings.lost_after)
+        return vehicles
+
+    def _run_tick_hooks(self, now: float) -> None:
+        for hook in list(self._tick_hooks):
+            try:
+                hook(now)
+            except Exception:  # a hook's bug must not keep the queue from being sent
+                log.exception("live link tick hook failed")
+
     def _request_streams(self, conn: Any, vehicle: _Vehicle, now: float) -> None:
         """One SET_MESSAGE_INTERVAL in flight at a time per vehicle, each retried ``ack_retries`` times;
-        UNSUPPORTED or no answer at all -> REQUEST_DATA_STREAM. FAILED (a message the vehicle does not
-        stream) is an answer: the next message is asked for."""
+        ACCEPTED grants the rate asked; DENIED or FAILED asks again ``rate_step`` times slower (none below
+        ``min_rate``); UNSUPPORTED or no answer at all -> REQUEST_DATA_STREAM."""
+        s = self.settings
         with self._lock:
-            if not vehicle.up:
+            if not vehicle.up or vehicle.initialising:
                 return
             request = vehicle.stream_request
             result, vehicle.ack_result = vehicle.ack_result, None
+            stream = vehicle.streams.get(vehicle.to_request[0]) if vehicle.to_request else None
             if request == "none":
-                vehicle.stream_request, vehicle.acks = "pending", 0
-                vehicle.to_request, vehicle.tries = list(self.settings.rates), 0
-            elif request != "pending":
+                vehicle.stream_request, vehicle.acks, vehicle.tries = "pending", 0, 0
+                vehicle.streams = {name: _Stream(name, hz, hz) for name, hz in s.rates.items()}
+                vehicle.to_request = list(s.rates)
+            elif request != "pending" or stream is None:
                 return
             elif result == mavlink.MAV_RESULT_UNSUPPORTED:
                 vehicle.stream_request = "data_stream"
             elif result is not None:
                 vehicle.acks += 1
-                vehicle.to_request.pop(0)
                 vehicle.tries = 0
+                if result == mavlink.MAV_RESULT_ACCEPTED:
+                    stream.granted, stream.state = stream.asked, "granted"
+                    vehicle.to_request.pop(0)
+                elif stream.asked * s.rate_step >= s.min_rate:
+                    stream.asked *= s.rate_step
+                else:
+                    stream.state = "refused"
+                    vehicle.to_request.pop(0)
+                    log.warning("vehicle %s refuses %s even at %.1f Hz", vehicle.source, stream.name, stream.asked)
                 if not vehicle.to_request:
                     vehicle.stream_request = "interval"
             elif now < vehicle.ack_deadline:
                 return
-            elif vehicle.tries > self.settings.ack_retries:
+            elif vehicle.tries > s.ack_retries:
                 vehicle.stream_request = "data_stream"
             request = vehicle.stream_request
+            if request == "data_stream":
+                for x in vehicle.streams.values():
+                    if x.state in ("waiting", "asking"):
+                        x.state = "data_stream"
+            elif request == "pending":
+                name = vehicle.to_request[0]
+                stream = vehicle.streams[name]
+                stream.state = "asking"
+                vehicle.tries += 1
+                vehicle.ack_deadline = now + s.ack_timeout
         target = vehicle.source
         if request == "data_stream":
             log.info("SET_MESSAGE_INTERVAL refused or not acked by %s: REQUEST_DATA_STREAM instead", target)
             self._request_data_streams(conn, target)
         elif request == "pending":
-            name = vehicle.to_request[0]
-            vehicle.tries += 1
-            vehicle.ack_deadline = now + self.settings.ack_timeout
             conn.mav.command_long_send(target[0], target[1], mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                                        vehicle.tries - 1, float(getattr(mavlink, f"MAVLINK_MSG_ID_{name}")),
-                                       1e6 / self.settings.rates[name], 0.0, 0.0, 0.0, 0.0, 0.0)
+                                       1e6 / stream.asked, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def _request_data_streams(self, conn: Any, vehicle: tuple[int, int]) -> None:
         conn.mav.request_data_stream_send(vehicle[0], vehicle[1], mavlink.MAV_DATA_STREAM_ALL,
@@ -436,4 +609,4 @@ class LiveLink:
 
 
 __all__ = ["DATA_STREAM_GROUPS", "GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "LinkHealth", "LinkState", "LiveLink",
-           "LiveLinkError", "LiveLinkSettings", "STREAM_RATES", "StreamRequest"]
+           "LiveLinkError", "LiveLinkSettings", "STREAM_RATES", "StreamRequest", "StreamState", "StreamStatus"]

@@ -49,6 +49,11 @@ class LinkOpenError(OSError):
     """A valid link spec that could not be opened (port in use, device missing, peer refused)."""
 
 
+class LinkClosedError(ConnectionError):
+    """The peer closed a TCP link (or reset it): raised out of ``recv_match`` so that the owner reopens it.
+    pymavlink itself only prints "EOF on TCP socket" and returns nothing, each time it is read."""
+
+
 @dataclass(frozen=True, slots=True)
 class LinkSpec:
     """One MAVLink link. ``kind`` is one of udpin, udpout, tcp, tcpin, serial.
@@ -147,6 +152,10 @@ def open_link(spec: LinkSpec | str, source_system: int, source_component: int) -
     """Open ``spec`` (a LinkSpec or URL) as a pymavlink ``mavutil`` connection that signs its packets
     as ``source_system``/``source_component`` (the GCS is 255/190, the simulated vehicle 1/1).
 
+    One attempt, no waiting and nothing printed (pymavlink's own TCP client retries 3 times, sleeping and
+    printing between them): the owner of the link decides when to try again. A TCP client connection
+    raises :class:`LinkClosedError` from ``recv_match`` once its peer has closed or reset it.
+
     Raises :class:`LinkSpecError` for a bad spec or ids, :class:`LinkOpenError` when the OS refuses.
     """
     spec = parse_link(spec) if isinstance(spec, str) else spec
@@ -157,10 +166,22 @@ def open_link(spec: LinkSpec | str, source_system: int, source_component: int) -
         if spec.kind == SERIAL_KIND:
             return mavutil.mavlink_connection(spec.device, baud=spec.baud, source_system=source_system,
                                               source_component=source_component)
-        return mavutil.mavlink_connection(spec.url, source_system=source_system,
-                                          source_component=source_component)
+        conn = mavutil.mavlink_connection(spec.url, source_system=source_system,
+                                          source_component=source_component, retries=0)
     except Exception as exc:  # socket.error, serial.SerialException, pymavlink's own errors
         raise LinkOpenError(f"cannot open link {spec.url}: {exc}") from exc
+    if spec.kind == "tcp":
+        _report_closure(conn, spec.url)
+    return conn
+
+
+def _report_closure(conn: Any, url: str) -> None:
+    """Make a pymavlink TCP client raise :class:`LinkClosedError` where it would print and carry on."""
+
+    def closed() -> None:
+        raise LinkClosedError(f"the peer closed the TCP link {url}")
+
+    conn.handle_eof = conn.handle_disconnect = closed
 
 
 def bound_port(conn: Any) -> int | None:

@@ -312,12 +312,13 @@ def test_router_keeps_interleaved_vehicles_apart_and_tags_only_the_switches():
         else:
             by_vehicle[owner].append(r)
     assert all(isinstance(out[i + 1], Heartbeat | BaroSample | OnboardAttitude) for i, _ in tags)
-    assert [r.t for r in out if isinstance(r, VehicleTag)] == pytest.approx([10.0, 500.0, 10.1, 500.1, 10.3])
+    # a vehicle's first HEARTBEAT before any clock comes out at once (t 0): a booting vehicle is seen
+    assert [r.t for r in out if isinstance(r, VehicleTag)] == pytest.approx([0.0, 0.0, 10.1, 500.1, 10.3])
     # each vehicle on its own clock: 500 s of vehicle 2 does not make vehicle 1's 10.1 s "go back"
     assert [type(r) for r in by_vehicle[1]] == [Heartbeat, OnboardAttitude, BaroSample, BaroSample, OnboardAttitude]
-    assert [r.t for r in by_vehicle[1]] == pytest.approx([10.0, 10.0, 10.1, 10.2, 10.3])
+    assert [r.t for r in by_vehicle[1]] == pytest.approx([0.0, 10.0, 10.1, 10.2, 10.3])
     assert [type(r) for r in by_vehicle[2]] == [Heartbeat, OnboardAttitude, BaroSample]
-    assert [r.t for r in by_vehicle[2]] == pytest.approx([500.0, 500.0, 500.1])
+    assert [r.t for r in by_vehicle[2]] == pytest.approx([0.0, 500.0, 500.1])
     assert [r.mav_type for r in of_type(out, Heartbeat)] == [16, 2]
     assert router.vehicles == {1: (1, 1), 2: (2, 1)}
     assert router.decoders[1].now == pytest.approx(10.3) and router.decoders[2].now == pytest.approx(500.1)

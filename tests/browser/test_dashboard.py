@@ -14,11 +14,21 @@ from PIL import Image
 from tests.browser.conftest import ARTIFACTS, DemoServer
 
 LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard and aligned
-SCENE_RENDER_S = 5.0  # SwiftShader WebGL needs a few s to draw viser's first frame
+SCENE_RENDER_TIMEOUT_S = 60.0  # SwiftShader WebGL needs a few s to draw viser's first frame (more when loaded)
 
 
 def pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
+
+
+def canvas_picture(page, canvas, path) -> bytes:
+    """A PNG of ``canvas``'s area (in the page or one of its frames), saved at ``path``: a page screenshot
+    clipped to the canvas's box, not ``Locator.screenshot``, which waits for the element to be "stable" -
+    and viser keeps resizing its canvas while it lowers its pixel ratio on a slow machine ("[Performance]
+    Setting DPR to 0.75")."""
+    box = canvas.bounding_box()
+    assert box is not None and box["width"] > 0 and box["height"] > 0, f"the scene's canvas has no area: {box}"
+    return page.screenshot(path=str(path), clip=box)
 
 
 def test_dashboard_goes_live(demo_server: DemoServer, page) -> None:
@@ -68,11 +78,14 @@ def test_scene_iframe_renders(demo_server: DemoServer, page) -> None:
     page.goto(demo_server.url + "/")
     canvas = page.frame_locator("iframe#scene").locator("canvas").first
     canvas.wait_for(timeout=LIVE_TIMEOUT_MS)
-    time.sleep(SCENE_RENDER_S)
     ARTIFACTS.mkdir(exist_ok=True)
-    png = canvas.screenshot(path=str(ARTIFACTS / "scene.png"))
-    img = pixels(png)
-    assert img.std(axis=(0, 1)).max() > 5.0, "the /viser/ scene area is uniform (nothing rendered)"
+    deadline = time.monotonic() + SCENE_RENDER_TIMEOUT_S
+    while True:  # until something is drawn, or the deadline (then the assert fails)
+        spread = pixels(canvas_picture(page, canvas, ARTIFACTS / "scene.png")).std(axis=(0, 1)).max()
+        if spread > 5.0 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert spread > 5.0, "the /viser/ scene area is uniform (nothing rendered)"
 
 
 def test_websocket_reconnects_after_server_restart(demo_server: DemoServer, page) -> None:

@@ -54,6 +54,7 @@ from backend.link.decode import (
     OnboardLocal,
     OnboardPosition,
     Parameter,
+    Reboot,
     Record,
     StatusText,
     TruthState,
@@ -209,6 +210,7 @@ class _Assembler:
             OnboardPosition: self.position.append, OnboardLocal: self.local.append, TruthState: self.truth.append,
             Parameter: self._parameter, Declination: self._declination, StatusText: self.status.append,
             Heartbeat: lambda r: None,  # the vehicle's identity comes from the decoder
+            Reboot: lambda r: None,  # the decoder keeps one time base across it; the batch pipeline re-anchors
             # answers to a GCS's commands (a tlog keeps them): not part of the flight's data
             CommandAck: lambda r: None, MagCalProgress: lambda r: None, MagCalReport: lambda r: None,
         }

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hmac
 from http.cookies import SimpleCookie
+from urllib.parse import unquote
 
 from fastapi import HTTPException, Request
 from starlette.datastructures import Headers
@@ -35,7 +36,7 @@ def bearer(headers: Headers) -> str | None:
 
 
 def cookie_token(headers: Headers, scheme: str) -> str | None:
-    """The token of the dashboard's cookie for the port the request was sent to, or None."""
+    """The token of the dashboard's cookie for the port the request was sent to (URL-encoded), or None."""
     _, port = host_and_port(headers.get("host", ""), scheme)
     cookies: SimpleCookie = SimpleCookie()
     try:
@@ -45,7 +46,7 @@ def cookie_token(headers: Headers, scheme: str) -> str | None:
     morsel = cookies.get(f"{COOKIE_PREFIX}{port}")
     if morsel is None:
         return None
-    return morsel.value or None
+    return unquote(morsel.value) or None
 
 
 def token_refusal(presented: str | None, token: str) -> tuple[int, str] | None:

@@ -244,7 +244,7 @@ def replay_status(replay: ReplayDep) -> dict[str, Any]:
 
 
 @router.patch("/api/replay", responses=CONFLICT)
-def change_replay(body: ReplayChange, replay: ReplayDep, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
+def change_replay(_: TokenDep, body: ReplayChange, replay: ReplayDep, sources: SourcesDep) -> dict[str, Any]:
     """Apply any of paused / speed / t (all checked before any is applied); the new status. 422 for a bad
     speed or a t outside [t_start, t_end]; 409 for a seek while the log is loading or failed."""
     speed = _speed(body.speed) if "speed" in body.model_fields_set else None

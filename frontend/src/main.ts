@@ -1,6 +1,6 @@
 // The Wingbeat dashboard: one reconnecting telemetry socket (of the picked vehicle) feeds the panels,
 // the replay controls, the commands panel and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
-// viser's own page in an iframe (/viser/).
+// viser's own page in an iframe (/viser/). The API token comes with the URL the server printed (./token.ts).
 
 import "./style.css";
 import { connectLink, disconnectLink, fetchHistory, problemText } from "./api";
@@ -9,14 +9,22 @@ import { CommandsPanel } from "./commands";
 import { byId } from "./dom";
 import { ReplayPanel } from "./replay";
 import { TelemetrySocket } from "./socket";
+import { adoptToken, saveToken } from "./token";
 import type { TelemetryFrame } from "./types";
 import { VehiclePicker } from "./vehicles";
 import { renderLink, renderSocketState, renderVehicle } from "./view";
 
 const HISTORY_SEED_S = 60; // s of history plotted after a (re)connect
-const TOKEN_KEY = "wingbeat.token";
 
+const adopted = adoptToken();
 const token = byId<HTMLInputElement>("api-token");
+token.value = adopted.token;
+token.addEventListener("change", () => saveToken(token.value));
+if (adopted.fresh) {
+  // the iframe started loading before the viewing cookie was set: a private station refused it
+  const scene = byId<HTMLIFrameElement>("scene");
+  scene.src = scene.src;
+}
 const charts = new DashboardCharts();
 const replay = new ReplayPanel(() => token.value);
 const commands = new CommandsPanel(() => token.value);
@@ -58,8 +66,6 @@ function setupLinkForm(): void {
   const form = byId<HTMLFormElement>("link-form");
   const url = byId<HTMLInputElement>("link-url");
   const error = byId("link-error");
-  token.value = localStorage.getItem(TOKEN_KEY) ?? "";
-  token.addEventListener("change", () => localStorage.setItem(TOKEN_KEY, token.value));
   const run = async (action: () => Promise<unknown>, done: string) => {
     error.textContent = "";
     error.dataset.kind = "";

@@ -40,6 +40,8 @@ import numpy as np
 from pymavlink import DFReader, mavutil
 from pyulog import ULog
 
+from backend.link import dataflash_columns, tlog_columns
+from backend.link.columnar import Block, ColumnarDataflashDecoder, ColumnarMavlinkDecoder
 from backend.link.decode import (
     AUTOPILOT_ARDUPILOT,
     AUTOPILOT_PX4,
@@ -59,8 +61,10 @@ from backend.link.decode import (
     StatusText,
     TruthState,
     UlogDecoder,
+    mavlink,
     ulog_firmware,
 )
+from backend.link.record_views import iter_views, view_class
 from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, SensorLog, ThrottleSample
 
 FloatArray = np.ndarray
@@ -203,6 +207,7 @@ class _Assembler:
         self.params: dict[str, float] = {}
         self.declinations: dict[str, float] = {}  # rad, by the message or parameter that gave it
         self.status: list[StatusText] = []
+        self.blocks: dict[str, Block] = {}
         self._add: dict[type, Callable[[Any], None]] = {
             ImuSample: self.imu.append, MagSample: self.mag.append, BaroSample: self.baro.append,
             GpsSample: self.gps.append, ThrottleSample: self.throttle.append,
@@ -235,51 +240,101 @@ class _Assembler:
             return None
         return next(iter(d.values()), None)
 
+    def add_blocks(self, blocks: dict[str, Block]) -> None:
+        """Streams decoded in bulk (:mod:`backend.link.columnar`), by stream name; they replace the records
+        of those streams (a stream comes either way, never both)."""
+        self.blocks.update(blocks)
+
+    def _block(self, stream: str) -> Block | None:
+        """A stream as columns: the bulk-decoded one, else the one of the records gathered (None if empty)."""
+        if stream in self.blocks:
+            return self.blocks[stream]
+        kind, _, source = stream.partition(":")
+        if kind == "attitude":
+            att = self.attitude.get(source, [])
+            return Block(_times(att), {"q": _rows(att, "q", 4)}, source) if att else None
+        records: list[Any] = {"imu": self.imu, "mag": self.mag, "baro": self.baro, "gps": self.gps,
+                              "throttle": self.throttle, "position": self.position, "local": self.local,
+                              "truth": [r for r in self.truth if r.pos_ned is None],
+                              "truth_local": [r for r in self.truth if r.pos_ned is not None]}[stream]
+        if stream == "gps":
+            records = [g for g in records if g.fix_type >= MIN_FIX_TYPE]
+        if not records:
+            return None
+        r0 = records[0]
+        values: dict[str, FloatArray] = {}
+        if isinstance(r0, ImuSample):
+            values = {"gyro": _rows(records, "gyro", 3), "accel": _rows(records, "accel", 3)}
+        elif isinstance(r0, MagSample):
+            values = {"field": _rows(records, "field", 3)}
+        elif isinstance(r0, BaroSample):
+            values = {"pressure": _rows(records, "pressure", 1)[:, 0],
+                      "temperature": _rows(records, "temperature", 1)[:, 0]}
+        elif isinstance(r0, GpsSample):
+            values = {"lla": np.array([[g.lat, g.lon, g.alt] for g in records]).reshape(-1, 3),
+                      "vel": _rows(records, "vel_ned", 3),
+                      "acc": np.array([[g.h_acc, g.v_acc, g.speed_acc] for g in records]).reshape(-1, 3)}
+        elif isinstance(r0, ThrottleSample):
+            values = {"throttle": _rows(records, "throttle", 1)[:, 0]}
+        elif isinstance(r0, OnboardPosition):
+            values = {"lla": np.array([[r.lat, r.lon, r.alt] for r in records]), "vel": _rows(records, "vel_ned", 3)}
+        elif isinstance(r0, OnboardLocal) or stream == "truth_local":
+            values = {"pos": _rows(records, "pos_ned", 3), "vel": _rows(records, "vel_ned", 3)}
+        else:  # truth with an attitude and a position (SIMSTATE: no altitude)
+            values = {"q": _rows(records, "q", 4), "lat": np.array([r.lat for r in records], dtype=np.float64),
+                      "lon": np.array([r.lon for r in records], dtype=np.float64),
+                      "alt": np.array([np.nan if r.alt is None else r.alt for r in records], dtype=np.float64)}
+        return Block(_times(records), values, r0.source if hasattr(r0, "source") else "")
+
+    def _empty(self, stream: str) -> Block:
+        shapes = {"imu": {"gyro": 3, "accel": 3}, "mag": {"field": 3}, "baro": {"pressure": 0, "temperature": 0},
+                  "gps": {"lla": 3, "vel": 3, "acc": 3}, "throttle": {"throttle": 0}}[stream]
+        return Block(np.empty(0), {k: np.empty((0, w)) if w else np.empty(0) for k, w in shapes.items()}, "")
+
     def sensors(self) -> SensorLog:
-        gps = [g for g in self.gps if g.fix_type >= MIN_FIX_TYPE]
+        imu, mag, baro, gps, throttle = (self._block(s) or self._empty(s) for s in ("imu", "mag", "baro", "gps",
+                                                                                      "throttle"))
         return SensorLog(
-            imu_t=_times(self.imu), gyro=_rows(self.imu, "gyro", 3), accel=_rows(self.imu, "accel", 3),
-            mag_t=_times(self.mag), mag=_rows(self.mag, "field", 3),
-            baro_t=_times(self.baro), pressure=_rows(self.baro, "pressure", 1)[:, 0],
-            temperature=_rows(self.baro, "temperature", 1)[:, 0],
-            gps_t=_times(gps), gps_lla=np.array([[g.lat, g.lon, g.alt] for g in gps]).reshape(-1, 3),
-            gps_vel=_rows(gps, "vel_ned", 3),
-            gps_acc=np.array([[g.h_acc, g.v_acc, g.speed_acc] for g in gps]).reshape(-1, 3),
-            throttle_t=_times(self.throttle), throttle=_rows(self.throttle, "throttle", 1)[:, 0])
+            imu_t=imu.t, gyro=imu.values["gyro"], accel=imu.values["accel"], mag_t=mag.t, mag=mag.values["field"],
+            baro_t=baro.t, pressure=baro.values["pressure"], temperature=baro.values["temperature"],
+            gps_t=gps.t, gps_lla=gps.values["lla"], gps_vel=gps.values["vel"], gps_acc=gps.values["acc"],
+            throttle_t=throttle.t, throttle=throttle.values["throttle"])
+
+    @property
+    def imu_count(self) -> int:
+        """IMU samples admitted."""
+        block = self._block("imu")
+        return 0 if block is None else int(block.t.size)
 
     def onboard(self) -> StateColumns:
         cols = StateColumns()
-        source = next((s for s in ATTITUDE_PREFERENCE if s in self.attitude), None)
+        sources = {*self.attitude, *(k.partition(":")[2] for k in self.blocks if k.startswith("attitude:"))}
+        source = next((s for s in ATTITUDE_PREFERENCE if s in sources), None)
         if source is not None:
-            att = self.attitude[source]
-            cols.att_t, cols.q, cols.att_source = _times(att), _rows(att, "q", 4), source
-        if self.position:
-            p = self.position
-            cols.global_t, cols.global_source = _times(p), p[0].source
-            cols.lla = np.array([[r.lat, r.lon, r.alt] for r in p])
-            cols.global_vel = _rows(p, "vel_ned", 3)
-        if self.local:
-            loc = self.local
-            cols.local_t, cols.local_source = _times(loc), loc[0].source
-            cols.pos_ned, cols.vel_ned = _rows(loc, "pos_ned", 3), _rows(loc, "vel_ned", 3)
+            att = self._block(f"attitude:{source}")
+            cols.att_t, cols.q, cols.att_source = att.t, att.values["q"], source
+        if (p := self._block("position")) is not None:
+            cols.global_t, cols.global_source = p.t, p.source
+            cols.lla, cols.global_vel = p.values["lla"], p.values["vel"]
+        if (loc := self._block("local")) is not None:
+            cols.local_t, cols.local_source = loc.t, loc.source
+            cols.pos_ned, cols.vel_ned = loc.values["pos"], loc.values["vel"]
         return cols
 
     def truth_columns(self) -> StateColumns | None:
-        if not self.truth:
+        truth, local = self._block("truth"), self._block("truth_local")
+        if truth is None and local is None:
             return None
         cols = StateColumns()
-        att = [r for r in self.truth if r.q is not None]
-        if att:
-            cols.att_t, cols.q, cols.att_source = _times(att), _rows(att, "q", 4), att[0].source
-        geo = [r for r in self.truth if r.lat is not None]
-        if geo:
-            cols.global_t, cols.global_source = _times(geo), geo[0].source
-            cols.lla = np.array([[r.lat, r.lon, np.nan if r.alt is None else r.alt] for r in geo])
-            cols.global_vel = np.array([r.vel_ned if r.vel_ned is not None else np.full(3, np.nan) for r in geo])
-        loc = [r for r in self.truth if r.pos_ned is not None]
-        if loc:
-            cols.local_t, cols.local_source = _times(loc), loc[0].source
-            cols.pos_ned, cols.vel_ned = _rows(loc, "pos_ned", 3), _rows(loc, "vel_ned", 3)
+        if truth is not None:
+            v = truth.values
+            cols.att_t, cols.q, cols.att_source = truth.t, v["q"], truth.source
+            cols.global_t, cols.global_source = truth.t, truth.source
+            cols.lla = np.column_stack([v["lat"], v["lon"], v.get("alt", np.full(truth.t.size, np.nan))])
+            cols.global_vel = np.full((truth.t.size, 3), np.nan)
+        if local is not None:
+            cols.local_t, cols.local_source = local.t, local.source
+            cols.pos_ned, cols.vel_ned = local.values["pos"], local.values["vel"]
         return cols
 
     def firmware(self) -> str | None:
@@ -301,7 +356,55 @@ class _Read:
 
 
 # --------------------------------------------------------------------------- format readers
+def _tlog_read(decoder: MavlinkDecoder, asm: _Assembler, counts: dict[str, int], end: int, size: int, name: str,
+               note: str | None) -> _Read:
+    """The end of a tlog reader: the vehicle (LogError if none) and a cut tail (``end``: bytes read)."""
+    n = sum(counts.values())
+    if decoder.vehicle is None:
+        raise LogError(f"{name}: no MAVLink vehicle in {n} messages ({end} of {size} bytes read): no HEARTBEAT "
+                       "from an autopilot (is this a telemetry log?)")
+    truncated_at = None
+    if note is None and end < size:
+        truncated_at = end
+        note = f"file ends inside a message: {size - end} bytes after byte {end} are incomplete"
+    sysid, compid = decoder.vehicle
+    vehicle = VehicleInfo(sysid, compid, decoder.mav_type, decoder.autopilot, asm.firmware())
+    sysids = sorted({sysid, *decoder.ignored})
+    return _Read(asm, counts, dict(decoder.rejected), vehicle, sysids, list(decoder.reboots), truncated_at, note)
+
+
+def _tlog_fields(name: str) -> tuple[str, ...]:
+    """The fields a view of ``name`` carries for the MAVLink decoder: every field of the types it decodes
+    one by one, only the clock (and the IMU's instance id) of the others."""
+    names = tlog_columns.dialect()[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")].dtype.names
+    if name in ColumnarMavlinkDecoder.per_message_types():
+        return tuple(k for k in names if not k.startswith("_"))
+    return tuple(k for k in ("time_boot_ms", "time_usec", "id") if k in names)
+
+
 def _read_tlog(path: Path, progress: _Progress, name: str) -> _Read:
+    """A .tlog through the columnar reader (:mod:`backend.link.tlog_columns`, :mod:`backend.link.columnar`);
+    through pymavlink when its dialect has a layout the columnar reader cannot express."""
+    try:
+        tlog_columns.dialect()
+    except tlog_columns.TlogFormatError:
+        return _read_tlog_pymavlink(path, progress, name)
+    frames = tlog_columns.read_tlog(path)
+    progress(0.2)
+    decoder, asm = ColumnarMavlinkDecoder(), _Assembler()
+    total = max(int(frames.kind.size), 1)
+    for i, msg in enumerate(tlog_columns.iter_messages(frames, _tlog_fields)):
+        asm.add(decoder.decode(msg))
+        if i % PROGRESS_EVERY == 0:
+            progress(0.2 + 0.7 * i / total)
+    asm.add_blocks(decoder.blocks(frames.columns))
+    good = np.flatnonzero(frames.kind != tlog_columns.KIND_BAD)  # (a cut message at the end is BAD_DATA)
+    end = int(frames.end[good[-1]]) if good.size else 0
+    return _tlog_read(decoder, asm, frames.counts(), end, frames.size, name, None)
+
+
+def _read_tlog_pymavlink(path: Path, progress: _Progress, name: str) -> _Read:
+    """A .tlog through pymavlink, one message object at a time (the reference; the fallback)."""
     size = path.stat().st_size
     conn = mavutil.mavlogfile(str(path), robust_parsing=True)
     decoder, asm, counts = MavlinkDecoder(), _Assembler(), Counter[str]()
@@ -324,22 +427,67 @@ def _read_tlog(path: Path, progress: _Progress, name: str) -> _Read:
                 progress(end / size)
     finally:
         conn.close()
-    n = counts.total()
-    if decoder.vehicle is None:
-        raise LogError(f"{name}: no MAVLink vehicle in {n} messages ({end} of {size} bytes read): no HEARTBEAT "
-                       "from an autopilot (is this a telemetry log?)")
-    truncated_at = None
-    if note is None and end < size:
-        truncated_at = end
-        note = f"file ends inside a message: {size - end} bytes after byte {end} are incomplete"
-    sysid, compid = decoder.vehicle
-    vehicle = VehicleInfo(sysid, compid, decoder.mav_type, decoder.autopilot, asm.firmware())
-    sysids = sorted({sysid, *decoder.ignored})
-    return _Read(asm, dict(counts), dict(decoder.rejected), vehicle, sysids, list(decoder.reboots), truncated_at,
-                 note)
+    return _tlog_read(decoder, asm, dict(counts), end, size, name, note)
+
+
+def _dataflash_read(asm: _Assembler, decoder: DataflashDecoder, counts: dict[str, int], last: tuple[int, str, int]
+                    | None, size: int, notes: list[str], name: str) -> _Read:
+    """The end of a DataFlash reader: ``last`` is (offset, name, length) of the last record of a known
+    format (a cut tail or trailing bytes are noted after ``notes``)."""
+    truncated_at, tail = None, []
+    if last is not None:
+        offset, last_name, length = last
+        if offset + length > size:
+            truncated_at = offset
+            tail.append(f"file ends inside a {last_name} message at byte {offset} of {size}")
+        elif offset + length < size:
+            tail.append(f"{size - offset - length} bytes after the last message are not a message")
+    firmware = asm.firmware()
+    vehicle = VehicleInfo(mav_type=ardupilot_mav_type(firmware), autopilot=AUTOPILOT_ARDUPILOT, firmware=firmware)
+    if not counts:
+        raise LogError(f"{name}: no DataFlash messages in {size} bytes (not a log?)")
+    return _Read(asm, counts, dict(decoder.rejected), vehicle, truncated_at=truncated_at,
+                 note="; ".join(tail + notes) or None)
+
+
+def _dataflash_fields(index: dataflash_columns.DataflashColumns, name: str) -> tuple[str, ...]:
+    """The columns a view of ``name`` carries for the DataFlash decoder: all of the types it decodes one by
+    one, only the instance, core and time fields of the others."""
+    names = index.columns(name).dtype.names
+    if name in ColumnarDataflashDecoder.GATHERED:
+        return tuple(k for k in ("I", "C", "TimeUS", "TimeMS") if k in names)
+    return tuple(k for k in names if not k.startswith("_"))
 
 
 def _read_dataflash(path: Path, progress: _Progress, name: str) -> _Read:
+    """A .bin through the columnar reader (:mod:`backend.link.dataflash_columns`, :mod:`backend.link.columnar`)."""
+    index = dataflash_columns.read_dataflash(path)
+    progress(0.2)
+    decoder, asm = ColumnarDataflashDecoder(), _Assembler()
+    parts = {t: (index.columns(t), view_class(t, ("_index", *_dataflash_fields(index, t))))
+             for t in DataflashDecoder.MESSAGE_TYPES if index.rows_of(t).size}
+    total = max(int(index.types.size), 1)
+    for i, msg in enumerate(iter_views(int(index.types.size), parts)):
+        asm.add(decoder.decode(msg))
+        if i % PROGRESS_EVERY == 0:
+            progress(0.2 + 0.7 * msg._index / total)
+    asm.add(decoder.finish())
+    asm.add_blocks(decoder.blocks(index.columns))
+    last = index.last_record()
+    notes = []
+    if index.stopped_at < index.size:
+        notes.append(f"reading stopped at byte {index.stopped_at} of {index.size}: a record of a type no FMT "
+                     "defined (or a bad FMT)")
+    if index.skipped:
+        notes.append(f"{index.skipped} bytes of corrupt data skipped")
+    notes.extend(f"format left out: {why}" for why in index.bad_formats.values())
+    return _dataflash_read(asm, decoder, index.counts(), None if last is None else (last[0], last[1].name,
+                                                                                    last[1].length),
+                           index.size, notes, name)
+
+
+def _read_dataflash_pymavlink(path: Path, progress: _Progress, name: str) -> _Read:
+    """A .bin through pymavlink's DFReader, one message object at a time (the reference)."""
     complaints = io.StringIO()
     with contextlib.redirect_stderr(complaints):  # the indexer prints one line per bad byte
         reader = DFReader.DFReader_binary(str(path))
@@ -357,25 +505,12 @@ def _read_dataflash(path: Path, progress: _Progress, name: str) -> _Read:
         reader.close()
     formats = reader.formats
     counts = {formats[i].name: c for i, c in enumerate(reader.counts) if c > 0 and i in formats}
-    truncated_at, notes = None, []
     last = max(((offs[-1], i) for i, offs in enumerate(reader.offsets) if offs and i in formats), default=None)
-    if last is not None:
-        end = last[0] + formats[last[1]].len
-        if end > reader.data_len:
-            truncated_at = last[0]
-            notes.append(f"file ends inside a {formats[last[1]].name} message at byte {last[0]} of "
-                         f"{reader.data_len}")
-        elif end < reader.data_len:
-            notes.append(f"{reader.data_len - end} bytes after the last message are not a message")
     bad = complaints.getvalue().count("\n")
-    if bad:
-        notes.append(f"pymavlink skipped corrupt data ({bad} reports)")
-    firmware = asm.firmware()
-    vehicle = VehicleInfo(mav_type=ardupilot_mav_type(firmware), autopilot=AUTOPILOT_ARDUPILOT, firmware=firmware)
-    if not counts:
-        raise LogError(f"{name}: no DataFlash messages in {reader.data_len} bytes (not a log?)")
-    return _Read(asm, counts, dict(decoder.rejected), vehicle, truncated_at=truncated_at,
-                 note="; ".join(notes) or None)
+    notes = [f"pymavlink skipped corrupt data ({bad} reports)"] if bad else []
+    return _dataflash_read(asm, decoder, counts, None if last is None else (last[0], formats[last[1]].name,
+                                                                            formats[last[1]].len),
+                           reader.data_len, notes, name)
 
 
 def _read_ulog(path: Path, progress: _Progress, name: str) -> _Read:
@@ -397,6 +532,9 @@ def _read_ulog(path: Path, progress: _Progress, name: str) -> _Read:
 
 READERS: dict[str, Callable[[Path, _Progress, str], _Read]] = {
     "tlog": _read_tlog, "dataflash": _read_dataflash, "ulog": _read_ulog}
+REFERENCE_READERS: dict[str, Callable[[Path, _Progress, str], _Read]] = {
+    "tlog": _read_tlog_pymavlink, "dataflash": _read_dataflash_pymavlink, "ulog": _read_ulog}
+"""pymavlink message by message: the reference the columnar readers are tested and measured against."""
 
 
 # --------------------------------------------------------------------------- the entry point
@@ -440,20 +578,22 @@ def _gunzip(path: Path, out: Path, progress: _Progress) -> tuple[int, str | None
     return written, None
 
 
-def _read_file(path: Path, name: str, progress: _Progress) -> tuple[str, _Read]:
+def _read_file(path: Path, name: str, progress: _Progress, reference: bool) -> tuple[str, _Read]:
     with path.open("rb") as f:
         head = f.read(16)
     kind = _sniff(head, path.suffix)
     if kind is None:
         raise LogError(f"{name}: not a flight log: its first bytes {head[:8]!r} are neither a .tlog, a "
                        "DataFlash .bin nor a .ulg")
-    return kind, READERS[kind](path, progress, name)
+    return kind, (REFERENCE_READERS if reference else READERS)[kind](path, progress, name)
 
 
-def read_log(path: str | Path, progress: Progress | None = None) -> FlightLog:
+def read_log(path: str | Path, progress: Progress | None = None, reference: bool = False) -> FlightLog:
     """Read a .tlog / .bin / .ulg flight log, or a gzip of one (see the module docstring).
 
     progress, if given, is called with the fraction read (0..1, by bytes or file offset) as it reads.
+    reference: read .tlog and .bin with pymavlink message by message (``REFERENCE_READERS``) instead of
+    the columnar readers; the same FlightLog comes out, slower.
     Raises :class:`LogError` for an unreadable, empty or non-log file, and for a log without IMU data.
     """
     path = Path(path)
@@ -470,12 +610,12 @@ def read_log(path: str | Path, progress: Progress | None = None) -> FlightLog:
             unpacked, gz_note = _gunzip(path, inner, _Progress(progress, 0.0, 0.3))
             if unpacked == 0:
                 raise LogError(f"{path}: empty gzip file (0 bytes once decompressed)")
-            kind, read = _read_file(inner, str(path), _Progress(progress, 0.3, 1.0))
+            kind, read = _read_file(inner, str(path), _Progress(progress, 0.3, 1.0), reference)
     else:
-        kind, read = _read_file(path, str(path), _Progress(progress, 0.0, 1.0))
+        kind, read = _read_file(path, str(path), _Progress(progress, 0.0, 1.0), reference)
     notes = [n for n in (gz_note, read.note) if n]
     asm = read.records
-    if not asm.imu:
+    if asm.imu_count == 0:
         where = f" ({'; '.join(notes)})" if notes else ""
         raise LogError(f"{path}: no IMU data in {sum(read.messages.values())} {kind} messages{where}; "
                        f"rejected: {read.rejected or 'none'}")

@@ -32,7 +32,6 @@ type, including ids the dialect does not know.
 from __future__ import annotations
 
 import functools
-import operator
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from backend.link.decode import mavlink
+from backend.link.record_views import iter_views, view_class
 
 KIND_MESSAGE, KIND_BAD, KIND_UNKNOWN = 0, 1, 2
 MARKER_V1, MARKER_V2 = 0xFE, 0xFD
@@ -399,29 +399,26 @@ def _text(raw: bytes) -> str:
     return raw.split(b"\x00", 1)[0].decode("ascii", errors="replace")
 
 
-@functools.cache
-def view_class(name: str, fields_: tuple[str, ...]) -> type:
-    """A tuple subclass standing for a pymavlink message of type ``name`` whose items are
-    ``(_index, _timestamp, _sysid, _compid, _seq, *fields_)``: attributes by field name, ``get_type()``,
-    ``get_srcSystem()``, ``get_srcComponent()``, ``get_seq()``, ``to_dict()``."""
+def _to_dict(view: Any) -> dict[str, Any]:
+    return {"mavpackettype": view.get_type(), **{k: getattr(view, k) for k in view._keys[len(HEADER_FIELDS):]}}
+
+
+VIEW_METHODS = {"get_srcSystem": lambda self: self[2], "get_srcComponent": lambda self: self[3],
+                "get_seq": lambda self: self[4], "to_dict": _to_dict}
+
+
+def message_view_class(name: str, fields_: tuple[str, ...]) -> type:
+    """A view (:func:`~backend.link.record_views.view_class`) standing for a pymavlink message of dialect
+    type ``name`` over the rows ``(_index, _timestamp, _sysid, _compid, _seq, *fields_)`` of
+    ``TlogColumns.columns``: text as pymavlink decodes it, arrays as lists, ``get_srcSystem()``,
+    ``get_srcComponent()``, ``get_seq()``, ``to_dict()``, and ``id`` as pymavlink has it."""
     layout = dialect()[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")]
-    attrs: dict[str, Any] = {"__slots__": (), "_type": name, "_fields": fields_}
-    for i, (key, _) in enumerate(HEADER_FIELDS):
-        attrs[key] = property(operator.itemgetter(i))
-    for i, key in enumerate(fields_, start=len(HEADER_FIELDS)):
-        get = operator.itemgetter(i)
-        if key in layout.chars:
-            attrs[key] = property(lambda self, get=get: _text(get(self)))
-        elif key in layout.arrays:
-            attrs[key] = property(lambda self, get=get: get(self).tolist())
-        else:
-            attrs[key] = property(get)
-    attrs["get_type"] = lambda self: self._type
-    attrs["get_srcSystem"] = lambda self: self[2]
-    attrs["get_srcComponent"] = lambda self: self[3]
-    attrs["get_seq"] = lambda self: self[4]
-    attrs["to_dict"] = lambda self: {"mavpackettype": self._type, **{k: getattr(self, k) for k in self._fields}}
-    return type(f"{name}_view", (tuple,), attrs)
+    converters: dict[str, Callable[[Any], Any]] = {k: _text for k in fields_ if k in layout.chars}
+    converters.update({k: list for k in fields_ if k in layout.arrays})
+    methods: dict[str, Any] = dict(VIEW_METHODS)
+    if "id" not in layout.dtype.names:
+        methods["id"] = layout.msgid  # a pymavlink message without an ``id`` field has its class's: the msgid
+    return view_class(name, (*(k for k, _ in HEADER_FIELDS), *fields_), converters, methods)
 
 
 class _Placeholder:
@@ -442,34 +439,21 @@ class _Placeholder:
         return 0
 
 
-def iter_messages(frames: TlogColumns, fields_of: Callable[[str], tuple[str, ...]],
-                  chunk: int = 1 << 16) -> Iterator[Any]:
-    """Every message in file order as a pymavlink-like view (``view_class``) carrying the fields
-    ``fields_of(name)`` of its type; BAD_DATA and unknown ids as placeholders. Built ``chunk`` messages at a
-    time, so memory stays bounded whatever the file's length."""
-    names = frames.counts()
-    typed = {name: frames.columns(name) for name in names if name != "BAD_DATA" and not name.startswith("UNKNOWN_")}
-    index = {name: cols["_index"] for name, cols in typed.items()}
-    head = [k for k, _ in HEADER_FIELDS]
-    for lo in range(0, frames.kind.size, chunk):
-        hi = min(lo + chunk, frames.kind.size)
-        out: list[Any] = [None] * (hi - lo)
-        for name, cols in typed.items():
-            a, b = np.searchsorted(index[name], (lo, hi))
-            if a == b:
-                continue
-            cls = view_class(name, fields_of(name))
-            part = cols[a:b]
-            make = functools.partial(tuple.__new__, cls)
-            rows = zip(*(part[k].tolist() for k in (*head, *cls._fields)), strict=True)  # (per column: fast)
-            for i, view in zip((part["_index"] - lo).tolist(), map(make, rows), strict=True):
-                out[i] = view
+def iter_messages(frames: TlogColumns, fields_of: Callable[[str], tuple[str, ...]]) -> Iterator[Any]:
+    """Every message in file order as a pymavlink-like view (:func:`message_view_class`) carrying the
+    fields ``fields_of(name)`` of its type; BAD_DATA and unknown ids as placeholders. Made a chunk at a
+    time (:func:`~backend.link.record_views.iter_views`), so memory stays bounded."""
+    parts = {name: (frames.columns(name), message_view_class(name, fields_of(name)))
+             for name in frames.counts() if name != "BAD_DATA" and not name.startswith("UNKNOWN_")}
+
+    def placeholders(lo: int, hi: int, out: list[Any]) -> None:
         for i in np.flatnonzero(frames.kind[lo:hi] != KIND_MESSAGE).tolist():
             r = lo + i
             name = "BAD_DATA" if frames.kind[r] == KIND_BAD else f"UNKNOWN_{int(frames.msgid[r])}"
             out[i] = _Placeholder(name, float(frames.timestamp[r]))
-        yield from out
+
+    return iter_views(int(frames.kind.size), parts, placeholders)
 
 
 __all__ = ["KIND_BAD", "KIND_MESSAGE", "KIND_UNKNOWN", "MessageLayout", "TlogColumns", "TlogFormatError", "dialect",
-           "frame_tlog", "iter_messages", "read_tlog", "view_class"]
+           "frame_tlog", "iter_messages", "message_view_class", "read_tlog"]

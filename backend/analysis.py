@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.geomag import WMM_SOURCE, declination_at_fix
+from backend.input_check import InputSummary, input_warnings
 from backend.link.logs import FlightLog, StateColumns, read_log
 from backend.link.replay import DECLINATION_SOURCE
 from backend.report import write_report
@@ -133,28 +134,14 @@ def settings_for(log: FlightLog) -> PipelineSettings:
     return pipeline_settings_for(log.vehicle.mav_type, 0.0 if declination is None else declination["rad"])
 
 
-MIN_IMU_RATE_HZ = 20.0  # below it, rotations between samples are lost (a telemetry log's 1-10 Hz RAW_IMU)
-
-
 def data_warnings(log: FlightLog, settings: PipelineSettings) -> list[str]:
-    """What in the log limits our estimate, in words for metrics.json and the CLI."""
-    out = []
+    """What in the log limits our estimate, in words for metrics.json and the CLI (the rule of the live
+    frames' warnings: :func:`backend.input_check.input_warnings`)."""
     dt = np.diff(log.sensors.imu_t)
-    rate = 1.0 / float(np.median(dt)) if dt.size else 0.0
-    if rate < MIN_IMU_RATE_HZ:
-        out.append(f"IMU at {rate:.1f} Hz (below {MIN_IMU_RATE_HZ:.0f} Hz): rotations between samples are lost, "
-                   "so our attitude is a coarse one (the rate the log kept, not the autopilot's)")
     gaps = dt > settings.attitude.max_dt
-    if gaps.any():
-        out.append(f"{int(gaps.sum())} IMU gaps over {settings.attitude.max_dt} s ({float(dt[gaps].sum()):.0f} s in "
-                   "all): after each the attitude restarts from the accelerometer (and compass)")
-    if log.sensors.mag_t.size == 0:
-        out.append("no magnetometer: heading from the GPS course once flying faster than "
-                   f"{settings.attitude.gps_heading_min_speed:g} m/s" if settings.attitude.gps_heading
-                   else "no magnetometer: our heading is not observable (gyro only)")
-    if log.sensors.gps_t.size == 0:
-        out.append("no GPS: position is dead reckoning, no turn compensation")
-    return out
+    summary = InputSummary(1.0 / float(np.median(dt)) if dt.size else None, int(gaps.sum()), float(dt[gaps].sum()),
+                           log.sensors.mag_t.size > 0, log.sensors.gps_t.size > 0)
+    return input_warnings(summary, settings.attitude)
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:

@@ -5,7 +5,9 @@ sensor samples (IMU, magnetometer, GPS, barometer) go to a per-vehicle
 :class:`~estimators.pipeline.Pipeline` and its state to the :class:`~backend.store.StateStore` (every
 sample for the latest state; history rows decimated to ``history_rate_hz`` and our trajectory to
 ``trajectory_rate_hz``, both in vehicle time); the vehicle's own estimate, truth, heartbeats and status
-texts go to the store as they are. Magnetic declination (DESIGN: the vehicle's own, else the World
+texts go to the store as they are; whether a vehicle's inputs allow a trustworthy estimate is checked as
+they arrive (:class:`~backend.input_check.LiveInputMonitor`, the rule of ``wingbeat analyze``'s warnings) and
+the warnings are in its snapshot. A ``Reboot`` starts the vehicle's pipeline again. Magnetic declination (DESIGN: the vehicle's own, else the World
 Magnetic Model at the first fix): a ``Declination`` record (a link's COMPASS_DEC / SENSOR_OFFSETS, a
 replayed log's) is applied to the vehicle's pipeline at once and kept for it across ``reset``; a vehicle
 without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix (dated now: samples carry no
@@ -38,6 +40,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from backend.geomag import WMM_SOURCE, declination_at_fix
+from backend.input_check import LiveInputMonitor
 from backend.link.commands import CommandService
 from backend.link.decode import (
     CommandAck,
@@ -47,6 +50,7 @@ from backend.link.decode import (
     MagCalReport,
     OnboardAttitude,
     OnboardPosition,
+    Reboot,
     Record,
     StatusText,
     TruthState,
@@ -72,6 +76,7 @@ class _Track:
     """Per-vehicle ingest state: the pipeline and the latest side values of the history rows."""
 
     pipeline: Pipeline
+    inputs: LiveInputMonitor  # whether the pipeline's inputs allow a trustworthy estimate
     onboard_euler: np.ndarray
     onboard_alt: float = math.nan
     gps_alt: float = math.nan
@@ -150,7 +155,8 @@ class Ingest:
         track = self._tracks.get(self._sysid)
         if track is None:
             settings = self.pipeline_settings or pipeline_settings_for(self._mav_types.get(self._sysid))
-            track = self._tracks[self._sysid] = _Track(Pipeline(settings), np.full(3, np.nan))
+            track = self._tracks[self._sysid] = _Track(Pipeline(settings), LiveInputMonitor(settings.attitude),
+                                                       np.full(3, np.nan))
             own = self._declinations.get(self._sysid)
             if own is not None:
                 self._set_declination(track, own.declination, own.source)
@@ -183,6 +189,10 @@ class Ingest:
                 self.commands.on_heartbeat(record)
         elif isinstance(record, PIPELINE_SAMPLES):
             self._sample(record)
+        elif isinstance(record, Reboot):
+            self._sysid = record.sysid
+            self._tracks.pop(record.sysid, None)  # its estimator starts again from the next samples
+            log.info("vehicle %d rebooted at t=%.1f s: its estimator starts again", record.sysid, record.t)
         elif isinstance(record, OnboardAttitude):
             self._track().onboard_euler = quaternion.to_euler(record.q)
             self.store.set_onboard_attitude(self._sysid, record)
@@ -208,6 +218,8 @@ class Ingest:
     def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
         track = self._track()
         pipeline = track.pipeline
+        if track.inputs.observe(sample):
+            self.store.set_input_warnings(self._sysid, track.inputs.warnings)
         first_fix = isinstance(sample, GpsSample) and pipeline.origin_lla is None
         state = pipeline.step(sample)
         if first_fix and pipeline.origin_lla is not None and track.declination_source is None:

@@ -128,6 +128,7 @@ class _Vehicle:
     gps_alt: float = math.nan  # m AMSL, the latest GPS fix's
     baro_alt: float = math.nan  # m, the latest barometer's pressure altitude (ISA)
     status: deque[StatusText] = field(default_factory=lambda: deque(maxlen=STATUS_KEEP))
+    input_warnings: list[str] = field(default_factory=list)  # what limits the estimate now (backend.input_check)
 
 
 class StateStore:
@@ -188,6 +189,11 @@ class StateStore:
         from ("WMM", or the vehicle's own: "COMPASS_DEC", "SENSOR_OFFSETS", "EKF2_MAG_DECL", "log")."""
         with self._lock:
             self._vehicle(sysid).declination = (float(rad), source)
+
+    def set_input_warnings(self, sysid: int, warnings: list[str]) -> None:
+        """What in the estimators' inputs limits the vehicle's estimate now (empty: nothing)."""
+        with self._lock:
+            self._vehicle(sysid).input_warnings = list(warnings)
 
     def add_status(self, sysid: int, rec: StatusText) -> None:
         with self._lock:
@@ -268,6 +274,9 @@ class StateStore:
         (the pipeline's configured default applies then). ``innovations``: the latest test ratio (NIS /
         gate^2, accepted when <= 1; None = a check only, not fused) of each measurement component;
         ``measured``: the altitude of the latest GPS fix (m AMSL) and of the barometer (pressure altitude, m).
+        ``warnings``: what in the estimators' inputs limits our estimate now (IMU too slow, gaps, no
+        magnetometer or GPS; :func:`backend.input_check.input_warnings`). ``heartbeat.initialising``: the
+        vehicle is still booting (ArduPlane's INITIALISING).
         """
         with self._lock:
             picked = self._pick(sysid)
@@ -279,6 +288,7 @@ class StateStore:
             ratios, gps_alt, baro_alt = v.test_ratios, v.gps_alt, v.baro_alt
             status = [(s.t, s.severity, s.text) for s in v.status]
             points = len(v.trajectory)
+            warnings = list(v.input_warnings)
         ours = None
         crosscheck = None
         if state is not None:
@@ -306,7 +316,8 @@ class StateStore:
                                                       "base_mode": hb.base_mode, "custom_mode": hb.custom_mode,
                                                       "mode": mode_label(hb.custom_mode,
                                                                          mode_names(hb.autopilot, hb.mav_type)),
-                                                      "armed": hb.armed},
+                                                      "armed": hb.armed, "initialising": hb.initialising},
+                "warnings": warnings,
                 "status": [{"t": t, "severity": sev, "text": text} for t, sev, text in status],
                 "trajectory_points": points}
 

@@ -23,11 +23,16 @@ is refused (:class:`CommandRefused`), and a late ACK of an earlier attempt answe
 vehicle the link reports lost (no HEARTBEAT for ``lost_after`` s) times its commands out with that reason.
 
 Modes: MAV_CMD_DO_SET_MODE, param1 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 the custom mode, named from
-:data:`MODE_TABLES` by the vehicle's HEARTBEAT (ArduPlane's numbers for fixed and flapping wings - the
-simulator is type 16 -, ArduCopter's for rotors; other vehicles take mode numbers). After the ACK the next
-HEARTBEAT confirms it (``confirmed``): ArduPlane accepts AUTO without a mission and falls back to RTL at
-once, which the text then says. A HEARTBEAT that shows the asked mode (changed since the request) before
-any ACK also accepts the command (its ACK was lost).
+pymavlink's table of the vehicle's firmware by its HEARTBEAT (:func:`~backend.link.decode.mode_table`: every
+ArduPilot firmware; ArduPlane's numbers for the simulator's flapping wing, type 16; other vehicles take
+mode numbers; INITIALISING and AVOID_ADSB are shown, never set). A mode asked while the vehicle is
+INITIALISING is held (``queued``, saying so) until a HEARTBEAT shows it booted: ArduPlane answers it then
+sets the mode of its RC switch anyway. After the ACK the next HEARTBEAT confirms it (``confirmed``), and
+the HEARTBEATs of the next ``mode_watch`` s are watched: a vehicle that moves away by itself (ArduPlane's
+RC mode switch after boot, AUTO without a mission falling back to RTL) turns ``confirmed`` False with
+"reverted to MANUAL". A HEARTBEAT that shows the asked mode before any ACK does not accept the command (an RC mode switch
+does that too): only the ACK does, or, for a vehicle that never acks, the last retry passing while the
+HEARTBEAT shows it ("confirmed by HEARTBEAT").
 
 Calibrations (MAV_CMD_PREFLIGHT_CALIBRATION): gyro param1 = 1; barometer param3 = 1; accelerometer
 param5 = 4, ArduPilot's "simple" one-position calibration (offsets from a still, level vehicle) -
@@ -35,7 +40,10 @@ param5 = 1 starts the 6-position dialogue (ACCELCAL_VEHICLE_POS messages, the GC
 which this dashboard does not drive, and 2 is board-level trim only. ArduPilot runs gyro and accel
 calibrations inside the command handler and acks only when done (a few s), and it does not recognise a
 resend as a retry (it would calibrate again), so these are resent only after ``calibration_retry_interval``.
-ArduPilot refuses calibration while armed (TEMPORARILY_REJECTED; the text says to disarm).
+A calibration is refused here (:class:`CommandRefused`) while the HEARTBEAT says the vehicle is armed (ArduPilot
+would answer FAILED and explain "Disarm to allow calibration" only after its ACK). The vehicle's STATUSTEXTs
+of the ``text_window`` s after a final ACK are still attached to the result: where the vehicle gives its
+reason, the result says it instead of this station's guess.
 
 Compass (MAV_CMD_DO_START_MAG_CAL: all compasses, retry on failure, no autosave): ``in_progress`` with the
 lowest completion % of the compasses in MAG_CAL_PROGRESS (ArduPilot SITL stays at 0 % if the vehicle is not
@@ -43,7 +51,8 @@ turned), each progress message extending the deadline; the MAG_CAL_REPORT of eve
 (``report``: per compass status, fitness and offsets mGauss, autosaved). All SUCCESS and not autosaved: the
 service sends MAV_CMD_DO_ACCEPT_MAG_CAL and the command is ``accepted`` on its ACK (ArduPilot then wants a
 reboot before arming). A failure is ``failed`` with the statuses. ``submit_cancel_mag_cal`` sends
-MAV_CMD_DO_CANCEL_MAG_CAL; its ACCEPTED ``cancelled`` the running compass calibration.
+MAV_CMD_DO_CANCEL_MAG_CAL; its ACCEPTED ``cancelled`` the running compass calibration (ArduPilot then refuses
+to arm until rebooted: the result says so).
 
 Thread-safety: one lock guards every command; ``submit_*`` and the readers run on any thread, ``tick`` and
 the ``on_*`` feeds on the link thread (the ingest routes the vehicle's records to them). ``on_change``
@@ -63,7 +72,7 @@ from dataclasses import asdict, dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal, Protocol
 
-from backend.link.decode import CommandAck, Heartbeat, MagCalProgress, MagCalReport, mavlink
+from backend.link.decode import CommandAck, Heartbeat, MagCalProgress, MagCalReport, firmware_family, mavlink, mode_table
 
 log = logging.getLogger(__name__)
 
@@ -75,23 +84,8 @@ FINAL_STATES: frozenset[str] = frozenset({"accepted", "denied", "unsupported", "
                                           "cancelled", "timed_out"})
 SENSORS: tuple[Sensor, ...] = ("gyro", "accel", "baro", "mag")
 
-ARDUPLANE_MODES: Mapping[int, str] = MappingProxyType({
-    0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB", 7: "CRUISE",
-    8: "AUTOTUNE", 10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF", 15: "GUIDED", 24: "THERMAL"})
-"""ArduPlane custom_mode -> name: the modes a GCS sets on a plane (not INITIALISING 16, AVOID_ADSB 14, the
-QuadPlane Q modes)."""
-ARDUCOPTER_MODES: Mapping[int, str] = MappingProxyType({
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 7: "CIRCLE", 9: "LAND",
-    11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW",
-    20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
-    27: "AUTO_RTL", 28: "TURTLE"})
-"""ArduCopter custom_mode -> name."""
-_PLANE_TYPES = (mavlink.MAV_TYPE_FIXED_WING, 16)  # 16: MAV_TYPE_FLAPPING_WING, the simulator
-_ROTOR_TYPES = (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_COAXIAL, mavlink.MAV_TYPE_HELICOPTER,
-                mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_TYPE_TRICOPTER)
-MODE_TABLES: Mapping[str, Mapping[int, str]] = MappingProxyType({"ArduPlane": ARDUPLANE_MODES,
-                                                                   "ArduCopter": ARDUCOPTER_MODES})
-"""Firmware family -> its mode table (:func:`mode_family` picks one from a HEARTBEAT)."""
+UNSETTABLE_MODES = frozenset({"INITIALISING", "AVOID_ADSB"})
+"""Modes a vehicle enters by itself (booting, ADS-B avoidance): shown, never asked for."""
 
 _RESULT_STATES: Mapping[int, CommandState] = MappingProxyType({
     mavlink.MAV_RESULT_ACCEPTED: "accepted", mavlink.MAV_RESULT_DENIED: "denied",
@@ -104,7 +98,7 @@ _MEANING: Mapping[str, str] = MappingProxyType({
 _HINTS: Mapping[tuple[str, str], str] = MappingProxyType({
     ("calibrate", "temporarily_rejected"): "ArduPilot refuses calibration while armed or while another calibration "
                                            "runs: disarm, keep the vehicle still and try again",
-    ("calibrate", "failed"): "the vehicle moved or was not level, or is armed (compass): keep it still and disarmed",
+    ("calibrate", "failed"): "the vehicle moved or was not level: keep it still and level",
     ("mode", "failed"): "the vehicle has no such mode or cannot enter it now",
     ("mode", "denied"): "the vehicle refuses custom modes",
 })
@@ -112,22 +106,14 @@ _MAG_CAL_STATUS = {k: v.name.removeprefix("MAG_CAL_") for k, v in mavlink.enums[
 VEHICLE_TEXT_KEEP = 10  # STATUSTEXTs kept per command
 
 
-def mode_family(autopilot: int | None, mav_type: int | None) -> str | None:
-    """The firmware family whose mode numbers a vehicle uses ("ArduPlane", "ArduCopter"), None when unknown
-    (not ArduPilot, or a vehicle type without a table)."""
-    if autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return None
-    if mav_type in _PLANE_TYPES:
-        return "ArduPlane"
-    if mav_type in _ROTOR_TYPES:
-        return "ArduCopter"
-    return None
-
-
 def mode_names(autopilot: int | None, mav_type: int | None) -> Mapping[int, str]:
-    """custom_mode -> name of the modes a vehicle offers (empty when unknown: set modes by number)."""
-    family = mode_family(autopilot, mav_type)
-    return MODE_TABLES[family] if family else MappingProxyType({})
+    """custom_mode -> name of every mode of a vehicle's firmware (empty when unknown: set modes by number)."""
+    return MappingProxyType(mode_table(autopilot, mav_type))
+
+
+def settable_modes(names: Mapping[int, str]) -> dict[int, str]:
+    """The modes of ``names`` that a GCS may ask for (not :data:`UNSETTABLE_MODES`)."""
+    return {n: name for n, name in names.items() if name not in UNSETTABLE_MODES}
 
 
 def mode_label(custom_mode: int, names: Mapping[int, str]) -> str:
@@ -167,10 +153,12 @@ class CommandSettings:
     retries: int = 3  # resends after the first attempt
     calibration_retry_interval: float = 5.0  # the same for gyro and accel calibrations (ArduPilot acks when done)
     progress_timeout: float = 30.0  # after an IN_PROGRESS or MAG_CAL_PROGRESS, before a running command times out
+    mode_watch: float = 3.0  # after a mode's confirmation: HEARTBEATs watched for the vehicle moving away by itself
+    text_window: float = 1.5  # after a final ACK: the vehicle's STATUSTEXTs still attached (its reason comes late)
     keep: int = 50
 
     def __post_init__(self) -> None:
-        for name in ("retry_interval", "calibration_retry_interval", "progress_timeout"):
+        for name in ("retry_interval", "calibration_retry_interval", "progress_timeout", "mode_watch", "text_window"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"CommandSettings.{name} must be a finite number of s > 0, got {value!r}")
@@ -262,6 +250,12 @@ class _Command:
     custom_mode: int | None = None  # mode: asked
     mode_before: int | None = None  # mode: the heartbeat's custom_mode at submission
     confirmed: bool | None = None
+    watch_until: float = -math.inf  # monotonic s: mode confirmed, HEARTBEATs watched until then
+    texts_until: float = -math.inf  # monotonic s: finished, the vehicle's STATUSTEXTs still attached until then
+    result_text: str = ""  # finished: the result in words, before the vehicle's texts are added
+    hint: str = ""  # finished: this station's reading of the result, shown when the vehicle gives no reason
+    held_for_boot: bool = False  # mode: queued until the vehicle leaves INITIALISING
+    shown: bool = False  # mode: a HEARTBEAT showed it before any ACK
     compasses: dict[int, int] = field(default_factory=dict)  # mag: compass id -> completion %
     reports: dict[int, dict[str, Any]] = field(default_factory=dict)  # mag: compass id -> its report
     saved: bool | None = None  # mag: the result is stored on the vehicle
@@ -324,12 +318,15 @@ class CommandService:
             if hb is None:
                 raise CommandRefused(f"no HEARTBEAT from vehicle {target[0]} yet: its modes are unknown")
             names = mode_names(hb.autopilot, hb.mav_type)
-            number = _resolve_mode(mode, names, mode_family(hb.autopilot, hb.mav_type))
+            number = _resolve_mode(mode, settable_modes(names), firmware_family(hb.autopilot, hb.mav_type))
             c = self._add("mode", {"mode": names.get(number, str(number)), "custom_mode": number}, target,
                           mavlink.MAV_CMD_DO_SET_MODE,
                           (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(number)),
                           frozenset({mavlink.MAV_CMD_DO_SET_MODE}), self.settings.retry_interval)
             c.custom_mode, c.mode_before = number, hb.custom_mode
+            if hb.initialising:
+                c.held_for_boot = True
+                c.text = f"held: the vehicle is {mode_label(hb.custom_mode, names)}; sent once it has booted"
             return self._changed(c)
 
     def submit_calibration(self, sensor: Sensor, sysid: int | None = None) -> CommandRecord:
@@ -338,6 +335,10 @@ class CommandService:
             raise CommandInvalid(f"unknown sensor {sensor!r}; one of {', '.join(SENSORS)}")
         with self._lock:
             target = self._target(sysid)
+            hb = self._heartbeats.get(target[0])
+            if hb is not None and hb.armed:
+                raise CommandRefused(f"vehicle {target[0]} is armed: calibration is done disarmed (ArduPilot refuses "
+                                     "it armed, \"Disarm to allow calibration\"): disarm first")
             if sensor == "mag":
                 # mask 0 = every compass, retry on failure, no autosave (the service accepts), no delay, no reboot
                 c = self._add("calibrate", {"sensor": sensor}, target, mavlink.MAV_CMD_DO_START_MAG_CAL,
@@ -385,6 +386,8 @@ class CommandService:
                     lost_after = getattr(self.link.settings, "lost_after", None)
                     since = f" for {lost_after:g} s" if lost_after else ""
                     self._finish(c, "timed_out", f"link lost: no HEARTBEAT from vehicle {c.target[0]}{since}")
+                elif c.held_for_boot:
+                    continue
                 elif c.state == "queued" or c.state == "sent" and now >= c.next_send:
                     self._send(c, now)
                 elif c.state == "in_progress" and now >= c.deadline:
@@ -419,36 +422,46 @@ class CommandService:
                 state = _RESULT_STATES.get(ack.result, "failed")
                 hint = _HINTS.get((c.kind, state), _MEANING.get(state, ""))
                 what = "saving the compass calibration" if c.command == mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL else ""
-                self._finish(c, state, f"{c.result.removeprefix('MAV_RESULT_')}"
-                                       f"{' ' + what if what else ''}: {hint}")
+                self._finish(c, state, f"{c.result.removeprefix('MAV_RESULT_')}{' ' + what if what else ''}", hint)
             self._publish()
 
     def on_heartbeat(self, hb: Heartbeat) -> None:
         """A HEARTBEAT of vehicle ``hb.sysid``: its modes, and the confirmation of mode commands."""
+        now = self.clock()
         with self._lock:
             self._heartbeats[hb.sysid] = hb
             changed = False
             for c in self._commands:
                 if c.kind != "mode" or c.target[0] != hb.sysid or c.custom_mode is None:
                     continue
-                if c.done and c.state == "accepted" and c.confirmed is None:
-                    self._confirm(c, hb)
+                if c.held_for_boot and not hb.initialising:
+                    c.held_for_boot, c.mode_before = False, hb.custom_mode
+                    c.text = "the vehicle has booted: sending"
+                    changed = True
+                elif c.done and c.state == "accepted" and c.confirmed is None:
+                    self._confirm(c, hb, now)
+                    changed = True
+                elif c.confirmed and now <= c.watch_until and hb.custom_mode != c.custom_mode:
+                    self._reverted(c, hb)
                     changed = True
                 elif not c.done and c.state != "queued" and hb.custom_mode == c.custom_mode != c.mode_before:
-                    self._finish(c, "accepted", "no ACK came, but the HEARTBEAT shows the mode")
-                    self._confirm(c, hb)
+                    c.shown = True  # not accepted yet: an RC mode switch shows a mode too; the ACK decides
                     changed = True
             if changed:
                 self._publish()
 
     def on_status(self, sysid: int, text: str) -> None:
         """A STATUSTEXT of vehicle ``sysid``: kept with its commands in flight (ArduPilot explains refusals there)."""
+        now = self.clock()
         with self._lock:
             changed = False
             for c in self._commands:
-                if not c.done and c.state != "queued" and c.target[0] == sysid:
-                    c.vehicle_text = (c.vehicle_text + [text])[-VEHICLE_TEXT_KEEP:]
-                    changed = True
+                if c.target[0] != sysid or c.state == "queued" or (c.done and now > c.texts_until):
+                    continue
+                c.vehicle_text = (c.vehicle_text + [text])[-VEHICLE_TEXT_KEEP:]
+                if c.done:
+                    c.text, c.updated = self._render(c), time.time()
+                changed = True
             if changed:
                 self._publish()
 
@@ -546,6 +559,11 @@ class CommandService:
         """(Re)send the COMMAND_LONG of ``c``, or time it out after its last retry."""
         if c.tries > self.settings.retries:
             waited = c.tries * c.retry_interval
+            if c.shown:  # a vehicle that never acks modes
+                c.confirmed = True
+                self._finish(c, "accepted", f"confirmed by HEARTBEAT: no ACK after {c.tries} attempts over "
+                                            f"{waited:g} s, but the HEARTBEAT shows the mode")
+                return
             self._finish(c, "timed_out", f"no answer after {c.tries} attempts over {waited:g} s")
             return
         try:
@@ -573,37 +591,59 @@ class CommandService:
             c.saved = True
             self._finish(c, "accepted", f"saved: {c.summary}; {_REBOOT}")
         elif c.kind == "cancel_mag_cal":
-            self._finish(c, "accepted", "ACCEPTED")
+            self._finish(c, "accepted", f"ACCEPTED; {_REBOOT_TO_ARM}")
             running = self._mag_cal(c.target[0])
             if running is not None:
-                self._finish(running, "cancelled", f"cancelled by command {c.id} (DO_CANCEL_MAG_CAL accepted)")
+                self._finish(running, "cancelled", f"cancelled by command {c.id} (DO_CANCEL_MAG_CAL accepted); "
+                                                   f"{_REBOOT_TO_ARM}")
         elif c.kind == "mode":
             hb = self._heartbeats.get(c.target[0])
             self._finish(c, "accepted", "ACCEPTED; waiting for the HEARTBEAT to show the mode")
             if hb is not None and hb.custom_mode == c.custom_mode != c.mode_before:
-                self._confirm(c, hb)  # the heartbeat came first
+                self._confirm(c, hb, now)  # the heartbeat came first
         else:
+            if c.progress is not None:  # a calibration that reported progress (barometer: IN_PROGRESS 0 %)
+                c.progress = 100.0
             self._finish(c, "accepted", "ACCEPTED")
 
-    def _confirm(self, c: _Command, hb: Heartbeat) -> None:
+    def _confirm(self, c: _Command, hb: Heartbeat, now: float) -> None:
+        """The first HEARTBEAT after a mode's ACK: it shows the mode (then watched ``mode_watch`` s) or not."""
         names = mode_names(hb.autopilot, hb.mav_type)
         c.confirmed = hb.custom_mode == c.custom_mode
-        head = c.text.split(";")[0]
+        head = c.result_text.split(";")[0]
         if c.confirmed:
-            c.text = f"{head}; the HEARTBEAT shows {mode_label(hb.custom_mode, names)}"
+            c.watch_until = now + self.settings.mode_watch
+            c.result_text = f"{head}; the HEARTBEAT shows {mode_label(hb.custom_mode, names)}"
         else:
-            c.text = (f"{head}; but the HEARTBEAT shows {mode_label(hb.custom_mode, names)}, not "
-                      f"{mode_label(c.custom_mode or 0, names)}: the vehicle changed mode by itself (ArduPlane: "
-                      f"AUTO without a mission falls back to RTL)")
-        c.updated = time.time()
+            c.result_text = (f"{head}; but the HEARTBEAT shows {mode_label(hb.custom_mode, names)}, not "
+                             f"{mode_label(c.custom_mode or 0, names)}: the vehicle changed mode by itself "
+                             f"(ArduPlane: AUTO without a mission falls back to RTL)")
+        c.text, c.updated = self._render(c), time.time()
 
-    def _finish(self, c: _Command, state: CommandState, text: str) -> None:
-        c.state = state
-        if c.vehicle_text and state != "accepted":
-            text = f"{text} (vehicle: {'; '.join(c.vehicle_text[-3:])})"
-        c.text = text
+    def _reverted(self, c: _Command, hb: Heartbeat) -> None:
+        """A confirmed mode the vehicle left by itself within ``mode_watch`` s."""
+        names = mode_names(hb.autopilot, hb.mav_type)
+        c.confirmed, c.watch_until = False, -math.inf
+        after = time.time() - (c.finished or time.time())
+        c.result_text = (f"{c.result_text.split(';')[0]}; shown, then reverted to {mode_label(hb.custom_mode, names)} "
+                         f"by the vehicle {after:.1f} s later (ArduPlane: the RC mode switch after boot, a failsafe)")
+        c.text, c.updated = self._render(c), time.time()
+        log.info("command %d (%s) to %s: reverted to %s", c.id, _describe(c), c.target, hb.custom_mode)
+
+    def _finish(self, c: _Command, state: CommandState, text: str, hint: str = "") -> None:
+        c.state, c.result_text, c.hint = state, text, hint
+        c.texts_until = self.clock() + self.settings.text_window
+        c.text = self._render(c)
         c.finished = c.updated = time.time()
-        log.info("command %d (%s) to %s: %s - %s", c.id, _describe(c), c.target, state, text)
+        log.info("command %d (%s) to %s: %s - %s", c.id, _describe(c), c.target, state, c.text)
+
+    @staticmethod
+    def _render(c: _Command) -> str:
+        """A finished command's text: the result, and the vehicle's own reason (its STATUSTEXTs) where it
+        refused or failed, else this station's hint."""
+        if c.vehicle_text and c.state != "accepted":
+            return f"{c.result_text}: the vehicle says {'; '.join(c.vehicle_text[-3:])}"
+        return f"{c.result_text}: {c.hint}" if c.hint else c.result_text
 
     def _publish(self) -> None:
         if self.on_change is not None:
@@ -611,6 +651,7 @@ class CommandService:
 
 
 _REBOOT = "ArduPilot uses new compass offsets after a reboot"
+_REBOOT_TO_ARM = "ArduPilot now refuses to arm until it is rebooted (\"PreArm: Compass calibrated requires reboot\")"
 
 
 def _describe(c: _Command) -> str:
@@ -651,11 +692,11 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dic
     else:
         autopilot = mav_type = current = None
     names = mode_names(autopilot, mav_type)
-    return {"sysid": sysid, "autopilot": autopilot, "mav_type": mav_type, "family": mode_family(autopilot, mav_type),
+    return {"sysid": sysid, "autopilot": autopilot, "mav_type": mav_type, "family": firmware_family(autopilot, mav_type),
             "modes": [{"number": n, "name": name} for n, name in names.items()], "current": current}
 
 
-__all__ = ["ARDUCOPTER_MODES", "ARDUPLANE_MODES", "CommandError", "CommandInvalid", "CommandKind", "CommandLink",
+__all__ = ["CommandError", "CommandInvalid", "CommandKind", "CommandLink",
            "CommandRecord", "CommandRefused", "CommandService", "CommandSettings", "CommandState", "FINAL_STATES",
-           "MODE_TABLES", "SENSORS", "Sensor", "command_name", "mode_family", "mode_label", "mode_names",
-           "mode_table_body", "result_name"]
+           "SENSORS", "Sensor", "command_name", "mode_label", "mode_names",
+           "mode_table_body", "result_name", "settable_modes"]

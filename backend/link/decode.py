@@ -274,14 +274,31 @@ MAV_TYPE_FLAPPING_WING = 16  # the simulator's type (MAVLink's MAV_TYPE_FLAPPING
 INITIALISING_MODE = "INITIALISING"
 
 
+_FIRMWARE_OF_TABLE = {id(table): name for table, name in (
+    (mavutil.mode_mapping_apm, "ArduPlane"), (mavutil.mode_mapping_acm, "ArduCopter"),
+    (mavutil.mode_mapping_rover, "Rover"), (mavutil.mode_mapping_sub, "ArduSub"),
+    (mavutil.mode_mapping_tracker, "AntennaTracker"), (mavutil.mode_mapping_blimp, "Blimp"))}
+
+
+def _ardupilot_table(autopilot: int | None, mav_type: int | None) -> dict[int, str] | None:
+    if autopilot != AUTOPILOT_ARDUPILOT:
+        return None
+    return mavutil.mode_mapping_bynumber(mavlink.MAV_TYPE_FIXED_WING if mav_type == MAV_TYPE_FLAPPING_WING
+                                         else mav_type)
+
+
 def mode_table(autopilot: int | None, mav_type: int | None) -> dict[int, str]:
     """custom_mode -> name for an ArduPilot vehicle of ``mav_type``, from pymavlink's tables (every
     ArduPilot firmware: Plane incl. the QuadPlane Q modes, Copter, Rover, Sub, Tracker, Blimp); a flapping
     wing uses Plane's; empty when unknown (not ArduPilot, or a type pymavlink has no table for)."""
-    if autopilot != AUTOPILOT_ARDUPILOT:
-        return {}
-    kind = mavlink.MAV_TYPE_FIXED_WING if mav_type == MAV_TYPE_FLAPPING_WING else mav_type
-    return dict(mavutil.mode_mapping_bynumber(kind) or {})
+    return dict(_ardupilot_table(autopilot, mav_type) or {})
+
+
+def firmware_family(autopilot: int | None, mav_type: int | None) -> str | None:
+    """The ArduPilot firmware whose modes a vehicle has ("ArduPlane", "ArduCopter", "Rover", "ArduSub",
+    "AntennaTracker", "Blimp"), None when unknown."""
+    table = _ardupilot_table(autopilot, mav_type)
+    return None if table is None else _FIRMWARE_OF_TABLE.get(id(table))
 
 
 def is_initialising(autopilot: int | None, mav_type: int | None, custom_mode: int, system_status: int) -> bool:
@@ -1108,4 +1125,4 @@ __all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "Command
            "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MagCalProgress", "MagCalReport",
            "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter", "OnboardAttitude", "OnboardLocal",
            "OnboardPosition", "Parameter", "Reboot", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag",
-           "is_initialising", "mavlink", "mode_table", "ulog_firmware"]
+           "firmware_family", "is_initialising", "mavlink", "mode_table", "ulog_firmware"]

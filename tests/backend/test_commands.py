@@ -229,16 +229,33 @@ def test_mag_calibration_one_at_a_time_and_cancel(static):
     assert cancelled.progress is not None and cancelled.progress < 20  # the static vehicle is not turned
 
 
-def test_calibrations_denied_while_armed_with_the_vehicles_reason(static):
+def test_calibrations_refused_here_while_the_heartbeat_says_armed(static):
     with rig(static) as r:
         r.link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         assert wait_until(lambda: r.store.snapshot()["heartbeat"]["armed"])
-        gyro = r.wait(r.service.submit_calibration("gyro"))
-        mag = r.wait(r.service.submit_calibration("mag"))
-    assert gyro.state == "temporarily_rejected" and gyro.result == "MAV_RESULT_TEMPORARILY_REJECTED"
-    assert "while armed" in gyro.text and "disarm" in gyro.text
-    assert mag.state == "failed" and "Disarm for compass calibration" in mag.text  # ArduPilot's STATUSTEXT
-    assert "Disarm for compass calibration" in mag.vehicle_text
+        for sensor in ("gyro", "mag"):
+            with pytest.raises(CommandRefused, match="vehicle 1 is armed.*disarm first"):
+                r.service.submit_calibration(sensor)
+        assert not r.service.records() and r.executed(PREFLIGHT) == 0  # nothing reached the vehicle
+
+
+def test_the_vehicles_reason_after_its_ack_replaces_our_guess():
+    """ArduPilot answers FAILED and says why in a STATUSTEXT just after the ACK: the result shows its words."""
+    clock = [0.0]
+    link = FakeLink((1, 1))
+    service = CommandService(link, CommandSettings(text_window=1.0), clock=lambda: clock[0])
+    service.on_heartbeat(Heartbeat(0.0, 1, 1, 1, 3, 1, 0, False))
+    record = service.submit_calibration("gyro")
+    link.tick(0.0)
+    service.on_ack(CommandAck(0.1, 1, 1, PREFLIGHT, mavlink.MAV_RESULT_FAILED, 0, 0, 255, 190))
+    assert "moved or was not level" in service.get(record.id).text  # our guess, until the vehicle speaks
+    clock[0] = 0.5
+    service.on_status(1, "Disarm to allow calibration")
+    done = service.get(record.id)
+    assert done.state == "failed" and done.text == "FAILED: the vehicle says Disarm to allow calibration"
+    clock[0] = 2.0  # past the window: a later text belongs to nothing
+    service.on_status(1, "Throttle armed")
+    assert service.get(record.id).vehicle_text == ("Disarm to allow calibration",)
 
 
 def test_unknown_mode_is_invalid(static):
@@ -338,11 +355,12 @@ def test_no_live_link_no_commands(tmp_path):
                      mavlink.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0, 0, 0),
                      mavlink.MAVLink_command_ack_message(SET_MODE, 0, 0, 0, 255, 190)])
     body = {"kind": "calibrate", "sensor": "gyro", "confirm": True}
-    with TestClient(create_app(Settings())) as c:
+    auth = {"Authorization": "Bearer commands-test-token"}
+    with TestClient(create_app(Settings(token="commands-test-token")), headers=auth) as c:
         none = c.post("/api/commands", json=body)
         assert none.status_code == 409 and "there is no source" in none.json()["detail"]
         assert c.get("/api/commands").json() == []
-    with TestClient(create_app(Settings(log=log))) as c:
+    with TestClient(create_app(Settings(log=log, token="commands-test-token")), headers=auth) as c:
         replay = c.post("/api/commands", json=body)
         assert replay.status_code == 409 and "log" in replay.json()["detail"], replay.json()
         assert c.get("/api/commands").json() == []  # a replayed COMMAND_ACK answers nothing
@@ -386,12 +404,20 @@ def test_real_arduplane_answers_through_the_lifecycle(shared_data):
     def ack(command: int, result: int) -> CommandAck:
         return CommandAck(clock[0], 1, 0, command, result, 0, 0, 255, 190)
 
-    # modes by DO_SET_MODE, each ACK then the heartbeat the client saw
+    # the first heartbeat is INITIALISING: a mode asked then is held until the vehicle has booted (MANUAL)
     service.on_heartbeat(heartbeat(first["custom_mode"]))
     names = mode_names(first["autopilot"], first["type"])
-    for step in (m for m in summary["modes"] if m["via"] == "DO_SET_MODE"):
+    assert names[first["custom_mode"]] == "INITIALISING"
+    with pytest.raises(CommandInvalid, match="unknown mode 'INITIALISING'"):
+        service.submit_mode("INITIALISING")  # shown, never asked for
+    for i, step in enumerate(m for m in summary["modes"] if m["via"] == "DO_SET_MODE"):
         record = service.submit_mode(step["mode"])
         link.tick(clock[0])
+        if i == 0:
+            held = service.get(record.id)
+            assert held.state == "queued" and "INITIALISING (16)" in held.text and not link.sent, held
+            service.on_heartbeat(heartbeat(0))  # ArduPlane's RC switch mode once booted: MANUAL
+            link.tick(clock[0])
         assert link.sent[-1][:2] == (SET_MODE, (1.0, float(step["num"]))) and link.sent[-1][3] == target
         service.on_ack(ack(SET_MODE, step["ack"]))
         service.on_heartbeat(heartbeat(step["hb_custom_mode"]))

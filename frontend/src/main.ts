@@ -23,7 +23,7 @@ token.addEventListener("change", () => saveToken(token.value));
 if (adopted.fresh) {
   // the iframe started loading before the viewing cookie was set: a private station refused it
   const scene = byId<HTMLIFrameElement>("scene");
-  scene.src = scene.src;
+  scene.setAttribute("src", scene.getAttribute("src") ?? "/viser/"); // setting src loads it again
 }
 const charts = new DashboardCharts();
 const replay = new ReplayPanel(() => token.value);

@@ -9,6 +9,7 @@ Every test here skips, with the reason, when Chromium, Playwright or the dashboa
 from __future__ import annotations
 
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -57,11 +58,13 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 
 
 class DemoServer:
-    """``wingbeat demo`` on ``port`` in a subprocess; output goes to ``artifacts/demo-server.log``."""
+    """``wingbeat demo`` on ``port`` in a subprocess; output goes to ``artifacts/demo-server.log``.
+    ``dashboard_url`` is the URL with the API token that the server printed, as an operator opens it."""
 
     def __init__(self, port: int) -> None:
         self.port = port
         self.url = f"http://127.0.0.1:{port}"
+        self.dashboard_url = ""  # read from the server's output by start()
         self.proc: subprocess.Popen[bytes] | None = None
         ARTIFACTS.mkdir(exist_ok=True)
         self.log_path = ARTIFACTS / "demo-server.log"
@@ -73,6 +76,7 @@ class DemoServer:
 
     def start(self) -> None:
         log = self.log_path.open("ab")
+        printed_from = log.tell()  # this run's output (the log file is shared by runs)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "backend.cli", *self.command(), "--host", "127.0.0.1", "--port", str(self.port)],
             cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT,
@@ -84,11 +88,23 @@ class DemoServer:
                 raise RuntimeError(f"the demo server exited with {self.proc.returncode}; see {self.log_path}")
             try:
                 with urllib.request.urlopen(f"{self.url}/api/health", timeout=2):
+                    self.dashboard_url = self._printed_url(printed_from)
                     return
             except (urllib.error.URLError, ConnectionError, TimeoutError):
                 time.sleep(0.3)
         self.stop()
         raise RuntimeError(f"the demo server did not answer within {SERVER_START_TIMEOUT_S} s; see {self.log_path}")
+
+    def _printed_url(self, printed_from: int) -> str:
+        """The dashboard URL with the token the server printed before it listened (a new token each start)."""
+        with self.log_path.open("rb") as log:
+            log.seek(printed_from)
+            output = log.read().decode(errors="replace")
+        found = re.findall(rf"{re.escape(self.url)}/\?token=\S+", output)
+        if not found:
+            self.stop()
+            raise RuntimeError(f"the server printed no dashboard URL with a token; see {self.log_path}")
+        return found[-1]
 
     def stop(self) -> None:
         if self.proc is None:

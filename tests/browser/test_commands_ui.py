@@ -29,7 +29,7 @@ def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page
             dialog.dismiss()
 
     page.on("dialog", on_dialog)
-    page.goto(demo_server.url + "/")
+    page.goto(demo_server.dashboard_url)
     page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
     page.wait_for_function("!document.querySelector('#commands-controls').disabled"
                            " && document.querySelectorAll('#mode-select option').length > 3", timeout=LIVE_TIMEOUT_MS)

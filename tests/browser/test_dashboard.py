@@ -32,7 +32,7 @@ def canvas_picture(page, canvas, path) -> bytes:
 
 
 def test_dashboard_goes_live(demo_server: DemoServer, page) -> None:
-    page.goto(demo_server.url + "/")
+    page.goto(demo_server.dashboard_url)
     page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
     page.wait_for_function("document.querySelector('#ws-state').dataset.state === 'open'")
     page.wait_for_function("document.querySelector('#roll-ours').textContent !== '-'", timeout=LIVE_TIMEOUT_MS)
@@ -62,8 +62,25 @@ def test_dashboard_goes_live(demo_server: DemoServer, page) -> None:
     assert len(np.unique(img.reshape(-1, 3)[::97], axis=0)) > 20, "the dashboard screenshot has almost no colours"
 
 
+def test_the_printed_urls_token_is_kept_and_leaves_the_address_bar(demo_server: DemoServer, page) -> None:
+    """The token is handed over as Jupyter does it: the printed URL carries it, the dashboard keeps it (its
+    field, localStorage, the viewing cookie of this port) and takes it out of the address bar."""
+    token = demo_server.dashboard_url.partition("?token=")[2]
+    assert len(token) >= 40
+    page.goto(demo_server.dashboard_url)
+    page.wait_for_function("location.search === ''")
+    assert page.url == demo_server.url + "/"
+    assert page.evaluate("localStorage.getItem('wingbeat.token')") == token
+    assert page.input_value("#api-token") == token
+    cookies = {c["name"]: c for c in page.context.cookies()}
+    assert cookies[f"wingbeat-token-{demo_server.port}"]["value"] == token
+    assert cookies[f"wingbeat-token-{demo_server.port}"]["sameSite"] == "Strict"
+    page.goto(demo_server.url + "/")  # a later visit needs no token in the URL
+    assert page.input_value("#api-token") == token
+
+
 def test_link_form_shows_problem_detail(demo_server: DemoServer, page) -> None:
-    page.goto(demo_server.url + "/")
+    page.goto(demo_server.dashboard_url)
     page.fill("#link-url", "bogus")
     page.click("#link-connect")
     page.wait_for_function("document.querySelector('#link-error').dataset.kind === 'error'")
@@ -75,7 +92,7 @@ def test_link_form_shows_problem_detail(demo_server: DemoServer, page) -> None:
 def test_scene_iframe_renders(demo_server: DemoServer, page) -> None:
     if demo_server.status("/viser/") == 404:
         pytest.skip("/viser/ answers 404: the viser scene is not served by this server")
-    page.goto(demo_server.url + "/")
+    page.goto(demo_server.dashboard_url)
     canvas = page.frame_locator("iframe#scene").locator("canvas").first
     canvas.wait_for(timeout=LIVE_TIMEOUT_MS)
     ARTIFACTS.mkdir(exist_ok=True)
@@ -89,7 +106,7 @@ def test_scene_iframe_renders(demo_server: DemoServer, page) -> None:
 
 
 def test_websocket_reconnects_after_server_restart(demo_server: DemoServer, page) -> None:
-    page.goto(demo_server.url + "/")
+    page.goto(demo_server.dashboard_url)
     page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
     demo_server.stop()
     page.wait_for_function("document.querySelector('#ws-state').dataset.state === 'closed'", timeout=10_000)
@@ -103,7 +120,7 @@ def test_plots_fill_from_frames_and_history(demo_server: DemoServer, page) -> No
     """Every live plot gets rows; the altitude-by-source plot has ours, onboard, GPS and baro; the wingbeat
     plot has our frequency; the innovations plot the server's test ratios; mode and armed show the
     heartbeat's; the picker lists the one vehicle."""
-    page.goto(demo_server.url + "/")
+    page.goto(demo_server.dashboard_url)
     page.wait_for_function("document.querySelector('#link-state').textContent === 'up'", timeout=LIVE_TIMEOUT_MS)
     for plot in ("attitude", "velocity", "height-sources", "wingbeat"):
         page.wait_for_function(f"Number(document.querySelector('#plot-{plot}').dataset.rows) > 10",
@@ -163,7 +180,7 @@ def test_vehicle_picker_switches_the_socket(demo_server: DemoServer, page) -> No
     page.route("**/api/history*", lambda route: route.fulfill(
         status=404, content_type="application/problem+json",
         body=json.dumps({"status": 404, "title": "Not Found", "detail": "no history"})))
-    page.goto(demo_server.url + "/")
+    page.goto(demo_server.dashboard_url)
     page.wait_for_function("document.querySelector('#vehicle-select').options.length === 3")
     assert page.text_content("#mode") == "FBWA (5)"
     assert page.text_content("#armed") == "ARMED"

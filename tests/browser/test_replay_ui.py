@@ -79,7 +79,7 @@ def wait_state(page, state: str) -> None:
 
 
 def test_replay_open_play_pause_seek_speed(serve_server: ServeServer, page) -> None:
-    page.goto(serve_server.url + "/")
+    page.goto(serve_server.dashboard_url)
     page.wait_for_function(f"[...document.querySelectorAll('#replay-log option')].some(o => o.value === '{LOG_NAME}')",
                            timeout=UI_TIMEOUT_MS)
     page.wait_for_function("document.querySelector('#replay-state').textContent === 'live link'",
@@ -123,7 +123,7 @@ def test_replay_open_play_pause_seek_speed(serve_server: ServeServer, page) -> N
 
 
 def test_upload_errors_show_the_server_problem(serve_server: ServeServer, page, tmp_path: Path) -> None:
-    page.goto(serve_server.url + "/")
+    page.goto(serve_server.dashboard_url)
     page.wait_for_selector("#replay-upload")
 
     page.set_input_files("#replay-upload", files=[
@@ -141,7 +141,7 @@ def test_upload_errors_show_the_server_problem(serve_server: ServeServer, page, 
 
 
 def test_upload_of_a_log_opens_it(serve_server: ServeServer, log_dir: Path, page) -> None:
-    page.goto(serve_server.url + "/")
+    page.goto(serve_server.dashboard_url)
     page.wait_for_selector("#replay-upload")
     page.set_input_files("#replay-upload", files=[
         {"name": "uploaded.tlog", "mimeType": "application/octet-stream", "buffer": (log_dir / LOG_NAME).read_bytes()}])

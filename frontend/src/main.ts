@@ -20,10 +20,20 @@ const adopted = adoptToken();
 const token = byId<HTMLInputElement>("api-token");
 token.value = adopted.token;
 token.addEventListener("change", () => saveToken(token.value));
-if (adopted.fresh) {
-  // the iframe started loading before the viewing cookie was set: a private station refused it
+if (adopted.fresh) reloadSceneIfRefused();
+
+/** The scene's iframe started loading before the viewing cookie was set: a private station refused it
+ * (a problem body instead of viser's page); load it again, now with the cookie. */
+function reloadSceneIfRefused(): void {
   const scene = byId<HTMLIFrameElement>("scene");
-  scene.setAttribute("src", scene.getAttribute("src") ?? "/viser/"); // setting src loads it again
+  const check = () => {
+    if (scene.contentDocument?.contentType === "application/problem+json") {
+      scene.setAttribute("src", scene.getAttribute("src") ?? "/viser/"); // setting src loads it again
+    }
+  };
+  const doc = scene.contentDocument;
+  if (doc && doc.URL !== "about:blank" && doc.readyState === "complete") check();
+  else scene.addEventListener("load", check, { once: true });
 }
 const charts = new DashboardCharts();
 const replay = new ReplayPanel(() => token.value);

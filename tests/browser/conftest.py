@@ -88,10 +88,14 @@ class DemoServer:
                 raise RuntimeError(f"the demo server exited with {self.proc.returncode}; see {self.log_path}")
             try:
                 with urllib.request.urlopen(f"{self.url}/api/health", timeout=2):
-                    self.dashboard_url = self._printed_url(printed_from)
-                    return
+                    pass
+            except urllib.error.HTTPError:
+                pass  # it answers (a private view asks for the token)
             except (urllib.error.URLError, ConnectionError, TimeoutError):
                 time.sleep(0.3)
+                continue
+            self.dashboard_url = self._printed_url(printed_from)
+            return
         self.stop()
         raise RuntimeError(f"the demo server did not answer within {SERVER_START_TIMEOUT_S} s; see {self.log_path}")
 

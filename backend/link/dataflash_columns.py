@@ -35,6 +35,7 @@ FMT_TYPE, FMT_LENGTH = 0x80, 89
 FMT_TYPE_OFFSET, FMT_LENGTH_OFFSET = 3, 4  # bytes from the record start: the defined type, its length
 MIN_LENGTH = 3  # a record is at least its header
 FMT_STRUCT = struct.Struct("<BB4s16s64s")  # Type, Length, Name, Format, Columns (DFReader's own FMT)
+FMT_OWN = (b"FMT", b"BBnNZ", b"Type,Length,Name,Format,Columns")
 NUMPY_OF_STRUCT = {"b": "i1", "B": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4", "q": "<i8", "Q": "<u8",
                    "e": "<f2", "f": "<f4", "d": "<f8"}
 
@@ -236,7 +237,7 @@ def index_dataflash(data: np.ndarray) -> DataflashColumns:
     offsets = np.empty(cap, dtype=np.int64)
     count, skipped, stopped = _index(data, lengths, types, offsets)
     types, offsets = types[:count], offsets[:count]
-    formats: dict[int, Format] = {}
+    formats = {FMT_TYPE: Format.parse(FMT_STRUCT.pack(FMT_TYPE, FMT_LENGTH, *FMT_OWN))}  # DFReader's preset
     name_to_id: dict[str, int] = {}
     bad: dict[int, str] = {}
     for ofs in offsets[types == FMT_TYPE].tolist():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import struct
 from pathlib import Path
@@ -221,3 +222,49 @@ def test_synthetic_tlog_counts_a_non_finite_sample_and_a_log_without_imu_is_refu
     ("ArduRover V4.5.0", 10), ("PX4 v1.15", None), (None, None)])
 def test_dataflash_vehicle_type_from_the_firmware_name(firmware, mav_type) -> None:
     assert ardupilot_mav_type(firmware) == mav_type
+
+
+# --------------------------------------------------------------------------- columnar reader = pymavlink reference
+def assert_same_flight(ours: object, ref: object, where: str = "log") -> None:
+    """Equal FlightLogs: every field, arrays bit for bit (NaN where NaN) with their dtype and shape."""
+    if dataclasses.is_dataclass(ours):
+        for f in dataclasses.fields(ours):
+            assert_same_flight(getattr(ours, f.name), getattr(ref, f.name), f"{where}.{f.name}")
+    elif isinstance(ours, np.ndarray):
+        assert ours.dtype == ref.dtype and ours.shape == ref.shape, where
+        assert np.array_equal(ours, ref, equal_nan=True), where
+    else:
+        assert ours == ref, where
+
+
+@pytest.mark.parametrize("name", [n for n in LOGS if LOGS[n][0] != "ulog"])
+def test_columnar_reader_gives_the_reference_flight_log(logs, shared_data, name):
+    assert_same_flight(logs[name], read_log(shared_data / name, reference=True))
+
+
+@pytest.mark.parametrize(("name", "seed"), [("logs/ardupilot-quadplane-sitl-uavlogviewer-vtol.tlog", 1),
+                                            ("logs/ardupilot-copter-realflight-dronekit-log171.bin", 2)])
+def test_damaged_log_reads_as_the_reference_does(shared_data, tmp_path, name, seed):
+    rng = np.random.default_rng(seed)
+    data = bytearray((shared_data / name).read_bytes()[:400_000])
+    for at in rng.integers(0, len(data), 30).tolist():
+        data[at:at + 3] = rng.bytes(5)  # garbage in place of 3 bytes
+    path = tmp_path / f"damaged{Path(name).suffix}"
+    path.write_bytes(bytes(data[:-77]))
+    ours, ref = read_log(path), read_log(path, reference=True)
+    assert ours.note is not None and ref.note is not None
+    if ours.format == "dataflash":  # the notes word the damage differently (pymavlink's: its stderr lines)
+        assert "reading stopped at byte 22056" in ours.note  # an undefined type ends pymavlink's index too
+        ours.note = ref.note
+    assert_same_flight(ours, ref)
+    assert ours.truncated_at is not None or "bytes after the last message" in ours.note
+
+
+def test_random_bytes_named_bin_fail_quietly(tmp_path, capfd):
+    path = tmp_path / "random.bin"
+    path.write_bytes(np.random.default_rng(5).bytes(5000))
+    capfd.readouterr()
+    with pytest.raises(LogError, match="random.bin"):
+        read_log(path)
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""  # pymavlink's indexer prints a "bad header" line per byte

@@ -11,7 +11,7 @@ wrong -> 403; compared in constant time.
 from __future__ import annotations
 
 import hmac
-from http.cookies import SimpleCookie
+from http.cookies import CookieError, SimpleCookie
 from urllib.parse import unquote
 
 from fastapi import HTTPException, Request
@@ -41,7 +41,7 @@ def cookie_token(headers: Headers, scheme: str) -> str | None:
     cookies: SimpleCookie = SimpleCookie()
     try:
         cookies.load(headers.get("cookie", ""))
-    except Exception:  # a malformed Cookie header: no token in it
+    except CookieError:  # a malformed Cookie header: no token in it
         return None
     morsel = cookies.get(f"{COOKIE_PREFIX}{port}")
     if morsel is None:

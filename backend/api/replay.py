@@ -178,8 +178,9 @@ async def upload_replay(request: Request, settings: SettingsDep, sources: Source
     ``name`` of the status is the name it was saved as. 415 unless sent as application/octet-stream."""
     media_type = request.headers.get("content-type", "").partition(";")[0].strip().lower()
     if media_type != UPLOAD_MEDIA_TYPE:
-        raise HTTPException(415, f"an upload is sent as Content-Type: {UPLOAD_MEDIA_TYPE} (the raw file), not "
-                                 f"{media_type or 'without a content type'}")
+        came = f"as {media_type}" if media_type else "without a content type"
+        raise HTTPException(415, f"an upload must be sent as Content-Type: {UPLOAD_MEDIA_TYPE} (the raw file); "
+                                 f"this one came {came}")
     name = _plain_name(name)
     if log_suffix(name) is None:
         raise HTTPException(415, _suffix_problem(name))

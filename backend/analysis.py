@@ -1,9 +1,10 @@
 """``wingbeat analyze``: the whole pipeline over a recorded flight, beside the vehicle's own estimate.
 
 Writes ``states.csv`` (DESIGN.md: ``t,qw,qx,qy,qz,pos_n,pos_e,pos_d,vel_n,vel_e,vel_d,height_source``,
-then the same names prefixed ``onboard_`` for the vehicle's estimate at that time, empty where absent)
-and ``metrics.json`` (ours against the onboard estimate, and against the truth where the log carries it:
-SITL's SIMSTATE or DataFlash SIM/SIM2).
+then the same names prefixed ``onboard_`` for the vehicle's estimate at that time, empty where absent),
+the same table as ``states.parquet`` (NaN where absent; for DuckDB, pandas, Spark) and ``metrics.json``
+(ours against the onboard estimate, and against the truth where the log carries it: SITL's SIMSTATE or
+DataFlash SIM/SIM2).
 
 Frames: t is the log's own boot time base (s); positions are NED metres about our origin (the first
 GPS fix). The onboard and truth positions are placed in that frame from their latitude, longitude and
@@ -25,7 +26,7 @@ from backend.input_check import InputSummary, input_warnings
 from backend.link.logs import FlightLog, StateColumns, read_log
 from backend.link.replay import DECLINATION_SOURCE
 from backend.report import write_report
-from backend.tables import write_csv, write_json
+from backend.tables import write_csv, write_json, write_parquet
 from backend.vehicle_types import pipeline_settings_for
 from estimators.geodesy import lla_to_ned
 from estimators.metrics import attitude_rmse, euler_rmse
@@ -145,7 +146,8 @@ def data_warnings(log: FlightLog, settings: PipelineSettings) -> list[str]:
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:
-    """Read ``path``, run the pipeline, write ``states.csv``, ``metrics.json`` and the plots
+    """Read ``path``, run the pipeline, write ``states.csv`` (and the same table as ``states.parquet``),
+    ``metrics.json`` and the plots
     ``report.png`` (:mod:`backend.report`) into ``out_dir``; returns the metrics."""
     log = read_log(path, progress)
     settings = settings_for(log)
@@ -180,6 +182,7 @@ def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None 
         estimates["truth"] = (truth.q, truth.pos)
     out_dir = Path(out_dir)
     write_csv(out_dir / "states.csv", columns)
+    write_parquet(out_dir / "states.parquet", columns)
     write_json(out_dir / "metrics.json", metrics)
     gps_ned = (lla_to_ned(log.sensors.gps_lla, track.origin_lla).reshape(-1, 3) if track.origin_lla is not None
                else np.empty((0, 3)))

@@ -120,6 +120,26 @@ def _cells(values: np.ndarray, fmt: str) -> list[str]:
     return np.where(np.isnan(values.astype(np.float64)), "", text).tolist()
 
 
+def write_parquet(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """Write equal-length 1-D columns as a Parquet table (pyarrow, zstd), atomically: the columnar twin of
+    :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are strings)."""
+    import pyarrow as pa  # (imported here: only analyze writes Parquet)
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    table = pa.table({n: pa.array(np.asarray(a).astype(str) if np.asarray(a).dtype.kind in "US" else np.asarray(a))
+                      for n, a in columns.items()})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def write_json(path: Path, payload: Any) -> None:
     """Write ``payload`` as indented JSON, atomically."""
     with atomic_write(path) as handle:

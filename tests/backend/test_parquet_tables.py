@@ -1,0 +1,39 @@
+"""analyze's tables as Parquet beside the CSV: the same columns, values and NaN where the CSV is empty."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from backend.analysis import analyze
+from backend.tables import write_parquet
+
+
+def test_write_parquet_keeps_types_and_nan(tmp_path: Path) -> None:
+    path = tmp_path / "t.parquet"
+    write_parquet(path, {"t": np.array([0.0, 0.5]), "x": np.array([1.5, np.nan]),
+                         "source": np.array(["baro", "gps"])})
+    table = pq.read_table(path)
+    assert table.column_names == ["t", "x", "source"]
+    assert table.column("source").to_pylist() == ["baro", "gps"]
+    x = table.column("x").to_numpy()
+    assert x[0] == 1.5 and np.isnan(x[1])
+    assert [p.name for p in tmp_path.iterdir()] == ["t.parquet"]  # no temporary left behind
+
+
+def test_analyze_writes_states_parquet_equal_to_the_csv(shared_data: Path, tmp_path: Path) -> None:
+    analyze(shared_data / "logs/ardupilot-quadplane-sitl-uavlogviewer-vtol.tlog", tmp_path)
+    table = pq.read_table(tmp_path / "states.parquet")
+    with open(tmp_path / "states.csv", newline="") as handle:
+        rows = list(csv.reader(handle))
+    assert table.column_names == rows[0] and table.num_rows == len(rows) - 1
+    for i, name in enumerate(rows[0]):
+        column = table.column(name).to_pylist()
+        if name == "height_source":
+            assert column == [r[i] for r in rows[1:]]
+            continue
+        csv_values = np.array([float(r[i]) if r[i] else np.nan for r in rows[1:]])
+        np.testing.assert_allclose(np.array(column, dtype=float), csv_values, rtol=1e-8, equal_nan=True)

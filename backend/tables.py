@@ -80,18 +80,26 @@ def _parse_row(row: list[str], index: list[int], names: Sequence[str]) -> tuple[
 
 
 @contextmanager
-def atomic_write(path: Path) -> Iterator[TextIO]:
-    """Open ``path`` for writing text; the file appears only if the block completes without error."""
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write; it becomes ``path`` only if the block completes
+    without error (else it is removed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w", newline="", encoding="utf-8") as handle:
-            yield handle
+        yield Path(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@contextmanager
+def atomic_write(path: Path) -> Iterator[TextIO]:
+    """Open ``path`` for writing text; the file appears only if the block completes without error."""
+    with atomic_path(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as handle:
+        yield handle
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray], fmt: str = "%.9g", chunk: int = 50_000) -> None:
@@ -126,18 +134,10 @@ def write_parquet(path: Path, columns: dict[str, np.ndarray]) -> None:
     import pyarrow as pa  # (imported here: only analyze writes Parquet)
     import pyarrow.parquet as pq
 
-    path = Path(path)
     table = pa.table({n: pa.array(np.asarray(a).astype(str) if np.asarray(a).dtype.kind in "US" else np.asarray(a))
                       for n, a in columns.items()})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_json(path: Path, payload: Any) -> None:

@@ -55,7 +55,9 @@ def input_warnings(summary: InputSummary, attitude: AttitudeSettings) -> list[st
 
 class LiveInputMonitor:
     """One vehicle's :class:`InputSummary` over the last ``window`` s of its samples (vehicle time);
-    the warnings are worked out again at most once per ``every`` s of vehicle time."""
+    the warnings are worked out first after one whole window, then at most once per ``every`` s."""
+
+    SEEK_BACK = 30.0  # s: a sample this far behind the newest is a replay's seek back (streams lag far less)
 
     def __init__(self, attitude: AttitudeSettings, window: float = 5.0, every: float = 1.0) -> None:
         self.attitude = attitude
@@ -68,6 +70,7 @@ class LiveInputMonitor:
         self._imu: deque[float] = deque()  # t of the IMU samples of the window
         self._gaps: deque[tuple[float, float]] = deque()  # (t, length s) of the IMU gaps of the window
         self._last_mag = self._last_gps = -math.inf
+        self._now = -math.inf  # the newest sample's t: streams interleave a little out of order
         self._next = -math.inf
 
     def observe(self, sample: ImuSample | MagSample | GpsSample | object) -> bool:
@@ -75,6 +78,11 @@ class LiveInputMonitor:
         t = getattr(sample, "t", None)
         if t is None:
             return False
+        if t < self._now - self.SEEK_BACK:
+            self._reset()
+        if self._now == -math.inf:
+            self._next = t + self.window  # the first verdict after a whole window
+        self._now = max(self._now, t)
         if isinstance(sample, ImuSample):
             if self._imu and t - self._imu[-1] > self.attitude.max_dt:
                 self._gaps.append((t, t - self._imu[-1]))
@@ -83,13 +91,10 @@ class LiveInputMonitor:
             self._last_mag = t
         elif isinstance(sample, GpsSample):
             self._last_gps = t
-        if t < self._next - self.every:  # time went back (a replay's seek): start the window again
-            self._reset()
+        if self._now < self._next:
             return False
-        if t < self._next:
-            return False
-        self._next = t + self.every
-        old = t - self.window
+        self._next = self._now + self.every
+        old = self._now - self.window
         while self._imu and self._imu[0] < old:
             self._imu.popleft()
         while self._gaps and self._gaps[0][0] < old:

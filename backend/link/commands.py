@@ -326,7 +326,7 @@ class CommandService:
             c.custom_mode, c.mode_before = number, hb.custom_mode
             if hb.initialising:
                 c.held_for_boot = True
-                c.text = f"held: the vehicle is {mode_label(hb.custom_mode, names)}; sent once it has booted"
+                c.text = f"held: the vehicle is booting ({mode_label(hb.custom_mode, names)}); sent once it streams"
             return self._changed(c)
 
     def submit_calibration(self, sensor: Sensor, sysid: int | None = None) -> CommandRecord:

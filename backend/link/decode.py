@@ -164,11 +164,15 @@ class Heartbeat:
     custom_mode: int
     armed: bool
     system_status: int = mavlink.MAV_STATE_ACTIVE
+    streaming: bool = True  # False: decoded before the vehicle sent any message with its clock
 
     @property
     def initialising(self) -> bool:
-        """The vehicle is still booting (:func:`is_initialising`)."""
-        return is_initialising(self.autopilot, self.mav_type, self.custom_mode, self.system_status)
+        """The vehicle is still booting: :func:`is_initialising`, or it streams nothing yet (ArduPilot sends
+        only HEARTBEAT and SYS_STATUS until its boot is done, and applies its RC mode switch just after
+        leaving INITIALISING: a mode asked before its streams start is overridden)."""
+        return not self.streaming or is_initialising(self.autopilot, self.mav_type, self.custom_mode,
+                                                     self.system_status)
 
 
 @dataclass(frozen=True, slots=True)
@@ -585,7 +589,7 @@ class MavlinkDecoder:
             return []
         out: list[Record] = []
         if self.vehicle is not None and mtype == "HEARTBEAT" and self.vehicle not in self._clocked:
-            self._heartbeat(msg, mtype, out, 0.0)  # at once, before any clock: a booting vehicle is seen
+            self._heartbeat(msg, mtype, out, 0.0, streaming=False)  # at once: a booting vehicle is seen
         else:
             self._pending.append(msg)
         if len(self._pending) > self.settings.max_pending:
@@ -724,11 +728,11 @@ class MavlinkDecoder:
                                                   msg.lng * 1e-7, None, None, None, mtype))
 
     # ----------------------------------------------------------------- housekeeping
-    def _heartbeat(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+    def _heartbeat(self, msg: Any, mtype: str, out: list[Record], t: float, streaming: bool = True) -> None:
         sysid, compid = self.vehicle or (msg.get_srcSystem(), msg.get_srcComponent())
         self._gate.admit(out, "heartbeat", Heartbeat(t, sysid, compid, msg.type, msg.autopilot, msg.base_mode,
                                                      msg.custom_mode, bool(msg.base_mode & ARMED_FLAG),
-                                                     msg.system_status), ordered=False)
+                                                     msg.system_status, streaming), ordered=False)
 
     def _statustext(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
 
-from backend.link.decode import MavlinkDecoderSettings, MavlinkRouter, Reboot, Record, is_initialising
+from backend.link.decode import Heartbeat, MavlinkDecoderSettings, MavlinkRouter, Reboot, Record
 from backend.link.spec import LinkClosedError, LinkOpenError, LinkSpec, bound_port, mavlink, open_link
 
 log = logging.getLogger(__name__)
@@ -452,13 +452,18 @@ class LiveLink:
             if source[0] in self._vehicles:
                 self._rates.add(source[0], mtype, now)
             if mtype == "HEARTBEAT":
-                self._heartbeat(msg, source, now)
+                self._heartbeat(source, now)
             elif mtype == "COMMAND_ACK":
                 self._command_ack(msg, source)
+            vehicle = self._vehicles.get(source[0])
             for record in records:
-                if isinstance(record, Reboot) and record.sysid in self._vehicles:
+                if vehicle is None:
+                    break
+                if isinstance(record, Heartbeat):
+                    vehicle.initialising = record.initialising  # booting: no stream requests yet
+                elif isinstance(record, Reboot):
                     log.info("vehicle %d rebooted: asking for its streams again", record.sysid)
-                    self._vehicles[record.sysid].stream_request = "none"
+                    vehicle.stream_request = "none"
         for record in records:
             try:
                 self.on_record(record)
@@ -469,7 +474,7 @@ class LiveLink:
                 if count == 1 or count % 1000 == 0:
                     log.exception("on_record raised (%d times so far)", count)
 
-    def _heartbeat(self, msg: Any, source: tuple[int, int], now: float) -> None:
+    def _heartbeat(self, source: tuple[int, int], now: float) -> None:
         """(under _lock) A vehicle's heartbeat keeps it up; its first, or its first after being lost, brings
         it up (and has its streams requested in housekeeping, once it is no longer initialising)."""
         if source[0] == self.settings.source_system or self.router.vehicles.get(source[0]) != source:
@@ -478,7 +483,6 @@ class LiveLink:
         if vehicle is None:
             vehicle = self._vehicles[source[0]] = _Vehicle(source, now)
             log.info("vehicle %s heard", source)
-        vehicle.initialising = is_initialising(msg.autopilot, msg.type, msg.custom_mode, msg.system_status)
         vehicle.last_heartbeat = now
         if not vehicle.up:
             vehicle.up, vehicle.stream_request = True, "none"

@@ -2,9 +2,15 @@
 
 The procedure is the paper's: calibrate first (the same simulated vehicle - same seed - flies the
 ``calibration`` scenario: accelerometer and magnetometer fits; the gyro bias from the still seconds
-before launch), then run the pipeline over the flight and compare with the simulator's truth:
+before launch, or, for a flight recorded from the throw on (``handlaunch``), from the calibration
+run's still start, which this power-up's bias has since left), then run the pipeline over the flight
+and compare with the simulator's truth:
 
-* attitude: roll / pitch / yaw RMS error (deg) against the true body attitude;
+* attitude: roll / pitch / yaw, inclination and heading (BROAD's definitions) RMS error (deg) against
+  the true body attitude, from ``SETTLE_TIME`` after the first estimate, or for a flight that starts
+  in the air from ``IN_FLIGHT_SETTLE`` after the launch (the gyro bias has to be learned in flight);
+* gyro bias: the largest per-axis error of the calibrated-and-estimated bias against the truth (deg/s)
+  at ``BIAS_TIMES`` after the launch, and its maximum from ``BIAS_DEADLINE`` on;
 * position: horizontal and vertical RMS error (m) against the system centroid (what the estimator must
   estimate: ESTIMATORS.md section 3), in the truth's NED frame;
 * the periodic-equivalent correction: the vertical RMS of the same run with the correction off;
@@ -24,11 +30,15 @@ from estimators import quaternion
 from estimators.attitude import AttitudeSettings
 from estimators.calibration import CalibrationResult, calibrate_accel, calibrate_gyro, calibrate_mag
 from estimators.geodesy import lla_to_ned
+from estimators.metrics import attitude_errors
 from estimators.pipeline import PipelineSettings, StateTrack, run_pipeline
 from estimators.position import HEIGHT_SOURCES
 
 SETTLE_TIME = 5.0  # s after the first estimate excluded from the scores (initial convergence)
+IN_FLIGHT_SETTLE = 60.0  # s after the launch excluded from the scores of a flight that starts in the air
 GYRO_CALIBRATION_TIME = 4.0  # s of still samples at the start of the flight used for the gyro bias
+BIAS_TIMES = (10.0, 30.0, 60.0, 90.0, 120.0, 180.0, 240.0)  # s after the launch: bias error reported
+BIAS_DEADLINE = 120.0  # s after the launch from which the bias error is held to its bar
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +60,12 @@ class Evaluation:
     roll_rms: float
     pitch_rms: float
     yaw_rms: float
+    inclination_rms: float
+    heading_rms: float
+    scored_from: float  # s, the first time scored
+    bias_error: tuple[tuple[float, float], ...]  # (s after the launch, largest per-axis error deg/s)
+    bias_error_after_deadline: float  # deg/s, the largest per-axis error from BIAS_DEADLINE on
+    bias_converged_at: float | None  # s after the launch the bias was first reported converged
     horizontal_rms: float
     vertical_rms: float
     vertical_rms_without_periodic: float
@@ -74,17 +90,23 @@ class Evaluation:
 
 def calibrate_vehicle(flight: SimResult) -> Calibrations:
     """Fit accelerometer and magnetometer on the same vehicle's calibration run, the gyro bias on the
-    still start of ``flight``."""
+    still start of ``flight``, or of the calibration run when the flight starts in the air."""
     cal = simulate("calibration", seed=flight.seed).sensors
     accel = calibrate_accel(cal.accel, t=cal.imu_t)
     mag = calibrate_mag(cal.mag, units="gauss")
-    log = flight.sensors
+    log = cal if starts_in_flight(flight) else flight.sensors
     still = log.imu_t < log.imu_t[0] + GYRO_CALIBRATION_TIME
     gyro = calibrate_gyro(log.imu_t[still], log.gyro[still], accel.apply(log.accel[still]))
     for result in (gyro, accel, mag):
         if not result.accepted:
             raise RuntimeError(f"{result.sensor} calibration refused: {result.reason}")
     return Calibrations(gyro, accel, mag)
+
+
+def starts_in_flight(flight: SimResult) -> bool:
+    """Whether the recording has no still seconds before the launch to learn the gyro bias on."""
+    launch = flight.truth.launch_t
+    return launch is not None and launch < flight.truth.t[0] + GYRO_CALIBRATION_TIME
 
 
 def pipeline_settings(flight: SimResult, cal: Calibrations, **changes: object) -> PipelineSettings:
@@ -105,17 +127,33 @@ def _errors(flight: SimResult, track: StateTrack) -> tuple[np.ndarray, np.ndarra
 
     Horizontal position is absolute: our NED origin (the first GPS fix) is placed in the truth's frame.
     Height is relative to the ground before launch, as the barometer knows it (a GCS's home): both our
-    height and the truth are zeroed by their mean difference over the still seconds before launch.
+    height and the truth are zeroed by their mean difference over the still seconds before launch (over
+    the first seconds of a flight that starts in the air: the home is where the recording starts).
     """
     truth = flight.truth
     idx = np.searchsorted(truth.t, track.t)
     euler = np.degrees(quaternion.wrap_angle(quaternion.to_euler(track.q) - quaternion.to_euler(truth.q[idx])))
     offset = lla_to_ned(track.origin_lla, truth.origin_lla)
-    on_ground = truth.still[idx] & (track.t < track.t[0] + GYRO_CALIBRATION_TIME)
-    offset[2] = np.mean(truth.pos_ned[idx[on_ground], 2] - track.pos_ned[on_ground, 2])
+    home = track.t < track.t[0] + GYRO_CALIBRATION_TIME
+    if not starts_in_flight(flight):
+        home &= truth.still[idx]
+    offset[2] = np.mean(truth.pos_ned[idx[home], 2] - track.pos_ned[home, 2])
     position = track.pos_ned + offset - truth.centroid_pos_ned[idx]
     velocity = track.vel_ned - truth.centroid_vel_ned[idx]
-    return euler, position, velocity, track.t >= track.t[0] + SETTLE_TIME
+    return euler, position, velocity, track.t >= _scored_from(flight, track)
+
+
+def _scored_from(flight: SimResult, track: StateTrack) -> float:
+    if starts_in_flight(flight):
+        return max(float(track.t[0]) + SETTLE_TIME, float(flight.truth.launch_t) + IN_FLIGHT_SETTLE)
+    return float(track.t[0]) + SETTLE_TIME
+
+
+def bias_errors(flight: SimResult, track: StateTrack, cal: Calibrations) -> np.ndarray:
+    """Per estimate, the error of the gyro bias the pipeline applies (calibrated offset + its in-flight
+    estimate) against the true bias, rad/s body (N, 3)."""
+    idx = np.searchsorted(flight.truth.t, track.t)
+    return cal.gyro.offset + track.gyro_bias - flight.truth.gyro_bias[idx]
 
 
 def evaluate(flight: SimResult) -> Evaluation:
@@ -130,6 +168,16 @@ def evaluate(flight: SimResult) -> Evaluation:
     plain = run_pipeline(flight.sensors, pipeline_settings(flight, cal, periodic=None))
     _, plain_position, plain_velocity, _ = _errors(flight, plain)
 
+    launch = flight.truth.launch_t if flight.truth.launch_t is not None else float(track.t[0])
+    worst = np.degrees(np.max(np.abs(bias_errors(flight, track, cal)), axis=1))
+    since = track.t - launch
+    bias_error = tuple((float(s), float(worst[np.searchsorted(since, s)])) for s in BIAS_TIMES
+                       if s <= since[-1])
+    late = since >= BIAS_DEADLINE
+    converged = since[track.bias_converged]
+    idx = np.searchsorted(flight.truth.t, track.t)
+    broad = attitude_errors(track.q[mask], flight.truth.q[idx[mask]])
+
     fault = flight.truth.baro_fault
     switch_delay = fault_max = None
     if fault is not None:
@@ -141,6 +189,10 @@ def evaluate(flight: SimResult) -> Evaluation:
     return Evaluation(
         scenario=flight.scenario, seed=flight.seed, duration=float(track.t[-1] - track.t[0]),
         roll_rms=_rms(euler[mask, 0]), pitch_rms=_rms(euler[mask, 1]), yaw_rms=_rms(euler[mask, 2]),
+        inclination_rms=_rms(np.degrees(broad["inclination"])), heading_rms=_rms(np.degrees(broad["heading"])),
+        scored_from=_scored_from(flight, track), bias_error=bias_error,
+        bias_error_after_deadline=float(np.max(worst[late])) if late.any() else float("nan"),
+        bias_converged_at=float(converged[0]) if converged.size else None,
         horizontal_rms=_rms(np.hypot(position[mask, 0], position[mask, 1])),
         vertical_rms=_rms(position[mask, 2]), vertical_rms_without_periodic=_rms(plain_position[mask, 2]),
         climb_rms=_rms(velocity[mask, 2]), climb_rms_without_periodic=_rms(plain_velocity[mask, 2]),
@@ -149,11 +201,13 @@ def evaluate(flight: SimResult) -> Evaluation:
 
 
 def format_report(ev: Evaluation) -> str:
-    """The accuracy table, with the acceptance bar of issue 2 beside each figure."""
+    """The accuracy table, with the acceptance bars of issues 2 and 9 beside each figure."""
     rows = [
         ("roll RMS", f"{ev.roll_rms:.2f} deg", "<= 1.0 deg"),
         ("pitch RMS", f"{ev.pitch_rms:.2f} deg", "<= 1.0 deg"),
         ("yaw RMS", f"{ev.yaw_rms:.2f} deg", "<= 2.0 deg"),
+        ("inclination RMS", f"{ev.inclination_rms:.2f} deg", "<= 0.5 deg"),
+        ("heading RMS", f"{ev.heading_rms:.2f} deg", "<= 2.0 deg"),
         ("horizontal position RMS", f"{ev.horizontal_rms:.2f} m", "<= 1.0 m"),
         ("vertical position RMS", f"{ev.vertical_rms:.3f} m", "<= 0.5 m"),
         ("  without the periodic correction", f"{ev.vertical_rms_without_periodic:.3f} m", ""),
@@ -165,6 +219,12 @@ def format_report(ev: Evaluation) -> str:
     if ev.baro_fault is not None:
         rows.append(("baro fault -> GPS height after", f"{ev.switch_delay:.2f} s", "<= 1.0 s"))
         rows.append(("max vertical error during the fault", f"{ev.fault_vertical_max:.2f} m", "<= 1.5 m"))
+    for after, error in ev.bias_error:
+        rows.append((f"gyro bias error {after:.0f} s after launch", f"{error:.3f} deg/s", ""))
+    rows.append((f"  largest from {BIAS_DEADLINE:.0f} s on", f"{ev.bias_error_after_deadline:.3f} deg/s",
+                 "< 0.05 deg/s"))
+    rows.append(("  reported converged", "never" if ev.bias_converged_at is None else
+                 f"{ev.bias_converged_at:.0f} s after launch", ""))
     cal = ev.calibrations
     rows += [
         ("gyro bias (calibrated)", " ".join(f"{np.degrees(b):+.3f}" for b in cal.gyro.offset) + " deg/s", ""),
@@ -173,6 +233,6 @@ def format_report(ev: Evaluation) -> str:
     ]
     width = max(len(r[0]) for r in rows)
     lines = [f"{ev.scenario} (seed {ev.seed}), {ev.duration:.0f} s of flight estimated in "
-             f"{ev.seconds_estimated:.2f} s", ""]
+             f"{ev.seconds_estimated:.2f} s; attitude scored from t = {ev.scored_from:.0f} s", ""]
     lines += [f"  {name:<{width}}  {value:>20}  {bar}" for name, value, bar in rows]
     return "\n".join(lines)

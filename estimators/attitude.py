@@ -14,7 +14,8 @@ w (rad/s), specific force f (m/s^2) and field m (any unit), all body axes:
 A non-finite result is discarded and the previous q kept. Initial alignment from a still
 accelerometer and magnetometer follows eq. 20-25 (:func:`align`). ``R = R(q)`` maps body -> NED and
 ``q`` is scalar-first Hamilton (estimators/quaternion.py). The integral term is kept as a gyro bias
-estimate ``b = -Ki integral(e) dt`` subtracted from the gyro, which is the same thing.
+estimate ``b = -Ki integral(e) dt`` subtracted from the gyro, which is the same thing. Ours sets
+``Ki = 0`` and learns ``b`` with a Kalman filter instead (``motion_bias``, below).
 
 Robustness options, each a separate setting of :class:`AttitudeSettings` (all off in
 :data:`PAPER_SETTINGS`):
@@ -48,7 +49,31 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
   ``mag_max_rejection_time`` becomes the new reference.
 * ``rest_bias`` - while the gyro and accelerometer are still for ``rest_min_time`` (and the horizontal
   GPS speed, when fixes come, is below ``rest_max_speed``), the gyro bias is pulled to the low-passed gyro
-  reading (the only way to learn the vertical bias without a compass).
+  reading (the only way to learn the vertical bias without a compass); its variance drops to
+  ``rest_bias_sigma^2``, so a still start makes the in-motion filter below start converged.
+* ``gps_coast_time`` - when the fixes stop (``gps_timeout``) while the vehicle was moving faster than
+  ``rest_max_speed``, its own acceleration is unknown: the gravity correction pauses (the gyro, its
+  bias learned, carries the attitude) for up to this long before per-sample updates resume. A turn
+  flown through a GPS dropout would otherwise lean the estimate by the turn's bank.
+* ``motion_bias`` - the gyro bias b (body, rad/s) is learned in flight by a small Kalman filter (VQF's
+  in-motion bias estimation, Laidig and Seel 2023) fed by the correction signal. With the bias error
+  beta = b_true - b applied to the gyro, the misalignment the corrections see is linear in it:
+  m = -e = L[R beta], where L is the loop itself - the drift R beta dt enters the true misalignment,
+  the NED reference takes it up by its low-pass steps (``accel_tau``, or once per GPS interval), and
+  the proportional correction removes Kp m dt (Kp_mag for the heading, which is measured directly).
+  The kernel runs a copy of that loop (state ``_S_LW``.. ``_S_LBD``) driven by R's columns and by R b,
+  step for step with the same gains and the same gating, so that y = m + L[R b] = L[R] b_true for a
+  constant bias whatever b did meanwhile: the measurement does not depend on the estimate and the
+  gain can be large while P is (no loop to destabilise, unlike a faster Mahony integral). Scalar
+  updates per used channel (north and east tilt when the gravity correction was applied, down when the
+  heading was): K = P h / (h P h + w), w = noise_density^2 / dt (``bias_tilt_noise``,
+  ``bias_heading_noise``); P grows by ``bias_walk^2 dt`` up to ``bias_sigma_init^2``. The first
+  ``bias_settle_time`` s after a start or re-anchor are not fed (the alignment error's own decay is not
+  in the model); a re-anchor or a yaw set from the GPS course restarts the loop copy. Roll and pitch
+  bias are observable from gravity, the heading axis from the compass or the GPS course; without one
+  the vertical bias keeps its uncertainty. The bias, its 1-sigma and ``bias_converged`` (every 1-sigma
+  below ``bias_converged_sigma``) are published (:attr:`AttitudeFilter.gyro_bias_sigma`,
+  :func:`track_attitude`).
 
 Input convention: ``accel`` is specific force f = a - g in m/s^2 (it points up at rest: a level FRD
 vehicle reads [0, 0, -9.81]; an IMU whose z axis points up reads +9.81 on z - the same quantity, so
@@ -83,8 +108,8 @@ class AttitudeSettings:
     """
 
     kp: float = 1.0  # gravity (inclination) correction gain, 1/s
-    kp_mag: float = 0.05  # magnetic heading correction gain, 1/s
-    ki: float = 0.002  # integral (gyro bias) gain, 1/s^2: tracks in-flight bias drift (sim circuit)
+    kp_mag: float = 0.1  # magnetic heading correction gain, 1/s
+    ki: float = 0.0  # the paper's integral (gyro bias) gain, 1/s^2 (ours learns the bias with motion_bias)
     bias_limit: float = 0.35  # bound on each gyro bias component, rad/s (MPU6050 zero-rate offset: +-20 deg/s)
     declination: float = 0.0  # magnetic declination D, rad, east positive (Shenzhen: -0.052)
     gravity: float = STANDARD_GRAVITY  # m/s^2
@@ -97,6 +122,7 @@ class AttitudeSettings:
     gps_vertical: bool = False  # ... and its vertical part (on for rotors and fixed wings; a flapping wing's
     # heave is sampled by 5 Hz fixes, so it is left to the reference's low-pass)
     gps_timeout: float = 1.0  # s without a fix (or a longer interval) before per-sample updates resume
+    gps_coast_time: float = 5.0  # s after the timeout a vehicle moving at the last fix coasts on the gyro
     gps_delay: float = 0.1  # s the GPS velocity lags its delivery (u-blox, ArduPilot SITL: 0.1-0.2)
     gps_heading: bool = False  # without a magnetometer, heading from the GPS course (wings, not rotors)
     gps_heading_min_speed: float = 5.0  # m/s of horizontal GPS speed for a course to count
@@ -112,6 +138,16 @@ class AttitudeSettings:
     rest_tau: float = 0.5  # low-pass time constant of the rest detector and bias update, s
     rest_max_speed: float = 1.0  # m/s: a horizontal GPS speed above this is not rest (a steady turn looks
     # still); vertical GPS velocity is left out: GPS_RAW_INT has none, differenced altitudes are noisy
+    rest_bias_sigma: float = np.radians(0.03)  # 1-sigma of the bias learned at rest, rad/s
+    motion_bias: bool = True  # learn the gyro bias in motion: a Kalman filter fed by the correction signal
+    bias_sigma_init: float = np.radians(1.0)  # initial 1-sigma of each bias component, rad/s
+    bias_walk: float = np.radians(0.01)  # bias random walk, rad/s/sqrt(s) (VQF: 0.1 deg/s per 100 s)
+    bias_tilt_noise: float = 0.005  # noise density of the measured tilt error, rad sqrt(s)
+    bias_heading_noise: float = 0.05  # noise density of the measured heading error, rad sqrt(s)
+    bias_settle_time: float = 5.0  # s after a start, re-anchor or transient before the correction feeds
+    # the bias
+    bias_max_rate: float = np.radians(2.0)  # rad/s: a correction (gain x error) above this is a transient
+    bias_converged_sigma: float = np.radians(0.1)  # every bias 1-sigma below this: converged, rad/s
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -129,7 +165,7 @@ class AttitudeSettings:
 PAPER_SETTINGS = AttitudeSettings(
     kp=0.74, kp_mag=0.74, ki=0.0012, bias_limit=np.inf, accel_tau=0.0,
     accel_norm_tolerance=np.inf, accel_gate=np.inf, gps_compensation=False,
-    mag_rejection=False, rest_bias=False)
+    mag_rejection=False, rest_bias=False, motion_bias=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,6 +177,7 @@ class AttitudeFlags:
     mag_rejected: bool  # a field was given but failed the norm / dip test
     mag_used: bool  # a heading correction was applied this sample
     at_rest: bool  # the rest detector is learning the gyro bias
+    bias_converged: bool  # every gyro bias component's 1-sigma is below bias_converged_sigma
     sample_skipped: bool  # non-finite gyro, dt <= 0 or dt > max_dt: q not propagated
 
 
@@ -151,7 +188,9 @@ _P_ATAU, _P_ANORM, _P_AGATE, _P_AREC, _P_LINACC = 7, 8, 9, 10, 11
 _P_MREJ, _P_MNORM, _P_MDIP, _P_MTAU, _P_MMAXREJ = 12, 13, 14, 15, 16
 _P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
 _P_GPSV, _P_GPST, _P_RVEL, _P_GPSD, _P_GHDG, _P_GHDGV = 22, 23, 24, 25, 26, 27
-_N_PARAMS = _P_GHDGV + 1
+_P_RSIG, _P_MB, _P_BP0, _P_BWALK, _P_BNH, _P_BND, _P_BSET, _P_BCONV = 28, 29, 30, 31, 32, 33, 34, 35
+_P_GPSHOLD, _P_BMAXR = 36, 37
+_N_PARAMS = _P_BMAXR + 1
 
 # state vector indices
 _S_Q = 0  # 0..3 quaternion body -> NED
@@ -177,10 +216,18 @@ _S_MAGSEEN = 39  # 1 once a magnetometer field was given (then GPS course is nev
 _S_CRS = 40  # GPS course of the last fix fast enough to have one, rad
 _S_CRSOK = 41  # 1 when the last fix had a course
 _S_HDGOK = 42  # 1 once the yaw was set from a GPS course
-_N_STATE = _S_HDGOK + 1
+_S_BP = 43  # 43..48 bias covariance, (rad/s)^2: xx, yy, zz, xy, xz, yz (body)
+_S_LW = 49  # 49..54 loop model, reference stage, of R's columns: rows n (x, y, z), e (x, y, z), s
+_S_LU = 55  # 55..60 loop model, error stage, of R's columns, rows n, e, s
+_S_LD = 61  # 61..63 loop model of R's row d (heading), s
+_S_LBW = 64  # 64, 65 loop model, reference stage, of R b (n, e), rad
+_S_LBU = 66  # 66, 67 loop model, error stage, of R b (n, e), rad
+_S_LBD = 68  # loop model of (R b)_d, rad
+_S_BT = 69  # time since the start or the last re-anchor, s
+_N_STATE = _S_BT + 1
 
 # flag bits returned by the step kernel
-_F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP = 1, 2, 4, 8, 16
+_F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP, _F_BIAS_OK = 1, 2, 4, 8, 16, 32
 
 
 def _params(s: AttitudeSettings) -> FloatArray:
@@ -195,13 +242,18 @@ def _params(s: AttitudeSettings) -> FloatArray:
     p[_P_RMINT], p[_P_RTAU] = s.rest_min_time, s.rest_tau
     p[_P_GPSV], p[_P_GPST], p[_P_RVEL] = float(s.gps_vertical), s.gps_timeout, s.rest_max_speed
     p[_P_GPSD], p[_P_GHDG], p[_P_GHDGV] = s.gps_delay, float(s.gps_heading), s.gps_heading_min_speed
+    p[_P_RSIG], p[_P_MB], p[_P_BP0] = s.rest_bias_sigma, float(s.motion_bias), s.bias_sigma_init ** 2
+    p[_P_BWALK], p[_P_BNH], p[_P_BND] = s.bias_walk, s.bias_tilt_noise, s.bias_heading_noise
+    p[_P_BSET], p[_P_BCONV], p[_P_GPSHOLD] = s.bias_settle_time, s.bias_converged_sigma, s.gps_coast_time
+    p[_P_BMAXR] = s.bias_max_rate
     return p
 
 
-def _new_state(q: FloatArray) -> FloatArray:
+def _new_state(q: FloatArray, p: FloatArray) -> FloatArray:
     s = np.zeros(_N_STATE)
     s[_S_Q:_S_Q + 4] = q
     s[_S_GPSAGE] = np.inf
+    s[_S_BP:_S_BP + 3] = p[_P_BP0]
     return s
 
 
@@ -238,7 +290,9 @@ def _mag_reference(s: FloatArray, norm: float, dip: float, alpha: float) -> None
 
 @njit(cache=True)
 def _low_pass(s: FloatArray, p: FloatArray, dt: float, fn: float, fe: float, fd: float) -> None:
-    """Update the NED gravity reference with ``f`` (m/s^2) held for ``dt`` s (first order, accel_tau)."""
+    """Update the NED gravity reference with ``f`` (m/s^2) held for ``dt`` s (first order, accel_tau);
+    the bias loop model (:func:`_bias_update`) takes the same step."""
+    k = 1.0
     if p[_P_ATAU] > 0.0 and s[_S_LPOK] > 0.0:
         k = 1.0 - np.exp(-dt / p[_P_ATAU])
         s[_S_LP] += k * (fn - s[_S_LP])
@@ -247,6 +301,125 @@ def _low_pass(s: FloatArray, p: FloatArray, dt: float, fn: float, fe: float, fd:
     else:
         s[_S_LP], s[_S_LP + 1], s[_S_LP + 2] = fn, fe, fd
         s[_S_LPOK] = 1.0
+    # the reference moves by k of its distance to the sample: the lag w = x - u passes k of itself to u
+    for j in range(6):
+        move = k * s[_S_LW + j]
+        s[_S_LU + j] += move
+        s[_S_LW + j] -= move
+    for j in range(2):
+        move = k * s[_S_LBW + j]
+        s[_S_LBU + j] += move
+        s[_S_LBW + j] -= move
+
+
+@njit(cache=True)
+def _bias_measure(s: FloatArray, h0: float, h1: float, h2: float, r: float, w: float, lim: float) -> None:
+    """Scalar Kalman update of the gyro bias (state b, covariance P, body, rad/s): measurement row h
+    (s), innovation r (rad), noise variance w (rad^2): K = P h / (h P h + w), b += K r, P -= K h P."""
+    i = _S_BP
+    ph0 = s[i] * h0 + s[i + 3] * h1 + s[i + 4] * h2
+    ph1 = s[i + 3] * h0 + s[i + 1] * h1 + s[i + 5] * h2
+    ph2 = s[i + 4] * h0 + s[i + 5] * h1 + s[i + 2] * h2
+    den = h0 * ph0 + h1 * ph1 + h2 * ph2 + w
+    if not den > 0.0:
+        return
+    g = r / den
+    s[_S_B] = min(lim, max(-lim, s[_S_B] + ph0 * g))
+    s[_S_B + 1] = min(lim, max(-lim, s[_S_B + 1] + ph1 * g))
+    s[_S_B + 2] = min(lim, max(-lim, s[_S_B + 2] + ph2 * g))
+    s[i] -= ph0 * ph0 / den
+    s[i + 1] -= ph1 * ph1 / den
+    s[i + 2] -= ph2 * ph2 / den
+    s[i + 3] -= ph0 * ph1 / den
+    s[i + 4] -= ph0 * ph2 / den
+    s[i + 5] -= ph1 * ph2 / den
+
+
+@njit(cache=True)
+def _limit_bias_variance(s: FloatArray, var: float) -> None:
+    """P <- D P D with D diagonal, so that no variance exceeds ``var`` (stays positive semi-definite)."""
+    d0 = np.sqrt(var / s[_S_BP]) if s[_S_BP] > var else 1.0
+    d1 = np.sqrt(var / s[_S_BP + 1]) if s[_S_BP + 1] > var else 1.0
+    d2 = np.sqrt(var / s[_S_BP + 2]) if s[_S_BP + 2] > var else 1.0
+    s[_S_BP] *= d0 * d0
+    s[_S_BP + 1] *= d1 * d1
+    s[_S_BP + 2] *= d2 * d2
+    s[_S_BP + 3] *= d0 * d1
+    s[_S_BP + 4] *= d0 * d2
+    s[_S_BP + 5] *= d1 * d2
+
+
+@njit(cache=True)
+def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
+               mn: float, me: float, md: float, r00: float, r01: float, r02: float, r10: float, r11: float,
+               r12: float, r20: float, r21: float, r22: float) -> bool:
+    """One step of the in-motion gyro bias filter; returns whether the bias is converged.
+
+    ``mn, me`` the measured tilt misalignment (rad, NED, the reference's), ``md`` the measured
+    heading misalignment (rad, about NED down), both minus the unweighted errors e of this step;
+    ``kp``, ``kpm`` the gains their corrections were applied with this step (1/s; 0: not applied, and
+    then not measured); ``r..`` R(q) body -> NED at the step's start. The loop model L (the module
+    docstring) is advanced by this step's correction and drift after the update.
+    """
+    tilt_used, heading_used = kp > 0.0, kpm > 0.0
+    walk = p[_P_BWALK] * p[_P_BWALK] * dt
+    for j in range(3):  # random walk; a variance grows back to the initial one at most
+        if s[_S_BP + j] < p[_P_BP0]:
+            s[_S_BP + j] = min(p[_P_BP0], s[_S_BP + j] + walk)
+    s[_S_BT] += dt
+    # a correction faster than any bias we learn is a transient (alignment, the reference catching
+    # up, an acceleration the compensation missed), not in the model: wait until it has settled
+    limit = p[_P_BMAXR] * p[_P_BMAXR]
+    if (tilt_used and kp * kp * (mn * mn + me * me) > limit) or (heading_used and kpm * kpm * md * md > limit):
+        s[_S_BT] = 0.0
+    if p[_P_MB] > 0.0 and s[_S_BT] >= p[_P_BSET]:
+        lim = p[_P_BLIM]
+        if tilt_used:
+            w = p[_P_BNH] * p[_P_BNH] / dt
+            for row in range(2):
+                j = _S_LU + 3 * row
+                h0, h1, h2 = s[j], s[j + 1], s[j + 2]
+                y = (mn if row == 0 else me) + s[_S_LBU + row]
+                _bias_measure(s, h0, h1, h2, y - (h0 * s[_S_B] + h1 * s[_S_B + 1] + h2 * s[_S_B + 2]), w, lim)
+        if heading_used:
+            h0, h1, h2 = s[_S_LD], s[_S_LD + 1], s[_S_LD + 2]
+            y = md + s[_S_LBD]
+            _bias_measure(s, h0, h1, h2, y - (h0 * s[_S_B] + h1 * s[_S_B + 1] + h2 * s[_S_B + 2]),
+                          p[_P_BND] * p[_P_BND] / dt, lim)
+    # the loop model: this step's proportional correction, then the drift R b dt of the propagation
+    if tilt_used:
+        c = 1.0 - kp * dt
+        for j in range(6):
+            s[_S_LU + j] *= c
+        s[_S_LBU] *= c
+        s[_S_LBU + 1] *= c
+    if heading_used:
+        c = 1.0 - kpm * dt
+        s[_S_LD] *= c
+        s[_S_LD + 1] *= c
+        s[_S_LD + 2] *= c
+        s[_S_LBD] *= c
+    b0, b1, b2 = s[_S_B], s[_S_B + 1], s[_S_B + 2]
+    s[_S_LW] += r00 * dt
+    s[_S_LW + 1] += r01 * dt
+    s[_S_LW + 2] += r02 * dt
+    s[_S_LW + 3] += r10 * dt
+    s[_S_LW + 4] += r11 * dt
+    s[_S_LW + 5] += r12 * dt
+    s[_S_LBW] += (r00 * b0 + r01 * b1 + r02 * b2) * dt
+    s[_S_LBW + 1] += (r10 * b0 + r11 * b1 + r12 * b2) * dt
+    s[_S_LD] += r20 * dt
+    s[_S_LD + 1] += r21 * dt
+    s[_S_LD + 2] += r22 * dt
+    s[_S_LBD] += (r20 * b0 + r21 * b1 + r22 * b2) * dt
+    conv = p[_P_BCONV] * p[_P_BCONV]
+    return s[_S_BP] <= conv and s[_S_BP + 1] <= conv and s[_S_BP + 2] <= conv
+
+
+@njit(cache=True)
+def _restart_bias_model(s: FloatArray) -> None:
+    """The attitude was set anew: the loop model starts again from no misalignment."""
+    s[_S_LW:_S_BT + 1] = 0.0
 
 
 @njit(cache=True)
@@ -269,6 +442,7 @@ def _reanchor(s: FloatArray, p: FloatArray, accel: FloatArray, mag: FloatArray) 
     s[_S_LP], s[_S_LP + 1] = 0.0, 0.0
     s[_S_LP + 2] = -np.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2)
     s[_S_LPOK] = 1.0
+    _restart_bias_model(s)
 
 
 @njit(cache=True)
@@ -335,6 +509,7 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
             flags |= _F_REST
             for j in range(3):
                 s[_S_B + j] += k * (s[_S_RGYR + j] - s[_S_B + j])
+            _limit_bias_variance(s, p[_P_RSIG] ** 2)
 
     # ---- time alignment (with the NED-frame reference only): f and m are measured at the end of the
     # step, R(q) is the attitude at its start; rotate them by the step's gyro increment first,
@@ -375,10 +550,14 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
             s[_S_FSUM], s[_S_FSUM + 1], s[_S_FSUM + 2], s[_S_FSUMT] = 0.0, 0.0, 0.0, 0.0
             s[_S_VPREV], s[_S_VPREV + 1], s[_S_VPREV + 2] = vel_ned[0], vel_ned[1], vel_ned[2]
             s[_S_VOK], s[_S_GPSAGE] = 1.0, 0.0  # this fix starts the next interval
-        if not (p[_P_LINACC] > 0.0 and s[_S_GPSAGE] <= p[_P_GPST] and s[_S_LPOK] > 0.0):
+        # a vehicle that was moving when the fixes stopped: its acceleration is unknown, coast on the gyro
+        coasting = (p[_P_LINACC] > 0.0 and s[_S_VOK] > 0.0 and s[_S_LPOK] > 0.0
+                    and p[_P_GPST] < s[_S_GPSAGE] <= p[_P_GPST] + p[_P_GPSHOLD]
+                    and s[_S_VPREV] ** 2 + s[_S_VPREV + 1] ** 2 > p[_P_RVEL] ** 2)
+        if not (coasting or (p[_P_LINACC] > 0.0 and s[_S_GPSAGE] <= p[_P_GPST] and s[_S_LPOK] > 0.0)):
             _low_pass(s, p, dt, fn, fe, fd)  # no fixes: every sample updates the reference
         ln = np.sqrt(s[_S_LP] ** 2 + s[_S_LP + 1] ** 2 + s[_S_LP + 2] ** 2)
-        if ln > 0.0:
+        if ln > 0.0 and not coasting:
             # u_ned = -lp/|lp|; u x [0 0 1] = [u_e, -u_n, 0]
             un, ue, ud = -s[_S_LP] / ln, -s[_S_LP + 1] / ln, -s[_S_LP + 2] / ln
             angle = np.arctan2(np.sqrt(un * un + ue * ue), ud)
@@ -459,6 +638,10 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
         s[_S_B] = min(lim, max(-lim, s[_S_B] - p[_P_KI] * bx * dt))
         s[_S_B + 1] = min(lim, max(-lim, s[_S_B + 1] - p[_P_KI] * by * dt))
         s[_S_B + 2] = min(lim, max(-lim, s[_S_B + 2] - p[_P_KI] * bz * dt))
+    heading_used = (flags & _F_MAG_USED) != 0
+    if _bias_step(s, p, dt, p[_P_KP] if acc_used else 0.0, p[_P_KPM] if heading_used else 0.0, -eax, -eay, -edz,
+                  r00, r01, r02, r10, r11, r12, r20, r21, r22):
+        flags |= _F_BIAS_OK
     wx = gx - s[_S_B] + dbx  # the bias may have moved with the integral term: read it again
     wy = gy - s[_S_B + 1] + dby
     wz = gz - s[_S_B + 2] + dbz
@@ -482,7 +665,9 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
         s[_S_LP] = lx + dt * (ey * lz - ez * ly)
         s[_S_LP + 1] = ly + dt * (ez * lx - ex * lz)
         s[_S_LP + 2] = lz + dt * (ex * ly - ey * lx)
-    if yaw_reset != 0.0:  # q <- rotation about NED down by yaw_reset (x) q
+    if yaw_reset != 0.0:  # q <- rotation about NED down by yaw_reset (x) q; the heading loop restarts
+        s[_S_LD:_S_LD + 3] = 0.0
+        s[_S_LBD] = 0.0
         c, z = np.cos(0.5 * yaw_reset), np.sin(0.5 * yaw_reset)
         q0, q1, q2, q3 = s[0], s[1], s[2], s[3]
         s[0], s[1], s[2], s[3] = c * q0 - z * q3, c * q1 - z * q2, c * q2 + z * q1, c * q3 + z * q0
@@ -493,16 +678,32 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
 
 @njit(cache=True)
 def _run(s: FloatArray, p: FloatArray, t: FloatArray, gyro: FloatArray, accel: FloatArray,
-         mag: FloatArray, vel_ned: FloatArray, out: FloatArray) -> None:
-    """Batch loop over :func:`step_one`: row 0 is the initial q, then one step per sample."""
+         mag: FloatArray, vel_ned: FloatArray, out: FloatArray, bias: FloatArray) -> None:
+    """Batch loop over :func:`step_one`: row 0 is the initial q, then one step per sample. ``bias``
+    (N, 7) receives the bias, its 1-sigma and the converged flag of each row, or is (0, 7): not kept."""
     nan3 = np.full(3, np.nan)
     has_mag = mag.shape[0] > 0
     has_vel = vel_ned.shape[0] > 0
+    keep = bias.shape[0] > 0
     out[0] = s[:4]
+    if keep:
+        _bias_row(s, p, bias[0])
     for i in range(1, t.shape[0]):
         step_one(s, p, t[i] - t[i - 1], gyro[i], accel[i], mag[i] if has_mag else nan3,
                  vel_ned[i] if has_vel else nan3)
         out[i] = s[:4]
+        if keep:
+            _bias_row(s, p, bias[i])
+
+
+@njit(cache=True)
+def _bias_row(s: FloatArray, p: FloatArray, row: FloatArray) -> None:
+    """[b (3), sigma (3), converged] of state ``s``: rad/s, rad/s, 0 or 1."""
+    conv = p[_P_BCONV] * p[_P_BCONV]
+    for j in range(3):
+        row[j] = s[_S_B + j]
+        row[3 + j] = np.sqrt(max(s[_S_BP + j], 0.0))
+    row[6] = 1.0 if s[_S_BP] <= conv and s[_S_BP + 1] <= conv and s[_S_BP + 2] <= conv else 0.0
 
 
 # ----------------------------------------------------------------------------------- public API
@@ -556,7 +757,7 @@ class AttitudeFilter:
     def __init__(self, settings: AttitudeSettings = AttitudeSettings()) -> None:
         self.settings = settings
         self._p = _params(settings)
-        self._s = _new_state(np.array([1.0, 0.0, 0.0, 0.0]))
+        self._s = _new_state(np.array([1.0, 0.0, 0.0, 0.0]), self._p)
         self._t: float | None = None
         self._initialised = False
         self._bits = 0
@@ -572,12 +773,18 @@ class AttitudeFilter:
         return self._s[_S_B:_S_B + 3].copy()
 
     @property
+    def gyro_bias_sigma(self) -> FloatArray:
+        """1-sigma uncertainty of each gyro bias component, rad/s, body (3,)."""
+        return np.sqrt(np.maximum(self._s[_S_BP:_S_BP + 3], 0.0))
+
+    @property
     def flags(self) -> AttitudeFlags:
         """What the filter did with the last sample."""
         b = self._bits
         return AttitudeFlags(initialised=self._initialised, accel_rejected=bool(b & _F_ACC_REJ),
                              mag_rejected=bool(b & _F_MAG_REJ), mag_used=bool(b & _F_MAG_USED),
-                             at_rest=bool(b & _F_REST), sample_skipped=bool(b & _F_SKIP))
+                             at_rest=bool(b & _F_REST), sample_skipped=bool(b & _F_SKIP),
+                             bias_converged=bool(np.all(self.gyro_bias_sigma <= self.settings.bias_converged_sigma)))
 
     def initialize(self, accel: FloatArray, mag: FloatArray | None = None) -> FloatArray:
         """Align from still samples (eq. 20-25): accel m/s^2 and mag, (3,) or (N, 3); returns q."""
@@ -585,7 +792,7 @@ class AttitudeFilter:
 
     def set_attitude(self, q: FloatArray) -> FloatArray:
         """Start from a known attitude q (4,), body -> NED; the other filter states are reset."""
-        self._s = _new_state(_quaternion(q, "q"))
+        self._s = _new_state(_quaternion(q, "q"), self._p)
         self._initialised = True
         return self.q
 
@@ -607,6 +814,12 @@ class AttitudeFilter:
             self._s[_S_Q:_S_Q + 4] = normalize_one(multiply_one(turn, self._s[_S_Q:_S_Q + 4]))
             for i in (_S_LP, _S_FSUM, _S_PSUM):
                 self._s[i:i + 3] = rotate_one(turn, self._s[i:i + 3])
+            c, z = np.cos(change), np.sin(change)  # the bias loop model's north and east rows turn too
+            for n_row, e_row in ((_S_LW, _S_LW + 3), (_S_LW + 1, _S_LW + 4), (_S_LW + 2, _S_LW + 5),
+                                 (_S_LU, _S_LU + 3), (_S_LU + 1, _S_LU + 4), (_S_LU + 2, _S_LU + 5),
+                                 (_S_LBW, _S_LBW + 1), (_S_LBU, _S_LBU + 1)):
+                north, east = self._s[n_row], self._s[e_row]
+                self._s[n_row], self._s[e_row] = c * north - z * east, z * north + c * east
         return self.q
 
     def step(self, t: float, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,
@@ -627,7 +840,7 @@ class AttitudeFilter:
             if not (np.all(np.isfinite(f)) and np.linalg.norm(f) > 0.0):
                 self._bits = _F_SKIP
                 return self.q
-            self._s = _new_state(align_one(f, m, self.settings.declination))
+            self._s = _new_state(align_one(f, m, self.settings.declination), self._p)
             self._initialised = True
         if self._t is None:
             self._t, self._bits = t, 0
@@ -647,10 +860,29 @@ def _rows(x: FloatArray, n: int, name: str, allow_nan: bool) -> FloatArray:
     return arr
 
 
+@dataclass(frozen=True, slots=True)
+class AttitudeTrack:
+    """Batch output with the bias: q (N, 4) body -> NED; gyro_bias and gyro_bias_sigma (N, 3) rad/s,
+    body; bias_converged (N,) bool (every component's 1-sigma below ``bias_converged_sigma``)."""
+
+    q: FloatArray
+    gyro_bias: FloatArray
+    gyro_bias_sigma: FloatArray
+    bias_converged: FloatArray
+
+
 def estimate_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,
                       settings: AttitudeSettings = AttitudeSettings(),
                       vel_ned: FloatArray | None = None, q0: FloatArray | None = None) -> FloatArray:
     """Batch form: attitude q (N, 4), body -> NED, for a whole recording (same kernel as the stream).
+    Arguments as :func:`track_attitude`, which also returns the gyro bias."""
+    return _batch(t, gyro, accel, mag, settings, vel_ned, q0, False).q
+
+
+def track_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None = None,
+                   settings: AttitudeSettings = AttitudeSettings(),
+                   vel_ned: FloatArray | None = None, q0: FloatArray | None = None) -> AttitudeTrack:
+    """Batch form with the gyro bias, its uncertainty and convergence after each sample.
 
     ``t`` (N,) s, finite; ``gyro`` (N, 3) rad/s; ``accel`` (N, 3) specific force, m/s^2; ``mag``
     (N, 3) any unit with NaN rows where no new field, or None; ``vel_ned`` (N, 3) GPS velocity fixes,
@@ -658,6 +890,12 @@ def estimate_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: F
     the first sample (eq. 20-25). Row 0 is the initial attitude. Non-finite gyro/accel rows and
     non-increasing or over-long time steps keep the previous attitude, as in the streaming filter.
     """
+    return _batch(t, gyro, accel, mag, settings, vel_ned, q0, True)
+
+
+def _batch(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: FloatArray | None,
+           settings: AttitudeSettings, vel_ned: FloatArray | None, q0: FloatArray | None,
+           keep_bias: bool) -> AttitudeTrack:
     tt = np.ascontiguousarray(np.asarray(t, dtype=np.float64))
     if tt.ndim != 1 or tt.shape[0] == 0:
         raise ValueError(f"t must be a non-empty (N,) array, got shape {tt.shape}")
@@ -674,6 +912,11 @@ def estimate_attitude(t: FloatArray, gyro: FloatArray, accel: FloatArray, mag: F
         start = align_one(f[0], m[0] if m.shape[0] else np.full(3, np.nan), settings.declination)
     else:
         start = _quaternion(q0, "q0")
+    p = _params(settings)
     out = np.empty((n, 4))
-    _run(_new_state(start), _params(settings), tt, g, f, m, v, out)
-    return out
+    bias = np.empty((n if keep_bias else 0, 7))
+    _run(_new_state(start, p), p, tt, g, f, m, v, out, bias)
+    if not keep_bias:
+        empty = np.empty((0, 3))
+        return AttitudeTrack(out, empty, empty, np.empty(0, dtype=bool))
+    return AttitudeTrack(out, bias[:, :3], bias[:, 3:6], bias[:, 6] > 0.0)

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from estimators import quaternion
-from estimators.attitude import AttitudeFilter, AttitudeSettings, align, estimate_attitude
+from estimators.attitude import AttitudeFilter, AttitudeSettings, align, track_attitude
 from estimators.calibration import CalibrationResult
 from estimators.filters import SlidingWindowFilter, SlidingWindowSettings
 from estimators.geodesy import lla_to_ned, pressure_altitude
@@ -72,6 +72,8 @@ class VehicleState:
     t: s; q: body -> NED (4,), scalar first; euler: roll, pitch, yaw rad; gyro_bias rad/s body;
     pos_ned m, vel_ned m/s, accel_bias m/s^2 (NED, about ``origin_lla``); height_source "baro"|"gps";
     wingbeat_freq: Hz while the periodic-equivalent tracker is locked on a wingbeat, else NaN;
+    gyro_bias_sigma: 1-sigma of each gyro bias component, rad/s body; bias_converged: every one of
+    them below ``AttitudeSettings.bias_converged_sigma``;
     aligned: False until the initial attitude is set (then everything else is meaningless).
     """
 
@@ -86,13 +88,16 @@ class VehicleState:
     height_source: str
     origin_lla: FloatArray | None
     wingbeat_freq: float = float("nan")
+    gyro_bias_sigma: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    bias_converged: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class StateTrack:
     """Batch output at IMU rate from the first filtered sample on: t (N,) s, q (N, 4) body -> NED,
     pos/vel/accel_bias (N, 3) NED, height_source (N,) codes into ``HEIGHT_SOURCES``, the position
-    filter's track (innovations, height-source switches) and the NED origin (lat deg, lon deg, alt m)."""
+    filter's track (innovations, height-source switches) and the NED origin (lat deg, lon deg, alt m);
+    gyro_bias and gyro_bias_sigma (N, 3) rad/s body, bias_converged (N,) bool (as in VehicleState)."""
 
     t: FloatArray
     q: FloatArray
@@ -103,6 +108,9 @@ class StateTrack:
     position: PositionTrack
     origin_lla: FloatArray | None
     extras: dict[str, FloatArray] = field(default_factory=dict)
+    gyro_bias: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
+    gyro_bias_sigma: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
+    bias_converged: FloatArray = field(default_factory=lambda: np.empty(0, dtype=bool))
 
 
 def _calibrate(result: CalibrationResult | None, raw: FloatArray) -> FloatArray:
@@ -158,7 +166,8 @@ class Pipeline:
         pos = self.position.state
         return VehicleState(self._t, self._aligned, q, quaternion.to_euler(q), self.attitude.gyro_bias,
                             pos.pos, pos.vel, pos.bias, self.position.height_source, self.origin_lla,
-                            self._wingbeat_freq)
+                            self._wingbeat_freq, self.attitude.gyro_bias_sigma,
+                            self.attitude.flags.bias_converged)
 
     def _imu(self, s: ImuSample) -> None:
         gyro = _calibrate(self.settings.gyro_calibration, s.gyro)
@@ -269,7 +278,8 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
     mag_at[0] = np.nan  # magnetometer samples before the first filtered one went into the alignment
     vel_at = _latest(gps_t, gps_vel, imu_t, fresh_only=True)[start:]
     vel_at[0] = np.nan  # fixes before the first step are not an interval's end
-    q = estimate_attitude(t, gyro[start:], accel[start:], mag_at, settings.attitude, vel_at, q0)
+    attitude = track_attitude(t, gyro[start:], accel[start:], mag_at, settings.attitude, vel_at, q0)
+    q = attitude.q
     a_ned = quaternion.rotate(q, accel[start:]) + GRAVITY_NED
 
     use_gps = gps_t >= t[0]
@@ -288,7 +298,8 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
                   "wingbeat_locked": wingbeat.locked}
     track = run_position(t, a_ned, gps_t, gps_ned, gps_vel, gps_acc[use_gps], baro_t, baro_height,
                          settings.position)
-    return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin, extras)
+    return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin, extras,
+                      attitude.gyro_bias, attitude.gyro_bias_sigma, attitude.bias_converged)
 
 
 __all__ = ["HEIGHT_SOURCES", "Pipeline", "PipelineSettings", "StateTrack", "VehicleState",

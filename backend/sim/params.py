@@ -29,7 +29,8 @@ class FlightParams:
     climb_rate: float = 2.0  # m/s, peak climb
     sink_rate: float = 1.5  # m/s, peak sink on the descent
     launch_time: float = 5.0  # s held still (level) before the hand launch
-    launch_duration: float = 2.0  # s run-up from 0 to cruise speed
+    launch_duration: float = 2.0  # s run-up from 0 (circuit) or the throw speed (handlaunch) to cruise speed
+    throw_speed: float = 4.0  # m/s ground speed as the vehicle leaves the hand (handlaunch)
     rest_time: float = 5.0  # s resting after the ground roll at the end
     field_length: float = 158.0  # m, north-south extent of the circuit (paper's sports field)
     field_width: float = 78.0  # m, east-west extent
@@ -75,6 +76,9 @@ class ImuParams:
     rate: float = 200.0  # Hz; the truth grid rate too
     gyro_bias_sigma: float = 0.03  # rad/s per-axis initial bias (1 sigma)
     gyro_bias_walk: float = 1e-4  # rad/s/sqrt(s) bias random walk
+    gyro_turn_on: float = 0.0  # rad/s: this power-up's bias change since the vehicle was calibrated,
+    #                            uniform in +-gyro_turn_on per axis (0 = none)
+    gyro_drift: float = 0.0  # rad/s per s: a warm-up drift of the bias, uniform in +-gyro_drift per axis
     gyro_noise_density: float = 8.7e-5  # rad/s/sqrt(Hz) (0.005 deg/s/sqrt(Hz))
     accel_noise_density: float = 3.9e-3  # m/s^2/sqrt(Hz) (400 ug/sqrt(Hz))
     accel_offset_sigma: float = 0.3  # m/s^2 per-axis offset

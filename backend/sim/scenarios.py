@@ -7,6 +7,10 @@
   3 s each, five tilted still orientations (so a 9-parameter fit is possible), then a slow tumble
   about six axes covering the sphere (magnetometer), still at the end.
 * ``static`` - sitting still and level on a table, flapping off. Default 60 s.
+* ``handlaunch`` - the same circuit, recorded from the moment the vehicle leaves the hand: flying at
+  ``throw_speed`` and climbing from t = 0, no still seconds at all. Its vehicle was calibrated on an
+  earlier power-up; this one's gyro bias differs by up to 1 deg/s per axis and drifts as it warms up
+  (``SCENARIO_SENSORS``). Default 300 s, no barometer fault.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.sim.motion import Hold, Motion, Path, Turn, choreograph, fly
-from backend.sim.params import FlappingParams, FlightParams
+from backend.sim.params import FlappingParams, FlightParams, ImuParams, SensorParams
 from backend.sim.signals import SMOOTHSTEP_PEAK_SLOPE, FloatArray, cumulative_integral, ramp_schedule
 from estimators import quaternion as quat
 
@@ -26,10 +30,12 @@ TABLE_POSITION = (0.0, 0.0, -1.0)  # NED m: where the calibration and static sce
 
 @dataclass(frozen=True)
 class ScenarioRun:
-    """A scenario's truth motion and its scripted barometer fault window (start s, end s) or None."""
+    """A scenario's truth motion, its scripted barometer fault window (start s, end s) or None, and
+    when the vehicle leaves the hand (s; None when it never flies)."""
 
     motion: Motion
     baro_fault: tuple[float, float] | None
+    launch_t: float | None = None
 
 
 Scenario = Callable[[float | None, FlightParams, FlappingParams, float, np.random.Generator, float],
@@ -79,40 +85,58 @@ def rectangle_circuit(flight: FlightParams) -> Path:
                 max_curvature=1.0 / radius)
 
 
-def circuit(duration: float | None, flight: FlightParams, flapping: FlappingParams, rate: float,
-            rng: np.random.Generator, fault_duration: float) -> ScenarioRun:
-    """Take-off, laps of the sports field, landing; ``duration`` s (default 300, at least ~80)."""
-    duration = 300.0 if duration is None else float(duration)
-    t = _time_grid(duration, rate)
-    launch = flight.launch_time
+def _laps(t: FloatArray, flight: FlightParams, flapping: FlappingParams, rate: float, rng: np.random.Generator,
+          launch: float, launch_speed: float) -> tuple[Motion, float, float]:
+    """Laps of the sports field from the hand at ``launch`` s (speed ``launch_speed`` m/s there, held still
+    before it when it is later than the first sample), descent, touchdown, rest. Returns the motion and
+    the end of the climb and the start of the descent (s)."""
+    duration = float(t[-1])
     climb_height = flight.cruise_height - flight.launch_height
     climb_time = SMOOTHSTEP_PEAK_SLOPE * climb_height / flight.climb_rate
     descent_time = SMOOTHSTEP_PEAK_SLOPE * (flight.cruise_height - flight.ground_height) / flight.sink_rate
     roll_time = 2.0
     touchdown = duration - flight.rest_time - roll_time
     descent = touchdown - descent_time
-    climb_start = launch + 1.0
+    climb_start = launch + 1.0 if launch > 0.0 else 0.0  # thrown: climbing as it leaves the hand
     if descent < climb_start + climb_time + 10.0:
         shortest = climb_start + climb_time + 10.0 + descent_time + roll_time + flight.rest_time
-        raise ValueError(f"circuit needs a duration of at least {shortest:.0f} s, got {duration}")
+        raise ValueError(f"this flight needs a duration of at least {shortest:.0f} s, got {duration}")
     height = ramp_schedule(t, flight.launch_height, [(climb_start, climb_time, flight.cruise_height),
                                                       (descent, descent_time, flight.ground_height)])
     approach = 0.7 * flight.cruise_speed
-    speed = ramp_schedule(t, 0.0, [(launch, flight.launch_duration, flight.cruise_speed),
-                                   (touchdown - 8.0, 6.0, approach), (touchdown, roll_time, 0.0)])
-    airborne = ramp_schedule(t, 0.0, [(launch, flight.launch_duration, 1.0), (touchdown - 0.5, 1.0, 0.0)])
-    gusty = ramp_schedule(t, 0.0, [(launch, 5.0, 1.0), (touchdown - 5.0, 5.0, 0.0)])
+    speed = ramp_schedule(t, launch_speed, [(launch, flight.launch_duration, flight.cruise_speed),
+                                            (touchdown - 8.0, 6.0, approach), (touchdown, roll_time, 0.0)])
+    in_flight = 1.0 if launch <= t[0] else 0.0
+    airborne = ramp_schedule(t, in_flight, [(launch, flight.launch_duration, 1.0), (touchdown - 0.5, 1.0, 0.0)])
+    gusty = ramp_schedule(t, in_flight, [(launch, 5.0, 1.0), (touchdown - 5.0, 5.0, 0.0)])
     path = rectangle_circuit(flight)
-    throttle_plan = ramp_schedule(t, 0.0, [(launch - 0.5, 1.0, flight.throttle_climb),
-                                           (climb_start + climb_time - 3.0, 3.0, flight.throttle_cruise),
-                                           (descent, 3.0, flight.throttle_descent),
-                                           (touchdown - 3.0, 2.0, 0.0)])[0]
+    throttle_plan = ramp_schedule(t, flight.throttle_climb * in_flight,
+                                  [(launch - 0.5, 1.0, flight.throttle_climb),
+                                   (climb_start + climb_time - 3.0, 3.0, flight.throttle_cruise),
+                                   (descent, 3.0, flight.throttle_descent),
+                                   (touchdown - 3.0, 2.0, 0.0)])[0]
     turning = path.curvature(cumulative_integral(speed[0], 1.0 / rate)) / path.max_curvature
     throttle = np.clip(throttle_plan * (1.0 + flight.throttle_turn * turning * airborne[0]), 0.0, 1.0)
     motion = fly(t, path, speed, height, throttle, airborne, gusty, flight, flapping, rng)
-    middle = 0.5 * (climb_start + climb_time + descent)
+    return motion, climb_start + climb_time, descent
+
+
+def circuit(duration: float | None, flight: FlightParams, flapping: FlappingParams, rate: float,
+            rng: np.random.Generator, fault_duration: float) -> ScenarioRun:
+    """Take-off, laps of the sports field, landing; ``duration`` s (default 300, at least ~80)."""
+    t = _time_grid(300.0 if duration is None else float(duration), rate)
+    motion, climbed, descent = _laps(t, flight, flapping, rate, rng, flight.launch_time, 0.0)
+    middle = 0.5 * (climbed + descent)
     fault = (middle - 0.5 * fault_duration, middle + 0.5 * fault_duration)
-    return ScenarioRun(motion=motion, baro_fault=fault)
+    return ScenarioRun(motion=motion, baro_fault=fault, launch_t=flight.launch_time)
+
+
+def handlaunch(duration: float | None, flight: FlightParams, flapping: FlappingParams, rate: float,
+               rng: np.random.Generator, fault_duration: float) -> ScenarioRun:
+    """The circuit recorded from the throw on: in flight at ``throw_speed`` from t = 0 (default 300 s)."""
+    t = _time_grid(300.0 if duration is None else float(duration), rate)
+    motion, _, _ = _laps(t, flight, flapping, rate, rng, 0.0, flight.throw_speed)
+    return ScenarioRun(motion=motion, baro_fault=None, launch_t=0.0)
 
 
 # --------------------------------------------------------------------------- hand-held
@@ -154,5 +178,14 @@ def static(duration: float | None, flight: FlightParams, flapping: FlappingParam
     return ScenarioRun(motion=choreograph(t, (), q0, TABLE_POSITION), baro_fault=None)
 
 
-SCENARIOS: dict[str, Scenario] = {"circuit": circuit, "calibration": calibration, "static": static}
+SCENARIOS: dict[str, Scenario] = {"circuit": circuit, "calibration": calibration, "static": static,
+                                  "handlaunch": handlaunch}
 """Scenario name -> function ``(duration, flight, flapping, imu_rate, rng, fault_duration)``."""
+
+SCENARIO_SENSORS: dict[str, SensorParams] = {
+    "handlaunch": SensorParams(imu=ImuParams(gyro_turn_on=float(np.radians(1.0)),
+                                             gyro_drift=float(np.radians(0.05)) / 60.0)),
+}
+"""The sensors a scenario flies with unless ``simulate(sensors=...)`` says otherwise (else the defaults):
+the hand-launched vehicle's gyro bias is up to 1 deg/s per axis off its calibration and drifts by up
+to 0.05 deg/s per minute (a warm-up), besides the random walk every gyro has."""

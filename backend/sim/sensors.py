@@ -56,8 +56,10 @@ class ImuOutput:
     accel_matrix: FloatArray  # (3, 3)
 
 
-def simulate_imu(motion: Motion, p: ImuParams, rng: np.random.Generator) -> ImuOutput:
-    """Gyro and accelerometer at every truth sample, body FRD, saturated and quantised."""
+def simulate_imu(motion: Motion, p: ImuParams, rng: np.random.Generator,
+                 power_rng: np.random.Generator) -> ImuOutput:
+    """Gyro and accelerometer at every truth sample, body FRD, saturated and quantised. ``power_rng``
+    draws what differs between power-ups of the same vehicle (the turn-on bias change and its drift)."""
     n, dt = motion.t.size, 1.0 / p.rate
     # The vehicle's own constants come first, so a seed is one vehicle whatever the scenario and duration
     # (a calibration flight then calibrates the same sensors the circuit flies with).
@@ -69,7 +71,9 @@ def simulate_imu(motion: Motion, p: ImuParams, rng: np.random.Generator) -> ImuO
     distortion[0, 2] = distortion[2, 0] = cross[1]
     distortion[1, 2] = distortion[2, 1] = cross[2]
     walk = np.cumsum(rng.standard_normal((n, 3)) * p.gyro_bias_walk * np.sqrt(dt), axis=0)
-    gyro_bias = initial_bias + walk - walk[0]
+    turn_on = power_rng.uniform(-p.gyro_turn_on, p.gyro_turn_on, 3)
+    drift = power_rng.uniform(-p.gyro_drift, p.gyro_drift, 3)
+    gyro_bias = initial_bias + turn_on + np.outer(motion.t - motion.t[0], drift) + walk - walk[0]
     white = np.sqrt(0.5 * p.rate)  # noise density -> per-sample std over the Nyquist band
     gyro = (motion.omega + gyro_bias + rng.standard_normal((n, 3)) * p.gyro_noise_density * white
             + _vibration(rng, motion, p.gyro_vibration, p.vibration_axes, p.vibration_ref_freq))

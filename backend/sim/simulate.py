@@ -7,8 +7,9 @@
 Options are fields of :class:`~backend.sim.params.FlightParams` or
 :class:`~backend.sim.params.FlappingParams` by name (``heave=0`` turns every flapping effect off,
 ``flap_frequency=4.0`` fixes the wingbeat, ``gust=0`` calms the air, ``wind=(2, 0)``), plus
-``sensors=SensorParams(...)``, ``origin=(lat, lon, alt)`` and ``baro_fault`` (True: the scenario's
-scripted window; False/None: none; ``(start, end)`` s: that window).
+``sensors=SensorParams(...)`` (default: the scenario's own, ``SCENARIO_SENSORS``, else
+``SensorParams()``), ``origin=(lat, lon, alt)`` and ``baro_fault`` (True: the scenario's scripted
+window; False/None: none; ``(start, end)`` s: that window).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from backend.sim.params import ORIGIN_LLA, FlappingParams, FlightParams, SensorParams
-from backend.sim.scenarios import SCENARIOS
+from backend.sim.scenarios import SCENARIO_SENSORS, SCENARIOS
 from backend.sim.sensors import (
     earth_field_ned,
     simulate_baro,
@@ -57,7 +58,8 @@ class Truth:
     throttle: FloatArray  # (N,) 0..1
     airspeed: FloatArray  # (N,) m/s
     still: FloatArray  # (N,) bool, no motion at all
-    gyro_bias: FloatArray  # (N, 3) rad/s true gyro bias (initial + random walk)
+    gyro_bias: FloatArray  # (N, 3) rad/s true gyro bias (initial + turn-on change + drift + random walk)
+    launch_t: float | None  # s, when the vehicle leaves the hand (None: it never flies)
     origin_lla: FloatArray  # (3,) deg, deg, m MSL
     declination: float  # rad, east positive
     mag_field_ned: FloatArray  # (3,) G earth field
@@ -110,11 +112,11 @@ def simulate(scenario: str, *, seed: int = 0, duration: float | None = None, **o
     _check_options(options)
     flight = replace(FlightParams(), **{k: v for k, v in options.items() if k in _FLIGHT_FIELDS})
     flapping = replace(FlappingParams(), **{k: v for k, v in options.items() if k in _FLAPPING_FIELDS})
-    sensors: SensorParams = options.get("sensors", SensorParams())
+    sensors: SensorParams = options.get("sensors", SCENARIO_SENSORS.get(scenario, SensorParams()))
     origin = np.asarray(options.get("origin", ORIGIN_LLA), dtype=np.float64)
     rate = sensors.imu.rate
-    motion_rng, imu_rng, mag_rng, baro_rng, gps_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5))
+    motion_rng, imu_rng, mag_rng, baro_rng, gps_rng, power_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6))
 
     run = SCENARIOS[scenario](duration, flight, flapping, rate, motion_rng, sensors.baro.fault_duration)
     motion = run.motion
@@ -122,7 +124,7 @@ def simulate(scenario: str, *, seed: int = 0, duration: float | None = None, **o
     fault = run.baro_fault if requested is True else (None if requested in (False, None) else
                                                      (float(requested[0]), float(requested[1])))
 
-    imu = simulate_imu(motion, sensors.imu, imu_rng)
+    imu = simulate_imu(motion, sensors.imu, imu_rng, power_rng)
     mag = simulate_mag(motion, sensors.mag, rate, mag_rng)
     baro = simulate_baro(motion, sensors.baro, rate, float(origin[2]), fault, baro_rng)
     gps = simulate_gps(motion, sensors.gps, rate, origin, gps_rng)
@@ -138,6 +140,7 @@ def simulate(scenario: str, *, seed: int = 0, duration: float | None = None, **o
         centroid_pos_ned=motion.centroid_pos, centroid_vel_ned=motion.centroid_vel, heave=motion.heave,
         wingbeat_freq=motion.wingbeat_freq, wingbeat_phase=np.mod(motion.wingbeat_phase, 2.0 * np.pi),
         throttle=motion.throttle, airspeed=motion.airspeed, still=motion.still, gyro_bias=imu.gyro_bias,
+        launch_t=run.launch_t,
         origin_lla=origin, declination=sensors.mag.declination, mag_field_ned=earth_field_ned(sensors.mag),
         baro_fault=fault, accel_offset=imu.accel_offset, accel_matrix=imu.accel_matrix,
         mag_hard_iron=mag.hard_iron, mag_soft_iron=mag.soft_iron,

@@ -317,3 +317,28 @@ def test_write_csv_files_and_attitude_input_format(tmp_path):
     np.testing.assert_allclose(meta["mag_hard_iron_gauss"], result.truth.mag_hard_iron)
     gps = np.loadtxt(tmp_path / "gps.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(gps[:, 1] - gps[:, 0], result.gps_arrival_t - s.gps_t, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- hand launch
+def test_hand_launch_starts_in_flight_with_the_turn_on_bias():
+    """Recorded from the throw: moving, flapping and climbing from the first sample; the same vehicle
+    as the calibration run (same accelerometer and iron), its gyro bias off by up to 1 deg/s per axis
+    and drifting by up to 0.05 deg/s per minute besides the random walk."""
+    flight, bench = simulate("handlaunch", seed=5), simulate("calibration", seed=5, duration=10.0)
+    tr = flight.truth
+    assert tr.launch_t == 0.0 and not tr.still[tr.t < 250.0].any() and tr.still[-1]  # still once landed
+    assert np.hypot(*tr.vel_ned[0, :2]) == pytest.approx(FlightParams().throw_speed, abs=0.5)
+    assert tr.wingbeat_freq[0] > 3.0 and tr.centroid_vel_ned[400, 2] < -0.2  # flapping, climbing
+    assert tr.baro_fault is None and tr.t[-1] == pytest.approx(300.0)
+    q = _integrate_gyro(tr.q[0], tr.omega, tr.t[1] - tr.t[0])
+    assert np.degrees(quat.angle_between(q, tr.q)).max() < 0.05  # the truth is consistent from the throw on
+    np.testing.assert_array_equal(tr.accel_offset, bench.truth.accel_offset)
+    np.testing.assert_array_equal(tr.mag_hard_iron, bench.truth.mag_hard_iron)
+    turn_on = tr.gyro_bias[0] - bench.truth.gyro_bias[0]
+    assert np.all(np.abs(turn_on) <= np.radians(1.0)) and np.linalg.norm(turn_on) > np.radians(0.1)
+    walk = 4.0 * ImuParams().gyro_bias_walk * np.sqrt(300.0)  # 4 sigma of 300 s of random walk
+    assert np.all(np.abs(tr.gyro_bias[-1] - tr.gyro_bias[0]) <= np.radians(0.05) / 60.0 * 300.0 + walk)
+    assert bench.truth.launch_t is None
+    circuit = simulate("circuit", seed=5, duration=100.0)
+    assert circuit.truth.launch_t == FlightParams().launch_time and circuit.truth.still[0]
+    np.testing.assert_array_equal(circuit.truth.gyro_bias[0], bench.truth.gyro_bias[0])  # no turn-on change

@@ -13,7 +13,9 @@ from estimators.attitude import (
     AttitudeSettings,
     align,
     estimate_attitude,
+    track_attitude,
 )
+from estimators.metrics import attitude_errors
 from estimators.quaternion import (
     angle_between,
     from_euler,
@@ -172,8 +174,10 @@ def test_gps_compensation_removes_turn_lean():
     leaning = estimate_attitude(t, g, f, None, settings, q0=q_true)
     compensated = estimate_attitude(t, g, f, None, settings, vel_ned=v, q0=q_true)
     second_half = slice(t.size // 2, None)
-    assert np.degrees(angle_between(leaning[second_half], q_true)).max() > 5.0
-    assert np.degrees(angle_between(compensated[second_half], q_true)).max() < 0.3
+    lean = {name: np.degrees(attitude_errors(q[second_half], q_true)["inclination"])
+            for name, q in (("leaning", leaning), ("compensated", compensated))}
+    assert lean["leaning"].max() > 5.0
+    assert lean["compensated"].max() < 0.3  # (no compass: the heading is not observed, not scored)
 
 
 def test_a_steady_turn_over_ground_is_not_rest():
@@ -291,3 +295,79 @@ def test_a_gap_longer_than_max_dt_reanchors_on_the_next_sample():
                                       np.vstack([m, np.full((1, 3), np.nan)]), AttitudeSettings(), q0=q_before)
     roll, pitch, yaw = to_euler(without_field[-1])
     assert (roll, pitch) == pytest.approx((0.3, -0.2), abs=1e-3) and yaw == pytest.approx(0.0, abs=1e-3)
+
+
+def tumbling_flight(bias: np.ndarray, seconds: float = 150.0, rate: float = 200.0, seed: int = 0):
+    """Never still: rocking in roll, slowly swinging in yaw, noisy specific force and field (dip 30 deg).
+    The truth is the bias-free gyro integrated with the filter's own scheme; the gyro reads ``bias`` more.
+    Returns t, gyro, accel, mag, q_true."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * rate)
+    t = np.arange(n) / rate
+    w = np.zeros((n, 3))
+    w[:, 0] = 0.2 * np.sin(0.7 * t)
+    w[:, 2] = 0.1 * np.sin(0.05 * t)
+    q = estimate_attitude(t, w, np.tile([0.0, 0.0, -G], (n, 1)), None, GYRO_ONLY, q0=np.array([1.0, 0, 0, 0]))
+    f = rotate(q, np.array([0.0, 0.0, -G]), inverse=True) + rng.normal(0.0, 0.3, (n, 3))
+    dip = np.radians(30.0)
+    m = rotate(q, np.array([np.cos(dip), 0.0, np.sin(dip)]), inverse=True) + rng.normal(0.0, 0.003, (n, 3))
+    return t, w + bias, f, m, q
+
+
+def test_gyro_bias_is_learned_in_motion():
+    """No still second: the in-motion bias filter learns 1 deg/s per axis (roll and pitch from gravity,
+    yaw from the compass) and its 1-sigma shrinks; without it the estimate stays at zero."""
+    bias = np.radians([0.8, -0.6, 0.9])
+    t, g, f, m, q_true = tumbling_flight(bias)
+    settings = AttitudeSettings()
+    track = track_attitude(t, g, f, m, settings, q0=q_true[0])
+    assert not track.bias_converged[0] and np.allclose(track.gyro_bias_sigma[0], settings.bias_sigma_init)
+    late = t >= 60.0
+    assert np.degrees(np.abs(track.gyro_bias[late] - bias)).max() < 0.02
+    assert track.bias_converged[late].all() and not track.bias_converged[t < settings.bias_settle_time].any()
+    assert np.degrees(angle_between(track.q[late], q_true[late])).max() < 0.5
+    np.testing.assert_array_equal(track.q, estimate_attitude(t, g, f, m, settings, q0=q_true[0]))
+    without = track_attitude(t, g, f, m, dataclasses.replace(settings, motion_bias=False), q0=q_true[0])
+    assert np.array_equal(without.gyro_bias, np.zeros_like(without.gyro_bias))
+    assert np.degrees(angle_between(without.q[late], q_true[late])).max() > 5.0  # 0.9 deg/s of yaw drift
+
+
+def test_streaming_equals_batch_for_the_bias():
+    bias = np.radians([0.5, 0.4, -0.7])
+    t, g, f, m, q_true = tumbling_flight(bias, seconds=30.0)
+    batch = track_attitude(t, g, f, m, AttitudeSettings(), q0=q_true[0])
+    filt = AttitudeFilter()
+    filt.set_attitude(q_true[0])
+    rows = []
+    for i in range(t.shape[0]):
+        filt.step(t[i], g[i], f[i], m[i])
+        rows.append((filt.gyro_bias, filt.gyro_bias_sigma, filt.flags.bias_converged))
+    b, sigma, converged = (np.array(c) for c in zip(*rows, strict=True))
+    np.testing.assert_allclose(b, batch.gyro_bias, rtol=0.0, atol=1e-15)
+    np.testing.assert_allclose(sigma, batch.gyro_bias_sigma, rtol=0.0, atol=1e-15)
+    np.testing.assert_array_equal(converged, batch.bias_converged)
+    assert converged[-1] and np.degrees(np.abs(b[-1] - bias)).max() < 0.05
+
+
+def test_a_still_start_converges_the_bias_at_once():
+    t, g, f, m = still(from_euler(0.0, 0.0, 0.5), 400)  # 4 s
+    filt = AttitudeFilter()
+    for i in range(t.shape[0]):
+        filt.step(t[i], g[i] + 0.01, f[i], m[i])
+    assert filt.flags.at_rest and filt.flags.bias_converged
+    np.testing.assert_allclose(filt.gyro_bias_sigma, AttitudeSettings().rest_bias_sigma, rtol=1e-3)  # + one walk step
+
+
+def test_a_gps_dropout_in_a_turn_coasts_on_the_gyro():
+    """Fixes stop for 3 s in a 5 m/s^2 turn: coasting keeps the attitude; per-sample updates of the
+    reference would lean it towards the turn's uncompensated acceleration."""
+    q_true = np.array([1.0, 0.0, 0.0, 0.0])
+    t, g, f, v = circling()
+    gap = (t >= 40.0) & (t < 43.0)
+    v[gap] = np.nan
+    settings = dataclasses.replace(AttitudeSettings(), rest_bias=False, motion_bias=False)
+    coasting = estimate_attitude(t, g, f, None, settings, vel_ned=v, q0=q_true)
+    leaning = estimate_attitude(t, g, f, None, dataclasses.replace(settings, gps_coast_time=0.0), vel_ned=v,
+                                q0=q_true)
+    assert np.degrees(attitude_errors(coasting[gap], q_true)["inclination"]).max() < 0.3
+    assert np.degrees(attitude_errors(leaning[gap], q_true)["inclination"]).max() > 2.0

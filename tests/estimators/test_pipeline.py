@@ -27,7 +27,8 @@ def test_streaming_equals_batch(short_flight) -> None:
     def record() -> None:  # batch row i = the state after every event with t <= imu_t[i]
         state = pipeline.state
         if state.aligned:
-            rows.append((state.t, state.q, state.pos_ned, state.vel_ned))
+            rows.append((state.t, state.q, state.pos_ned, state.vel_ned, state.gyro_bias, state.gyro_bias_sigma,
+                         state.bias_converged))
 
     for sample in log.samples():
         if isinstance(sample, ImuSample):
@@ -35,10 +36,13 @@ def test_streaming_equals_batch(short_flight) -> None:
         pipeline.step(sample)
     record()
     assert len(rows) == batch.t.size
-    t, q, pos, vel = (np.array(c) for c in zip(*rows, strict=True))
+    t, q, pos, vel, bias, sigma, converged = (np.array(c) for c in zip(*rows, strict=True))
     np.testing.assert_array_equal(t, batch.t)
     np.testing.assert_allclose(q, batch.q, atol=1e-12)
-    np.testing.assert_allclose(pos, batch.pos_ned, atol=1e-9)
+    np.testing.assert_allclose(bias, batch.gyro_bias, rtol=0.0, atol=1e-15)
+    np.testing.assert_allclose(sigma, batch.gyro_bias_sigma, rtol=0.0, atol=1e-15)
+    np.testing.assert_array_equal(converged, batch.bias_converged)
+    assert not converged[0] and converged[-1]  # unknown at the start, learned by the end    np.testing.assert_allclose(pos, batch.pos_ned, atol=1e-9)
     np.testing.assert_allclose(vel, batch.vel_ned, atol=1e-9)
     np.testing.assert_array_equal(pipeline.origin_lla, batch.origin_lla)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = ("attitude", "pipeline", "ingest", "logread")
+BENCHMARKS = ("attitude", "pipeline", "ingest", "logread", "sitl")
 
 
 def main(names: list[str]) -> int:

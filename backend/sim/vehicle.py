@@ -91,7 +91,8 @@ DO_START_MAG_CAL (42424)        ACCEPTED (restarts a running one); armed -> FAIL
                                 vehicle is not turned, like SITL.
 DO_ACCEPT_MAG_CAL (42425)       ACCEPTED when a successful report awaits saving (autosave 0), else FAILED
 DO_CANCEL_MAG_CAL (42426)       ACCEPTED (always)
-SET_MESSAGE_INTERVAL (511)      ACCEPTED (param2 us; -1 off, 0 default); a message not streamed -> FAILED
+SET_MESSAGE_INTERVAL (511)      ACCEPTED (param2 us; -1 off, 0 default); a message not streamed -> FAILED;
+                                faster than ``max_stream_rate`` -> DENIED with ArduPilot's STATUSTEXT
 GET_MESSAGE_INTERVAL (510)      MESSAGE_INTERVAL then ACCEPTED; unknown message -> FAILED
 REQUEST_MESSAGE (512)           the message once, ACCEPTED; unknown message -> FAILED
 REQUEST_DATA_STREAM message     no ack (as ArduPilot); RAW_SENSORS: HIGHRES_IMU, SCALED_PRESSURE;
@@ -196,6 +197,7 @@ class VehicleSettings:
     system_id: int = SYSTEM_ID
     component_id: int = COMPONENT_ID
     rates: Mapping[str, float] = field(default_factory=lambda: DEFAULT_RATES)  # name -> Hz; others: default
+    max_stream_rate: float = math.inf  # Hz: faster SET_MESSAGE_INTERVAL requests are DENIED (ArduPilot's scheduler)
     attitude_error: float = math.radians(1.5)  # rms per axis of the onboard attitude error
     attitude_error_tau: float = 30.0  # correlation time of that error
     position_error: float = 1.5  # m rms per NED axis of the onboard position error
@@ -763,6 +765,10 @@ class SimVehicle:
             if stream is None:
                 return mavlink.MAV_RESULT_FAILED
             interval = p[1]
+            if interval > 0 and 1e6 / interval > self.settings.max_stream_rate:
+                self._text(mavlink.MAV_SEVERITY_WARNING,
+                           f"Requested rate for message ID {stream.msg_id} too fast. Increase SCHED_LOOP_RATE")
+                return mavlink.MAV_RESULT_DENIED
             stream.set_rate(0.0 if interval < 0 else stream.default_rate if interval == 0 else 1e6 / interval)
             return mavlink.MAV_RESULT_ACCEPTED
         if cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:

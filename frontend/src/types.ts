@@ -13,7 +13,22 @@ export interface LinkSourceHealth {
   loss_fraction?: number;
   crc_errors?: number;
   last_heartbeat_age_s?: number | null;
+  /** Per vehicle (sysid as a string): each requested message's negotiation and measured rate. */
+  streams?: Record<string, StreamStatus[]>;
+  /** Times a closed connection was reopened; why it is closed now (null while open). */
+  reopens?: number;
+  link_error?: string | null;
   [key: string]: unknown;
+}
+
+/** One message stream of a vehicle (backend/link/live.py StreamStatus): rates in Hz. */
+export interface StreamStatus {
+  name: string;
+  wanted_hz: number;
+  asked_hz: number;
+  granted_hz: number | null;
+  state: "waiting" | "asking" | "granted" | "refused" | "data_stream";
+  rate_hz: number;
 }
 
 export type ReplayState = "loading" | "playing" | "paused" | "finished" | "failed";
@@ -82,6 +97,8 @@ export interface Heartbeat {
   /** The mode as the server names it for this autopilot and vehicle type: "AUTO (10)", or "mode 10". */
   mode: string;
   armed: boolean;
+  /** Still booting (ArduPlane's INITIALISING, or nothing streamed yet): mode commands wait. */
+  initialising: boolean;
 }
 
 export interface Vehicle {
@@ -92,6 +109,8 @@ export interface Vehicle {
   height_source: string | null;
   heartbeat: Heartbeat | null;
   status: { t: number; severity: number; text: string }[];
+  /** What in the estimators' inputs limits our estimate now (IMU too slow, gaps, no compass or GPS). */
+  warnings: string[];
   trajectory_points: number;
   /** Latest test ratio (NIS / gate^2, accepted when <= 1; null: a check only) per measurement component. */
   innovations: Record<string, number | null>;

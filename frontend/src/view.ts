@@ -2,7 +2,7 @@
 
 import { byId } from "./dom";
 import { deg, fixed } from "./format";
-import type { LinkSourceHealth, TelemetryFrame, Vec3, Vehicle } from "./types";
+import type { LinkSourceHealth, StreamStatus, TelemetryFrame, Vec3, Vehicle } from "./types";
 
 /** Cross-check angle (deg) above which the cross-check shows the warning colour. */
 export const CROSSCHECK_WARN_DEG = 5;
@@ -11,6 +11,22 @@ export const CROSSCHECK_WARN_DEG = 5;
 function setText(id: string, text: string): void {
   const e = byId(id);
   if (e.textContent !== text) e.textContent = text;
+}
+
+/** Replace the items of list ``id`` with ``lines`` (only when they changed). */
+function setLines(id: string, lines: string[]): void {
+  const list = byId(id);
+  const joined = lines.join("\n");
+  if (list.dataset.lines === joined) return;
+  list.dataset.lines = joined;
+  list.replaceChildren(...lines.map((l) => Object.assign(document.createElement("li"), { textContent: l })));
+}
+
+/** One stream as people read it: "HIGHRES_IMU 34.5 Hz (granted 33.6 of 200)". */
+export function streamLine(s: StreamStatus): string {
+  const asked = s.state === "granted" ? `granted ${fixed(s.granted_hz, 1)} of ${fixed(s.wanted_hz, 0)}`
+    : s.state === "refused" ? `refused down to ${fixed(s.asked_hz, 1)}` : s.state.replace("_", " ");
+  return `${s.name} ${fixed(s.rate_hz, 1)} Hz (${asked})`;
 }
 
 /** Our altitude (m AMSL) from the origin altitude and the NED down position. */
@@ -38,12 +54,18 @@ export function renderLink(frame: TelemetryFrame): void {
   setText("crc-errors", src?.crc_errors == null ? "-" : String(src.crc_errors));
   setText("heartbeat-age", src?.last_heartbeat_age_s == null ? "-" : `${src.last_heartbeat_age_s.toFixed(1)} s`);
   setText("ws-dropped", String(frame.dropped));
+  setText("link-reopens", src?.reopens == null ? "-" : String(src.reopens));
+  setText("link-closed-reason", src?.link_error ? `closed: ${src.link_error}; reopening` : "");
+  const sysid = frame.vehicle?.sysid;
+  const streams = sysid == null ? [] : (src?.streams?.[String(sysid)] ?? []);
+  setLines("stream-rates", streams.map(streamLine));
 }
 
 export function renderVehicle(v: Vehicle | null): void {
   const hb = v?.heartbeat ?? null;
   setText("sysid", v ? String(v.sysid) : "-");
-  setText("mode", hb ? hb.mode : "-");
+  setText("mode", hb ? (hb.initialising ? `${hb.mode}, booting` : hb.mode) : "-");
+  byId("mode").dataset.initialising = hb ? String(hb.initialising) : "";
   setText("armed", hb ? (hb.armed ? "ARMED" : "disarmed") : "-");
   byId("armed").dataset.armed = hb ? String(hb.armed) : "";
   const hs = v?.height_source ?? "-";
@@ -72,12 +94,10 @@ export function renderVehicle(v: Vehicle | null): void {
   setText("crosscheck", cc == null ? "-" : `${cc.toFixed(2)} deg`);
   ccEl.title = `warning above ${CROSSCHECK_WARN_DEG} deg between our attitude and the onboard one`;
 
-  const log = byId("status-log");
-  const lines = (v?.status ?? []).slice(-5).map((s) => `${s.t.toFixed(1)} s [${s.severity}] ${s.text}`);
-  if (log.dataset.lines !== lines.join("\n")) {
-    log.dataset.lines = lines.join("\n");
-    log.replaceChildren(...lines.map((l) => Object.assign(document.createElement("li"), { textContent: l })));
-  }
+  setLines("status-log", (v?.status ?? []).slice(-5).map((s) => `${s.t.toFixed(1)} s [${s.severity}] ${s.text}`));
+  const warnings = v?.warnings ?? [];
+  setLines("input-warnings", warnings);
+  byId("input-warnings").hidden = warnings.length === 0;
 }
 
 export function renderSocketState(state: string, retryInMs?: number): void {

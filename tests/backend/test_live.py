@@ -304,3 +304,42 @@ def test_two_vehicles_on_one_port_each_get_their_streams_and_a_gcs_is_no_vehicle
     assert decoders == {1, 2} and ignored[250] > 10  # the GCS's heartbeats and texts, never decoded
     targets = {(m.target_system, m.target_component) for m in gcs_heard if m.get_type() == "COMMAND_LONG"}
     assert targets == {(1, 1), (2, 1)}  # it overhears the vehicles' requests; none is addressed to it
+
+
+def test_a_denied_rate_is_asked_again_slower_until_granted(flight):
+    """ArduPilot DENIES rates faster than its scheduler ("Increase SCHED_LOOP_RATE"): the link steps the rate
+    down by ``rate_step`` per refusal and ends on one the vehicle grants; one it refuses even at ``min_rate``
+    is given up, the others still asked for."""
+    rates = {"HIGHRES_IMU": 200.0, "SCALED_PRESSURE": 10.0}
+    records = Collector()
+    link = LiveLink("udpin:127.0.0.1:0", records, LiveLinkSettings(rates=rates, rate_step=0.7, min_rate=1.0,
+                                                                   ack_timeout=2.0, ack_retries=3))  # a busy machine
+    with link:
+        settings = VehicleSettings(speed=SPEED, rates={"HIGHRES_IMU": VEHICLE_IMU_HZ}, max_stream_rate=50.0)
+        with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", settings) as vehicle:
+            vehicle.start()
+            assert wait_until(lambda: link.health.stream_request == "interval", 10.0), link.health
+            streams = {s.name: s for s in link.health.streams[1]}
+            results = [r.result for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+            assert wait_until(lambda: {s.name: s for s in link.health.streams[1]}["HIGHRES_IMU"].rate_hz
+                              > 0.8 * 200.0 * 0.7 ** 4 * SPEED, 10.0), link.health.streams
+    # HIGHRES_IMU at 200, 140, 98, 68.6 Hz: DENIED; at 48.02 Hz: ACCEPTED; then SCALED_PRESSURE at once
+    assert results == [mavlink.MAV_RESULT_DENIED] * 4 + [mavlink.MAV_RESULT_ACCEPTED] * 2
+    imu = streams["HIGHRES_IMU"]
+    assert imu.state == "granted" and imu.granted_hz == pytest.approx(48.02) and imu.wanted_hz == 200.0
+    assert streams["SCALED_PRESSURE"].state == "granted" and streams["SCALED_PRESSURE"].granted_hz == 10.0
+
+
+def test_a_rate_refused_down_to_the_floor_is_given_up():
+    rates = {"HIGHRES_IMU": 4.0, "SCALED_PRESSURE": 2.0}
+    link = LiveLink("udpin:127.0.0.1:0", lambda r: None, LiveLinkSettings(rates=rates, rate_step=0.5, min_rate=1.0,
+                                                                          ack_timeout=2.0, ack_retries=3))
+    with link:
+        flight = simulate("static", seed=4, duration=30.0)
+        settings = VehicleSettings(speed=SPEED, max_stream_rate=0.5)
+        with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", settings) as vehicle:
+            vehicle.start()
+            assert wait_until(lambda: link.health.stream_request == "interval", 10.0), link.health
+            streams = {s.name: s for s in link.health.streams[1]}
+    assert streams["HIGHRES_IMU"].state == "refused" and streams["HIGHRES_IMU"].asked_hz == 1.0  # 4, 2, 1 Hz
+    assert streams["SCALED_PRESSURE"].state == "refused" and streams["SCALED_PRESSURE"].granted_hz is None

@@ -34,7 +34,9 @@ from backend.link.decode import (
     DataflashDecoderSettings,
     MavlinkDecoder,
     MavlinkDecoderSettings,
+    Reboot,
     Record,
+    _clock_reading,
     _unit_q,
 )
 from estimators import quaternion
@@ -111,10 +113,29 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
 
     def __init__(self, settings: MavlinkDecoderSettings | None = None) -> None:
         super().__init__(settings or MavlinkDecoderSettings())
+        self._gathered_types = frozenset(self.GATHERED)
         self.gathered: dict[str, _Gathered] = {}
         self._imu_types: list[str] = []  # the type of each gathered IMU message
         for name in self.GATHERED:
             self._handlers[name] = self._gather_imu if name in IMU_PREFERENCE else self._gather
+
+    def decode(self, msg: Any) -> list[Record]:
+        """``MavlinkDecoder.decode``, with a short way for a gathered message of the vehicle once it is known:
+        the same checks and clock (``_decode``'s: reading, observe, a ``Reboot`` record when the clock went
+        back), without the general dispatch - most of a log's messages take it."""
+        mtype = msg.get_type()
+        gather = self._handlers.get(mtype) if self._ready and mtype in self._gathered_types else None
+        if gather is None:
+            return super().decode(msg)
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != self.vehicle:
+            self.ignored[msg.get_srcSystem()] += 1
+            return []
+        boot = _clock_reading(msg, mtype)
+        reboots = len(self._clock.reboots)
+        t = self._clock.observe(boot, msg._timestamp) if boot is not None else self._clock.now
+        out: list[Record] = [Reboot(t, self.vehicle[0])] if len(self._clock.reboots) > reboots else []
+        gather(msg, mtype, out, t)
+        return out
 
     @classmethod
     @functools.cache

@@ -81,6 +81,9 @@ export interface Ours {
   height_source: string | null;
   origin_lla: Vec3 | null; // deg, deg, m AMSL
   wingbeat_freq: number | null; // Hz
+  gyro_bias: Vec3 | null; // rad/s, body: the bias our attitude filter subtracts
+  gyro_bias_sigma?: Vec3 | null; // rad/s, its 1-sigma per axis
+  bias_converged?: boolean | null; // every 1-sigma below the filter's convergence bound
 }
 
 export interface Onboard {

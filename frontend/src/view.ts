@@ -1,5 +1,6 @@
 // Rendering a telemetry frame into the page (stable element ids, used by tests/browser).
 
+import { renderGyroBias } from "./bias";
 import { byId } from "./dom";
 import { deg, fixed } from "./format";
 import type { LinkSourceHealth, StreamStatus, TelemetryFrame, Vec3, Vehicle } from "./types";
@@ -73,6 +74,7 @@ export function renderVehicle(v: Vehicle | null): void {
   byId("height-source").dataset.source = hs;
   const f = v?.ours?.wingbeat_freq;
   setText("wingbeat-freq", f == null ? "-" : `${f.toFixed(2)} Hz`);
+  renderGyroBias(v?.ours);
   setText("vehicle-time", v?.ours?.t == null ? "-" : `${v.ours.t.toFixed(2)} s`);
 
   const ours = v?.ours?.euler;

@@ -5,6 +5,7 @@ browsers make them, through a real uvicorn server."""
 
 from __future__ import annotations
 
+import asyncio
 import socket
 import threading
 import time
@@ -20,6 +21,7 @@ from starlette.testclient import WebSocketDenialResponse
 
 from backend.api import auth
 from backend.api.guard import is_same_origin
+from backend.api.problems import refuse
 from backend.app import create_app
 from backend.config import Settings
 from backend.server import dashboard_url
@@ -293,3 +295,17 @@ def test_the_printed_dashboard_url_carries_the_token():
     assert dashboard_url(Settings(token="abcd-1234/+", port=8123)) == "http://127.0.0.1:8123/?token=abcd-1234%2F%2B"
     assert dashboard_url(Settings(host="0.0.0.0", token=TOKEN)) == f"http://127.0.0.1:8000/?token={TOKEN}"
     assert dashboard_url(Settings(host="::1", token=TOKEN)).startswith("http://[::1]:8000/?token=")
+
+
+def test_a_handshake_is_closed_where_the_server_cannot_answer_it_with_a_problem():
+    """An ASGI server without the WebSocket denial response extension: the refusal is a close (1008)."""
+    sent: list[dict] = []
+
+    async def send(message: dict) -> None:
+        sent.append(message)
+
+    async def receive() -> dict:
+        return {"type": "websocket.connect"}
+
+    asyncio.run(refuse({"type": "websocket", "extensions": {}}, receive, send, 403, "cross-origin"))
+    assert sent == [{"type": "websocket.close", "code": 1008, "reason": "cross-origin"}]

@@ -68,8 +68,9 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
   updates per used channel (north and east tilt when the gravity correction was applied, down when the
   heading was): K = P h / (h P h + w), w = noise_density^2 / dt (``bias_tilt_noise``,
   ``bias_heading_noise``); P grows by ``bias_walk^2 dt`` up to ``bias_sigma_init^2``. The first
-  ``bias_settle_time`` s after a start or re-anchor are not fed (the alignment error's own decay is not
-  in the model); a re-anchor or a yaw set from the GPS course restarts the loop copy. Roll and pitch
+  ``bias_settle_time`` s after a start, a re-anchor or a transient (a correction faster than
+  ``bias_max_rate``) are not fed: an alignment error's own decay is not in the model. A re-anchor
+  restarts the loop copy, a yaw set from the GPS course its heading part. Roll and pitch
   bias are observable from gravity, the heading axis from the compass or the GPS course; without one
   the vertical bias keeps its uncertainty. The bias, its 1-sigma and ``bias_converged`` (every 1-sigma
   below ``bias_converged_sigma``) are published (:attr:`AttitudeFilter.gyro_bias_sigma`,
@@ -223,11 +224,11 @@ _S_LD = 61  # 61..63 loop model of R's row d (heading), s
 _S_LBW = 64  # 64, 65 loop model, reference stage, of R b (n, e), rad
 _S_LBU = 66  # 66, 67 loop model, error stage, of R b (n, e), rad
 _S_LBD = 68  # loop model of (R b)_d, rad
-_S_BT = 69  # time since the start or the last re-anchor, s
+_S_BT = 69  # time since the start, the last re-anchor or the last transient, s
 _N_STATE = _S_BT + 1
 
 # flag bits returned by the step kernel
-_F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP, _F_BIAS_OK = 1, 2, 4, 8, 16, 32
+_F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP = 1, 2, 4, 8, 16
 
 
 def _params(s: AttitudeSettings) -> FloatArray:
@@ -291,7 +292,7 @@ def _mag_reference(s: FloatArray, norm: float, dip: float, alpha: float) -> None
 @njit(cache=True)
 def _low_pass(s: FloatArray, p: FloatArray, dt: float, fn: float, fe: float, fd: float) -> None:
     """Update the NED gravity reference with ``f`` (m/s^2) held for ``dt`` s (first order, accel_tau);
-    the bias loop model (:func:`_bias_update`) takes the same step."""
+    the bias loop model (:func:`_bias_step`) takes the same step."""
     k = 1.0
     if p[_P_ATAU] > 0.0 and s[_S_LPOK] > 0.0:
         k = 1.0 - np.exp(-dt / p[_P_ATAU])
@@ -352,8 +353,8 @@ def _limit_bias_variance(s: FloatArray, var: float) -> None:
 @njit(cache=True)
 def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
                mn: float, me: float, md: float, r00: float, r01: float, r02: float, r10: float, r11: float,
-               r12: float, r20: float, r21: float, r22: float) -> bool:
-    """One step of the in-motion gyro bias filter; returns whether the bias is converged.
+               r12: float, r20: float, r21: float, r22: float) -> None:
+    """One step of the in-motion gyro bias filter (the variances grow by the walk even when off).
 
     ``mn, me`` the measured tilt misalignment (rad, NED, the reference's), ``md`` the measured
     heading misalignment (rad, about NED down), both minus the unweighted errors e of this step;
@@ -412,13 +413,18 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
     s[_S_LD + 1] += r21 * dt
     s[_S_LD + 2] += r22 * dt
     s[_S_LBD] += (r20 * b0 + r21 * b1 + r22 * b2) * dt
+
+
+@njit(cache=True)
+def _bias_converged(s: FloatArray, p: FloatArray) -> bool:
+    """Whether every gyro bias variance of state ``s`` is below ``bias_converged_sigma^2``."""
     conv = p[_P_BCONV] * p[_P_BCONV]
     return s[_S_BP] <= conv and s[_S_BP + 1] <= conv and s[_S_BP + 2] <= conv
 
 
 @njit(cache=True)
 def _restart_bias_model(s: FloatArray) -> None:
-    """The attitude was set anew: the loop model starts again from no misalignment."""
+    """The attitude was set anew: the loop model starts again from no misalignment, the settle time anew."""
     s[_S_LW:_S_BT + 1] = 0.0
 
 
@@ -639,9 +645,8 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
         s[_S_B + 1] = min(lim, max(-lim, s[_S_B + 1] - p[_P_KI] * by * dt))
         s[_S_B + 2] = min(lim, max(-lim, s[_S_B + 2] - p[_P_KI] * bz * dt))
     heading_used = (flags & _F_MAG_USED) != 0
-    if _bias_step(s, p, dt, p[_P_KP] if acc_used else 0.0, p[_P_KPM] if heading_used else 0.0, -eax, -eay, -edz,
-                  r00, r01, r02, r10, r11, r12, r20, r21, r22):
-        flags |= _F_BIAS_OK
+    _bias_step(s, p, dt, p[_P_KP] if acc_used else 0.0, p[_P_KPM] if heading_used else 0.0, -eax, -eay, -edz,
+               r00, r01, r02, r10, r11, r12, r20, r21, r22)
     wx = gx - s[_S_B] + dbx  # the bias may have moved with the integral term: read it again
     wy = gy - s[_S_B + 1] + dby
     wz = gz - s[_S_B + 2] + dbz
@@ -699,11 +704,10 @@ def _run(s: FloatArray, p: FloatArray, t: FloatArray, gyro: FloatArray, accel: F
 @njit(cache=True)
 def _bias_row(s: FloatArray, p: FloatArray, row: FloatArray) -> None:
     """[b (3), sigma (3), converged] of state ``s``: rad/s, rad/s, 0 or 1."""
-    conv = p[_P_BCONV] * p[_P_BCONV]
     for j in range(3):
         row[j] = s[_S_B + j]
         row[3 + j] = np.sqrt(max(s[_S_BP + j], 0.0))
-    row[6] = 1.0 if s[_S_BP] <= conv and s[_S_BP + 1] <= conv and s[_S_BP + 2] <= conv else 0.0
+    row[6] = 1.0 if _bias_converged(s, p) else 0.0
 
 
 # ----------------------------------------------------------------------------------- public API
@@ -784,7 +788,7 @@ class AttitudeFilter:
         return AttitudeFlags(initialised=self._initialised, accel_rejected=bool(b & _F_ACC_REJ),
                              mag_rejected=bool(b & _F_MAG_REJ), mag_used=bool(b & _F_MAG_USED),
                              at_rest=bool(b & _F_REST), sample_skipped=bool(b & _F_SKIP),
-                             bias_converged=bool(np.all(self.gyro_bias_sigma <= self.settings.bias_converged_sigma)))
+                             bias_converged=bool(_bias_converged(self._s, self._p)))
 
     def initialize(self, accel: FloatArray, mag: FloatArray | None = None) -> FloatArray:
         """Align from still samples (eq. 20-25): accel m/s^2 and mag, (3,) or (N, 3); returns q."""

@@ -42,7 +42,8 @@ def test_streaming_equals_batch(short_flight) -> None:
     np.testing.assert_allclose(bias, batch.gyro_bias, rtol=0.0, atol=1e-15)
     np.testing.assert_allclose(sigma, batch.gyro_bias_sigma, rtol=0.0, atol=1e-15)
     np.testing.assert_array_equal(converged, batch.bias_converged)
-    assert not converged[0] and converged[-1]  # unknown at the start, learned by the end    np.testing.assert_allclose(pos, batch.pos_ned, atol=1e-9)
+    assert not converged[0] and converged[-1]  # unknown at the start, learned by the end
+    np.testing.assert_allclose(pos, batch.pos_ned, atol=1e-9)
     np.testing.assert_allclose(vel, batch.vel_ned, atol=1e-9)
     np.testing.assert_array_equal(pipeline.origin_lla, batch.origin_lla)
 

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import hmac
 from http.cookies import CookieError, SimpleCookie
+from typing import Annotated
 from urllib.parse import unquote
 
-from fastapi import HTTPException, Request
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Receive, Scope, Send
 
@@ -25,6 +27,9 @@ from backend.config import Settings
 COOKIE_PREFIX = "wingbeat-token-"  # + the port of the browser's address
 VIEW_PREFIXES = ("/api", "/ws", "/viser", "/docs", "/redoc", "/openapi.json")  # all but the dashboard's files
 BEARER_CHALLENGE = {"WWW-Authenticate": "Bearer"}
+BEARER_SCHEME = HTTPBearer(auto_error=False, description="the API token: WINGBEAT_TOKEN, or the token of the "
+                                                          "dashboard URL the server printed at start")
+"""The token as OpenAPI declares it (/docs offers "Authorize"); a missing one is for require_token to refuse."""
 
 
 def bearer(headers: Headers) -> str | None:
@@ -60,10 +65,11 @@ def token_refusal(presented: str | None, token: str) -> tuple[int, str] | None:
     return None
 
 
-def require_token(request: Request) -> None:
+def require_token(request: Request,
+                  credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER_SCHEME)]) -> None:
     """Changes need ``Authorization: Bearer <token>``: 401 without it, 403 with another token."""
     settings: Settings = request.app.state.settings
-    refusal = token_refusal(bearer(request.headers), settings.token)
+    refusal = token_refusal(credentials.credentials if credentials else None, settings.token)
     if refusal is not None:
         raise HTTPException(*refusal, headers=BEARER_CHALLENGE)
 

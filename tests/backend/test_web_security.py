@@ -185,6 +185,14 @@ def test_the_token_is_compared_in_constant_time(client, monkeypatch):
     assert compared == [(b"guess-1234", TOKEN.encode())] and live_link_untouched(client)
 
 
+def test_the_api_docs_declare_the_token_on_every_change(client):
+    """/docs offers "Authorize" for the bearer token, and each change route asks for it."""
+    spec = client.get("/openapi.json").json()
+    assert spec["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
+    for method, path, _ in CHANGES:
+        assert spec["paths"][path.partition("?")[0]][method.lower()]["security"] == [{"HTTPBearer": []}], path
+
+
 def test_viewing_is_open_on_loopback(client):
     assert client.get("/api/state").status_code == 200 and client.get("/viser/").status_code == 200
     with client.websocket_connect(f"{BASE.replace('http', 'ws')}/ws/telemetry",

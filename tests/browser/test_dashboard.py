@@ -21,13 +21,13 @@ def pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
 
 
-def canvas_picture(page, canvas, path) -> bytes:
-    """A PNG of ``canvas``'s area (in the page or one of its frames), saved at ``path``: a page screenshot
-    clipped to the canvas's box, not ``Locator.screenshot``, which waits for the element to be "stable" -
-    and viser keeps resizing its canvas while it lowers its pixel ratio on a slow machine ("[Performance]
-    Setting DPR to 0.75")."""
-    box = canvas.bounding_box()
-    assert box is not None and box["width"] > 0 and box["height"] > 0, f"the scene's canvas has no area: {box}"
+def element_picture(page, element, path) -> bytes:
+    """A PNG of ``element``'s area (in the page or one of its frames), saved at ``path``: a page screenshot
+    clipped to its box, not ``Locator.screenshot``, which waits for the element to be "stable" - and viser
+    keeps resizing its canvas while it lowers its pixel ratio on a slow machine ("[Performance] Setting DPR
+    to 0.75"), a live panel changes every frame."""
+    box = element.bounding_box()
+    assert box is not None and box["width"] > 0 and box["height"] > 0, f"the element has no area: {box}"
     return page.screenshot(path=str(path), clip=box)
 
 
@@ -48,6 +48,10 @@ def test_dashboard_goes_live(demo_server: DemoServer, page) -> None:
     assert page.text_content("#roll-onboard") != "-"
     assert float(page.text_content("#msg-rate")) > 10.0
     assert page.text_content("#height-source") in {"baro", "gps"}
+    # the streams the link negotiated, each with its measured rate
+    page.wait_for_function("[...document.querySelectorAll('#stream-rates li')].some("
+                           "li => li.textContent.startsWith('HIGHRES_IMU') && li.textContent.includes('granted'))",
+                           timeout=LIVE_TIMEOUT_MS)
     assert page.text_content("#crosscheck").endswith(" deg")
     assert page.get_attribute("#crosscheck", "data-level") in {"ok", "warn"}
 
@@ -98,7 +102,7 @@ def test_scene_iframe_renders(demo_server: DemoServer, page) -> None:
     ARTIFACTS.mkdir(exist_ok=True)
     deadline = time.monotonic() + SCENE_RENDER_TIMEOUT_S
     while True:  # until something is drawn, or the deadline (then the assert fails)
-        spread = pixels(canvas_picture(page, canvas, ARTIFACTS / "scene.png")).std(axis=(0, 1)).max()
+        spread = pixels(element_picture(page, canvas, ARTIFACTS / "scene.png")).std(axis=(0, 1)).max()
         if spread > 5.0 or time.monotonic() > deadline:
             break
         time.sleep(0.5)

@@ -16,6 +16,7 @@ import pytest
 from backend.link.spec import mavlink
 from tests.backend.test_replay import write_tlog
 from tests.browser.conftest import ARTIFACTS, ServeServer, free_tcp_port
+from tests.browser.test_dashboard import element_picture
 
 LOG_NAME = "flight.tlog"
 LOG_SECONDS = 120  # long enough that 1x playing and seeking are visible in mm:ss
@@ -119,7 +120,7 @@ def test_replay_open_play_pause_seek_speed(serve_server: ServeServer, page) -> N
     wait_status(serve_server, lambda s: s["speed"] == 10.0 and s["state"] == "playing")
     assert page.text_content("#replay-error") == ""
     ARTIFACTS.mkdir(exist_ok=True)
-    page.locator("#replay-panel").screenshot(path=str(ARTIFACTS / "replay-panel.png"))
+    element_picture(page, page.locator("#replay-panel"), ARTIFACTS / "replay-panel.png")
 
 
 def test_upload_errors_show_the_server_problem(serve_server: ServeServer, page, tmp_path: Path) -> None:

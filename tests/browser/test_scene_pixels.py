@@ -12,7 +12,7 @@ import pytest
 
 from backend.scene.controller import WING_COLOR
 from tests.browser.conftest import ARTIFACTS, DemoServer
-from tests.browser.test_dashboard import canvas_picture, pixels
+from tests.browser.test_dashboard import element_picture, pixels
 
 VEHICLE_TIMEOUT_S = 60.0  # the simulated vehicle must be heard and aligned, SwiftShader must draw it
 HUE_TOLERANCE_DEG = 10.0  # lighting shifts the wing's hue a few degrees (orange 32 deg, lit ~37 deg)
@@ -52,7 +52,7 @@ def test_scene_shows_vehicle(demo_server: DemoServer, page) -> None:
     deadline = time.monotonic() + VEHICLE_TIMEOUT_S
     counts = []
     while True:  # until the vehicle is drawn near the centre, or the deadline (then the assert fails)
-        counts.append(wing_pixels(pixels(canvas_picture(page, canvas, path))))
+        counts.append(wing_pixels(pixels(element_picture(page, canvas, path))))
         if counts[-1] >= MIN_WING_PIXELS or time.monotonic() > deadline:
             break
         time.sleep(1.0)

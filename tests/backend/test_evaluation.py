@@ -51,7 +51,7 @@ def hand_launch(request):
 def test_hand_launch_learns_the_bias_in_flight(hand_launch) -> None:
     """Issue 9: recorded from the throw, the gyro bias up to 1 deg/s per axis off its calibration and
     drifting; scored from 60 s after the launch. The bias is within 0.1 deg/s by 60 s and stays there
-    (the issue's 0.05 deg/s is met at 120 s by six seeds of eight, not by seeds 2 and 6)."""
+    (the issue's 0.05 deg/s is met at 120 s by five seeds of eight, not by seeds 2, 6 and 7)."""
     ev = hand_launch
     assert ev.scored_from == pytest.approx(60.0)
     assert ev.inclination_rms <= 0.5

@@ -462,11 +462,13 @@ def test_real_arduplane_answers_through_the_lifecycle(shared_data):
     assert final["gyro"].state == "accepted" and final["gyro"].attempts == 1
     assert "in_progress" in seen_states["baro"] and final["baro"].state == "accepted"
     assert final["baro"].attempts == 1  # IN_PROGRESS every second: never resent
+    assert final["baro"].progress == 100.0  # its IN_PROGRESS said 0 %: done is 100 %
     mag = final["mag"]
     assert mag.state == "cancelled" and mag.progress == 0.0 and mag.attempts == 1
     assert set(mag.report["progress"]) == {"0", "1", "2"}  # three compasses, all at 0 %
     assert "PreArm: Compass calibration running" in mag.vehicle_text
     assert final["cancel"].state == "accepted"
+    assert "refuses to arm until it is rebooted" in mag.text and "refuses to arm" in final["cancel"].text
     assert all(s[2] == 0 for s in link.sent)  # every command went out once: confirmation 0
 
 

@@ -130,12 +130,19 @@ def _cells(values: np.ndarray, fmt: str) -> list[str]:
 
 def write_parquet(path: Path, columns: dict[str, np.ndarray]) -> None:
     """Write equal-length 1-D columns as a Parquet table (pyarrow, zstd), atomically: the columnar twin of
-    :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are strings)."""
+    :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are dictionary-encoded strings)."""
     import pyarrow as pa  # (imported here: only analyze writes Parquet)
     import pyarrow.parquet as pq
 
-    table = pa.table({n: pa.array(np.asarray(a).astype(str) if np.asarray(a).dtype.kind in "US" else np.asarray(a))
-                      for n, a in columns.items()})
+    arrays = {}
+    for name, values in columns.items():
+        values = np.asarray(values)
+        if values.dtype.kind in "US":  # text: dictionary-encoded (a few distinct values, e.g. height_source)
+            names, codes = np.unique(values.astype(str), return_inverse=True)
+            arrays[name] = pa.DictionaryArray.from_arrays(codes.astype(np.int32), pa.array(names.tolist()))
+        else:
+            arrays[name] = pa.array(values)
+    table = pa.table(arrays)
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 

@@ -4,7 +4,8 @@ For each file, in one run: pymavlink reading it (the anchor: ``mavlink_connectio
 ``recv_match()`` loop over every message), our columnar reader (framing/indexing plus every message
 type decoded into column arrays), ``read_log`` (the FlightLog the app uses), and the whole ``wingbeat
 analyze`` (a child process: start-up, read, estimate, write CSV + Parquet + metrics + report.png) with
-its peak memory (the child's maximum resident set, from ``wait4``) against the file size. Goals: analyze
+its peak memory (the child's maximum resident set, from ``wait4``) against the file size, and what
+writing its table costs as CSV and as Parquet. Goals: analyze
 in at most 1/4 of pymavlink's read time (moonshot 1/10); peak memory at most 3x the file size. The
 PX4 ULog of the shared data (pyulog, already columnar) is measured beside them.
 
@@ -213,6 +214,25 @@ def child(argv: list[str]) -> tuple[float, float, int]:
     return time.perf_counter() - start, usage.ru_maxrss / 1024.0, proc.returncode
 
 
+def write_seconds(out: Path) -> tuple[float, float]:
+    """(s writing states.csv, s writing states.parquet) of analyze's table in ``out`` (read back from its
+    Parquet), each written again to a scratch file: what the two formats cost of the whole analyze."""
+    import pyarrow.parquet as pq
+
+    from backend.tables import write_csv, write_parquet
+
+    table = pq.read_table(out / "states.parquet")
+    columns = {n: np.asarray(table.column(n).to_numpy()) for n in table.column_names}
+    columns = {n: v.astype(str) if v.dtype == object else v for n, v in columns.items()}
+    times = []
+    for write, name in ((write_csv, "scratch.csv"), (write_parquet, "scratch.parquet")):
+        start = time.perf_counter()
+        write(out / name, columns)
+        times.append(time.perf_counter() - start)
+        (out / name).unlink()
+    return times[0], times[1]
+
+
 def warm_up(tlog: Path, dataflash: Path) -> None:
     """Compile (and cache) the numba kernels and run each path once on a short copy, outside the timings."""
     from backend.link import dataflash_columns, tlog_columns
@@ -238,8 +258,10 @@ def run() -> dict:
         analyze_s, peak_mb, status = child([wingbeat, "analyze", str(path), "-o", str(out)])
         if status != 0:
             raise RuntimeError(f"wingbeat analyze {path} failed with status {status}")
+        csv_s, parquet_s = write_seconds(out)
         rows[path.suffix] = {"size_mb": size_mb, "messages": n_ref, "decoded": n_ours, "pymavlink_s": ref_s,
-                             "columnar_s": ours_s, "read_log_s": log_s, "analyze_s": analyze_s, "peak_mb": peak_mb}
+                             "columnar_s": ours_s, "read_log_s": log_s, "analyze_s": analyze_s, "peak_mb": peak_mb,
+                             "csv_s": csv_s, "parquet_s": parquet_s}
     data = shared_data()
     ulog = None if data is None else data / "logs" / "px4-quad-realflight-cubeorange-hop.ulg"
     if ulog is not None and ulog.is_file():
@@ -263,6 +285,7 @@ def run() -> dict:
         print(f"{suffix:6s} {r['size_mb']:6.1f} {r['messages']:9d} {r['pymavlink_s']:11.1f} {r['columnar_s']:10.2f} "
               f"{r['read_log_s']:10.2f} {r['analyze_s']:9.1f} {ratio:12.3f} {verdict:>4s} {r['peak_mb']:8.0f} "
               f"{r['peak_mb'] / r['size_mb']:9.2f} {(r['peak_mb'] - baseline_mb) / r['size_mb']:17.2f}")
+        print(f"{'':6s} of analyze: writing states.csv {r['csv_s']:.1f} s, states.parquet {r['parquet_s']:.1f} s")
     if ".ulg" in rows:
         r = rows[".ulg"]
         print(f"{'.ulg':6s} {r['size_mb']:6.1f} (shared PX4 log) pyulog {r['pyulog_s']:.2f} s, "

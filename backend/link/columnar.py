@@ -39,6 +39,7 @@ from backend.link.decode import (
     _clock_reading,
     _unit_q,
 )
+from backend.link.record_views import iter_views, view_class
 from estimators import quaternion
 
 Columns = Callable[[str], np.ndarray]  # message type -> its structured array (rows with an ``_index`` field)
@@ -56,8 +57,10 @@ class Block:
 
 @dataclass(slots=True)
 class _Gathered:
-    rows: list[int] = field(default_factory=list)
-    times: list[float] = field(default_factory=list)
+    """Messages gathered for bulk conversion: their ``_index`` and their time (s), in arrival order."""
+
+    rows: list[int] | np.ndarray = field(default_factory=list)
+    times: list[float] | np.ndarray = field(default_factory=list)
 
 
 def _xyz(cols: np.ndarray, names: tuple[str, str, str], scale: float = 1.0) -> np.ndarray:
@@ -237,35 +240,73 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
 
 
 class ColumnarDataflashDecoder(DataflashDecoder, _BlockBuilder):
-    """A :class:`~backend.link.decode.DataflashDecoder` fed views that carry ``_index`` (their row in
-    ``columns(type)``) and the fields it reads to pick instances and times (I, C, TimeUS, TimeMS, T);
-    high-rate types are gathered and converted by :meth:`blocks`."""
+    """A :class:`~backend.link.decode.DataflashDecoder` over a whole indexed log (:meth:`read`).
+
+    The gathered (high-rate) types are never fed one by one: their instance filter (I = 0, C = 0) and time
+    (TimeUS / 1e6, else TimeMS / 1e3) are taken in bulk, as ``decode`` and ``_time`` take them. The other
+    types (GPS, GPA, PARM, MSG) go through the per-message handlers in file order, each after the
+    decoder's running "latest time" (used by records without a time) has been brought to what the
+    gathered records before it set, and after the EKF core choice the first EKF record would have made
+    (an AHRS_EKF_TYPE parameter logged before it chooses instead, as in ``_parm``)."""
 
     GATHERED = ("IMU", "MAG", "BARO", "ATT", "AHR2", *EKF_SOURCES, "SIM", "SIM2")
 
     def __init__(self, settings: DataflashDecoderSettings | None = None) -> None:
         super().__init__(settings or DataflashDecoderSettings())
-        self.gathered: dict[str, _Gathered] = {name: _Gathered() for name in self.GATHERED}
-        for name in self.GATHERED:
-            self._handlers[name] = self._gather_ekf if name in EKF_SOURCES else self._gather
+        self.gathered: dict[str, _Gathered] = {}
 
-    def _gather(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
-        g = self.gathered[mtype]
-        g.rows.append(msg._index)
-        g.times.append(t)
-
-    def _gather_ekf(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
-        """The core choice of ``DataflashDecoder._ekf`` (it depends on the PARM records before), then gather."""
-        if self.ekf_source is None:
-            self.ekf_source = mtype
-        if mtype == self.ekf_source:
-            self._gather(msg, mtype, out, t)
+    def read(self, index: Any, progress: Callable[[float], None]) -> list[Record]:
+        """The records of the per-message types of ``index`` (a
+        :class:`~backend.link.dataflash_columns.DataflashColumns`), gathering the others for :meth:`blocks`;
+        ``progress`` gets the fraction of the file's records done. Call ``finish()`` after."""
+        timed: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # gathered type -> (kept rows' _index, t)
+        per_message = [t for t in self.MESSAGE_TYPES if t not in self.GATHERED and index.rows_of(t).size]
+        for mtype in self.GATHERED:
+            cols = index.columns(mtype)
+            names = cols.dtype.names
+            if not cols.size:
+                continue
+            if "TimeUS" not in names and "TimeMS" not in names:  # (a time from the others: one by one)
+                per_message.append(mtype)
+                continue
+            keep = np.ones(cols.size, dtype=bool)
+            for instance in ("I", "C"):
+                if instance in names:
+                    keep &= cols[instance] == 0
+            t = cols["TimeUS"] * 1e-6 if "TimeUS" in names else cols["TimeMS"] * 1e-3
+            timed[mtype] = (cols["_index"][keep], np.asarray(t[keep], dtype=np.float64))
+        at = np.concatenate([p for p, _ in timed.values()]) if timed else np.empty(0, dtype=np.int64)
+        order = np.argsort(at, kind="stable")
+        at = at[order]
+        latest = np.maximum.accumulate(np.concatenate([t for _, t in timed.values()])[order]) if timed else at
+        ekf = [(int(p[0]), m) for m, (p, _) in timed.items() if m in EKF_SOURCES and p.size]
+        first_ekf = min(ekf) if ekf else None
+        parts = {m: (index.columns(m), view_class(m, ("_index", *(k for k in index.columns(m).dtype.names
+                                                                  if not k.startswith("_")))))
+                 for m in per_message}
+        out: list[Record] = []
+        total = max(int(index.types.size), 1)
+        for i, msg in enumerate(iter_views(int(index.types.size), parts)):
+            k = int(np.searchsorted(at, msg._index))
+            if k:
+                self._t = max(self._t, float(latest[k - 1]))
+            if first_ekf is not None and self.ekf_source is None and msg._index > first_ekf[0]:
+                self.ekf_source = first_ekf[1]
+            out.extend(self.decode(msg))
+            if i % 4096 == 0:
+                progress(msg._index / total)
+        if first_ekf is not None and self.ekf_source is None:
+            self.ekf_source = first_ekf[1]
+        for mtype, (rows, t) in timed.items():
+            if mtype not in EKF_SOURCES or mtype == self.ekf_source:
+                self.gathered[mtype] = _Gathered(rows, t)
+        return out
 
     def blocks(self, columns: Columns) -> dict[str, Block]:
         """Every gathered stream converted and gated (module docstring), by stream name."""
         out: dict[str, Block] = {}
         for mtype, g in self.gathered.items():
-            if not g.rows:
+            if not len(g.rows):
                 continue
             all_rows = columns(mtype)
             cols = all_rows[np.searchsorted(all_rows["_index"], np.asarray(g.rows, dtype=np.int64))]

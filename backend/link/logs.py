@@ -64,7 +64,6 @@ from backend.link.decode import (
     mavlink,
     ulog_firmware,
 )
-from backend.link.record_views import iter_views, view_class
 from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, SensorLog, ThrottleSample
 
 FloatArray = np.ndarray
@@ -394,7 +393,8 @@ def _read_tlog(path: Path, progress: _Progress, name: str) -> _Read:
     decoder, asm = ColumnarMavlinkDecoder(), _Assembler()
     total = max(int(frames.kind.size), 1)
     for i, msg in enumerate(tlog_columns.iter_messages(frames, _tlog_fields)):
-        asm.add(decoder.decode(msg))
+        if records := decoder.decode(msg):  # (most messages are gathered: no records)
+            asm.add(records)
         if i % PROGRESS_EVERY == 0:
             progress(0.2 + 0.7 * i / total)
     asm.add_blocks(decoder.blocks(frames.columns))
@@ -450,27 +450,12 @@ def _dataflash_read(asm: _Assembler, decoder: DataflashDecoder, counts: dict[str
                  note="; ".join(tail + notes) or None)
 
 
-def _dataflash_fields(index: dataflash_columns.DataflashColumns, name: str) -> tuple[str, ...]:
-    """The columns a view of ``name`` carries for the DataFlash decoder: all of the types it decodes one by
-    one, only the instance, core and time fields of the others."""
-    names = index.columns(name).dtype.names
-    if name in ColumnarDataflashDecoder.GATHERED:
-        return tuple(k for k in ("I", "C", "TimeUS", "TimeMS") if k in names)
-    return tuple(k for k in names if not k.startswith("_"))
-
-
 def _read_dataflash(path: Path, progress: _Progress, name: str) -> _Read:
     """A .bin through the columnar reader (:mod:`backend.link.dataflash_columns`, :mod:`backend.link.columnar`)."""
     index = dataflash_columns.read_dataflash(path)
     progress(0.2)
     decoder, asm = ColumnarDataflashDecoder(), _Assembler()
-    parts = {t: (index.columns(t), view_class(t, ("_index", *_dataflash_fields(index, t))))
-             for t in DataflashDecoder.MESSAGE_TYPES if index.rows_of(t).size}
-    total = max(int(index.types.size), 1)
-    for i, msg in enumerate(iter_views(int(index.types.size), parts)):
-        asm.add(decoder.decode(msg))
-        if i % PROGRESS_EVERY == 0:
-            progress(0.2 + 0.7 * msg._index / total)
+    asm.add(decoder.read(index, lambda fraction: progress(0.2 + 0.7 * fraction)))
     asm.add(decoder.finish())
     asm.add_blocks(decoder.blocks(index.columns))
     last = index.last_record()

@@ -289,17 +289,6 @@ class TlogColumns:
     leftover: int  # bytes left unparsed in the buffer at the end of the file
     _columns: dict[str, np.ndarray] = field(default_factory=dict)
 
-    @property
-    def names(self) -> np.ndarray:
-        """Message type names per message ("BAD_DATA", "UNKNOWN_<id>" or the dialect's name), object array."""
-        layouts = dialect()
-        out = np.empty(self.kind.size, dtype=object)
-        out[self.kind == KIND_BAD] = "BAD_DATA"
-        for ident in np.unique(self.msgid[self.kind != KIND_BAD]):
-            rows = (self.msgid == ident) & (self.kind != KIND_BAD)
-            out[rows] = layouts[ident].name if ident in layouts else f"UNKNOWN_{ident}"
-        return out
-
     def counts(self) -> dict[str, int]:
         """Messages per type, as pymavlink's ``get_type()`` names them (BAD_DATA and UNKNOWN_<id> included)."""
         layouts = dialect()
@@ -324,13 +313,13 @@ class TlogColumns:
             return np.empty(0, dtype=np.int64)
         return np.flatnonzero((self.kind == KIND_MESSAGE) & (self.msgid == ident))
 
-    def columns(self, name: str, rows: np.ndarray | None = None) -> np.ndarray:
-        """The messages of dialect type ``name`` (all, or those at positions ``rows``) as one structured
-        array (module docstring); all of them are decoded once and kept."""
-        if rows is None and name in self._columns:
+    def columns(self, name: str) -> np.ndarray:
+        """The messages of dialect type ``name`` as one structured array (module docstring), decoded once
+        and kept."""
+        if name in self._columns:
             return self._columns[name]
         layout = dialect()[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")]
-        picked = self.rows_of(name) if rows is None else np.asarray(rows, dtype=np.int64)
+        picked = self.rows_of(name)
         out = np.zeros(picked.size, dtype=layout.dtype)
         raw = out.view(np.uint8).reshape(picked.size, layout.dtype.itemsize)
         first = self.data[np.maximum(self.packet[picked], 0)]  # start byte (pool packets: fixed below)
@@ -343,8 +332,7 @@ class TlogColumns:
         out["_index"] = picked
         out["_timestamp"] = self.timestamp[picked]
         out["_sysid"], out["_compid"], out["_seq"] = self.sysid[picked], self.compid[picked], self.seq[picked]
-        if rows is None:
-            self._columns[name] = out
+        self._columns[name] = out
         return out
 
     def packet_bytes(self, row: int) -> bytes:

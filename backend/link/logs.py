@@ -5,8 +5,13 @@ a PX4 ULog (.ulg), or a gzip of any of them (decompressed to a temporary file, s
 pyulog read files). The format is chosen by content (gzip 1f 8b, ULog "ULog" magic, DataFlash A3 95,
 a tlog's MAVLink start byte FE/FD after its 8-byte timestamp), then by extension.
 
-Messages go through the decoders of :mod:`backend.link.decode` (units are converted there), and the
-records are gathered into columns:
+.tlog and .bin are read by the columnar readers (:mod:`backend.link.tlog_columns`,
+:mod:`backend.link.dataflash_columns`: the whole file framed or indexed at once, one structured array
+per message type) and decoded by :mod:`backend.link.columnar` - the decoders of
+:mod:`backend.link.decode` (units are converted there), with the high-rate streams converted in bulk.
+``read_log(path, reference=True)`` reads them with pymavlink one message at a time instead (the
+reference the columnar path is tested equal to; also the fallback for a dialect the columnar reader
+cannot lay out). ULog is read by pyulog. The records are gathered into columns:
 
 * ``sensors`` - :class:`~estimators.samples.SensorLog`, time-ordered per stream, ``t`` in s on the log's
   own boot clock (DataFlash TimeUS/1e6 or TimeMS/1e3, MAVLink time_boot_ms/1e3 kept monotonic across a

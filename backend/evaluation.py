@@ -223,8 +223,9 @@ def format_report(ev: Evaluation) -> str:
         rows.append((f"gyro bias error {after:.0f} s after launch", f"{error:.3f} deg/s", ""))
     rows.append((f"  largest from {BIAS_DEADLINE:.0f} s on", f"{ev.bias_error_after_deadline:.3f} deg/s",
                  "< 0.05 deg/s"))
-    rows.append(("  reported converged", "never" if ev.bias_converged_at is None else
-                 f"{ev.bias_converged_at:.0f} s after launch", ""))
+    at = ev.bias_converged_at
+    rows.append(("  reported converged", "never" if at is None else
+                 f"{abs(at):.0f} s {'after' if at >= 0.0 else 'before'} launch", ""))
     cal = ev.calibrations
     rows += [
         ("gyro bias (calibrated)", " ".join(f"{np.degrees(b):+.3f}" for b in cal.gyro.offset) + " deg/s", ""),

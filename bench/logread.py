@@ -234,11 +234,15 @@ def write_seconds(out: Path) -> tuple[float, float]:
 
 
 def warm_up(tlog: Path, dataflash: Path) -> None:
-    """Compile (and cache) the numba kernels and run each path once on a short copy, outside the timings."""
-    from backend.link import dataflash_columns, tlog_columns
+    """Compile (and cache) the numba kernels on a short copy of each file, read as the readers read files
+    (a read-only memory map: numba compiles that signature apart), outside the timings."""
+    from backend.link.logs import read_log
 
-    tlog_columns.frame_tlog(np.fromfile(tlog, dtype=np.uint8, count=200_000))
-    dataflash_columns.index_dataflash(np.fromfile(dataflash, dtype=np.uint8, count=200_000))
+    for path in (tlog, dataflash):
+        head = BENCH_DIR / f"head{path.suffix}"
+        head.write_bytes(path.read_bytes()[:2_000_000])
+        read_log(head)
+        head.unlink()
 
 
 def run() -> dict:

@@ -63,6 +63,15 @@ class _Gathered:
     times: list[float] | np.ndarray = field(default_factory=list)
 
 
+def _select(columns: Columns, mtype: str, rows: np.ndarray) -> np.ndarray:
+    """The rows of ``columns(mtype)`` whose ``_index`` is in ``rows`` (ascending): the array itself when
+    that is all of them (no copy), else a copy of those rows."""
+    all_rows = columns(mtype)
+    if rows.size == all_rows.size:
+        return all_rows
+    return all_rows[np.searchsorted(all_rows["_index"], rows)]
+
+
 def _xyz(cols: np.ndarray, names: tuple[str, str, str], scale: float = 1.0) -> np.ndarray:
     """(N, 3) float64 of three fields times ``scale`` (decode.py's ``_vec``, in bulk)."""
     return np.column_stack([cols[n].astype(np.float64) * scale for n in names]).reshape(-1, 3)
@@ -175,8 +184,7 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
             if mtype == "imu":
                 self._bulk_imu(out, columns, np.asarray(self._imu_types), rows, t)
                 continue
-            all_rows = columns(mtype)
-            getattr(self, "_bulk_" + mtype.lower())(out, mtype, all_rows[np.searchsorted(all_rows["_index"], rows)], t)
+            getattr(self, "_bulk_" + mtype.lower())(out, mtype, _select(columns, mtype, rows), t)
         return out
 
     def _bulk_imu(self, out: dict[str, Block], columns: Columns, types: np.ndarray, rows: np.ndarray,
@@ -186,8 +194,7 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
         has_mag = np.ones(n, dtype=bool)
         for mtype in np.unique(types).tolist():
             mine = types == mtype
-            all_rows = columns(mtype)
-            c = all_rows[np.searchsorted(all_rows["_index"], rows[mine])]
+            c = _select(columns, mtype, rows[mine])
             if mtype == "HIGHRES_IMU":
                 gyro[mine], accel[mine] = _xyz(c, ("xgyro", "ygyro", "zgyro")), _xyz(c, ("xacc", "yacc", "zacc"))
                 mag[mine] = _xyz(c, ("xmag", "ymag", "zmag"))
@@ -308,8 +315,7 @@ class ColumnarDataflashDecoder(DataflashDecoder, _BlockBuilder):
         for mtype, g in self.gathered.items():
             if not len(g.rows):
                 continue
-            all_rows = columns(mtype)
-            cols = all_rows[np.searchsorted(all_rows["_index"], np.asarray(g.rows, dtype=np.int64))]
+            cols = _select(columns, mtype, np.asarray(g.rows, dtype=np.int64))
             kind = "ekf" if mtype in EKF_SOURCES else "attitude" if mtype in ("ATT", "AHR2") else mtype.lower()
             getattr(self, "_bulk_" + kind)(out, mtype, cols, np.asarray(g.times, dtype=np.float64))
         return out

@@ -218,6 +218,10 @@ class DataflashColumns:
         self._columns[name] = out
         return out
 
+    def release(self) -> None:
+        """Drop the decoded columns kept by ``columns`` (they are decoded again if asked for)."""
+        self._columns.clear()
+
     def last_record(self) -> tuple[int, Format] | None:
         """(offset, format) of the last indexed record of a known format, None if none."""
         known = np.flatnonzero(np.isin(self.types, np.fromiter(self.formats, dtype=np.int64)))

@@ -403,6 +403,7 @@ def _read_tlog(path: Path, progress: _Progress, name: str) -> _Read:
         if i % PROGRESS_EVERY == 0:
             progress(0.2 + 0.7 * i / total)
     asm.add_blocks(decoder.blocks(frames.columns))
+    frames.release()
     good = np.flatnonzero(frames.kind != tlog_columns.KIND_BAD)  # (a cut message at the end is BAD_DATA)
     end = int(frames.end[good[-1]]) if good.size else 0
     return _tlog_read(decoder, asm, frames.counts(), end, frames.size, name, None)
@@ -463,6 +464,7 @@ def _read_dataflash(path: Path, progress: _Progress, name: str) -> _Read:
     asm.add(decoder.read(index, lambda fraction: progress(0.2 + 0.7 * fraction)))
     asm.add(decoder.finish())
     asm.add_blocks(decoder.blocks(index.columns))
+    index.release()
     last = index.last_record()
     notes = []
     if index.stopped_at < index.size:

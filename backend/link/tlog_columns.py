@@ -335,6 +335,10 @@ class TlogColumns:
         self._columns[name] = out
         return out
 
+    def release(self) -> None:
+        """Drop the decoded columns kept by ``columns`` (they are decoded again if asked for)."""
+        self._columns.clear()
+
     def packet_bytes(self, row: int) -> bytes:
         """The whole packet of message ``row`` (not for BAD_DATA, whose bytes are not kept)."""
         p = int(self.packet[row])

@@ -7,7 +7,8 @@ sample for the latest state; history rows decimated to ``history_rate_hz`` and o
 ``trajectory_rate_hz``, both in vehicle time); the vehicle's own estimate, truth, heartbeats and status
 texts go to the store as they are; whether a vehicle's inputs allow a trustworthy estimate is checked as
 they arrive (:class:`~backend.input_check.LiveInputMonitor`, the rule of ``wingbeat analyze``'s warnings) and
-the warnings are in its snapshot. A ``Reboot`` starts the vehicle's pipeline again. Magnetic declination (DESIGN: the vehicle's own, else the World
+the warnings are in its snapshot. A ``Reboot`` starts the vehicle's pipeline again. Magnetic declination
+(DESIGN: the vehicle's own, else the World
 Magnetic Model at the first fix): a ``Declination`` record (a link's COMPASS_DEC / SENSOR_OFFSETS, a
 replayed log's) is applied to the vehicle's pipeline at once and kept for it across ``reset``; a vehicle
 without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix (dated now: samples carry no

@@ -143,7 +143,7 @@ class StateStore:
         self._capacity = max(1, math.ceil(history_s * history_rate_hz))
         self._lock = threading.Lock()
         self._vehicles: dict[int, _Vehicle] = {}
-        self._primary: int | None = None  # the sysid last written: the default vehicle of readers
+        self._primary: int | None = None  # the sysid first written: the default vehicle of readers (stable)
         self._link: dict[str, Any] | None = None
         self._commands: list[dict[str, Any]] = []  # newest first, as the command service published them
 
@@ -152,7 +152,8 @@ class StateStore:
         v = self._vehicles.get(sysid)
         if v is None:
             v = self._vehicles[sysid] = _Vehicle(RingBuffer(self._capacity, len(HISTORY_COLUMNS)))
-        self._primary = sysid
+            if self._primary is None:  # a second vehicle never takes the default over (commands follow it)
+                self._primary = sysid
         return v
 
     def set_state(self, sysid: int, state: VehicleState) -> None:
@@ -244,7 +245,7 @@ class StateStore:
             return self._commands[:limit]
 
     def sysids(self) -> list[int]:
-        """Known system ids, the default (last written) first."""
+        """Known system ids, the default (first written) first."""
         with self._lock:
             rest = sorted(s for s in self._vehicles if s != self._primary)
             return rest if self._primary is None else [self._primary, *rest]
@@ -267,7 +268,7 @@ class StateStore:
         return out
 
     def snapshot(self, sysid: int | None = None) -> dict[str, Any] | None:
-        """The latest of one vehicle (default: the last written), ours and onboard side by side, or None.
+        """The latest of one vehicle (default: the first written), ours and onboard side by side, or None.
 
         ``crosscheck_deg``: total angle between our attitude and the onboard one (deg), None until both.
         ``declination``: {"rad", "source"} the pipeline uses (``set_declination``), None until one is chosen

@@ -1,15 +1,18 @@
 """Commands to the vehicle: set a flight mode, calibrate a sensor, cancel a compass calibration; read the
 commands and their results; the modes a vehicle offers.
 
-    POST /api/commands {"kind": "mode", "mode": "LOITER"}                       (token required)
+    POST /api/commands {"kind": "mode", "mode": "LOITER", "confirm": true}      (token required)
     POST /api/commands {"kind": "calibrate", "sensor": "gyro", "confirm": true}   (gyro, accel, baro, mag)
+    POST /api/commands {"kind": "accept_mag_cal"}      (save the compass fit the operator has seen)
     POST /api/commands {"kind": "cancel_mag_cal"}
     GET  /api/commands, GET /api/commands/{id}, GET /api/modes?sysid=
 
-Every POST takes an optional ``sysid`` (default: the first vehicle heard on the link) and answers 201 with
+Every POST takes a ``sysid`` (optional while one vehicle is on the link; with several, 409 without it) and
+answers 201 with
 the command's record (``backend.link.commands.CommandRecord``, state "queued"); its progress and result
 follow in the telemetry frames (``commands``) and in ``GET /api/commands/{id}``. Calibrations need
-``"confirm": true`` (428 otherwise): the vehicle must be still and disarmed. Only a live link takes
+``"confirm": true`` (428 otherwise): the vehicle must be still and disarmed; so do mode changes (the vehicle flies
+the new mode at once). Only a live link takes
 commands (409 for a log replay or without a source); 409 too while a command of the same MAV_CMD is in
 flight on that vehicle or when the vehicle is lost; 422 for an unknown mode.
 """
@@ -41,7 +44,7 @@ COMMANDS_KEPT = CommandSettings().keep  # what GET /api/commands can list
 class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    sysid: int | None = Field(None, ge=1, le=255, description="target vehicle; default: the first heard")
+    sysid: int | None = Field(None, ge=1, le=255, description="target vehicle; needed when several are on the link")
     confirm: bool = Field(False, description="the user confirmed a dangerous command (calibrations need it)")
 
 
@@ -60,12 +63,19 @@ class CalibrateRequest(_Request):
 
 
 class CancelMagCalRequest(_Request):
-    """Cancel the running compass calibration."""
+    """Cancel the running compass calibration (or throw its fit away)."""
 
     kind: Literal["cancel_mag_cal"]
 
 
-CommandRequest = Annotated[ModeRequest | CalibrateRequest | CancelMagCalRequest, Field(discriminator="kind")]
+class AcceptMagCalRequest(_Request):
+    """Save the compass fit (the calibration's state "fitted": its fitness was shown to the operator)."""
+
+    kind: Literal["accept_mag_cal"]
+
+
+AnyRequest = ModeRequest | CalibrateRequest | CancelMagCalRequest | AcceptMagCalRequest
+CommandRequest = Annotated[AnyRequest, Field(discriminator="kind")]
 
 SENSOR_WORDS: dict[Sensor, str] = {"gyro": "gyroscopes", "accel": "accelerometers", "baro": "barometer",
                                    "mag": "compass"}
@@ -80,7 +90,10 @@ def get_commands(sources: Sources) -> CommandService:
     return service
 
 
-def _confirmed(body: ModeRequest | CalibrateRequest | CancelMagCalRequest) -> None:
+def _confirmed(body: AnyRequest) -> None:
+    if isinstance(body, ModeRequest) and not body.confirm:
+        raise HTTPException(428, f"changing the flight mode to {body.mode} needs \"confirm\": true - the vehicle "
+                                 "flies it at once")
     if isinstance(body, CalibrateRequest) and not body.confirm:
         raise HTTPException(428, f"calibrating the {SENSOR_WORDS[body.sensor]} needs \"confirm\": true - the vehicle "
                                  "must be still and disarmed (ArduPilot refuses calibration while armed)")
@@ -89,7 +102,7 @@ def _confirmed(body: ModeRequest | CalibrateRequest | CancelMagCalRequest) -> No
 @router.post("/commands", status_code=201, responses={
     409: {"model": Problem, "description": "no live link, the vehicle is lost, or a command of that MAV_CMD is "
                                            "in flight"},
-    428: {"model": Problem, "description": "a calibration without \"confirm\": true"}})
+    428: {"model": Problem, "description": "a mode change or calibration without \"confirm\": true"}})
 def submit(body: CommandRequest, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
     """Send a command to the vehicle; 201 with its record (state "queued"; results follow in the frames)."""
     _confirmed(body)
@@ -99,6 +112,8 @@ def submit(body: CommandRequest, sources: SourcesDep, _: TokenDep) -> dict[str, 
             record = service.submit_mode(body.mode, body.sysid)
         elif isinstance(body, CalibrateRequest):
             record = service.submit_calibration(body.sensor, body.sysid)
+        elif isinstance(body, AcceptMagCalRequest):
+            record = service.accept_mag_cal(body.sysid)
         else:
             record = service.submit_cancel_mag_cal(body.sysid)
     except CommandInvalid as exc:

@@ -4,7 +4,7 @@ The WebSocket pushes one JSON frame per tick of ``settings.ws_rate_hz`` to every
 ``{"type": "telemetry", "seq", "dropped", "time", "link", "vehicle", "commands", "vehicles", "trajectory"}``
 where ``link`` is the source's health (``kind`` "link" | "log"; for a log ``link.replay`` is the status of
 ``GET /api/replay``), ``vehicle`` the snapshot of ``GET /api/state`` of the client's vehicle
-(``?sysid=N``; default: the last heard), ``commands`` the newest ``COMMANDS_IN_FRAME`` commands of every
+(``?sysid=N``; default: the first heard), ``commands`` the newest ``COMMANDS_IN_FRAME`` commands of every
 vehicle (as ``GET /api/commands``: the dashboard needs no polling), ``vehicles`` the list of
 ``GET /api/vehicles`` (for a picker) and ``trajectory`` that vehicle's points since the client's cursor (as
 ``GET /api/trajectory``; connect with ``?cursor=K`` to resume). One :class:`TelemetryHub` task takes the
@@ -43,7 +43,7 @@ router = APIRouter(responses=PROBLEM_RESPONSES)
 
 TRAJECTORY_LIMIT = 10_000  # points per trajectory read (REST default and per WebSocket frame)
 
-SysidQuery = Annotated[int | None, Query(ge=0, le=255, description="vehicle system id; default: the last heard")]
+SysidQuery = Annotated[int | None, Query(ge=0, le=255, description="vehicle system id; default: the first heard")]
 
 
 class TelemetryHub:

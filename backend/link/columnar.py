@@ -38,6 +38,7 @@ from backend.link.decode import (
     Record,
     _clock_reading,
     _unit_q,
+    imu_instance,
 )
 from backend.link.record_views import iter_views, view_class
 from estimators import quaternion
@@ -162,7 +163,7 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
 
     def _gather_imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         """The source choice of ``MavlinkDecoder._imu`` (it must happen in order), then gather."""
-        if getattr(msg, "id", 0) != 0:
+        if imu_instance(msg, mtype) != 0:
             return
         if self._imu_chooser is not None and self._imu_allowed(mtype):
             self._imu_chooser.observe(mtype, t)

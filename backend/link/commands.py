@@ -8,7 +8,9 @@
 Lifecycle (the MAVLink command protocol, as ArduPilot answers it). A submitted command is ``queued``; the
 link thread's next pass (:meth:`CommandService.tick`, a LiveLink tick hook) sends its COMMAND_LONG:
 ``sent``, attempt 1. Without any answer within ``retry_interval`` s it is sent again with ``confirmation``
-1, 2, ... up to ``retries`` times, then it is ``timed_out`` ("no answer after N attempts"). The answer is
+1, 2, ... up to ``retries`` times, then it is ``timed_out`` ("no answer after N attempts"). Calibrations are
+never resent (ArduPilot does not take a resend for a retry: it would calibrate again): without an answer
+within ``calibration_timeout`` s they time out, saying so. The answer is
 the vehicle's COMMAND_ACK for that MAV_CMD:
 
 * IN_PROGRESS: ``in_progress`` (with the ack's progress %): no more retries, and the command has
@@ -19,8 +21,13 @@ the vehicle's COMMAND_ACK for that MAV_CMD:
   compass calibration").
 
 An ACK names the command, not the request, so one command per MAV_CMD is in flight per vehicle: a second
-is refused (:class:`CommandRefused`), and a late ACK of an earlier attempt answers the one in flight. A
-vehicle the link reports lost (no HEARTBEAT for ``lost_after`` s) times its commands out with that reason.
+is refused (:class:`CommandRefused`), and a late ACK of an earlier attempt answers the one in flight. The
+target is the vehicle asked for; without a sysid, the only vehicle on the link (with several, the caller
+must say which: a new vehicle never changes where a command goes). While the link reports the vehicle
+lost (no HEARTBEAT for ``lost_after`` s) its open commands wait, saying so, and nothing is sent; when it
+comes back within ``lost_timeout`` s they are reconciled - a mode is resent if unanswered and confirmed by
+the next HEARTBEAT, a calibration waits for its ACK, a compass calibration for its progress - else they
+time out with that reason.
 
 Modes: MAV_CMD_DO_SET_MODE, param1 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 the custom mode, named from
 pymavlink's table of the vehicle's firmware by its HEARTBEAT (:func:`~backend.link.decode.mode_table`: every
@@ -30,16 +37,15 @@ INITIALISING is held (``queued``, saying so) until a HEARTBEAT shows it booted: 
 sets the mode of its RC switch anyway. After the ACK the next HEARTBEAT confirms it (``confirmed``), and
 the HEARTBEATs of the next ``mode_watch`` s are watched: a vehicle that moves away by itself (ArduPlane's
 RC mode switch after boot, AUTO without a mission falling back to RTL) turns ``confirmed`` False with
-"reverted to MANUAL". A HEARTBEAT that shows the asked mode before any ACK does not accept the command (an RC mode switch
-does that too): only the ACK does, or, for a vehicle that never acks, the last retry passing while the
+"reverted to MANUAL". A HEARTBEAT that shows the asked mode before any ACK does not accept the command (an RC
+mode switch does that too): only the ACK does, or, for a vehicle that never acks, the last retry passing while the
 HEARTBEAT shows it ("confirmed by HEARTBEAT").
 
 Calibrations (MAV_CMD_PREFLIGHT_CALIBRATION): gyro param1 = 1; barometer param3 = 1; accelerometer
 param5 = 4, ArduPilot's "simple" one-position calibration (offsets from a still, level vehicle) -
 param5 = 1 starts the 6-position dialogue (ACCELCAL_VEHICLE_POS messages, the GCS prompting each pose),
 which this dashboard does not drive, and 2 is board-level trim only. ArduPilot runs gyro and accel
-calibrations inside the command handler and acks only when done (a few s), and it does not recognise a
-resend as a retry (it would calibrate again), so these are resent only after ``calibration_retry_interval``.
+calibrations inside the command handler and acks only when done (a few s).
 A calibration is refused here (:class:`CommandRefused`) while the HEARTBEAT says the vehicle is armed (ArduPilot
 would answer FAILED and explain "Disarm to allow calibration" only after its ACK). The vehicle's STATUSTEXTs
 of the ``text_window`` s after a final ACK are still attached to the result: where the vehicle gives its
@@ -49,8 +55,10 @@ Compass (MAV_CMD_DO_START_MAG_CAL: all compasses, retry on failure, no autosave)
 lowest completion % of the compasses in MAG_CAL_PROGRESS (ArduPilot SITL stays at 0 % if the vehicle is not
 turned), each progress message extending the deadline; the MAG_CAL_REPORT of every compass seen ends it
 (``report``: per compass status, fitness and offsets mGauss, autosaved). All SUCCESS and not autosaved: the
-service sends MAV_CMD_DO_ACCEPT_MAG_CAL and the command is ``accepted`` on its ACK (ArduPilot then wants a
-reboot before arming). A failure is ``failed`` with the statuses. ``submit_cancel_mag_cal`` sends
+command is ``fitted`` and waits for the operator, who sees the fitness: :meth:`CommandService.accept_mag_cal`
+sends MAV_CMD_DO_ACCEPT_MAG_CAL and the command is ``accepted`` on its ACK (ArduPilot then wants a reboot
+before arming), or ``submit_cancel_mag_cal`` throws the fit away. A failure is ``failed`` with the statuses.
+``submit_cancel_mag_cal`` sends
 MAV_CMD_DO_CANCEL_MAG_CAL; its ACCEPTED ``cancelled`` the running compass calibration (ArduPilot then refuses
 to arm until rebooted: the result says so).
 
@@ -72,14 +80,22 @@ from dataclasses import asdict, dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal, Protocol
 
-from backend.link.decode import CommandAck, Heartbeat, MagCalProgress, MagCalReport, firmware_family, mavlink, mode_table
+from backend.link.decode import (
+    CommandAck,
+    Heartbeat,
+    MagCalProgress,
+    MagCalReport,
+    firmware_family,
+    mavlink,
+    mode_table,
+)
 
 log = logging.getLogger(__name__)
 
 CommandKind = Literal["mode", "calibrate", "cancel_mag_cal"]
 Sensor = Literal["gyro", "accel", "baro", "mag"]
-CommandState = Literal["queued", "sent", "in_progress", "accepted", "denied", "unsupported", "temporarily_rejected",
-                       "failed", "cancelled", "timed_out"]
+CommandState = Literal["queued", "sent", "in_progress", "fitted", "accepted", "denied", "unsupported",
+                       "temporarily_rejected", "failed", "cancelled", "timed_out"]
 FINAL_STATES: frozenset[str] = frozenset({"accepted", "denied", "unsupported", "temporarily_rejected", "failed",
                                           "cancelled", "timed_out"})
 SENSORS: tuple[Sensor, ...] = ("gyro", "accel", "baro", "mag")
@@ -151,14 +167,16 @@ class CommandSettings:
 
     retry_interval: float = 1.5  # without any answer, before the command is sent again
     retries: int = 3  # resends after the first attempt
-    calibration_retry_interval: float = 5.0  # the same for gyro and accel calibrations (ArduPilot acks when done)
+    calibration_timeout: float = 30.0  # a calibration (never resent) without any answer times out then
     progress_timeout: float = 30.0  # after an IN_PROGRESS or MAG_CAL_PROGRESS, before a running command times out
     mode_watch: float = 3.0  # after a mode's confirmation: HEARTBEATs watched for the vehicle moving away by itself
+    lost_timeout: float = 30.0  # open commands of a lost vehicle wait this long for it to come back
     text_window: float = 1.5  # after a final ACK: the vehicle's STATUSTEXTs still attached (its reason comes late)
     keep: int = 50
 
     def __post_init__(self) -> None:
-        for name in ("retry_interval", "calibration_retry_interval", "progress_timeout", "mode_watch", "text_window"):
+        for name in ("retry_interval", "calibration_timeout", "progress_timeout", "mode_watch", "lost_timeout",
+                     "text_window"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"CommandSettings.{name} must be a finite number of s > 0, got {value!r}")
@@ -255,6 +273,8 @@ class _Command:
     result_text: str = ""  # finished: the result in words, before the vehicle's texts are added
     hint: str = ""  # finished: this station's reading of the result, shown when the vehicle gives no reason
     held_for_boot: bool = False  # mode: queued until the vehicle leaves INITIALISING
+    resend: bool = True  # False: sent once only (calibrations)
+    lost_since: float | None = None  # monotonic s: the vehicle is lost, the command waits for it
     shown: bool = False  # mode: a HEARTBEAT showed it before any ACK
     compasses: dict[int, int] = field(default_factory=dict)  # mag: compass id -> completion %
     reports: dict[int, dict[str, Any]] = field(default_factory=dict)  # mag: compass id -> its report
@@ -269,6 +289,11 @@ class _Command:
     def waiting(self) -> bool:
         """Sent and waiting for an ACK of ``command`` (not a compass calibration collecting samples)."""
         return self.state == "sent" or (self.state == "in_progress" and self.tries > 0)
+
+    @property
+    def collecting(self) -> bool:
+        """A compass calibration the vehicle still runs or whose fit waits for the operator."""
+        return self.state in ("in_progress", "fitted") and self.command == mavlink.MAV_CMD_DO_START_MAG_CAL
 
     def record(self) -> CommandRecord:
         report = None
@@ -339,19 +364,34 @@ class CommandService:
             if hb is not None and hb.armed:
                 raise CommandRefused(f"vehicle {target[0]} is armed: calibration is done disarmed (ArduPilot refuses "
                                      "it armed, \"Disarm to allow calibration\"): disarm first")
+            timeout = self.settings.calibration_timeout
             if sensor == "mag":
-                # mask 0 = every compass, retry on failure, no autosave (the service accepts), no delay, no reboot
+                # mask 0 = every compass, retry on failure, no autosave (the operator accepts), no delay, no reboot
                 c = self._add("calibrate", {"sensor": sensor}, target, mavlink.MAV_CMD_DO_START_MAG_CAL,
                               (0.0, 1.0, 0.0, 0.0, 0.0),
-                              frozenset({mavlink.MAV_CMD_DO_START_MAG_CAL, mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL}),
-                              self.settings.retry_interval)
+                              frozenset({mavlink.MAV_CMD_DO_START_MAG_CAL, mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL}), timeout)
             else:
                 p = {"gyro": (1.0, 0.0, 0.0, 0.0, 0.0), "baro": (0.0, 0.0, 1.0, 0.0, 0.0),
                      "accel": (0.0, 0.0, 0.0, 0.0, 4.0)}[sensor]
-                s = self.settings
-                interval = s.retry_interval if sensor == "baro" else s.calibration_retry_interval
                 c = self._add("calibrate", {"sensor": sensor}, target, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, p,
-                              frozenset({mavlink.MAV_CMD_PREFLIGHT_CALIBRATION}), interval)
+                              frozenset({mavlink.MAV_CMD_PREFLIGHT_CALIBRATION}), timeout)
+            c.resend = False
+            return self._changed(c)
+
+    def accept_mag_cal(self, sysid: int | None = None) -> CommandRecord:
+        """Save the compass fit the operator has seen (a ``fitted`` calibration): MAV_CMD_DO_ACCEPT_MAG_CAL."""
+        now = self.clock()
+        with self._lock:
+            target = self._target(sysid)
+            c = self._mag_cal(target[0])
+            if c is None or c.state != "fitted":
+                raise CommandRefused(f"vehicle {target[0]} has no compass fit waiting to be accepted"
+                                     + ("" if c is None else f" (its calibration is {c.state.replace('_', ' ')})"))
+            c.command, c.mav_params, c.tries, c.result = mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, (0.0,), 0, None
+            c.state = "sent"
+            c.retry_interval, c.resend = self.settings.retry_interval, True
+            c.text = f"accepted by the operator, saving: {c.summary}"
+            self._send(c, now)
             return self._changed(c)
 
     def submit_cancel_mag_cal(self, sysid: int | None = None) -> CommandRecord:
@@ -383,12 +423,14 @@ class CommandService:
             changed = False
             for c in open_:
                 if c.target[0] not in up:
-                    lost_after = getattr(self.link.settings, "lost_after", None)
-                    since = f" for {lost_after:g} s" if lost_after else ""
-                    self._finish(c, "timed_out", f"link lost: no HEARTBEAT from vehicle {c.target[0]}{since}")
-                elif c.held_for_boot:
+                    changed |= self._lost(c, now)
                     continue
-                elif c.state == "queued" or c.state == "sent" and now >= c.next_send:
+                if c.lost_since is not None:
+                    self._back(c, now)
+                    changed = True
+                if c.held_for_boot or c.state == "fitted":
+                    continue
+                if c.state == "queued" or c.state == "sent" and now >= c.next_send:
                     self._send(c, now)
                 elif c.state == "in_progress" and now >= c.deadline:
                     self._finish(c, "timed_out", f"no progress for {self.settings.progress_timeout:g} s "
@@ -470,7 +512,7 @@ class CommandService:
         now = self.clock()
         with self._lock:
             c = self._mag_cal(sysid)
-            if c is None or c.command != mavlink.MAV_CMD_DO_START_MAG_CAL:
+            if c is None or c.command != mavlink.MAV_CMD_DO_START_MAG_CAL or c.state == "fitted":
                 return
             c.compasses[progress.compass_id] = progress.completion_pct
             c.progress = float(min(c.compasses.values()))
@@ -482,8 +524,7 @@ class CommandService:
             self._publish()
 
     def on_mag_report(self, sysid: int, report: MagCalReport) -> None:
-        """A MAG_CAL_REPORT of vehicle ``sysid``: one compass is done; when all are, the result (and the accept)."""
-        now = self.clock()
+        """A MAG_CAL_REPORT of vehicle ``sysid``: one compass is done; when all are, the fit for the operator."""
         with self._lock:
             c = self._mag_cal(sysid)
             if c is None or c.command != mavlink.MAV_CMD_DO_START_MAG_CAL:
@@ -507,11 +548,9 @@ class CommandService:
             elif all(r["autosaved"] for r in c.reports.values()):
                 c.saved, c.progress = True, 100.0
                 self._finish(c, "accepted", f"saved by the vehicle: {summary}; {_REBOOT}")
-            else:  # the vehicle waits for the GCS to accept the result
-                c.progress, c.text = 100.0, f"done, saving: {summary}"
-                c.command, c.mav_params, c.tries, c.state = mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, (0.0,), 0, "sent"
-                c.result = None
-                self._send(c, now)
+            elif c.state != "fitted":  # the vehicle waits for the GCS to accept the result: the operator decides
+                c.progress, c.state = 100.0, "fitted"
+                c.text = f"fit done: {summary}; accept to save it, or cancel"
             self._publish()
 
     # ------------------------------------------------------------------ helpers (lock held)
@@ -525,9 +564,13 @@ class CommandService:
     def _target(self, sysid: int | None) -> tuple[int, int]:
         health = self.link.health
         if sysid is None:
-            if health.vehicle is None:
+            heard = list(self.link.router.vehicles)
+            if not heard:
                 raise CommandRefused("no vehicle heard on the link yet")
-            sysid = health.vehicle[0]
+            if len(heard) > 1:
+                raise CommandRefused(f"{len(heard)} vehicles on the link ({', '.join(map(str, heard))}): say which "
+                                     "one (sysid)")
+            sysid = heard[0]
         target = self.link.router.vehicles.get(sysid)
         if target is None:
             raise CommandRefused(f"no vehicle {sysid} heard on the link")
@@ -555,8 +598,37 @@ class CommandService:
         self._publish()
         return c.record()
 
+    def _lost(self, c: _Command, now: float) -> bool:
+        """(lock held) ``c``'s vehicle is lost: it waits, nothing is sent; True when its record changed."""
+        if c.lost_since is None:
+            c.lost_since = now
+            c.text = (f"link lost (no HEARTBEAT from vehicle {c.target[0]}): waiting up to "
+                      f"{self.settings.lost_timeout:g} s for it to come back; nothing is sent meanwhile")
+            c.updated = time.time()
+            return True
+        if now - c.lost_since > self.settings.lost_timeout:
+            self._finish(c, "timed_out", f"link lost: no HEARTBEAT from vehicle {c.target[0]} for "
+                                         f"{self.settings.lost_timeout:g} s; the result is unknown")
+            return True
+        return False
+
+    def _back(self, c: _Command, now: float) -> None:
+        """(lock held) ``c``'s vehicle is heard again: reconcile - its deadlines move by the outage, a mode
+        unanswered is resent (and its HEARTBEAT confirms it), a calibration waits for its ACK or progress."""
+        outage = now - (c.lost_since or now)
+        c.lost_since = None
+        c.next_send, c.deadline = c.next_send + outage, c.deadline + outage
+        if c.resend and c.state == "sent":
+            c.next_send, c.tries = now, min(c.tries, self.settings.retries)  # one more try at once
+        c.text = f"link back after {outage:.1f} s: " + ("waiting for its answer" if c.state != "queued" else "sending")
+        c.updated = time.time()
+
     def _send(self, c: _Command, now: float) -> None:
         """(Re)send the COMMAND_LONG of ``c``, or time it out after its last retry."""
+        if c.tries and not c.resend:
+            self._finish(c, "timed_out", f"no answer within {c.retry_interval:g} s; not sent again (ArduPilot would "
+                                         "calibrate again): check the vehicle before trying again")
+            return
         if c.tries > self.settings.retries:
             waited = c.tries * c.retry_interval
             if c.shown:  # a vehicle that never acks modes
@@ -692,7 +764,8 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dic
     else:
         autopilot = mav_type = current = None
     names = mode_names(autopilot, mav_type)
-    return {"sysid": sysid, "autopilot": autopilot, "mav_type": mav_type, "family": firmware_family(autopilot, mav_type),
+    return {"sysid": sysid, "autopilot": autopilot, "mav_type": mav_type,
+            "family": firmware_family(autopilot, mav_type),
             "modes": [{"number": n, "name": name} for n, name in names.items()], "current": current}
 
 

@@ -92,6 +92,14 @@ ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 # SCALED_IMU2/3 the second and third (used only when nothing of the first IMU is streamed).
 IMU_PREFERENCE = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3")
 HIGHRES_MAG_UPDATED = 0b111 << 6  # HIGHRES_IMU fields_updated bits of xmag, ymag, zmag
+_IMU_WITH_INSTANCE = frozenset(name for name in IMU_PREFERENCE
+                               if "id" in getattr(mavlink, f"MAVLink_{name.lower()}_message").fieldnames)
+
+
+def imu_instance(msg: Any, mtype: str) -> int:
+    """Which IMU of the board an IMU message is of (its ``id`` field, MAVLink 2; 0 = the first). Not a
+    plain ``msg.id``: on a message without that field it is pymavlink's message id (SCALED_IMU: 26)."""
+    return int(getattr(msg, "id", 0)) if mtype in _IMU_WITH_INSTANCE else 0
 NULL_ISLAND_DEGE7 = 100_000  # |lat| and |lon| below 0.01 deg: a position an EKF reports before it has an origin
 
 
@@ -637,7 +645,7 @@ class MavlinkDecoder:
             self.imu_switches.append((t, best))
 
     def _imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
-        if getattr(msg, "id", 0) != 0:
+        if imu_instance(msg, mtype) != 0:
             return
         if self._imu_chooser is not None and self._imu_allowed(mtype):
             self._imu_chooser.observe(mtype, t)
@@ -1129,4 +1137,4 @@ __all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "Command
            "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MagCalProgress", "MagCalReport",
            "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter", "OnboardAttitude", "OnboardLocal",
            "OnboardPosition", "Parameter", "Reboot", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag",
-           "firmware_family", "is_initialising", "mavlink", "mode_table", "ulog_firmware"]
+           "firmware_family", "imu_instance", "is_initialising", "mavlink", "mode_table", "ulog_firmware"]

@@ -1,6 +1,7 @@
 // The Commands panel: the flight-mode select (GET /api/modes of the streamed vehicle) and "Set mode", the
 // sensor calibrations, each behind a confirmation (the vehicle must be still and disarmed), the compass
-// calibration's progress and its cancel, and the command log. The records come in every telemetry frame
+// calibration's progress, its fit to accept (after seeing its fitness) or cancel, and the command log. Every
+// command names its vehicle: the one shown (the picker's), written on the panel and in each confirmation. The records come in every telemetry frame
 // (``commands``), so nothing polls. The controls are disabled unless the source is a live link with a vehicle.
 
 import { fetchModes, problemText, submitCommand } from "./api";
@@ -26,6 +27,11 @@ export function describe(r: CommandRecord): string {
   return "cancel compass calibration";
 }
 
+/** The newest compass calibration of ``sysid`` among ``records`` (newest first). */
+function magCalibration(records: CommandRecord[], sysid: number | null): CommandRecord | undefined {
+  return records.find((r) => r.sysid === sysid && r.kind === "calibrate" && r.params.sensor === "mag");
+}
+
 function span(className: string, text: string): HTMLSpanElement {
   return Object.assign(document.createElement("span"), { className, textContent: text });
 }
@@ -35,6 +41,8 @@ export class CommandsPanel {
   private readonly modeSelect = byId<HTMLSelectElement>("mode-select");
   private readonly modeSet = byId<HTMLButtonElement>("mode-set");
   private readonly magProgress = byId<HTMLProgressElement>("mag-cal-progress");
+  private readonly magAccept = byId<HTMLButtonElement>("cal-mag-accept");
+  private magFit = ""; // the fitted compass calibration's text, shown in the accept confirmation
   private readonly log = byId<HTMLUListElement>("command-log");
   private readonly error = byId("command-error");
   private sysid: number | null = null;
@@ -44,9 +52,15 @@ export class CommandsPanel {
   /** ``token``: the API token to send (the link form's field). */
   constructor(private readonly token: () => string) {
     this.modeSet.addEventListener("click", () => {
-      if (this.sysid != null && this.modeSelect.value) {
-        void this.send({ kind: "mode", mode: this.modeSelect.value, sysid: this.sysid });
-      }
+      const mode = this.modeSelect.value;
+      if (this.sysid == null || !mode) return;
+      if (!window.confirm(`Set vehicle ${this.sysid} to ${mode}?\n\nIt flies the new mode at once.`)) return;
+      void this.send({ kind: "mode", mode, confirm: true, sysid: this.sysid });
+    });
+    this.magAccept.addEventListener("click", () => {
+      if (this.sysid == null) return;
+      if (!window.confirm(`Save this compass fit on vehicle ${this.sysid}?\n\n${this.magFit}`)) return;
+      void this.send({ kind: "accept_mag_cal", sysid: this.sysid });
     });
     for (const sensor of Object.keys(SENSOR_WORDS) as Sensor[]) {
       byId(`cal-${sensor}`).addEventListener("click", () => this.calibrate(sensor));
@@ -65,6 +79,10 @@ export class CommandsPanel {
     this.sysid = vehicle?.sysid ?? null;
     this.controls.disabled = !live || this.sysid == null;
     this.controls.title = !live ? "commands need a live link (not a log replay)" : this.sysid == null ? "no vehicle yet" : "";
+    const target = this.sysid == null ? "-" : `to vehicle ${this.sysid}`;
+    if (byId("command-target").textContent !== target) byId("command-target").textContent = target;
+    const label = this.sysid == null ? "Set mode" : `Set mode of vehicle ${this.sysid}`;
+    if (this.modeSet.textContent !== label) this.modeSet.textContent = label;
     const key = hb && this.sysid != null ? `${this.sysid}/${hb.autopilot}/${hb.mav_type}` : "";
     if (live && key && key !== this.modesFor) {
       this.modesFor = key;
@@ -115,9 +133,11 @@ export class CommandsPanel {
     this.error.dataset.kind = kind;
   }
 
-  /** The progress of this vehicle's newest compass calibration. */
+  /** The progress of this vehicle's newest compass calibration, and its fit to accept. */
   private renderMagProgress(records: CommandRecord[]): void {
-    const mag = records.find((r) => r.sysid === this.sysid && r.kind === "calibrate" && r.params.sensor === "mag");
+    const mag = magCalibration(records, this.sysid);
+    this.magAccept.hidden = mag?.state !== "fitted";
+    this.magFit = mag?.state === "fitted" ? mag.text : "";
     const value = mag?.progress ?? 0;
     if (this.magProgress.value !== value) this.magProgress.value = value;
     this.magProgress.dataset.state = mag?.state ?? "none";

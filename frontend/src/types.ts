@@ -122,7 +122,7 @@ export interface Vehicle {
 }
 
 export type CommandState =
-  | "queued" | "sent" | "in_progress" | "accepted" | "denied" | "unsupported" | "temporarily_rejected"
+  | "queued" | "sent" | "in_progress" | "fitted" | "accepted" | "denied" | "unsupported" | "temporarily_rejected"
   | "failed" | "cancelled" | "timed_out";
 
 /** A command to the vehicle and its result (backend/link/commands.py CommandRecord); times Unix s. */
@@ -160,9 +160,10 @@ export interface ModeTable {
 
 /** POST /api/commands bodies. */
 export type CommandRequest =
-  | { kind: "mode"; mode: string | number; sysid?: number }
-  | { kind: "calibrate"; sensor: "gyro" | "accel" | "baro" | "mag"; confirm: boolean; sysid?: number }
-  | { kind: "cancel_mag_cal"; sysid?: number };
+  | { kind: "mode"; mode: string | number; confirm: boolean; sysid: number }
+  | { kind: "calibrate"; sensor: "gyro" | "accel" | "baro" | "mag"; confirm: boolean; sysid: number }
+  | { kind: "accept_mag_cal"; sysid: number }
+  | { kind: "cancel_mag_cal"; sysid: number };
 
 export interface TelemetryFrame {
   type: "telemetry";

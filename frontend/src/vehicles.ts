@@ -1,5 +1,5 @@
 // The vehicle picker: one option per vehicle the server knows (``vehicles`` of every frame) plus "auto"
-// (the server's default, the last heard). Picking one calls back with its sysid (null for auto).
+// (the server's default, the first heard: a new vehicle never takes over what the panels and commands follow). Picking one calls back with its sysid (null for auto).
 
 import { mavTypeName } from "./format";
 import type { VehicleSummary } from "./types";
@@ -19,7 +19,7 @@ export class VehiclePicker {
   /** The options for ``vehicles``; a picked vehicle no longer heard stays listed as "not heard". */
   render(vehicles: VehicleSummary[]): void {
     const picked = this.select.value;
-    const options: [string, string][] = [[AUTO, vehicles.length > 1 ? "auto (last heard)" : "auto"]];
+    const options: [string, string][] = [[AUTO, vehicles.length > 1 ? "auto (first heard)" : "auto"]];
     for (const v of vehicles) options.push([String(v.sysid), `${v.sysid}: ${mavTypeName(v.mav_type)}${v.armed ? ", armed" : ""}`]);
     if (picked !== AUTO && !vehicles.some((v) => String(v.sysid) === picked)) options.push([picked, `${picked}: not heard`]);
     const key = JSON.stringify(options);

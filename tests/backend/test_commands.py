@@ -10,6 +10,7 @@ import re
 import select
 import socket
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -42,7 +43,7 @@ from tests.waiting import wait_until
 RATES = {"HIGHRES_IMU": 10.0, "SCALED_PRESSURE": 5.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 5.0,
          "GLOBAL_POSITION_INT": 5.0, "SIMSTATE": 5.0}  # asked of the vehicle: light on the ingest
 WAIT = 20.0  # s, longest wait for a state (a deadline, not a timing assertion)
-FAST = CommandSettings(retry_interval=0.5, calibration_retry_interval=1.0)
+FAST = CommandSettings(retry_interval=1.0, calibration_timeout=10.0)
 SET_MODE, PREFLIGHT = mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION
 
 
@@ -67,7 +68,8 @@ def _packets(parser, data: bytes) -> list:
 class LossyRelay:
     """UDP between the vehicle (sending to ``port``) and a listening link on ``link_port``, both ways;
     drops the FIRST packet of each direction that ``drop_up`` (link -> vehicle) / ``drop_down`` (vehicle ->
-    link) match (a pymavlink message -> bool). ``dropped`` lists what it dropped."""
+    link) match (a pymavlink message -> bool), or every one with ``first_only`` False. ``dropped`` lists
+    what it dropped."""
 
     def __init__(self, link_port: int, drop_up: Callable | None = None, drop_down: Callable | None = None) -> None:
         self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -77,6 +79,7 @@ class LossyRelay:
         self.port = self.vehicle_side.getsockname()[1]
         self.link_addr = ("127.0.0.1", link_port)
         self.rules = {"up": drop_up, "down": drop_down}
+        self.first_only = True
         self.parsers = {"up": mavlink.MAVLink(None), "down": mavlink.MAVLink(None)}
         self.dropped: list = []
         self._vehicle_addr: tuple[str, int] | None = None
@@ -89,7 +92,8 @@ class LossyRelay:
             return False
         for msg in _packets(self.parsers[direction], data):
             if rule(msg):
-                self.rules[direction] = None  # only the first
+                if self.first_only:
+                    self.rules[direction] = None
                 self.dropped.append(msg)
                 return True
         return False
@@ -124,6 +128,7 @@ class Rig:
     service: CommandService
     vehicle: SimVehicle
     store: StateStore
+    relay: LossyRelay
 
     def wait(self, record: CommandRecord, condition: Callable[[CommandRecord], bool] = lambda r: r.state in
              ("accepted", "denied", "unsupported", "temporarily_rejected", "failed", "cancelled", "timed_out"),
@@ -153,8 +158,9 @@ def rig(flight, commands: CommandSettings = FAST, start_at: float = 0.0, speed: 
                 vehicle.step_until(start_at)
                 vehicle.start()
                 assert wait_until(lambda: link.health.state == "up" and any(
-                    v["custom_mode"] is not None for v in store.vehicles())), link.health
-                yield Rig(link, service, vehicle, store)
+                    v["custom_mode"] is not None for v in store.vehicles())
+                    and not store.snapshot()["heartbeat"]["initialising"]), link.health  # booted: it streams
+                yield Rig(link, service, vehicle, store, relay)
 
 
 def is_command_long(command: int) -> Callable:
@@ -204,8 +210,14 @@ def test_mag_calibration_progress_then_report_and_accept(calibration):
     with rig(calibration, start_at=65.0, speed=25.0) as r:  # the calibration flight turns the vehicle
         record = r.service.submit_calibration("mag")
         running = r.wait(record, lambda x: x.state == "in_progress" and (x.progress or 0) > 0)
+        with pytest.raises(CommandRefused, match="no compass fit waiting.*in progress"):
+            r.service.accept_mag_cal()  # nothing to accept yet
+        fitted = r.wait(record, lambda x: x.state == "fitted")  # the operator sees the fit before it is saved
+        assert r.vehicle.calibrations.get("mag", {}).get("saved") is not True
+        r.service.accept_mag_cal()
         done = r.wait(record)
         saved = r.vehicle.calibrations.get("mag")
+    assert "fitness" in fitted.text and "accept to save it, or cancel" in fitted.text
     assert running.report is not None and "0" in running.report["progress"]
     assert done.state == "accepted", done
     compass = done.report["compasses"]["0"]
@@ -276,10 +288,19 @@ def test_lost_command_long_is_resent_and_executed_once(static):
 
 
 def test_lost_ack_is_resent_and_the_vehicle_does_not_run_it_twice(static):
-    with rig(static, drop_down=is_ack(PREFLIGHT)) as r:
-        done = r.wait(r.service.submit_calibration("gyro"))
+    with rig(static, drop_down=is_ack(SET_MODE)) as r:
+        done = r.wait(r.service.submit_mode("LOITER"))
         assert done.state == "accepted" and done.attempts == 2, done  # the resend got the answer
-        assert r.executed(PREFLIGHT) == 1  # confirmation 1: a retry, answered from memory
+        assert r.executed(SET_MODE) == 1  # confirmation 1: a retry, answered from memory
+
+
+def test_a_calibration_is_never_resent(static):
+    """ArduPilot takes a resent calibration for a new one: without its ACK the station says so and stops."""
+    with rig(static, CommandSettings(calibration_timeout=3.0), drop_down=is_ack(PREFLIGHT)) as r:
+        done = r.wait(r.service.submit_calibration("gyro"))
+        assert r.executed(PREFLIGHT) == 1
+    assert done.state == "timed_out" and done.attempts == 1, done
+    assert "not sent again" in done.text and "check the vehicle" in done.text
 
 
 def test_no_answer_times_out_after_the_retries(static):
@@ -291,12 +312,35 @@ def test_no_answer_times_out_after_the_retries(static):
 
 
 def test_lost_link_times_the_command_out_with_that_reason(static):
-    with rig(static, CommandSettings(retry_interval=30.0), lost_after=1.0) as r:
+    with rig(static, CommandSettings(retry_interval=30.0, lost_timeout=1.0), lost_after=1.0) as r:
         r.vehicle.stop()
-        done = r.wait(r.service.submit_calibration("baro"))
-        assert done.state == "timed_out" and "link lost" in done.text, done
+        record = r.service.submit_calibration("baro")
+        waiting = r.wait(record, lambda x: "link lost" in x.text)
+        assert waiting.state == "sent" and "waiting up to 1 s" in waiting.text  # not given up at once
+        done = r.wait(record)
+        assert done.state == "timed_out" and "link lost" in done.text and "unknown" in done.text, done
         with pytest.raises(CommandRefused, match="lost"):
             r.service.submit_mode("RTL")
+
+
+def test_a_command_open_when_the_link_recovers_is_reconciled(static):
+    """A radio blackout (both ways) longer than the link-loss limit while a mode change is in flight: the
+    command waits, and when the vehicle is heard again it is resent once and confirmed - not dropped."""
+    blackout_until = [0.0]
+
+    def blackout(_msg: object) -> bool:
+        return time.monotonic() < blackout_until[0]
+
+    with rig(static, CommandSettings(retry_interval=0.5, lost_timeout=30.0), lost_after=1.0) as r:
+        r.relay.first_only = False
+        r.relay.rules = {"up": blackout, "down": blackout}
+        blackout_until[0] = time.monotonic() + 3.0
+        record = r.service.submit_mode("LOITER")
+        assert r.wait(record, lambda x: "link lost" in x.text).state == "sent"
+        done = r.wait(record, lambda x: x.confirmed is not None)
+        assert r.vehicle.mode == "LOITER"
+    assert done.state == "accepted" and done.confirmed is True, done
+    assert done.attempts >= 2 and done.result == "MAV_RESULT_ACCEPTED"
 
 
 # --------------------------------------------------------------------------- REST
@@ -322,17 +366,20 @@ def test_rest_commands_token_confirmation_results_and_frames(static):
         assert modes["family"] == "ArduPlane" and {"number": 12, "name": "LOITER"} in modes["modes"]
         assert modes["current"] == MODE_NUMBERS["MANUAL"]
 
-        no_token = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER"})
+        no_token = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER", "confirm": True})
         assert no_token.status_code == 401 and no_token.json()["detail"].startswith("this server needs")
         unconfirmed = c.post("/api/commands", json={"kind": "calibrate", "sensor": "gyro"}, headers=AUTH)
         assert unconfirmed.status_code == 428
         assert "still and disarmed" in unconfirmed.json()["detail"] and "confirm" in unconfirmed.json()["detail"]
         bad = c.post("/api/commands", json={"kind": "calibrate", "sensor": "airspeed", "confirm": True}, headers=AUTH)
         assert bad.status_code == 422 and "sensor" in bad.json()["detail"]
-        unknown = c.post("/api/commands", json={"kind": "mode", "mode": "HOVER"}, headers=AUTH)
+        unconfirmed = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER"}, headers=AUTH)
+        assert unconfirmed.status_code == 428 and "confirm" in unconfirmed.json()["detail"]
+        unknown = c.post("/api/commands", json={"kind": "mode", "mode": "HOVER", "confirm": True}, headers=AUTH)
         assert unknown.status_code == 422 and "LOITER" in unknown.json()["detail"]
 
-        created = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER", "sysid": 1}, headers=AUTH)
+        created = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER", "sysid": 1, "confirm": True},
+                         headers=AUTH)
         assert created.status_code == 201, created.json()
         first = created.json()
         assert first["state"] == "queued" and first["kind"] == "mode" and first["sysid"] == 1

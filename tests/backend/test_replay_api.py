@@ -272,14 +272,15 @@ def test_websocket_sysid_selects_the_vehicle_and_lists_both(client):
     with client.websocket_connect("/ws/telemetry?sysid=3") as a, \
             client.websocket_connect("/ws/telemetry?sysid=5") as b, \
             client.websocket_connect("/ws/telemetry?sysid=5") as b2, \
-            client.websocket_connect("/ws/telemetry") as last:
-        frames = {"a": a.receive_json(), "b": b.receive_json(), "b2": b2.receive_json(), "last": last.receive_json()}
+            client.websocket_connect("/ws/telemetry") as default:
+        frames = {"a": a.receive_json(), "b": b.receive_json(), "b2": b2.receive_json(),
+                  "default": default.receive_json()}
         assert hub.clients == 4 and set(hub._frames) <= {3, 5, None}  # one encoding per selection, not per client
     for frame in frames.values():
         assert [(v["sysid"], v["mav_type"], v["armed"]) for v in frame["vehicles"]] == [(3, 16, True), (5, 2, False)]
     assert frames["a"]["vehicle"]["sysid"] == 3 and frames["a"]["vehicle"]["heartbeat"]["mav_type"] == 16
     assert frames["b"]["vehicle"]["sysid"] == 5 == frames["b2"]["vehicle"]["sysid"]
-    assert frames["last"]["vehicle"]["sysid"] == 5  # the last heard
+    assert frames["default"]["vehicle"]["sysid"] == 3  # the first heard: a second vehicle never takes over
     for key, sysid in (("a", 3), ("b", 5), ("b2", 5)):
         points = frames[key]["trajectory"]
         assert points["sysid"] == sysid and len(points["points"]["gps"]["t"]) == TwoVehicles.FIXES[sysid]

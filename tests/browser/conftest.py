@@ -172,11 +172,21 @@ def browser() -> Iterator[object]:
             b.close()
 
 
+SCENE_STUB = "<!doctype html><title>scene left out</title><p>the 3D scene is left out of this test</p>"
+
+
 @pytest.fixture
-def page(browser: object) -> Iterator[object]:
+def page(browser: object, request: pytest.FixtureRequest) -> Iterator[object]:
+    """A fresh page. Unless the test is marked ``scene``, /viser/ is answered by a stub: viser draws by
+    software WebGL here (SwiftShader), on the same renderer thread as the dashboard (same origin), and on a
+    loaded 2-core machine that starves the page of the tests of its panels for tens of seconds."""
     context = browser.new_context(viewport={"width": 1280, "height": 1400})  # type: ignore[attr-defined]
     pg = context.new_page()
+    if request.node.get_closest_marker("scene") is None:
+        pg.route(re.compile(r".*/viser(/.*)?$"),
+                 lambda route: route.fulfill(status=200, content_type="text/html", body=SCENE_STUB))
     try:
         yield pg
     finally:
         context.close()
+

@@ -1,6 +1,7 @@
-"""The Commands panel in real headless Chromium against ``wingbeat demo``: set a flight mode and see the log
-say accepted (and the vehicle panel show it), a mode the vehicle refuses shown as failed with the reason,
-and a calibration behind its confirmation dialog (dismissed: nothing sent; accepted: sent, with a result)."""
+"""The Commands panel in real headless Chromium against ``wingbeat demo``: set a flight mode behind its
+confirmation (naming the vehicle) and see the log say accepted (and the vehicle panel show it), a mode the
+vehicle refuses shown as failed with the reason, and a calibration behind its confirmation dialog
+(dismissed: nothing sent; accepted: refused by the station, since the demo vehicle flies armed)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ from tests.browser.conftest import DemoServer
 
 LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard
 RESULT_TIMEOUT_MS = 20_000  # a command's final state (a deadline, not a timing assertion)
-FINAL = ["accepted", "denied", "unsupported", "temporarily_rejected", "failed", "cancelled", "timed_out"]
 
 
 def log_entry(what: str, states: list[str]) -> str:
@@ -18,10 +18,15 @@ def log_entry(what: str, states: list[str]) -> str:
 
 
 def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page) -> None:
-    answers: list[bool] = [False, True]  # the first confirmation is dismissed, the second accepted
+    answers: list[bool] = [False, True]  # the first calibration's confirmation is dismissed, the second accepted
     dialogs: list[str] = []
+    mode_dialogs: list[str] = []
 
     def on_dialog(dialog) -> None:
+        if dialog.message.startswith("Set vehicle"):
+            mode_dialogs.append(dialog.message)
+            dialog.accept()
+            return
         dialogs.append(dialog.message)
         if answers.pop(0):
             dialog.accept()
@@ -42,6 +47,8 @@ def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page
     page.wait_for_function("document.querySelector('#mode').textContent.startsWith('LOITER')",
                            timeout=RESULT_TIMEOUT_MS)
     assert "sent" in page.text_content("#command-error")
+    assert mode_dialogs[0].startswith("Set vehicle 1 to LOITER?"), mode_dialogs
+    assert page.text_content("#command-target") == "to vehicle 1"
 
     page.select_option("#mode-select", "FBWA")  # ArduPlane's, but not one this simulator flies
     page.click("#mode-set")
@@ -49,10 +56,11 @@ def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page
     assert "no such mode" in page.locator("#command-log li", has_text="mode FBWA").first.text_content()
 
     page.click("#cal-gyro")  # dismissed: nothing is sent
-    page.click("#cal-gyro")  # accepted
-    page.wait_for_function(log_entry("calibrate gyro", FINAL), timeout=RESULT_TIMEOUT_MS)
+    page.click("#cal-gyro")  # accepted: the demo vehicle flies (armed), so the station refuses it with the reason
+    page.wait_for_function("document.querySelector('#command-error').dataset.kind === 'error'"
+                           " && document.querySelector('#command-error').textContent.startsWith('409')",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert "is armed" in page.text_content("#command-error") and "disarm" in page.text_content("#command-error")
     assert len(dialogs) == 2 and all("still and disarmed" in d for d in dialogs), dialogs
-    assert page.locator("#command-log li", has_text="calibrate gyro").count() == 1
-    first = page.locator("#command-log li").first  # newest first
-    assert "calibrate gyro" in first.text_content() and first.get_attribute("data-state") in FINAL
+    assert page.locator("#command-log li", has_text="calibrate gyro").count() == 0  # nothing reached the vehicle
     assert page.locator("#mag-cal-progress").count() == 1 and page.locator("#cal-mag-cancel").is_enabled()

@@ -93,6 +93,7 @@ def test_link_form_shows_problem_detail(demo_server: DemoServer, page) -> None:
     assert "no scheme" in text, text
 
 
+@pytest.mark.scene
 def test_scene_iframe_renders(demo_server: DemoServer, page) -> None:
     if demo_server.status("/viser/") == 404:
         pytest.skip("/viser/ answers 404: the viser scene is not served by this server")

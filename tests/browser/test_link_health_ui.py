@@ -1,7 +1,8 @@
 """What the operator sees of a vehicle that will not stream fast enough, in real headless Chromium against
 ``wingbeat serve``: the simulated autopilot DENIES every rate over 5 Hz (as ArduPilot denies rates over its
-scheduler's), the link steps its requests down to a rate it grants (200 Hz x 0.7^11 = 3.95 Hz), the Streams list shows the grant and the
-measured rate, and the vehicle panel warns that the IMU is too slow for a trustworthy attitude."""
+scheduler's), the link steps its requests down to a rate it grants (200 Hz x 0.7^11 = 3.95 Hz), the Streams
+list shows the grant and the measured rate, and the vehicle panel warns that the IMU is too slow for a
+trustworthy attitude."""
 
 from __future__ import annotations
 

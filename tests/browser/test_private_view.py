@@ -34,6 +34,7 @@ def test_without_the_token_nothing_but_the_dashboards_files(private_server: Serv
     page.wait_for_function("document.querySelector('#ws-state').dataset.state === 'closed'", timeout=UI_TIMEOUT_MS)
 
 
+@pytest.mark.scene
 def test_the_printed_url_opens_a_private_view(private_server: ServeServer, page) -> None:
     page.goto(private_server.dashboard_url)
     page.wait_for_function("document.querySelector('#ws-state').dataset.state === 'open'", timeout=UI_TIMEOUT_MS)

@@ -41,6 +41,7 @@ def wing_pixels(img: np.ndarray) -> int:
     return int(np.count_nonzero(wing))
 
 
+@pytest.mark.scene
 def test_scene_shows_vehicle(demo_server: DemoServer, page) -> None:
     if demo_server.status("/viser/") == 404:
         pytest.skip("/viser/ answers 404: the viser scene is not served by this server")

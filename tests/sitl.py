@@ -165,26 +165,12 @@ class ArduPlaneSitl:
                  (mavlink.MAV_CMD_NAV_TAKEOFF, 15.0, lat0, lon0, alt_m)]
         items += [(mavlink.MAV_CMD_NAV_WAYPOINT, 0.0, lat0 + a, lon0 + b, alt_m) for a, b in corners]
         items.append((mavlink.MAV_CMD_DO_JUMP, 2.0, 0.0, 0.0, 0.0))  # param1: back to the first corner
-        conn.mav.mission_count_send(1, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION)
-        sent: set[int] = set()
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:
-            msg = conn.recv_match(type=["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True,
-                                  timeout=1.0)
-            if msg is None:
-                continue
-            if msg.get_type() == "MISSION_ACK":
-                if msg.type != mavlink.MAV_MISSION_ACCEPTED:
-                    raise RuntimeError(f"ArduPlane SITL refused the mission: {msg}")
+        for _attempt in range(3):  # a SITL still setting up its storage may answer NO_SPACE: ask again
+            if self._upload(conn, items):
                 break
-            seq = msg.seq
-            command, p1, lat, lon, alt = items[seq]
-            conn.mav.mission_item_int_send(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command,
-                                           0, 1, p1, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), alt,
-                                           mavlink.MAV_MISSION_TYPE_MISSION)
-            sent.add(seq)
+            time.sleep(2.0)
         else:
-            raise RuntimeError(f"mission upload to ArduPlane SITL did not finish (items sent: {sorted(sent)})")
+            raise RuntimeError("ArduPlane SITL refused the mission three times")
         deadline = time.monotonic() + timeout
         while self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, timeout=3.0) != mavlink.MAV_RESULT_ACCEPTED:
             if time.monotonic() > deadline:
@@ -193,3 +179,23 @@ class ArduPlaneSitl:
         if self.command(mavlink.MAV_CMD_DO_SET_MODE, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                         10.0) != mavlink.MAV_RESULT_ACCEPTED:  # AUTO
             raise RuntimeError("ArduPlane SITL refused AUTO")
+
+    @staticmethod
+    def _upload(conn: Any, items: list[tuple[int, float, float, float, float]]) -> bool:
+        """The MISSION_COUNT / MISSION_REQUEST(_INT) / MISSION_ITEM_INT dialogue; True when ACCEPTED."""
+        conn.mav.mission_count_send(1, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            msg = conn.recv_match(type=["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True,
+                                  timeout=1.0)
+            if msg is None:
+                continue
+            if msg.get_type() == "MISSION_ACK":
+                if msg.target_system not in (0, HELPER_SYSID):
+                    continue  # another GCS's
+                return msg.type == mavlink.MAV_MISSION_ACCEPTED
+            command, p1, lat, lon, alt = items[msg.seq]
+            conn.mav.mission_item_int_send(1, 1, msg.seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command,
+                                           0, 1, p1, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), alt,
+                                           mavlink.MAV_MISSION_TYPE_MISSION)
+        return False

@@ -13,7 +13,10 @@ and compare with the simulator's truth:
   at ``BIAS_TIMES`` after the launch, and its maximum from ``BIAS_DEADLINE`` on;
 * position: horizontal and vertical RMS error (m) against the system centroid (what the estimator must
   estimate: ESTIMATORS.md section 3), in the truth's NED frame;
-* the periodic-equivalent correction: the vertical RMS of the same run with the correction off;
+* the periodic-equivalent correction: the vertical RMS of the same run with the correction off, and the
+  RMS of the height estimate in the wingbeat band (``WINGBEAT_BAND`` Hz) with and without it (the bars
+  decided for issue 2: vertical velocity RMS cut >= 50 %, the wingbeat band of the height removed,
+  vertical position <= 0.5 m);
 * the scripted barometer fault: delay from its start to the switch to GPS height, and the vertical
   error inside the fault window.
 """
@@ -24,6 +27,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 
 from backend.sim import SimResult, simulate
 from estimators import quaternion
@@ -39,6 +43,7 @@ IN_FLIGHT_SETTLE = 60.0  # s after the launch excluded from the scores of a flig
 GYRO_CALIBRATION_TIME = 4.0  # s of still samples at the start of the flight used for the gyro bias
 BIAS_TIMES = (10.0, 30.0, 60.0, 90.0, 120.0, 180.0, 240.0)  # s after the launch: bias error reported
 BIAS_DEADLINE = 120.0  # s after the launch from which the bias error is held to its bar
+WINGBEAT_BAND = (3.0, 6.0)  # Hz: the flapping band (Phoenix 3-5 Hz) and its neighbourhood
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +74,8 @@ class Evaluation:
     horizontal_rms: float
     vertical_rms: float
     vertical_rms_without_periodic: float
+    height_band_rms: float  # m, our height estimate in the WINGBEAT_BAND
+    height_band_rms_without_periodic: float
     climb_rms: float
     climb_rms_without_periodic: float
     baro_fault: tuple[float, float] | None
@@ -81,6 +88,11 @@ class Evaluation:
     def periodic_gain(self) -> float:
         """Fraction of the vertical position RMS error removed by the periodic-equivalent correction."""
         return 1.0 - self.vertical_rms / self.vertical_rms_without_periodic
+
+    @property
+    def periodic_band_gain(self) -> float:
+        """Fraction of the height estimate's wingbeat-band RMS removed by the periodic-equivalent correction."""
+        return 1.0 - self.height_band_rms / self.height_band_rms_without_periodic
 
     @property
     def periodic_climb_gain(self) -> float:
@@ -143,6 +155,14 @@ def _errors(flight: SimResult, track: StateTrack) -> tuple[np.ndarray, np.ndarra
     return euler, position, velocity, track.t >= _scored_from(flight, track)
 
 
+def band_rms(t: np.ndarray, x: np.ndarray, band: tuple[float, float] = WINGBEAT_BAND) -> float:
+    """RMS of ``x`` (sampled at ``t``, s, about uniformly) in the frequency band ``band`` (Hz): a zero-phase
+    4th-order Butterworth band-pass."""
+    fs = 1.0 / float(np.median(np.diff(t)))
+    sos = signal.butter(4, band, btype="bandpass", fs=fs, output="sos")
+    return _rms(signal.sosfiltfilt(sos, x - np.mean(x)))
+
+
 def _scored_from(flight: SimResult, track: StateTrack) -> float:
     if starts_in_flight(flight):
         return max(float(track.t[0]) + SETTLE_TIME, float(flight.truth.launch_t) + IN_FLIGHT_SETTLE)
@@ -195,6 +215,8 @@ def evaluate(flight: SimResult) -> Evaluation:
         bias_converged_at=float(converged[0]) if converged.size else None,
         horizontal_rms=_rms(np.hypot(position[mask, 0], position[mask, 1])),
         vertical_rms=_rms(position[mask, 2]), vertical_rms_without_periodic=_rms(plain_position[mask, 2]),
+        height_band_rms=band_rms(track.t[mask], track.pos_ned[mask, 2]),
+        height_band_rms_without_periodic=band_rms(plain.t[mask], plain.pos_ned[mask, 2]),
         climb_rms=_rms(velocity[mask, 2]), climb_rms_without_periodic=_rms(plain_velocity[mask, 2]),
         baro_fault=fault, switch_delay=switch_delay, fault_vertical_max=fault_max, calibrations=cal,
         seconds_estimated=seconds)
@@ -211,10 +233,14 @@ def format_report(ev: Evaluation) -> str:
         ("horizontal position RMS", f"{ev.horizontal_rms:.2f} m", "<= 1.0 m"),
         ("vertical position RMS", f"{ev.vertical_rms:.3f} m", "<= 0.5 m"),
         ("  without the periodic correction", f"{ev.vertical_rms_without_periodic:.3f} m", ""),
-        ("  cut by the periodic correction", f"{100 * ev.periodic_gain:.0f} %", ">= 30 %"),
+        ("  cut by the periodic correction", f"{100 * ev.periodic_gain:.0f} %", ""),
         ("vertical velocity RMS", f"{ev.climb_rms:.3f} m/s", ""),
         ("  without the periodic correction", f"{ev.climb_rms_without_periodic:.3f} m/s", ""),
-        ("  cut by the periodic correction", f"{100 * ev.periodic_climb_gain:.0f} %", ""),
+        ("  cut by the periodic correction", f"{100 * ev.periodic_climb_gain:.0f} %", ">= 50 %"),
+        (f"height estimate, {WINGBEAT_BAND[0]:g}-{WINGBEAT_BAND[1]:g} Hz RMS", f"{100 * ev.height_band_rms:.2f} cm",
+         ""),
+        ("  without the periodic correction", f"{100 * ev.height_band_rms_without_periodic:.2f} cm", ""),
+        ("  removed by the periodic correction", f"{100 * ev.periodic_band_gain:.0f} %", ">= 90 %"),
     ]
     if ev.baro_fault is not None:
         rows.append(("baro fault -> GPS height after", f"{ev.switch_delay:.2f} s", "<= 1.0 s"))

@@ -95,10 +95,12 @@ class ArduPlaneSitl:
         port = 5760 + 10 * self.instance  # SERIAL0 first (the others open once a client is connected there)
         if self.serial0_device is not None:
             port += 2
-        if not wait_until(lambda: self.proc.poll() is not None or not _free(port), 30.0):
-            raise RuntimeError(f"ArduPlane SITL did not open port {port}; see {self.workdir / 'sitl.out'}")
+        opened = wait_until(lambda: self.proc.poll() is not None or not _free(port), 30.0)
         if self.proc.poll() is not None:
             raise RuntimeError(f"ArduPlane SITL exited with {self.proc.returncode}; see {self.workdir / 'sitl.out'}")
+        if not opened:
+            self.stop()  # no process is left behind
+            raise RuntimeError(f"ArduPlane SITL did not open port {port}; see {self.workdir / 'sitl.out'}")
 
     def stop(self) -> None:
         if self._helper is not None:

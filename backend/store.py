@@ -317,7 +317,8 @@ class StateStore:
                                                       "base_mode": hb.base_mode, "custom_mode": hb.custom_mode,
                                                       "mode": mode_label(hb.custom_mode,
                                                                          mode_names(hb.autopilot, hb.mav_type)),
-                                                      "armed": hb.armed, "initialising": hb.initialising},
+                                                      "armed": hb.armed, "initialising": hb.initialising,
+                                                      "streaming": hb.streaming},
                 "warnings": warnings,
                 "status": [{"t": t, "severity": sev, "text": text} for t, sev, text in status],
                 "trajectory_points": points}

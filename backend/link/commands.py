@@ -172,11 +172,12 @@ class CommandSettings:
     mode_watch: float = 3.0  # after a mode's confirmation: HEARTBEATs watched for the vehicle moving away by itself
     lost_timeout: float = 30.0  # open commands of a lost vehicle wait this long for it to come back
     text_window: float = 1.5  # after a final ACK: the vehicle's STATUSTEXTs still attached (its reason comes late)
+    boot_settle: float = 3.0  # after INITIALISING: a mode waits this long for the vehicle to stream (boot done)
     keep: int = 50
 
     def __post_init__(self) -> None:
         for name in ("retry_interval", "calibration_timeout", "progress_timeout", "mode_watch", "lost_timeout",
-                     "text_window"):
+                     "text_window", "boot_settle"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"CommandSettings.{name} must be a finite number of s > 0, got {value!r}")
@@ -320,6 +321,7 @@ class CommandService:
         self._ids = itertools.count(1)
         self._commands: list[_Command] = []  # oldest first
         self._heartbeats: dict[int, Heartbeat] = {}  # sysid -> its latest
+        self._booted: dict[int, float] = {}  # sysid -> clock s of its first HEARTBEAT not INITIALISING
         link.add_tick_hook(self.tick)
 
     # ------------------------------------------------------------------ reading (any thread)
@@ -349,7 +351,7 @@ class CommandService:
                           (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(number)),
                           frozenset({mavlink.MAV_CMD_DO_SET_MODE}), self.settings.retry_interval)
             c.custom_mode, c.mode_before = number, hb.custom_mode
-            if hb.initialising:
+            if self._booting(hb, self.clock()):
                 c.held_for_boot = True
                 c.text = f"held: the vehicle is booting ({mode_label(hb.custom_mode, names)}); sent once it streams"
             return self._changed(c)
@@ -472,11 +474,14 @@ class CommandService:
         now = self.clock()
         with self._lock:
             self._heartbeats[hb.sysid] = hb
+            if not hb.initialising:
+                self._booted.setdefault(hb.sysid, now)
+            booting = self._booting(hb, now)
             changed = False
             for c in self._commands:
                 if c.kind != "mode" or c.target[0] != hb.sysid or c.custom_mode is None:
                     continue
-                if c.held_for_boot and not hb.initialising:
+                if c.held_for_boot and not booting:
                     c.held_for_boot, c.mode_before = False, hb.custom_mode
                     c.text = "the vehicle has booted: sending"
                     changed = True
@@ -554,6 +559,14 @@ class CommandService:
             self._publish()
 
     # ------------------------------------------------------------------ helpers (lock held)
+    def _booting(self, hb: Heartbeat, now: float) -> bool:
+        """A mode asked now would be overridden: the vehicle is INITIALISING, or left it less than
+        ``boot_settle`` s ago and streams nothing yet (ArduPlane applies its RC mode switch then)."""
+        if hb.initialising:
+            return True
+        booted = self._booted.get(hb.sysid)
+        return not hb.streaming and (booted is None or now - booted < self.settings.boot_settle)
+
     def _find(self, command_id: int) -> _Command | None:
         return next((c for c in self._commands if c.id == command_id), None)
 

@@ -176,11 +176,10 @@ class Heartbeat:
 
     @property
     def initialising(self) -> bool:
-        """The vehicle is still booting: :func:`is_initialising`, or it streams nothing yet (ArduPilot sends
-        only HEARTBEAT and SYS_STATUS until its boot is done, and applies its RC mode switch just after
-        leaving INITIALISING: a mode asked before its streams start is overridden)."""
-        return not self.streaming or is_initialising(self.autopilot, self.mav_type, self.custom_mode,
-                                                     self.system_status)
+        """The vehicle says it is still booting (:func:`is_initialising`). ``streaming`` False tells more: it
+        has sent nothing with its clock yet (ArduPilot sends only HEARTBEAT and SYS_STATUS until its boot is
+        done - but so does a vehicle whose streams are all off until a GCS asks for them)."""
+        return is_initialising(self.autopilot, self.mav_type, self.custom_mode, self.system_status)
 
 
 @dataclass(frozen=True, slots=True)

@@ -159,7 +159,7 @@ def rig(flight, commands: CommandSettings = FAST, start_at: float = 0.0, speed: 
                 vehicle.start()
                 assert wait_until(lambda: link.health.state == "up" and any(
                     v["custom_mode"] is not None for v in store.vehicles())
-                    and not store.snapshot()["heartbeat"]["initialising"]), link.health  # booted: it streams
+                    and store.snapshot()["heartbeat"]["streaming"]), link.health  # booted: it streams
                 yield Rig(link, service, vehicle, store, relay)
 
 

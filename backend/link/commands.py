@@ -81,6 +81,7 @@ from types import MappingProxyType
 from typing import Any, Literal, Protocol
 
 from backend.link.decode import (
+    BOOT_SETTLE_S,
     CommandAck,
     Heartbeat,
     MagCalProgress,
@@ -88,6 +89,7 @@ from backend.link.decode import (
     firmware_family,
     mavlink,
     mode_table,
+    still_booting,
 )
 
 log = logging.getLogger(__name__)
@@ -172,7 +174,7 @@ class CommandSettings:
     mode_watch: float = 3.0  # after a mode's confirmation: HEARTBEATs watched for the vehicle moving away by itself
     lost_timeout: float = 30.0  # open commands of a lost vehicle wait this long for it to come back
     text_window: float = 1.5  # after a final ACK: the vehicle's STATUSTEXTs still attached (its reason comes late)
-    boot_settle: float = 3.0  # after INITIALISING: a mode waits this long for the vehicle to stream (boot done)
+    boot_settle: float = BOOT_SETTLE_S  # after INITIALISING: a mode waits this long for the vehicle to stream
     keep: int = 50
 
     def __post_init__(self) -> None:
@@ -560,12 +562,9 @@ class CommandService:
 
     # ------------------------------------------------------------------ helpers (lock held)
     def _booting(self, hb: Heartbeat, now: float) -> bool:
-        """A mode asked now would be overridden: the vehicle is INITIALISING, or left it less than
-        ``boot_settle`` s ago and streams nothing yet (ArduPlane applies its RC mode switch then)."""
-        if hb.initialising:
-            return True
+        """A mode asked now would be overridden (:func:`~backend.link.decode.still_booting`)."""
         booted = self._booted.get(hb.sysid)
-        return not hb.streaming and (booted is None or now - booted < self.settings.boot_settle)
+        return still_booting(hb, None if booted is None else now - booted, self.settings.boot_settle)
 
     def _find(self, command_id: int) -> _Command | None:
         return next((c for c in self._commands if c.id == command_id), None)

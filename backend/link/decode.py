@@ -312,6 +312,18 @@ def firmware_family(autopilot: int | None, mav_type: int | None) -> str | None:
     return None if table is None else _FIRMWARE_OF_TABLE.get(id(table))
 
 
+BOOT_SETTLE_S = 3.0  # s after INITIALISING a vehicle that streams nothing yet is taken as still booting
+
+
+def still_booting(hb: Heartbeat, since_initialised: float | None, settle: float = BOOT_SETTLE_S) -> bool:
+    """Whether a request sent now would be lost in the vehicle's boot: it is INITIALISING, or it left that
+    ``since_initialised`` s ago (None: not yet) and has streamed nothing (ArduPilot ignores requests and applies
+    its RC mode switch then). A vehicle that streams nothing until asked is taken as booted after ``settle`` s."""
+    if hb.initialising:
+        return True
+    return not hb.streaming and (since_initialised is None or since_initialised < settle)
+
+
 def is_initialising(autopilot: int | None, mav_type: int | None, custom_mode: int, system_status: int) -> bool:
     """A HEARTBEAT of a vehicle that is still booting: MAV_STATE_BOOT, or ArduPlane's INITIALISING mode
     (16, the first second or so; it sends only HEARTBEAT and SYS_STATUS then and ignores mode changes)."""

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Literal
 
-from backend.link.decode import Heartbeat, MavlinkDecoderSettings, MavlinkRouter, Reboot, Record
+from backend.link.decode import Heartbeat, MavlinkDecoderSettings, MavlinkRouter, Reboot, Record, still_booting
 from backend.link.spec import LinkClosedError, LinkOpenError, LinkSpec, bound_port, mavlink, open_link
 
 log = logging.getLogger(__name__)
@@ -183,6 +183,7 @@ class _Vehicle:
     last_heartbeat: float  # wall s
     up: bool = True
     initialising: bool = False  # its latest HEARTBEAT says it is still booting (no requests then)
+    initialised_at: float | None = None  # wall s of its first HEARTBEAT not INITIALISING
     stream_request: StreamRequest = "none"
     acks: int = 0
     ack_result: int | None = None  # the answer to its request in flight, set on receipt
@@ -459,8 +460,11 @@ class LiveLink:
             for record in records:
                 if vehicle is None:
                     break
-                if isinstance(record, Heartbeat):
-                    vehicle.initialising = record.initialising  # booting: no stream requests yet
+                if isinstance(record, Heartbeat):  # booting: no stream requests yet
+                    if not record.initialising and vehicle.initialised_at is None:
+                        vehicle.initialised_at = now
+                    since = None if vehicle.initialised_at is None else now - vehicle.initialised_at
+                    vehicle.initialising = still_booting(record, since)
                 elif isinstance(record, Reboot):
                     log.info("vehicle %d rebooted: asking for its streams again", record.sysid)
                     vehicle.stream_request = "none"

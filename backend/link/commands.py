@@ -323,7 +323,7 @@ class CommandService:
         self._ids = itertools.count(1)
         self._commands: list[_Command] = []  # oldest first
         self._heartbeats: dict[int, Heartbeat] = {}  # sysid -> its latest
-        self._booted: dict[int, float] = {}  # sysid -> clock s of its first HEARTBEAT not INITIALISING
+        self._booted: dict[int, float] = {}  # sysid -> clock s it left INITIALISING (inf: in it now)
         link.add_tick_hook(self.tick)
 
     # ------------------------------------------------------------------ reading (any thread)
@@ -476,8 +476,10 @@ class CommandService:
         now = self.clock()
         with self._lock:
             self._heartbeats[hb.sysid] = hb
-            if not hb.initialising:
-                self._booted.setdefault(hb.sysid, now)
+            if hb.initialising:
+                self._booted[hb.sysid] = math.inf  # seen booting: the time it leaves is to come
+            elif self._booted.get(hb.sysid) == math.inf:
+                self._booted[hb.sysid] = now
             booting = self._booting(hb, now)
             changed = False
             for c in self._commands:
@@ -564,7 +566,7 @@ class CommandService:
     def _booting(self, hb: Heartbeat, now: float) -> bool:
         """A mode asked now would be overridden (:func:`~backend.link.decode.still_booting`)."""
         booted = self._booted.get(hb.sysid)
-        return still_booting(hb, None if booted is None else now - booted, self.settings.boot_settle)
+        return still_booting(hb, None if booted is None else max(0.0, now - booted), self.settings.boot_settle)
 
     def _find(self, command_id: int) -> _Command | None:
         return next((c for c in self._commands if c.id == command_id), None)

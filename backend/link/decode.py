@@ -316,12 +316,13 @@ BOOT_SETTLE_S = 3.0  # s after INITIALISING a vehicle that streams nothing yet i
 
 
 def still_booting(hb: Heartbeat, since_initialised: float | None, settle: float = BOOT_SETTLE_S) -> bool:
-    """Whether a request sent now would be lost in the vehicle's boot: it is INITIALISING, or it left that
-    ``since_initialised`` s ago (None: not yet) and has streamed nothing (ArduPilot ignores requests and applies
-    its RC mode switch then). A vehicle that streams nothing until asked is taken as booted after ``settle`` s."""
+    """Whether a request sent now would be lost in the vehicle's boot: it is INITIALISING, or it was seen
+    INITIALISING and left that ``since_initialised`` s ago (None: never seen so) and has streamed nothing
+    since (ArduPilot ignores requests and applies its RC mode switch then). A vehicle that streams nothing
+    until asked is taken as booted after ``settle`` s."""
     if hb.initialising:
         return True
-    return not hb.streaming and (since_initialised is None or since_initialised < settle)
+    return since_initialised is not None and not hb.streaming and since_initialised < settle
 
 
 def is_initialising(autopilot: int | None, mav_type: int | None, custom_mode: int, system_status: int) -> bool:

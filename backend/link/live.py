@@ -183,7 +183,7 @@ class _Vehicle:
     last_heartbeat: float  # wall s
     up: bool = True
     initialising: bool = False  # its latest HEARTBEAT says it is still booting (no requests then)
-    initialised_at: float | None = None  # wall s of its first HEARTBEAT not INITIALISING
+    initialised_at: float | None = None  # wall s it left INITIALISING (inf: in it now; None: never seen in it)
     stream_request: StreamRequest = "none"
     acks: int = 0
     ack_result: int | None = None  # the answer to its request in flight, set on receipt
@@ -461,9 +461,11 @@ class LiveLink:
                 if vehicle is None:
                     break
                 if isinstance(record, Heartbeat):  # booting: no stream requests yet
-                    if not record.initialising and vehicle.initialised_at is None:
+                    if record.initialising:
+                        vehicle.initialised_at = math.inf  # seen booting: the time it leaves is to come
+                    elif vehicle.initialised_at == math.inf:
                         vehicle.initialised_at = now
-                    since = None if vehicle.initialised_at is None else now - vehicle.initialised_at
+                    since = None if vehicle.initialised_at is None else max(0.0, now - vehicle.initialised_at)
                     vehicle.initialising = still_booting(record, since)
                 elif isinstance(record, Reboot):
                     log.info("vehicle %d rebooted: asking for its streams again", record.sysid)

@@ -38,7 +38,6 @@ from backend.link.decode import (
     Record,
     _clock_reading,
     _unit_q,
-    imu_instance,
 )
 from backend.link.record_views import iter_views, view_class
 from estimators import quaternion
@@ -163,16 +162,7 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
 
     def _gather_imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         """The source choice of ``MavlinkDecoder._imu`` (it must happen in order), then gather."""
-        if imu_instance(msg, mtype) != 0:
-            return
-        if self._imu_chooser is not None and self._imu_allowed(mtype):
-            self._imu_chooser.observe(mtype, t)
-            if mtype != self.imu_source:
-                self._choose_imu(t)
-        if mtype != self.imu_source:
-            return
-        if not self._imu_allowed(mtype):
-            self._gate.reject("imu", "raw_imu_unscaled")
+        if not self._is_imu_stream(msg, mtype, t):
             return
         self._imu_types.append(mtype)
         self._gather(msg, "imu", out, t)

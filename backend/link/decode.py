@@ -656,17 +656,24 @@ class MavlinkDecoder:
             self.imu_source = best
             self.imu_switches.append((t, best))
 
-    def _imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+    def _is_imu_stream(self, msg: Any, mtype: str, t: float) -> bool:
+        """Whether this IMU message (in arrival order) is a sample of the vehicle's IMU stream: its first IMU,
+        the source chosen so far (the choice is updated here), and scaled (RAW_IMU only on ArduPilot)."""
         if imu_instance(msg, mtype) != 0:
-            return
+            return False
         if self._imu_chooser is not None and self._imu_allowed(mtype):
             self._imu_chooser.observe(mtype, t)
             if mtype != self.imu_source:
                 self._choose_imu(t)
         if mtype != self.imu_source:
-            return
+            return False
         if not self._imu_allowed(mtype):  # imu_source="RAW_IMU" set for a non-ArduPilot vehicle
             self._gate.reject("imu", "raw_imu_unscaled")
+            return False
+        return True
+
+    def _imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if not self._is_imu_stream(msg, mtype, t):
             return
         if mtype == "HIGHRES_IMU":
             gyro = _vec(msg.xgyro, msg.ygyro, msg.zgyro)

@@ -114,7 +114,11 @@ class AttitudeSettings:
     bias_limit: float = 0.35  # bound on each gyro bias component, rad/s (MPU6050 zero-rate offset: +-20 deg/s)
     declination: float = 0.0  # magnetic declination D, rad, east positive (Shenzhen: -0.052)
     gravity: float = STANDARD_GRAVITY  # m/s^2
-    max_dt: float = 0.5  # longer gaps between samples are not integrated: the sample re-anchors q, s
+    max_dt: float = 0.5  # longer gaps between samples are not integrated (the next sample may re-anchor q), s
+    reanchor_accel_tolerance: float = 0.1  # the sample after a gap re-anchors q only if ||f|/g - 1| is within
+    reanchor_max_rate: float = 0.1  # this and its |w - b| within this, rad/s: a vehicle that looks still. In
+    # flight one sample's f is not gravity (a flapping wing's heave swings it from -6 g to +1.5 g, its
+    # direction with it): q is kept and propagated on from the gap instead
     accel_tau: float = 2.0  # NED-frame low-pass time constant of the gravity reference, s (0 = off)
     accel_norm_tolerance: float = np.inf  # reject samples with ||f|/g - 1| above this (inf = off)
     accel_gate: float = np.inf  # reject the correction while the reference is this far off, rad
@@ -190,8 +194,8 @@ _P_MREJ, _P_MNORM, _P_MDIP, _P_MTAU, _P_MMAXREJ = 12, 13, 14, 15, 16
 _P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
 _P_GPSV, _P_GPST, _P_RVEL, _P_GPSD, _P_GHDG, _P_GHDGV = 22, 23, 24, 25, 26, 27
 _P_RSIG, _P_MB, _P_BP0, _P_BWALK, _P_BNH, _P_BND, _P_BSET, _P_BCONV = 28, 29, 30, 31, 32, 33, 34, 35
-_P_GPSHOLD, _P_BMAXR = 36, 37
-_N_PARAMS = _P_BMAXR + 1
+_P_GPSHOLD, _P_BMAXR, _P_ANCHORTOL, _P_ANCHORW = 36, 37, 38, 39
+_N_PARAMS = _P_ANCHORW + 1
 
 # state vector indices
 _S_Q = 0  # 0..3 quaternion body -> NED
@@ -246,7 +250,7 @@ def _params(s: AttitudeSettings) -> FloatArray:
     p[_P_RSIG], p[_P_MB], p[_P_BP0] = s.rest_bias_sigma, float(s.motion_bias), s.bias_sigma_init ** 2
     p[_P_BWALK], p[_P_BNH], p[_P_BND] = s.bias_walk, s.bias_tilt_noise, s.bias_heading_noise
     p[_P_BSET], p[_P_BCONV], p[_P_GPSHOLD] = s.bias_settle_time, s.bias_converged_sigma, s.gps_coast_time
-    p[_P_BMAXR] = s.bias_max_rate
+    p[_P_BMAXR], p[_P_ANCHORTOL], p[_P_ANCHORW] = s.bias_max_rate, s.reanchor_accel_tolerance, s.reanchor_max_rate
     return p
 
 
@@ -429,12 +433,15 @@ def _restart_bias_model(s: FloatArray) -> None:
 
 
 @njit(cache=True)
-def _reanchor(s: FloatArray, p: FloatArray, accel: FloatArray, mag: FloatArray) -> None:
-    """After a gap longer than max_dt the gyro cannot carry the attitude across: take the tilt from this
-    sample's specific force and the heading from its field (eq. 20-25), or keep the heading without one;
-    the gravity reference restarts from this sample."""
+def _reanchor(s: FloatArray, p: FloatArray, gyro: FloatArray, accel: FloatArray, mag: FloatArray) -> None:
+    """After a gap longer than max_dt the gyro cannot carry the attitude across: a sample that looks still
+    (finite, |f| within ``reanchor_accel_tolerance`` of g, bias-corrected rate below ``reanchor_max_rate``)
+    sets the tilt from its specific force and the heading from its field (eq. 20-25), or keeps the heading
+    without one, and the gravity reference restarts from it. Any other sample leaves the state as it is."""
+    wx, wy, wz = gyro[0] - s[_S_B], gyro[1] - s[_S_B + 1], gyro[2] - s[_S_B + 2]
     if not (np.isfinite(accel[0]) and np.isfinite(accel[1]) and np.isfinite(accel[2])) \
-            or accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2 == 0.0:
+            or not abs(np.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2) / p[_P_G] - 1.0) <= p[_P_ANCHORTOL] \
+            or not wx * wx + wy * wy + wz * wz <= p[_P_ANCHORW] ** 2:
         return
     q = align_one(accel, mag, p[_P_DECL])
     if not (np.isfinite(mag[0]) and np.isfinite(mag[1]) and np.isfinite(mag[2])):
@@ -466,11 +473,13 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
     ``dt`` s since the previous sample; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` (any
     unit, NaN = no new field), all body (3,); ``vel_ned`` a GPS velocity fix received since the
     previous sample, NED m/s (NaN = none). Non-finite gyro or dt <= 0: nothing changes but the flag;
-    dt > max_dt: q is re-anchored on this sample (``_reanchor``, with Kp > 0), flagged skipped too.
+    dt > max_dt: q is re-anchored on this sample if it looks still (``_reanchor``, with Kp > 0), else kept;
+    flagged skipped either way.
     """
     gx, gy, gz = gyro[0], gyro[1], gyro[2]
-    if dt > p[_P_MAXDT] and p[_P_KP] > 0.0:
-        _reanchor(s, p, accel, mag)
+    if dt > p[_P_MAXDT]:
+        if p[_P_KP] > 0.0:
+            _reanchor(s, p, gyro, accel, mag)
         return _F_SKIP
     if not (dt > 0.0 and np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
         return _F_SKIP
@@ -833,7 +842,9 @@ class AttitudeFilter:
         ``t`` s; ``gyro`` rad/s, ``accel`` specific force m/s^2, ``mag`` any unit (None or NaN: no new
         field this sample), all body (3,); ``vel_ned``: a GPS velocity fix (NED m/s) received since the
         previous sample, or None. Non-finite gyro, or a time step <= 0: q is kept; a step > ``max_dt``:
-        q is re-anchored on this sample's specific force (and field); both flag ``sample_skipped``.
+        q is re-anchored on this sample's specific force (and field) if it looks still (|f| near g, rate
+        near zero: ``reanchor_accel_tolerance``, ``reanchor_max_rate``), else kept; both flag
+        ``sample_skipped``.
         """
         t = float(t)
         if not np.isfinite(t):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import re
+import socket
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,6 +38,8 @@ NETWORK_KINDS = ("udpin", "udpout", "tcp", "tcpin")
 LISTENING_KINDS = ("udpin", "tcpin")  # these may bind port 0 (any free port)
 SERIAL_KIND = "serial"
 _ALIASES = {"udp": "udpin"}
+UDP_RECEIVE_BUFFER = 4 * 1024 * 1024  # bytes asked of the OS (Linux caps it at net.core.rmem_max): seconds of a
+# 500-message/s stream, so a link thread kept from the CPU for a moment loses nothing
 _HOST = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.\-]*[A-Za-z0-9])?$")
 _SERIAL_DEVICE = re.compile(r"^(/dev/\S+|COM\d+)$", re.IGNORECASE)
 
@@ -156,6 +159,8 @@ def open_link(spec: LinkSpec | str, source_system: int, source_component: int) -
     printing between them): the owner of the link decides when to try again. A TCP client connection
     raises :class:`LinkClosedError` from ``recv_match`` once its peer has closed or reset it.
 
+    A UDP connection's receive buffer is enlarged to ``UDP_RECEIVE_BUFFER`` (a burst waits for the reader).
+
     Raises :class:`LinkSpecError` for a bad spec or ids, :class:`LinkOpenError` when the OS refuses.
     """
     spec = parse_link(spec) if isinstance(spec, str) else spec
@@ -172,6 +177,8 @@ def open_link(spec: LinkSpec | str, source_system: int, source_component: int) -
         raise LinkOpenError(f"cannot open link {spec.url}: {exc}") from exc
     if spec.kind == "tcp":
         _report_closure(conn, spec.url)
+    if spec.kind in ("udpin", "udpout"):
+        conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
     return conn
 
 

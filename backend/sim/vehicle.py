@@ -158,6 +158,7 @@ DATA_STREAMS: Mapping[int, tuple[str, ...]] = MappingProxyType({
 
 FORCE_DISARM = 21196  # param2 of COMPONENT_ARM_DISARM that overrides the checks (ArduPilot)
 MAG_CAL_MAX_ATTEMPTS = 3
+STEP_SPAN = 0.05  # s of flight processed per pass of the loop between looks at commands and stop
 _MAG_CAL_RUNNING = (mavlink.MAG_CAL_RUNNING_STEP_ONE, mavlink.MAG_CAL_RUNNING_STEP_TWO)
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -528,10 +529,9 @@ class SimVehicle:
         if self._index == 0:
             self._text(mavlink.MAV_SEVERITY_INFO, f"Wingbeat sim {self.flight.scenario} seed {self.flight.seed}")
         while not self.finished and not (stop is not None and stop.is_set()):
-            if math.isinf(speed):
-                target = self._t + 0.05
-            else:
-                target = sim0 + (time.monotonic() - wall0) * speed
+            target = self._t + STEP_SPAN  # at most this much per pass: a vehicle behind still sees stop soon
+            if not math.isinf(speed):
+                target = min(target, sim0 + (time.monotonic() - wall0) * speed)
             self._advance(target)
             self._poll()
             if not math.isinf(speed) and not self.finished:
@@ -543,7 +543,7 @@ class SimVehicle:
         """Process the flight up to sim time ``t`` s as fast as possible (no pacing), answering any
         commands that arrive on the way."""
         while not self.finished and self._t < t:
-            self._advance(min(t, self._t + 0.05))
+            self._advance(min(t, self._t + STEP_SPAN))
             self._poll()
 
     # ------------------------------------------------------------------ the loop

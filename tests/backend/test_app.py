@@ -236,7 +236,9 @@ def test_end_to_end_with_the_simulated_vehicle_over_udp():
         assert body["link"]["source"]["state"] == "up", body["link"]
         assert v["sysid"] == 1 and v["heartbeat"]["mav_type"] == 16
         # ours (fresh from alignment, on a possibly busy machine) against the vehicle's own estimate
-        assert v["crosscheck_deg"] is not None and 0.0 <= v["crosscheck_deg"] < 60.0, body["link"]
+        # (a lossy link once put ours upside down: test_pipeline's lossy-link test holds that)
+        assert v["crosscheck_deg"] is not None and 0.0 <= v["crosscheck_deg"] < 60.0, \
+            (v["crosscheck_deg"], body["link"]["source"]["loss_fraction"], v["warnings"])
         t0 = v["ours"]["t"]
         time.sleep(0.5)
         later = c.get("/api/state").json()["vehicle"]["ours"]

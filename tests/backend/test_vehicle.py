@@ -3,11 +3,13 @@ and the link URL parser it opens its link with."""
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,6 +144,20 @@ def test_open_link_failures_are_typed():
         open_link("/dev/wingbeat-missing:57600", 255, 190)
     with pytest.raises(LinkSpecError, match="source_system"):
         open_link("udpin:127.0.0.1:0", 256, 190)
+
+
+def test_udp_links_ask_for_a_large_receive_buffer():
+    """A burst waits in the socket while the link thread is kept from the CPU (a loaded station lost 80 % of
+    an 8x stream's IMU messages with the 208 KiB default). Linux caps the request at net.core.rmem_max and
+    reports twice what it grants."""
+    from backend.link.spec import UDP_RECEIVE_BUFFER
+    rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+    for url in ("udpin:127.0.0.1:0", "udpout:127.0.0.1:9"):
+        conn = open_link(url, 255, 190)
+        try:
+            assert conn.port.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= 2 * min(UDP_RECEIVE_BUFFER, rmem_max)
+        finally:
+            conn.close()
 
 
 # --------------------------------------------------------------------------- streams

@@ -154,3 +154,29 @@ def test_set_declination_mid_flight_fixes_the_heading(short_flight) -> None:
             break
     assert abs(np.degrees(truth.declination)) > 2.0  # the flight's declination is worth correcting
     assert max(errors) < 0.5, f"the late pipeline's attitude differs from the informed one by up to {max(errors)} deg"
+
+
+def test_a_lossy_link_in_flapping_flight_never_turns_the_attitude_over(short_flight) -> None:
+    """A loaded station's UDP buffer overflows: its IMU stream arrives in bursts between 0.6-1.3 s gaps
+    (measured, SimVehicle at 8x on a 2-core machine with two CPU hogs). One sample's specific force in
+    flapping flight is not gravity (|f| from 0 to 6 g): re-anchoring the tilt on it put ours upside down.
+    After a gap in flight q is carried on instead, within the error of a gap's unmeasured rotation."""
+    log, truth = short_flight.sensors, short_flight.truth
+    rng = np.random.default_rng(0)
+    keep = np.ones(log.imu_t.size, bool)
+    t = 5.0
+    while t < log.imu_t[-1]:  # bursts of 0.05-0.15 s between gaps of 0.6-1.3 s
+        burst = rng.uniform(0.05, 0.15)
+        gap = rng.uniform(0.6, 1.3)
+        keep[(log.imu_t >= t + burst) & (log.imu_t < t + burst + gap)] = False
+        t += burst + gap
+    lossy = SensorLog(imu_t=log.imu_t[keep], gyro=log.gyro[keep], accel=log.accel[keep], mag_t=log.mag_t,
+                      mag=log.mag, baro_t=log.baro_t, pressure=log.pressure, temperature=log.temperature,
+                      gps_t=log.gps_t, gps_lla=log.gps_lla, gps_vel=log.gps_vel, gps_acc=log.gps_acc)
+    track = run_pipeline(lossy, PipelineSettings())
+    q_true = truth.q[np.searchsorted(truth.t, track.t)]
+    down = [quaternion.rotate(q, np.array([0.0, 0.0, 1.0]), inverse=True) for q in (track.q, q_true)]  # in body
+    tilt = np.degrees(np.arccos(np.clip(np.sum(down[0] * down[1], axis=1), -1.0, 1.0)))
+    print(f"tilt error: median {np.median(tilt):.1f}, 99th {np.percentile(tilt, 99):.1f}, max {tilt.max():.1f} deg")
+    assert (~keep).sum() > 0.8 * keep.size  # most samples lost
+    assert tilt.max() < 45.0 and np.median(tilt) < 10.0, f"tilt error up to {tilt.max():.0f} deg"

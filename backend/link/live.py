@@ -28,6 +28,13 @@ The loop (thread ``mavlink-live``), one pass per received message or ``recv_time
 5. call the tick hooks (:meth:`LiveLink.add_tick_hook`, e.g. the command service's retries and timeouts);
 6. drain the outgoing queue of :meth:`LiveLink.send` / :meth:`LiveLink.send_command_long`.
 
+On UDP the link locks onto the address each vehicle's first heartbeat came from: other senders are
+counted and shown (``LinkHealth.foreign``), neither decoded nor answered (:mod:`backend.link.peers`);
+a lost vehicle's address is released. ``LiveLinkSettings.allowed_sysids`` limits the link to those
+vehicles (other system ids are counted in ``not_allowed``). A loop pass that raises anything (pymavlink,
+the decoder, ours) is logged with its traceback, counted in ``failures``, and the connection closed and
+reopened (``link_error`` says why meanwhile; repeated failures back off like failed reopenings).
+
 A connection that closes (a TCP peer that reboots or dies: :class:`~backend.link.spec.LinkClosedError`;
 a serial device unplugged: OSError) is reopened with a backoff from ``reopen_delay`` doubling to
 ``reopen_max_delay`` s, one warning per outage, nothing queued meanwhile is sent late (it is dropped and
@@ -51,7 +58,8 @@ from types import MappingProxyType
 from typing import Any, Literal
 
 from backend.link.decode import Heartbeat, MavlinkDecoderSettings, MavlinkRouter, Reboot, Record, still_booting
-from backend.link.spec import LinkClosedError, LinkOpenError, LinkSpec, bound_port, mavlink, open_link
+from backend.link.peers import ForeignSender, UdpPeers
+from backend.link.spec import LinkOpenError, LinkSpec, bound_port, mavlink, open_link, parse_link
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +104,7 @@ class LiveLinkSettings:
     source_system: int = GCS_SYSTEM_ID
     source_component: int = GCS_COMPONENT_ID
     decoder: MavlinkDecoderSettings = field(default_factory=MavlinkDecoderSettings)
+    allowed_sysids: frozenset[int] | None = None  # only these vehicles are heard (None: any)
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_interval", "lost_after", "ack_timeout", "fallback_rate", "rate_window",
@@ -105,6 +114,9 @@ class LiveLinkSettings:
                 raise ValueError(f"LiveLinkSettings.{name} must be a finite number > 0, got {value!r}")
         if not 0.0 < self.rate_step < 1.0:
             raise ValueError(f"LiveLinkSettings.rate_step must be in (0, 1), got {self.rate_step!r}")
+        if self.allowed_sysids is not None and not all(isinstance(x, int) and 1 <= x <= 255
+                                                       for x in self.allowed_sysids):
+            raise ValueError(f"LiveLinkSettings.allowed_sysids must be system ids 1..255, got {self.allowed_sysids!r}")
         if not (isinstance(self.ack_retries, int) and self.ack_retries >= 0):
             raise ValueError(f"LiveLinkSettings.ack_retries must be an integer >= 0, got {self.ack_retries!r}")
         for name, hz in self.rates.items():
@@ -141,7 +153,11 @@ class LinkHealth:
     were last asked for; acks: SET_MESSAGE_INTERVAL acks of that request; callback_errors: exceptions
     raised by ``on_record``; streams: per vehicle (sysid), each requested message's negotiation and
     measured rate; reopens: times a closed connection was reopened; link_error: why the connection is
-    closed now (None while it is open); dropped_sends: messages queued while it was closed (not sent).
+    closed now (None while it is open); dropped_sends: messages queued while it was closed (not sent);
+    locked: on UDP, the address each vehicle speaks from (sysid -> "host:port"; only these are heard once
+    any is locked, :mod:`backend.link.peers`); foreign: the senders ignored meanwhile, foreign_other: their
+    datagrams beyond the senders listed; not_allowed: messages of system ids outside ``allowed_sysids``;
+    failures: loop passes that raised (each closes and reopens the connection).
     """
 
     connected: bool
@@ -161,6 +177,11 @@ class LinkHealth:
     reopens: int = 0
     link_error: str | None = None
     dropped_sends: int = 0
+    locked: Mapping[int, str] = field(default_factory=dict)
+    foreign: tuple[ForeignSender, ...] = ()
+    foreign_other: int = 0
+    not_allowed: int = 0
+    failures: int = 0
 
 
 @dataclass
@@ -260,10 +281,12 @@ class LiveLink:
     def __init__(self, url: str | LinkSpec, on_record: Callable[[Record], None],
                  settings: LiveLinkSettings = LiveLinkSettings()) -> None:
         self.url = url
+        self._spec = parse_link(url) if isinstance(url, str) else url
         self.on_record = on_record
         self.settings = settings
         self.router = MavlinkRouter(settings.decoder)
         self._conn: Any = None
+        self._peers: UdpPeers | None = None  # a UDP connection's address filter (loop thread; read under _lock)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._outbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -277,7 +300,9 @@ class LiveLink:
         self._receive_errors = 0  # pymavlink's total_receive_errors, copied by the loop
         self._sequence = _SequenceCounter()
         self._callback_errors = 0
-        self._loop_errors = 0
+        self._failures = 0  # loop passes that raised
+        self._failure_streak = 0  # of them since a pass last went through: the restart's backoff
+        self._not_allowed = 0
         self._rates = _MessageRates(settings.rate_window)
         self._reopens = 0
         self._link_error: str | None = None  # why the connection is closed (None while open)
@@ -297,7 +322,11 @@ class LiveLink:
         self._thread.start()
 
     def _open(self) -> Any:
-        return open_link(self.url, self.settings.source_system, self.settings.source_component)
+        conn = open_link(self._spec, self.settings.source_system, self.settings.source_component)
+        peers = UdpPeers(conn, self.settings.allowed_sysids) if self._spec.kind in ("udpin", "udpout") else None
+        with self._lock:
+            self._peers = peers
+        return conn
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the loop, join it and close the connection. Idempotent."""
@@ -339,11 +368,15 @@ class LiveLink:
             streams = {sysid: tuple(StreamStatus(x.name, x.wanted, x.asked, x.granted, x.state,
                                                  self._rates.rate(sysid, x.name, now)) for x in v.streams.values())
                        for sysid, v in self._vehicles.items()}
+            peers = self._peers
+            locked = {} if peers is None else {sysid: f"{a[0]}:{a[1]}" for sysid, a in peers.locked.items()}
             return LinkHealth(state == "up", state, None if first is None else first.source, up,
                               len(self._arrivals) / self.settings.rate_window, self._received,
                               self._sequence.lost, self._sequence.loss_fraction, errors, age,
                               "none" if first is None else first.stream_request, 0 if first is None else first.acks,
-                              self._callback_errors, streams, self._reopens, self._link_error, self._dropped_sends)
+                              self._callback_errors, streams, self._reopens, self._link_error, self._dropped_sends,
+                              locked, () if peers is None else peers.foreign,
+                              0 if peers is None else peers.foreign_other, self._not_allowed, self._failures)
 
     def add_tick_hook(self, hook: Callable[[float], None]) -> None:
         """Call ``hook(now)`` (now: monotonic s) on the loop thread once per loop pass (at least every
@@ -384,32 +417,38 @@ class LiveLink:
                 self._reopen(time.monotonic())
                 continue
             try:
-                msg = conn.recv_match(blocking=True, timeout=self.settings.recv_timeout)
+                self._pass(conn)
             except OSError as exc:  # LinkClosedError (a TCP peer closed it), a serial device unplugged, ...
-                self._closed(conn, exc)
-                continue
-            now = time.monotonic()
-            try:
-                if msg is not None:
-                    self._receive(msg, now)
-                self._housekeeping(conn, now)
-            except LinkClosedError as exc:  # found while sending
-                self._closed(conn, exc)
-            except Exception:  # a decoder or socket surprise must not end the link either
-                self._loop_errors += 1
-                if self._loop_errors == 1 or self._loop_errors % 1000 == 0:
-                    log.exception("live link loop pass failed (%d times so far)", self._loop_errors)
+                self._closed(conn, exc, str(exc) or type(exc).__name__, self.settings.reopen_delay)
+            except Exception as exc:  # a surprise in pymavlink, the decoder or ours: shown, then restarted
+                self._failures += 1
+                self._failure_streak += 1
+                log.exception("live link %s failed (%d times so far): restarting it", self.url, self._failures)
+                wait = min(self.settings.reopen_delay * 2.0 ** min(self._failure_streak - 1, 16),
+                           self.settings.reopen_max_delay)
+                self._closed(conn, exc, f"link failed ({type(exc).__name__}: {exc}); restarting", wait)
 
-    def _closed(self, conn: Any, exc: OSError) -> None:
-        """The connection closed under us: drop it and reopen it with a backoff (:meth:`_reopen`)."""
-        log.warning("live link %s closed (%s): reopening it", self.url, exc)
+    def _pass(self, conn: Any) -> None:
+        """One pass of the loop (module docstring): receive one message, decode it, housekeeping."""
+        msg = conn.recv_match(blocking=True, timeout=self.settings.recv_timeout)
+        now = time.monotonic()
+        if msg is not None:
+            self._receive(msg, now)
+        self._housekeeping(conn, now)
+        self._failure_streak = 0
+
+    def _closed(self, conn: Any, exc: Exception, reason: str, wait: float) -> None:
+        """The connection closed under us or the loop failed: drop it and reopen it after ``wait`` s, then
+        with a backoff (:meth:`_reopen`)."""
+        if isinstance(exc, OSError):
+            log.warning("live link %s closed (%s): reopening it", self.url, exc)
         try:
             conn.close()
         except OSError:
             pass
         with self._lock:
-            self._conn, self._link_error = None, str(exc) or type(exc).__name__
-        self._next_open, self._reopen_wait = time.monotonic() + self.settings.reopen_delay, self.settings.reopen_delay
+            self._conn, self._link_error, self._peers = None, reason, None
+        self._next_open, self._reopen_wait = time.monotonic() + wait, self.settings.reopen_delay
 
     def _reopen(self, now: float) -> None:
         """One attempt to reopen a closed connection when its backoff has passed; meanwhile vehicles
@@ -442,6 +481,11 @@ class LiveLink:
                 self._bad_data += 1
             return
         source = (msg.get_srcSystem(), msg.get_srcComponent())
+        allowed = self.settings.allowed_sysids
+        if allowed is not None and source[0] not in allowed:
+            with self._lock:
+                self._not_allowed += 1
+            return
         records = self.router.decode(msg)  # first: a vehicle's HEARTBEAT identifies it in the router
         with self._lock:
             self._received += 1
@@ -489,9 +533,18 @@ class LiveLink:
         if vehicle is None:
             vehicle = self._vehicles[source[0]] = _Vehicle(source, now)
             log.info("vehicle %s heard", source)
+            self._lock_peer(source[0])
         vehicle.last_heartbeat = now
         if not vehicle.up:
             vehicle.up, vehicle.stream_request = True, "none"
+            self._lock_peer(source[0])
+
+    def _lock_peer(self, sysid: int) -> None:
+        """(under _lock) On UDP: the address the vehicle's heartbeat came from is its own from now on."""
+        peers = self._peers
+        if peers is not None and peers.last_address is not None:
+            peers.lock(sysid, peers.last_address)
+            log.info("vehicle %d speaks from %s:%d: other senders are ignored", sysid, *peers.last_address)
 
     def _command_ack(self, msg: Any, source: tuple[int, int]) -> None:
         """(under _lock) The answer to the SET_MESSAGE_INTERVAL a vehicle has in flight (an ack names the
@@ -542,6 +595,8 @@ class LiveLink:
                 if vehicle.up and now - vehicle.last_heartbeat > self.settings.lost_after:
                     vehicle.up = False
                     self._sequence.forget(vehicle.source)  # a restarted vehicle starts its sequence again
+                    if self._peers is not None:  # its next heartbeat, from wherever, locks it again
+                        self._peers.release(vehicle.source[0])
                     log.warning("vehicle %s lost: no heartbeat for %.1f s", vehicle.source, self.settings.lost_after)
         return vehicles
 

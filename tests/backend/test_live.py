@@ -12,7 +12,7 @@ from contextlib import contextmanager
 
 import pytest
 
-from backend.link.decode import VehicleTag
+from backend.link.decode import CommandAck, VehicleTag
 from backend.link.live import LinkHealth, LiveLink, LiveLinkError, LiveLinkSettings
 from backend.link.spec import mavlink, open_link
 from backend.sim import simulate
@@ -279,9 +279,12 @@ def interval_requests(vehicle: SimVehicle) -> list:
     return [r for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
 
 
-def test_two_vehicles_on_one_port_each_get_their_streams_and_a_gcs_is_no_vehicle(flight):
+def test_two_allowed_vehicles_on_one_port_each_get_their_streams_and_a_gcs_is_not_answered(flight):
+    """Two vehicles on one udpin port, each from its own address: with both system ids allowed each locks
+    its own address and gets its streams; another GCS on the port is neither a vehicle nor answered."""
     records = TaggedCollector()
-    with live(records, lost_after=1.0) as link, bystander_gcs(link.local_port) as gcs_heard:
+    with live(records, lost_after=1.0, allowed_sysids=frozenset({1, 2})) as link, \
+            bystander_gcs(link.local_port) as gcs_heard:
         with vehicle_for(link, flight, system_id=1) as one:
             with vehicle_for(link, flight, system_id=2) as two:
                 assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2], 5.0), link.health
@@ -290,20 +293,62 @@ def test_two_vehicles_on_one_port_each_get_their_streams_and_a_gcs_is_no_vehicle
                     assert all(r.result == mavlink.MAV_RESULT_ACCEPTED for r in interval_requests(vehicle))
                 n1, n2 = records.imu_of(1), records.imu_of(2)
                 assert wait_until(lambda: records.imu_of(1) > n1 + 50 and records.imu_of(2) > n2 + 50, 5.0)
-            # vehicle 2 is gone: lost on its own, the link stays up on vehicle 1
+                locked = link.health.locked
+            # vehicle 2 is gone: lost on its own (its address released), the link stays up on vehicle 1
             assert wait_until(lambda: link.health.vehicles == (1,), 5.0), link.health
-            assert link.health.state == "up"
-            with vehicle_for(link, flight, system_id=2) as two_again:  # back: its streams asked for again
+            assert link.health.state == "up" and set(link.health.locked) == {1}
+            with vehicle_for(link, flight, system_id=2) as two_again:  # back, from a new address: asked again
                 assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2], 5.0), link.health
                 assert wait_until(lambda: len(interval_requests(two_again)) == len(RATES), 5.0)
                 again = len(interval_requests(one))
         assert again == len(RATES)  # vehicle 1, never lost, was not asked again
         health = link.health
-        ignored, decoders = link.router.ignored, set(link.router.decoders)
+        decoders = set(link.router.decoders)
+    assert set(locked) == {1, 2} and locked[1] != locked[2]
     assert health.vehicle in ((1, 1), (2, 1)) and health.lost == 0 and health.callback_errors == 0
-    assert decoders == {1, 2} and ignored[250] > 10  # the GCS's heartbeats and texts, never decoded
-    targets = {(m.target_system, m.target_component) for m in gcs_heard if m.get_type() == "COMMAND_LONG"}
-    assert targets == {(1, 1), (2, 1)}  # it overhears the vehicles' requests; none is addressed to it
+    assert decoders == {1, 2}
+    assert any(f.claimed_sysid == 250 and f.datagrams > 10 for f in health.foreign), health.foreign
+    assert not [m for m in gcs_heard if m.get_type() == "COMMAND_LONG"]  # nothing for the vehicles reached it
+
+
+def test_udp_locks_onto_the_vehicle_and_a_spoofed_ack_from_elsewhere_changes_nothing(flight):
+    """Seen: one datagram from anyone made the station send it all GCS traffic, and a COMMAND_ACK spoofed
+    from there closed a command. After the vehicle's first heartbeat only its address is heard and answered."""
+    records: list = []
+    with live(records.append) as link, bystander_gcs(link.local_port) as gcs_heard:
+        with vehicle_for(link, flight, system_id=1):
+            assert wait_until(lambda: 1 in link.health.locked, 5.0), link.health
+            before = len(gcs_heard)
+            spoofer = open_link(f"udpout:127.0.0.1:{link.local_port}", 1, 1)  # claims to be the vehicle
+            try:
+                sent, end = 0, time.monotonic() + 1.5  # longer than the station's heartbeat interval
+                while time.monotonic() < end:
+                    spoofer.mav.command_ack_send(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_RESULT_DENIED)
+                    spoofer.mav.heartbeat_send(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                               0, 0, mavlink.MAV_STATE_ACTIVE)
+                    sent += 2
+                    spoofer.recv_match(blocking=True, timeout=0.01)
+                spoofed = f"127.0.0.1:{spoofer.port.getsockname()[1]}"
+                assert wait_until(lambda: any(f.address == spoofed and f.datagrams == sent and f.claimed_sysid == 1
+                                              for f in link.health.foreign), 5.0), link.health.foreign
+                assert spoofer.recv_match(blocking=False) is None  # nothing was sent to it
+            finally:
+                spoofer.close()
+            health = link.health
+            to_gcs = [m.get_type() for m in gcs_heard[before:]]
+    acks = [r for r in records if isinstance(r, CommandAck)]
+    assert acks and all(a.result == mavlink.MAV_RESULT_ACCEPTED for a in acks)  # the vehicle's, none spoofed
+    assert "HEARTBEAT" not in to_gcs  # the station's heartbeats go to the vehicle only
+    assert health.state == "up" and len(health.locked) == 1
+
+
+def test_a_vehicle_outside_the_allow_list_is_never_heard(flight):
+    records: list = []
+    with live(records.append, allowed_sysids=frozenset({7})) as link:
+        with vehicle_for(link, flight, system_id=1):
+            assert wait_until(lambda: link.health.not_allowed > 100, 5.0), link.health
+            health = link.health
+    assert health.vehicles == () and health.state == "waiting" and not records
 
 
 def test_a_denied_rate_is_asked_again_slower_until_granted(flight):

@@ -1,0 +1,152 @@
+"""Who may talk on a UDP link: the station locks onto the address its vehicle speaks from.
+
+A UDP socket takes datagrams from anyone. pymavlink's ``udpin`` answers every address it ever heard
+(one datagram from anyone adds a destination of all GCS traffic) and decodes what each sends (a spoofed
+COMMAND_ACK would close a command). :class:`UdpPeers` replaces the connection's receive routine:
+
+* before any vehicle is known every datagram is decoded and every sender answered (pymavlink's way: a
+  vehicle must hear our heartbeat to start streaming);
+* :meth:`UdpPeers.lock` (the live link calls it on a vehicle's first HEARTBEAT, with the address that
+  datagram came from, :attr:`UdpPeers.last_address`) makes that address the vehicle's: from then on
+  only locked addresses are decoded and answered; datagrams from any other are counted per address
+  (:attr:`UdpPeers.foreign`, with the system id they claim) and dropped before parsing, so a flood from
+  elsewhere costs one ``recvfrom`` each;
+* ``admit_sysids``: system ids whose vehicle may still lock a new address (the link's allow-list; a
+  HEARTBEAT datagram claiming one of them is decoded so that its vehicle can be locked);
+* :meth:`UdpPeers.release` (the vehicle was lost): its address is no longer locked; the vehicle's next
+  heartbeat, from wherever it comes (a radio bridge restarted on another port), locks again. With no
+  lock left, everyone is heard again.
+
+Messages are parsed one datagram at a time (MAVLink packets never span UDP datagrams), so each message's
+address is exact. Thread-safety: the link's loop thread alone calls ``recv_msg``, ``lock``, ``release``;
+``foreign`` is copied under a lock for other threads.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict, deque
+from dataclasses import dataclass
+from typing import Any
+
+MAX_DATAGRAM = 65535
+FOREIGN_KEPT = 32  # senders listed by address; the rest are summed in ``foreign_other``
+FOREIGN_PER_CALL = 4096  # dropped datagrams drained per receive call before the loop gets a turn
+_MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
+_HEARTBEAT = 0
+
+Address = tuple[str, int]
+
+
+@dataclass(frozen=True, slots=True)
+class ForeignSender:
+    """An address the link ignores: datagrams dropped from it and the system id its latest one claims
+    (None when it was not a MAVLink packet)."""
+
+    address: str  # "host:port"
+    datagrams: int
+    claimed_sysid: int | None
+
+
+def peek_header(data: bytes) -> tuple[int, int] | None:
+    """(sysid, message id) of the MAVLink packet a datagram starts with, unverified; None if it does not
+    start with one."""
+    if len(data) >= 10 and data[0] == _MAGIC_V2:
+        return data[5], data[7] | data[8] << 8 | data[9] << 16
+    if len(data) >= 6 and data[0] == _MAGIC_V1:
+        return data[3], data[5]
+    return None
+
+
+class UdpPeers:
+    """The address filter of one pymavlink UDP connection (module docstring); installs itself on ``conn``."""
+
+    def __init__(self, conn: Any, admit_sysids: frozenset[int] | None = None) -> None:
+        self._conn = conn
+        self._sock = conn.port
+        self._udp_server = bool(getattr(conn, "udp_server", False))
+        self.admit_sysids = admit_sysids
+        self.locked: dict[int, Address] = {}  # sysid -> the address its vehicle speaks from
+        self.last_address: Address | None = None  # of the datagram the last message returned came from
+        self._queue: deque[tuple[Any, Address]] = deque()  # messages of the datagram being returned
+        self._foreign: OrderedDict[Address, list[Any]] = OrderedDict()  # address -> [count, claimed sysid]
+        self._foreign_other = 0
+        self._lock = threading.Lock()
+        conn.recv_msg = self.recv_msg
+
+    # ------------------------------------------------------------------ the lock (loop thread)
+    def lock(self, sysid: int, address: Address) -> None:
+        """``address`` is vehicle ``sysid``'s: only locked addresses are heard and answered from now on."""
+        self.locked[sysid] = address
+        self._answer_locked()
+
+    def release(self, sysid: int) -> None:
+        """Vehicle ``sysid`` was lost: its address is free; with no lock left, everyone is heard again."""
+        self.locked.pop(sysid, None)
+        self._answer_locked()
+
+    def _answer_locked(self) -> None:
+        if self._udp_server and self.locked:  # pymavlink's udpin writes to every address in ``clients``
+            self._conn.clients = set(self.locked.values())
+
+    # ------------------------------------------------------------------ counters (any thread)
+    @property
+    def foreign(self) -> tuple[ForeignSender, ...]:
+        """Ignored senders, most recently heard last."""
+        with self._lock:
+            return tuple(ForeignSender(f"{a[0]}:{a[1]}", n, claimed) for a, (n, claimed) in self._foreign.items())
+
+    @property
+    def foreign_other(self) -> int:
+        """Datagrams dropped from senders beyond the ``FOREIGN_KEPT`` listed."""
+        return self._foreign_other
+
+    # ------------------------------------------------------------------ receiving (loop thread)
+    def recv_msg(self) -> Any:
+        """pymavlink's ``recv_msg`` for this connection: the next message of an admitted datagram, else None."""
+        conn = self._conn
+        if not self._queue:
+            conn.pre_message()
+            for _ in range(FOREIGN_PER_CALL):
+                try:
+                    data, address = self._sock.recvfrom(MAX_DATAGRAM)
+                except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                    return None
+                if self._admits(address, data):
+                    break
+            else:
+                return None
+            if self._udp_server and not self.locked:
+                conn.clients.add(address)
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+            for msg in conn.mav.parse_buffer(data) or ():
+                self._queue.append((msg, address))
+            if not self._queue:
+                return None
+        msg, self.last_address = self._queue.popleft()
+        conn.post_message(msg)
+        return msg
+
+    def _admits(self, address: Address, data: bytes) -> bool:
+        if not self.locked or address in self.locked.values():
+            return True
+        header = peek_header(data)
+        if (header is not None and header[1] == _HEARTBEAT and self.admit_sysids is not None
+                and header[0] in self.admit_sysids and header[0] not in self.locked):
+            return True  # an allowed vehicle not locked yet introduces itself
+        with self._lock:
+            entry = self._foreign.get(address)
+            if entry is None:
+                if len(self._foreign) >= FOREIGN_KEPT:
+                    _, (n, _) = self._foreign.popitem(last=False)
+                    self._foreign_other += n
+                entry = self._foreign[address] = [0, None]
+            else:
+                self._foreign.move_to_end(address)
+            entry[0] += 1
+            entry[1] = None if header is None else header[0]
+        return False
+
+
+__all__ = ["FOREIGN_KEPT", "ForeignSender", "UdpPeers", "peek_header"]

@@ -1,7 +1,10 @@
 """The FastAPI application: ``create_app(settings)`` wires the store, the source, the routers, the
 WebSocket hub and the dashboard.
 
-Lifespan: create the :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources` (a live link
+Lifespan: remove the temporary and partial files of stations that ended without doing so
+(:func:`backend.link.scratch.remove_stale` in ``settings.temp_dir`` and ``settings.log_dir``); start the
+forkserver of the log readers (:mod:`backend.link.log_process`, bound to the settings' limits); create the
+:class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources` (a live link
 gets a :class:`~backend.link.commands.CommandService`, ``/api/commands``); compile the estimators
 (:func:`backend.warmup.warm_up`, before any sample arrives); start the source
 (``settings.link`` -> a live link, else ``settings.log`` -> a log replay, else none: connect one with
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -32,7 +36,7 @@ from backend.api.auth import PrivateViewGate
 from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
-from backend.config import Settings
+from backend.config import MIB, Settings
 from backend.ingest import (
     LogFactory,
     SourceFactory,
@@ -41,6 +45,9 @@ from backend.ingest import (
     live_link_factory,
     log_replay_factory,
 )
+from backend.link.log_process import LogReader, read_log_isolated, start_reader_server
+from backend.link.logs import ReadLimits
+from backend.link.scratch import remove_stale
 from backend.scene import SceneController
 from backend.store import StateStore
 from backend.warmup import warm_up
@@ -54,6 +61,13 @@ NOT_BUILT_PAGE = """<!doctype html><html><head><meta charset="utf-8"><title>Wing
 </body></html>"""
 
 
+def log_reader(settings: Settings) -> LogReader:
+    """The server's log reader: a child process bound to the settings' limits (decompressed size, memory,
+    temporary directory)."""
+    limits = ReadLimits(max_unpacked=int(settings.max_unpacked_mb * MIB), temp_dir=settings.temp_dir)
+    return functools.partial(read_log_isolated, limits=limits, memory=settings.log_memory_bytes)
+
+
 def create_app(settings: Settings | None = None, source_factory: SourceFactory | None = None,
                log_factory: LogFactory | None = None,
                pipeline_settings: PipelineSettings | None = None,
@@ -64,10 +78,14 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        for directory in (settings.temp_dir, settings.log_dir):
+            remove_stale(directory)
+        start_reader_server()
         store = StateStore(settings.history_s, settings.history_rate_hz)
         sources = Sources(store, pipeline_settings, source_factory or live_link_factory,
                           log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
-                          command_factory=live_command_factory)
+                          command_factory=live_command_factory,
+                          log_reader=log_reader(settings))
         hub = TelemetryHub(store, sources, settings.ws_rate_hz, settings.health_interval_s)
         app.state.settings, app.state.store, app.state.sources, app.state.hub = settings, store, sources, hub
         await run_in_threadpool(warm_up)  # compile the estimators before a link delivers (backend.warmup)

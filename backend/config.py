@@ -7,6 +7,8 @@ commands) always need ``Authorization: Bearer <token>``: ``WINGBEAT_TOKEN``, els
 the settings are made (the server prints the dashboard URL carrying it). Viewing (reads, telemetry, the 3D
 scene) needs the token too when ``WINGBEAT_PRIVATE_VIEW`` says so; by default only beyond loopback.
 Requests must name the server by a host it answers to (``host_names``: DNS rebinding is refused).
+Logs are read under bounds (``max_unpacked_mb``, ``log_memory_mb``: :mod:`backend.link.log_process`), their
+temporary files kept in ``temp_dir``.
 """
 
 from __future__ import annotations
@@ -19,8 +21,11 @@ from typing import Annotated, Any
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from backend.link.scratch import default_temp_dir
+
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")  # names every server answers to
 WILDCARD_HOSTS = ("0.0.0.0", "::", "")  # binds that name no host
+MIB = 2**20  # bytes
 
 
 def new_token() -> str:
@@ -46,6 +51,9 @@ class Settings(BaseSettings):
     # replayable logs (GET /api/logs, POST /api/replay, uploads); created on the first upload
     log_dir: Path = Field(default_factory=lambda values: values["data_dir"] / "logs")
     max_upload_mb: float = Field(1024.0, gt=0.0)  # largest log upload, MiB (2**20 bytes)
+    max_unpacked_mb: float = Field(4096.0, gt=0.0)  # most a .gz log may decompress to, MiB (also <= 100x its size)
+    log_memory_mb: float | None = Field(None, gt=0.0)  # address space of a log reader, MiB (None: half the RAM)
+    temp_dir: Path = Field(default_factory=default_temp_dir)  # the station's temporary files (stale ones removed)
     token: str = Field(default_factory=new_token, min_length=8)  # API token of changes (default: generated)
     # names the server answers to besides the bound host and loopback: WINGBEAT_ALLOWED_HOSTS=gcs.local,10.0.0.5
     allowed_hosts: Annotated[tuple[str, ...], NoDecode] = ()
@@ -64,6 +72,11 @@ class Settings(BaseSettings):
         """The names (lower case) a request's Host may carry: the bound host, loopback, ``allowed_hosts``."""
         bound = () if self.host in WILDCARD_HOSTS else (self.host,)
         return frozenset(name.lower() for name in (*LOOPBACK_NAMES, *bound, *self.allowed_hosts))
+
+    @property
+    def log_memory_bytes(self) -> int | None:
+        """``log_memory_mb`` in bytes (None: the reader's default, half the machine's memory)."""
+        return None if self.log_memory_mb is None else int(self.log_memory_mb * MIB)
 
     @property
     def view_needs_token(self) -> bool:

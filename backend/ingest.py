@@ -18,8 +18,9 @@ with a non-finite number is counted in ``rejected``, an exception in ``errors`` 
 (``CommandAck``, ``MagCalProgress``, ``MagCalReport``) and its heartbeats and status texts are fed to it too.
 
 :class:`Sources` owns the one running source of the server, its Ingest and, for a live link, its command
-service: connect a link URL, open a log (read on the replay's thread), disconnect, read its health, reach
-the current replay or command service.
+service: connect a link URL, open a log (read in full by its replay's reader - a child process that is
+killed when another source is chosen meanwhile - before it replaces anything), disconnect, read its
+health, reach the current replay or command service.
 
 Vehicles are told apart by system id: records carry none, so they belong to the vehicle named by the last
 ``VehicleTag`` (which a live link's router puts before each change of vehicle) or HEARTBEAT
@@ -58,6 +59,8 @@ from backend.link.decode import (
     VehicleTag,
     is_finite_record,
 )
+from backend.link.log_process import LogReader, LogReadStopped, read_log_isolated
+from backend.link.logs import LogError
 from backend.link.replay import ReplayStatus, validate_speed
 from backend.link.spec import parse_link
 from backend.store import StateStore
@@ -288,6 +291,8 @@ class ReplaySource(Source, Protocol):
 
     def start(self, paused: bool = False, background: bool = False) -> None: ...
 
+    def stop(self) -> None: ...
+
     def pause(self) -> None: ...
 
     def resume(self) -> None: ...
@@ -307,8 +312,8 @@ AnySource = TypeVar("AnySource", bound=Source)
 SourceFactory = Callable[[str, Callable[[Record], None]], Source]
 """(canonical link URL, on_record) -> a not yet started source."""
 
-LogFactory = Callable[[Path, Callable[[Record], None], Callable[[float], None], float], ReplaySource]
-"""(log path, on_record, on_seek, speed) -> a not yet started replay."""
+LogFactory = Callable[[Path, Callable[[Record], None], Callable[[float], None], float, LogReader], ReplaySource]
+"""(log path, on_record, on_seek, speed, reader) -> a not yet started replay that reads with ``reader``."""
 
 CommandFactory = Callable[[Source, Callable[[list[dict[str, Any]]], None]], CommandService | None]
 """(a started source, on_change) -> its command service, or None when it takes no commands."""
@@ -330,12 +335,12 @@ def live_command_factory(source: Source, on_change: Callable[[list[dict[str, Any
 
 
 def log_replay_factory(path: Path, on_record: Callable[[Record], None], on_seek: Callable[[float], None],
-                       speed: float = 1.0) -> ReplaySource:
+                       speed: float = 1.0, reader: LogReader = read_log_isolated) -> ReplaySource:
     """The default source of a log file: ``backend.link.replay.LogReplay`` at ``speed`` (x log time, or
-    math.inf); ``on_seek`` is told of every jump so the estimators restart there."""
+    math.inf) reading with ``reader``; ``on_seek`` is told of every jump so the estimators restart there."""
     from backend.link.replay import LogReplay
 
-    return LogReplay(path, on_record, speed=speed, on_seek=on_seek)
+    return LogReplay(path, on_record, speed=speed, on_seek=on_seek, reader=reader)
 
 
 def jsonable(value: Any) -> Any:
@@ -360,22 +365,29 @@ class Sources:
     ``command_factory`` gives a started source its command service (None: no source takes commands;
     the server passes :func:`live_command_factory`); it publishes its records into the store.
 
+    ``log_reader`` reads the logs opened (the server binds
+    :func:`~backend.link.log_process.read_log_isolated` to its settings' limits).
+
     Thread-safety: connect/open_log/disconnect are serialised by a lock (they block while the old
-    source stops); ``health``, ``replay`` and ``commands`` may be read from any thread.
+    source stops; open_log holds it only before and after its log is read, so that a connect, disconnect or
+    another open_log meanwhile stops that read); ``health``, ``replay`` and ``commands`` may be read from
+    any thread.
     """
 
     def __init__(self, store: StateStore, pipeline_settings: PipelineSettings | None = None,
                  link_factory: SourceFactory = live_link_factory, log_factory: LogFactory = log_replay_factory,
                  history_rate_hz: float = 50.0, trajectory_rate_hz: float = 10.0,
-                 command_factory: CommandFactory | None = None) -> None:
+                 command_factory: CommandFactory | None = None, log_reader: LogReader = read_log_isolated) -> None:
         self.store = store
         self.pipeline_settings = pipeline_settings  # None: each vehicle's from its type (Ingest)
         self.link_factory = link_factory
         self.log_factory = log_factory
+        self.log_reader = log_reader
         self.command_factory = command_factory
         self.commands: CommandService | None = None  # the current source's, if it takes commands
         self._rates = (history_rate_hz, trajectory_rate_hz)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # (open_log replaces the source while it holds it)
+        self._reading: ReplaySource | None = None  # the replay whose log is being read, not yet the source
         self.source: Source | None = None
         self.ingest: Ingest | None = None
         self.kind: str | None = None  # "link" | "log"
@@ -394,24 +406,44 @@ class Sources:
         self._replace("link", spec.url, open_link)
 
     def open_log(self, path: Path, speed: float = 1.0, paused: bool = False) -> ReplaySource:
-        """Replace the source by a replay of the log at ``path`` at ``speed`` (x log time, or math.inf),
-        waiting at its start when ``paused``, and return it. The log is read on the replay's thread: the
-        replay is "loading" on return, then plays (or waits), or is "failed" with ``status.error``.
-        ValueError for a bad speed (nothing is changed then)."""
+        """Read the log at ``path`` in full, then replace the source by its replay at ``speed`` (x log time,
+        or math.inf), playing or waiting at its start when ``paused``, and return it. The current source runs
+        on while the log is read and stays when it cannot be read: LogError (the reader's text) then. A
+        connect, disconnect or another open_log while it is read stops the read (its reader process killed):
+        LogReadStopped then. ValueError for a bad speed (nothing is changed then)."""
         speed = validate_speed(speed)
-
-        def open_replay(ingest: Ingest) -> ReplaySource:
-            replay = self.log_factory(path, ingest.on_record, lambda _t: ingest.reset(), speed)
-            replay.start(paused=paused, background=True)
-            return replay
-
-        return self._replace("log", str(path), open_replay)
-
-    def _replace(self, kind: str, target: str, open_source: Callable[[Ingest], AnySource]) -> AnySource:
+        ingest = self._ingest()
+        replay = self.log_factory(path, ingest.on_record, lambda _t: ingest.reset(), speed, self.log_reader)
         with self._lock:
+            self._stop_reading()
+            self._reading = replay
+        replay.start(paused=True, background=True)  # held at its start until it is the source
+        replay.wait_loaded()
+        with self._lock:
+            if self._reading is not replay:  # another source was chosen meanwhile: it stopped this replay
+                raise LogReadStopped(f"{path}: another source was chosen while this log was read")
+            self._reading = None
+            status = replay.status
+            if status.state == "failed":
+                replay.stop()
+                raise LogError(status.error or f"{path}: the log could not be read")
+            self._replace("log", str(path), lambda _ingest: replay, ingest)
+            if not paused:
+                replay.resume()
+        return replay
+
+    def _ingest(self) -> Ingest:
+        return Ingest(self.store, self.pipeline_settings, *self._rates)
+
+    def _replace(self, kind: str, target: str, open_source: Callable[[Ingest], AnySource],
+                 ingest: Ingest | None = None) -> AnySource:
+        """Stop a log being read and the current source, clear the store, then make ``open_source(ingest)``
+        (a new Ingest unless given) the source."""
+        with self._lock:
+            self._stop_reading()
             self._stop_current()
             self.store.clear()
-            ingest = Ingest(self.store, self.pipeline_settings, *self._rates)
+            ingest = self._ingest() if ingest is None else ingest
             source = open_source(ingest)
             if self.command_factory is not None:
                 ingest.commands = self.command_factory(source, self.store.set_commands)
@@ -424,6 +456,7 @@ class Sources:
         """Stop the source (True) or do nothing when there is none (False)."""
         with self._lock:
             had = self.source is not None
+            self._stop_reading()
             self._stop_current()
         self.publish_health()
         return had
@@ -437,6 +470,12 @@ class Sources:
         """The current source when it is a log replay, else None."""
         source, kind = self.source, self.kind
         return source if kind == "log" else None  # type: ignore[return-value]  # a "log" source is a ReplaySource
+
+    def _stop_reading(self) -> None:  # with the lock held
+        """Stop the replay whose log is being read (its reader killed); its open_log raises LogReadStopped."""
+        reading, self._reading = self._reading, None
+        if reading is not None:
+            reading.stop()
 
     def _stop_current(self) -> None:  # with the lock held
         source, kind, commands = self.source, self.kind, self.commands

@@ -12,15 +12,18 @@ The status (also ``link.replay`` of ``GET /api/links`` and of every WebSocket fr
 "speed" (x log time, null = as fast as possible), "emitted", "total", "callback_errors", "error"}``.
 GET and PATCH answer 409 when the source is not a log replay.
 
-A log is read in full (``backend.link.logs.read_log``) before it replaces anything: one that cannot be read
-is a 422 problem with the reader's text, the current source (a live link too) runs on untouched, and a
-failed upload is deleted again. Then the replay replaces the source and reads the log on its own thread;
-the answer waits up to ``LOAD_WAIT`` s for that (a log that takes longer is a 201 in state "loading" whose
-outcome shows in the status later). Log names are plain file names in log_dir with a replayable extension
-(``LOG_SUFFIXES``, optionally + ``.gz``): 422 otherwise (415 for an upload), 404 for a missing file.
+A log is read in full (``Sources.open_log``: ``backend.link.logs.read_log`` in a child process under the
+settings' limits) before it replaces anything: one that cannot be read - a gzip bomb, a log over the
+reader's memory limit included - is a 422 problem with the reader's text, the current source (a live link
+too) runs on untouched, and a failed upload is deleted again. Another open, upload, link or disconnect
+while a log is read stops that read (its reader process killed): its request is a 409. Then the replay
+replaces the source, read: the answer is its status. Log names are plain file names in log_dir with a
+replayable extension (``LOG_SUFFIXES``, optionally + ``.gz``): 422 otherwise (415 for an upload), 404 for a
+missing file.
 Uploads must be sent as ``Content-Type: application/octet-stream`` (415 otherwise): no plain HTML form can
 send that, so no other site's page can upload without the browser asking the station first (CORS), which
-it refuses. They are streamed to a hidden temporary file in log_dir (created when missing) and linked to a
+it refuses. They are streamed to a hidden partial file in log_dir (created when missing; named by
+:mod:`backend.link.scratch`, so that a later start removes it if the server dies first) and linked to a
 free name when complete (``flight.bin``, else ``flight-1.bin``, ...). Over ``settings.max_upload_mb`` the
 body is read to its end (so that the client gets the answer, not a reset connection) but not kept, and the
 answer is a 413 problem with the limit and the bytes received. Changes need the token
@@ -31,7 +34,6 @@ from __future__ import annotations
 
 import math
 import os
-import secrets
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -42,19 +44,21 @@ from pydantic import BaseModel, ConfigDict, Field
 from backend.api.deps import ReplayDep, SettingsDep, SourcesDep, TokenDep
 from backend.api.problems import PROBLEM_RESPONSES, Problem
 from backend.ingest import ReplaySource, Sources, replay_body
-from backend.link.logs import LogError, read_log
+from backend.link.log_process import LogReadStopped
+from backend.link.logs import LogError
 from backend.link.replay import ReplayError, validate_speed
+from backend.link.scratch import scratch_path
 
 router = APIRouter(responses=PROBLEM_RESPONSES)
 
 LOG_SUFFIXES = (".tlog", ".bin", ".ulg")
 GZIP_SUFFIX = ".gz"
-LOAD_WAIT = 5.0  # s an open waits for the log to be read before it answers (see the module docstring)
 MIB = 2**20  # bytes
 MAX_NAME = 255  # characters of a log name
 UPLOAD_MEDIA_TYPE = "application/octet-stream"  # the only media type of an upload (not a "simple" one)
 
 CONFLICT = {409: {"model": Problem, "description": "the source is not a log replay, or it cannot seek yet"}}
+REPLACED = {409: {"model": Problem, "description": "another source was chosen while the log was read"}}
 UPLOAD_BODY = {"requestBody": {"required": True, "description": "the raw log file",
                                "content": {"application/octet-stream": {"schema": {"type": "string",
                                                                                    "format": "binary"}}}}}
@@ -103,28 +107,16 @@ def _speed(speed: float | None) -> float:
         raise HTTPException(422, str(exc)) from exc
 
 
-async def _check_log(path: Path) -> None:
-    """Read the log at ``path`` in full, here and not as the source: 422 with the reader's text when it cannot
-    be replayed."""
+async def _open(sources: Sources, path: Path, speed: float, paused: bool) -> dict[str, Any]:
+    """Read the log at ``path`` and replace the source by its replay (Sources.open_log); its status. 422 when
+    it cannot be read (the source runs on), 409 when another source was chosen meanwhile."""
     try:
-        await run_in_threadpool(read_log, path)
+        replay: ReplaySource = await run_in_threadpool(sources.open_log, path, speed, paused)
     except LogError as exc:
         raise HTTPException(422, str(exc)) from exc
-    except Exception as exc:  # a reader's unexpected error on a damaged file is the file's fault too
-        raise HTTPException(422, f"{path.name}: {type(exc).__name__}: {exc}") from exc
-
-
-async def _open(sources: Sources, path: Path, speed: float, paused: bool) -> dict[str, Any]:
-    """Check the log at ``path`` (422, and the source runs on), then replace the source by its replay; the
-    replay's status after up to LOAD_WAIT s (422 when it failed then)."""
-    await _check_log(path)
-    replay: ReplaySource = await run_in_threadpool(sources.open_log, path, speed, paused)
-    await run_in_threadpool(replay.wait_loaded, LOAD_WAIT)
-    sources.publish_health()
-    status = replay.status
-    if status.state == "failed":
-        raise HTTPException(422, status.error or f"{path.name}: the log could not be read")
-    return replay_body(path, status)
+    except LogReadStopped as exc:
+        raise HTTPException(409, str(exc)) from exc
+    return replay_body(path, replay.status)
 
 
 class OpenRequest(BaseModel):
@@ -154,7 +146,7 @@ def logs(settings: SettingsDep) -> list[dict[str, Any]]:
     return list_logs(settings.log_dir)
 
 
-@router.post("/api/replay", status_code=201)
+@router.post("/api/replay", status_code=201, responses=REPLACED)
 async def open_replay(body: OpenRequest, settings: SettingsDep, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
     """Replace the source by a replay of a log of log_dir; its status (422 when the log cannot be read)."""
     name = _plain_name(body.name)
@@ -167,7 +159,7 @@ async def open_replay(body: OpenRequest, settings: SettingsDep, sources: Sources
 
 
 @router.post("/api/replay/upload", status_code=201, openapi_extra=UPLOAD_BODY,
-             responses={413: {"model": Problem, "description": "over settings.max_upload_mb"},
+             responses={**REPLACED, 413: {"model": Problem, "description": "over settings.max_upload_mb"},
                         415: {"model": Problem, "description": "not a replayable log name, or not sent as "
                                                                "application/octet-stream"}})
 async def upload_replay(request: Request, settings: SettingsDep, sources: SourcesDep, _: TokenDep,
@@ -186,7 +178,7 @@ async def upload_replay(request: Request, settings: SettingsDep, sources: Source
         raise HTTPException(415, _suffix_problem(name))
     log_dir = settings.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
-    part = log_dir / f".{name}.{secrets.token_hex(4)}.part"
+    part = scratch_path(log_dir, ".part", hidden=True)
     limit = int(settings.max_upload_mb * MIB)
     try:
         received = await _receive(request, part, limit)

@@ -1,8 +1,9 @@
 """Whole flight logs -> :class:`FlightLog`: the sensor streams as columns, the vehicle's own estimate, truth.
 
 ``read_log(path, progress)`` reads a MAVLink telemetry log (.tlog), an ArduPilot DataFlash log (.bin),
-a PX4 ULog (.ulg), or a gzip of any of them (decompressed to a temporary file, since pymavlink and
-pyulog read files). The format is chosen by content (gzip 1f 8b, ULog "ULog" magic, DataFlash A3 95,
+a PX4 ULog (.ulg), or a gzip of any of them (decompressed to a temporary file, since the readers map or
+read files; in ``ReadLimits.temp_dir``, named by :mod:`backend.link.scratch` so that a later start removes
+it if this process dies first). The format is chosen by content (gzip 1f 8b, ULog "ULog" magic, DataFlash A3 95,
 a tlog's MAVLink start byte FE/FD after its 8-byte timestamp), then by extension.
 
 .tlog and .bin are read by the columnar readers (:mod:`backend.link.tlog_columns`,
@@ -23,9 +24,14 @@ cannot lay out). ULog is read by pyulog. The records are gathered into columns:
 * ``truth`` - SITL SIMSTATE, or DataFlash SIM + SIM2; None for a real flight.
 
 Bad files raise :class:`LogError` (a ValueError) naming the file and how far it was read: empty, not a
-log, no vehicle (a tlog without an autopilot's HEARTBEAT), no IMU data. A cut file keeps what was read
-before the cut: the log comes back with ``truncated_at`` (byte offset; of the decompressed stream for a
-.gz) and a ``note``, unless nothing usable was read.
+log (for a .tlog: no MAVLink message in its first ``TLOG_PROBE_BYTES``), no vehicle (a tlog without an
+autopilot's HEARTBEAT), no IMU data. Hostile files get bounded work (:class:`ReadLimits`): a .gz is
+refused, while it is inflated, once its output passes ``max_unpacked`` bytes, ``max_ratio`` times its own
+size (no flight log is that compressible: a gzip bomb is) or the free disk space less ``disk_margin``.
+Memory and time are bounded by reading in a child process (:mod:`backend.link.log_process`).
+
+A cut file keeps what was read before the cut: the log comes back with ``truncated_at`` (byte offset; of
+the decompressed stream for a .gz) and a ``note``, unless nothing usable was read.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from __future__ import annotations
 import contextlib
 import io
 import re
-import tempfile
+import shutil
 import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -69,6 +75,7 @@ from backend.link.decode import (
     mavlink,
     ulog_firmware,
 )
+from backend.link.scratch import default_temp_dir, scratch_path
 from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, SensorLog, ThrottleSample
 
 FloatArray = np.ndarray
@@ -94,12 +101,31 @@ def ardupilot_mav_type(firmware: str | None) -> int | None:
     return ARDUPILOT_MAV_TYPES.get(name)
 MIN_FIX_TYPE = 3  # 3D fixes in the SensorLog GPS columns
 PROGRESS_EVERY = 4096  # messages between progress calls
-GZIP_CHUNK = 1 << 20  # bytes
+GZIP_CHUNK = 1 << 20  # bytes: read, and inflated at most at once
 GZIP_WBITS = zlib.MAX_WBITS | 16  # zlib: expect a gzip header and trailer
+DISK_CHECK_EVERY = 64 << 20  # bytes written between free-space checks while inflating
+TLOG_PROBE_BYTES = 1 << 20  # a .tlog without one valid MAVLink message in these first bytes is not one
+MIB = 1 << 20
+GIB = 1 << 30
 
 
 class LogError(ValueError):
     """A file that gives no usable flight log; the message names the file and how far it was read."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReadLimits:
+    """Bounds on the work a log may ask for (see the module docstring).
+
+    max_unpacked: bytes a .gz may decompress to; max_ratio: decompressed / compressed size beyond which a
+    .gz is refused; disk_margin: bytes of free disk space a decompression must leave; temp_dir: where a .gz
+    is decompressed (created when missing).
+    """
+
+    max_unpacked: int = 4 * GIB
+    max_ratio: float = 100.0
+    disk_margin: int = 1 * GIB
+    temp_dir: Path = field(default_factory=default_temp_dir)
 
 
 @dataclass(slots=True)
@@ -393,6 +419,9 @@ def _read_tlog(path: Path, progress: _Progress, name: str) -> _Read:
         tlog_columns.dialect()
     except tlog_columns.TlogFormatError:
         return _read_tlog_pymavlink(path, progress, name)
+    head = np.memmap(path, dtype=np.uint8, mode="r")[:TLOG_PROBE_BYTES]  # (the type read_tlog frames)
+    if not np.any(tlog_columns.frame_tlog(head).kind == tlog_columns.KIND_MESSAGE):
+        raise LogError(f"{name}: not a telemetry log: no valid MAVLink message in its first {head.size} bytes")
     frames = tlog_columns.read_tlog(path)
     progress(0.2)
     decoder, asm = ColumnarMavlinkDecoder(), _Assembler()
@@ -541,24 +570,48 @@ def _sniff(head: bytes, suffix: str) -> str | None:
     return FORMAT_OF_SUFFIX.get(suffix.lower())
 
 
-def _gunzip(path: Path, out: Path, progress: _Progress) -> tuple[int, str | None]:
+def _unpack_cap(size: int, limits: ReadLimits) -> tuple[int, str]:
+    """The bytes a .gz of ``size`` bytes may decompress to, and why no more (for the refusal)."""
+    free = shutil.disk_usage(limits.temp_dir).free - limits.disk_margin
+    caps = [(limits.max_unpacked, f"the limit of {limits.max_unpacked / MIB:g} MiB decompressed"),
+            (int(limits.max_ratio * size), f"{limits.max_ratio:g} times its {size} bytes: no flight log is that "
+                                            "compressible (a gzip bomb?)"),
+            (free, f"what the disk of {limits.temp_dir} can hold leaving {limits.disk_margin / MIB:g} MiB free")]
+    return min(caps)
+
+
+def _gunzip(path: Path, out: Path, progress: _Progress, limits: ReadLimits) -> tuple[int, str | None]:
     """Decompress ``path`` (gzip, one or more members) into ``out``: the bytes written, and a note when the
     stream is cut or damaged part-way (None when it is whole). Streams with zlib so that the data before a
-    cut is kept (GzipFile.read discards it)."""
+    cut is kept (GzipFile.read discards it), at most GZIP_CHUNK bytes at a time; LogError once the output
+    passes :func:`_unpack_cap` or the free disk space falls under ``limits.disk_margin``."""
     size = path.stat().st_size
-    written, damage = 0, None
+    cap, why = _unpack_cap(size, limits)
+    written, damage, disk_check = 0, None, DISK_CHECK_EVERY
     inflate = zlib.decompressobj(GZIP_WBITS)
+
+    def emit(data: bytes) -> None:
+        nonlocal written, disk_check
+        written += len(data)
+        if written > cap:
+            raise LogError(f"{path}: refused: it decompresses to more than {max(cap, 0)} bytes, {why}")
+        if written > disk_check:
+            disk_check += DISK_CHECK_EVERY
+            if shutil.disk_usage(out.parent).free < limits.disk_margin:
+                raise LogError(f"{path}: refused after {written} decompressed bytes: the disk of {out.parent} "
+                               f"has less than {limits.disk_margin / MIB:g} MiB free")
+        dst.write(data)
+
     with path.open("rb") as raw, out.open("wb") as dst:
         try:
             while block := raw.read(GZIP_CHUNK):
                 while block:
-                    data = inflate.decompress(block)
-                    dst.write(data)
-                    written += len(data)
-                    block = b""
+                    emit(inflate.decompress(block, GZIP_CHUNK))
+                    block = inflate.unconsumed_tail
                     if inflate.eof and inflate.unused_data:  # the next gzip member
                         block, inflate = inflate.unused_data, zlib.decompressobj(GZIP_WBITS)
                 progress(raw.tell() / size)
+            emit(inflate.flush())
         except zlib.error as exc:
             damage = str(exc)
     if written == 0:
@@ -580,14 +633,19 @@ def _read_file(path: Path, name: str, progress: _Progress, reference: bool) -> t
     return kind, (REFERENCE_READERS if reference else READERS)[kind](path, progress, name)
 
 
-def read_log(path: str | Path, progress: Progress | None = None, reference: bool = False) -> FlightLog:
-    """Read a .tlog / .bin / .ulg flight log, or a gzip of one (see the module docstring).
+def read_log(path: str | Path, progress: Progress | None = None, reference: bool = False,
+             limits: ReadLimits | None = None) -> FlightLog:
+    """Read a .tlog / .bin / .ulg flight log, or a gzip of one (see the module docstring), here in this
+    process (:func:`backend.link.log_process.read_log_isolated` reads it in a child that can be killed).
 
     progress, if given, is called with the fraction read (0..1, by bytes or file offset) as it reads.
     reference: read .tlog and .bin with pymavlink message by message (``REFERENCE_READERS``) instead of
-    the columnar readers; the same FlightLog comes out, slower.
-    Raises :class:`LogError` for an unreadable, empty or non-log file, and for a log without IMU data.
+    the columnar readers; the same FlightLog comes out, slower. limits: :class:`ReadLimits` (default ones
+    when None).
+    Raises :class:`LogError` for an unreadable, empty or non-log file, a .gz over the limits, and for a log
+    without IMU data.
     """
+    limits = ReadLimits() if limits is None else limits
     path = Path(path)
     if not path.is_file():
         raise LogError(f"{path}: no such file")
@@ -597,12 +655,15 @@ def read_log(path: str | Path, progress: Progress | None = None, reference: bool
         compressed = f.read(2) == GZIP_MAGIC
     gz_note, unpacked = None, 0
     if compressed:
-        with tempfile.TemporaryDirectory(prefix="wingbeat-log-") as tmp:
-            inner = Path(tmp) / (path.stem if path.suffix.lower() == ".gz" else path.name)
-            unpacked, gz_note = _gunzip(path, inner, _Progress(progress, 0.0, 0.3))
+        inner_name = path.stem if path.suffix.lower() == ".gz" else path.name
+        inner = scratch_path(limits.temp_dir, Path(inner_name).suffix)
+        try:
+            unpacked, gz_note = _gunzip(path, inner, _Progress(progress, 0.0, 0.3), limits)
             if unpacked == 0:
                 raise LogError(f"{path}: empty gzip file (0 bytes once decompressed)")
             kind, read = _read_file(inner, str(path), _Progress(progress, 0.3, 1.0), reference)
+        finally:
+            inner.unlink(missing_ok=True)
     else:
         kind, read = _read_file(path, str(path), _Progress(progress, 0.0, 1.0), reference)
     notes = [n for n in (gz_note, read.note) if n]
@@ -623,4 +684,4 @@ def read_log(path: str | Path, progress: Progress | None = None, reference: bool
         reboots=read.reboots, truncated_at=truncated_at, note="; ".join(notes) or None)
 
 
-__all__ = ["ATTITUDE_PREFERENCE", "FlightLog", "LogError", "StateColumns", "VehicleInfo", "read_log"]
+__all__ = ["ATTITUDE_PREFERENCE", "FlightLog", "LogError", "ReadLimits", "StateColumns", "VehicleInfo", "read_log"]

@@ -7,7 +7,9 @@
     replay.status           # ReplayStatus(state="playing", t=120.4, t_start=..., t_end=..., ...)
     replay.stop()           # joins the thread
 
-:meth:`LogReplay.start` reads the log with :func:`~backend.link.logs.read_log` and builds one record list,
+:meth:`LogReplay.start` reads the log with its ``reader`` (default
+:func:`~backend.link.log_process.read_log_isolated`: :func:`~backend.link.logs.read_log` in a child process
+under a memory limit, killed at once by :meth:`LogReplay.stop` while it reads) and builds one record list,
 ordered by ``t`` (s, the log's boot clock). At equal ``t`` the order is fixed (a stable sort):
 
 1. a synthetic :class:`~backend.link.decode.Heartbeat` (one per second of log time from the first record,
@@ -60,7 +62,8 @@ from backend.link.decode import (
     Record,
     TruthState,
 )
-from backend.link.logs import FlightLog, LogError, Progress, StateColumns, VehicleInfo, read_log
+from backend.link.log_process import LogReader, LogReadStopped, read_log_isolated
+from backend.link.logs import FlightLog, LogError, Progress, StateColumns, VehicleInfo
 
 log = logging.getLogger(__name__)
 
@@ -81,10 +84,6 @@ ReplayState = Literal["loading", "playing", "paused", "finished", "failed"]
 class ReplayError(RuntimeError):
     """The replay was used wrongly (started twice, controlled before start or seeked before the log is read,
     its thread would not stop)."""
-
-
-class _Stopped(Exception):
-    """Raised through read_log's progress callback to abandon reading when the replay is stopped."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,13 +183,16 @@ class LogReplay:
     """Replays one flight log to ``on_record`` on a thread (see the module docstring).
 
     path: a .tlog / .bin / .ulg or .gz of one; speed: x log time, MIN_SPEED..MAX_SPEED or math.inf;
-    progress: read_log's progress callback (fraction 0..1, called in start()'s thread); on_seek(t):
-    called on the replay thread at each seek, t in s, before the first record after the jump.
+    progress: read_log's progress callback (fraction 0..1, called in the thread that reads); on_seek(t):
+    called on the replay thread at each seek, t in s, before the first record after the jump; reader:
+    (path, progress, stop) -> FlightLog, asked to stop when the replay is.
     """
 
     def __init__(self, path: str | Path, on_record: Callable[[Record], None], speed: float = 1.0,
-                 progress: Progress | None = None, on_seek: Callable[[float], None] | None = None) -> None:
+                 progress: Progress | None = None, on_seek: Callable[[float], None] | None = None,
+                 reader: LogReader = read_log_isolated) -> None:
         self.path = Path(path)
+        self.reader = reader
         self.on_record = on_record
         self.on_seek = on_seek
         self.progress = progress
@@ -230,9 +232,9 @@ class LogReplay:
     def _load(self) -> None:
         """Read the log and build the record list; on failure record it (state "failed") and raise."""
         try:
-            flight = read_log(self.path, self._read_progress)
+            flight = self.reader(self.path, self.progress, self._stopped)
             records = replay_records(flight)
-        except _Stopped:
+        except LogReadStopped:
             raise
         except Exception as exc:  # LogError, or a reader's unexpected error on a damaged file
             error = str(exc) if isinstance(exc, LogError) else f"{self.path}: {type(exc).__name__}: {exc}"
@@ -248,16 +250,13 @@ class LogReplay:
             self._state = "paused" if self._hold else ("playing" if records else "finished")
             self._cond.notify_all()
 
-    def _read_progress(self, fraction: float) -> None:
-        if self._stopping:  # a momentary read of a bool: stop() wins at the next progress call
-            raise _Stopped
-        if self.progress is not None:
-            self.progress(fraction)
+    def _stopped(self) -> bool:
+        return self._stopping  # a momentary read of a bool: the reader asks it every few tenths of a s
 
     def _load_and_run(self) -> None:
         try:
             self._load()
-        except _Stopped:
+        except LogReadStopped:
             return
         except Exception:
             log.warning("replay of %s failed: %s", self.path, self._error)
@@ -265,7 +264,8 @@ class LogReplay:
         self._run()
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop the thread and join it (it stops between two records). Idempotent."""
+        """Stop the thread and join it (it stops between two records; while it reads the log, the reader is
+        stopped - its child process killed). Idempotent."""
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
@@ -330,9 +330,10 @@ class LogReplay:
             return self._cond.wait_for(lambda: self._state == "finished" and self._seek_to is None, timeout)
 
     def wait_loaded(self, timeout: float | None = None) -> bool:
-        """Block until the log is read or failed (True; see ``status.state``) or ``timeout`` s passed (False)."""
+        """Block until the log is read or failed or the replay stopped (True; see ``status.state``: "loading"
+        when it was stopped while reading) or ``timeout`` s passed (False)."""
         with self._cond:
-            return self._cond.wait_for(lambda: self._state != "loading", timeout)
+            return self._cond.wait_for(lambda: self._state != "loading" or self._stopping, timeout)
 
     @property
     def status(self) -> ReplayStatus:

@@ -202,11 +202,16 @@ class StatusText:
 
 @dataclass(frozen=True, slots=True)
 class Parameter:
-    """A parameter value the vehicle reported (PARAM_VALUE, DataFlash PARM, ULog parameters)."""
+    """A parameter value the vehicle reported (PARAM_VALUE, DataFlash PARM, ULog parameters); a PARAM_VALUE
+    also gives its MAV_PARAM_TYPE, index (65535: an answer to PARAM_SET or a read by name) and the count of
+    the vehicle's parameters (logs: 0, -1, 0)."""
 
     t: float
     name: str
     value: float
+    param_type: int = 0
+    index: int = -1
+    count: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -768,7 +773,8 @@ class MavlinkDecoder:
     def _param_value(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
         name = name.rstrip("\x00")
-        self._gate.admit(out, "param", Parameter(t, name, float(msg.param_value)), ordered=False)
+        self._gate.admit(out, "param", Parameter(t, name, float(msg.param_value), int(msg.param_type),
+                                                 int(msg.param_index), int(msg.param_count)), ordered=False)
         if name == "COMPASS_DEC":
             self._gate.admit(out, "declination", Declination(t, float(msg.param_value), name), ordered=False)
 

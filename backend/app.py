@@ -31,7 +31,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import commands, links, replay, telemetry, viser_bridge
+from backend.api import commands, links, params, replay, telemetry, viser_bridge
 from backend.api.auth import PrivateViewGate
 from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
@@ -43,6 +43,7 @@ from backend.ingest import (
     Sources,
     live_command_factory,
     live_link_factory,
+    live_param_factory,
     log_replay_factory,
 )
 from backend.link.log_process import LogReader, read_log_isolated, start_reader_server
@@ -84,7 +85,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
         store = StateStore(settings.history_s, settings.history_rate_hz)
         sources = Sources(store, pipeline_settings, source_factory or live_link_factory,
                           log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
-                          command_factory=live_command_factory,
+                          command_factory=live_command_factory, param_factory=live_param_factory,
                           log_reader=log_reader(settings))
         hub = TelemetryHub(store, sources, settings.ws_rate_hz, settings.health_interval_s)
         app.state.settings, app.state.store, app.state.sources, app.state.hub = settings, store, sources, hub
@@ -113,6 +114,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     app.include_router(telemetry.router)
     app.include_router(links.router)
     app.include_router(commands.router)
+    app.include_router(params.router)
     app.include_router(replay.router)
     app.include_router(viser_bridge.router)
     if (frontend_dist / "index.html").is_file():

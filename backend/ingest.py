@@ -15,7 +15,9 @@ without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix 
 date). The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
 with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged). With a
 :class:`~backend.link.commands.CommandService` in ``Ingest.commands`` (a live link's), the vehicle's answers
-(``CommandAck``, ``MagCalProgress``, ``MagCalReport``) and its heartbeats and status texts are fed to it too.
+(``CommandAck``, ``MagCalProgress``, ``MagCalReport``) and its heartbeats and status texts are fed to it too;
+likewise its ``Parameter`` values and status texts to a :class:`~backend.link.params.ParamService` in
+``Ingest.params``.
 
 :class:`Sources` owns the one running source of the server, its Ingest and, for a live link, its command
 service: connect a link URL, open a log (read in full by its replay's reader - a child process that is
@@ -52,6 +54,7 @@ from backend.link.decode import (
     MagCalReport,
     OnboardAttitude,
     OnboardPosition,
+    Parameter,
     Reboot,
     Record,
     StatusText,
@@ -61,6 +64,7 @@ from backend.link.decode import (
 )
 from backend.link.log_process import LogReader, LogReadStopped, read_log_isolated
 from backend.link.logs import LogError
+from backend.link.params import ParamService
 from backend.link.replay import ReplayStatus, validate_speed
 from backend.link.spec import parse_link
 from backend.store import StateStore
@@ -124,6 +128,7 @@ class Ingest:
         self._tracks: dict[int, _Track] = {}
         self._declinations: dict[int, Declination] = {}  # the vehicle's own, by sysid (kept across reset)
         self.commands: CommandService | None = None  # fed the vehicle's answers (set once, by Sources)
+        self.params: ParamService | None = None  # fed its PARAM_VALUEs and status texts (likewise)
         # written by the source thread only; other threads read momentary values
         self.records = 0
         self.by_type: Counter[str] = Counter()
@@ -208,6 +213,11 @@ class Ingest:
             self.store.add_status(self._sysid, record)
             if self.commands is not None:
                 self.commands.on_status(self._sysid, record.text)
+            if self.params is not None:
+                self.params.on_status(self._sysid, record.text)
+        elif isinstance(record, Parameter):
+            if self.params is not None:
+                self.params.on_param(self._sysid, record)
         elif isinstance(record, Declination):
             self._declination(record)
         elif self.commands is None:
@@ -334,6 +344,13 @@ def live_command_factory(source: Source, on_change: Callable[[list[dict[str, Any
     return CommandService(source, on_change=on_change) if isinstance(source, LiveLink) else None
 
 
+def live_param_factory(source: Source) -> ParamService | None:
+    """The parameter service of a :class:`~backend.link.live.LiveLink` (default settings); None otherwise."""
+    from backend.link.live import LiveLink
+
+    return ParamService(source) if isinstance(source, LiveLink) else None
+
+
 def log_replay_factory(path: Path, on_record: Callable[[Record], None], on_seek: Callable[[float], None],
                        speed: float = 1.0, reader: LogReader = read_log_isolated) -> ReplaySource:
     """The default source of a log file: ``backend.link.replay.LogReplay`` at ``speed`` (x log time, or
@@ -377,7 +394,9 @@ class Sources:
     def __init__(self, store: StateStore, pipeline_settings: PipelineSettings | None = None,
                  link_factory: SourceFactory = live_link_factory, log_factory: LogFactory = log_replay_factory,
                  history_rate_hz: float = 50.0, trajectory_rate_hz: float = 10.0,
-                 command_factory: CommandFactory | None = None, log_reader: LogReader = read_log_isolated) -> None:
+                 command_factory: CommandFactory | None = None,
+                 param_factory: Callable[[Source], ParamService | None] | None = None,
+                 log_reader: LogReader = read_log_isolated) -> None:
         self.store = store
         self.pipeline_settings = pipeline_settings  # None: each vehicle's from its type (Ingest)
         self.link_factory = link_factory
@@ -385,6 +404,8 @@ class Sources:
         self.log_reader = log_reader
         self.command_factory = command_factory
         self.commands: CommandService | None = None  # the current source's, if it takes commands
+        self.param_factory = param_factory  # likewise its parameter service (the server: live_param_factory)
+        self.params: ParamService | None = None
         self._rates = (history_rate_hz, trajectory_rate_hz)
         self._lock = threading.RLock()  # (open_log replaces the source while it holds it)
         self._reading: ReplaySource | None = None  # the replay whose log is being read, not yet the source
@@ -447,8 +468,10 @@ class Sources:
             source = open_source(ingest)
             if self.command_factory is not None:
                 ingest.commands = self.command_factory(source, self.store.set_commands)
+            if self.param_factory is not None:
+                ingest.params = self.param_factory(source)
             self.source, self.ingest, self.kind, self.target = source, ingest, kind, target
-            self.commands = ingest.commands
+            self.commands, self.params = ingest.commands, ingest.params
         self.publish_health()
         return source
 
@@ -478,8 +501,8 @@ class Sources:
             reading.stop()
 
     def _stop_current(self) -> None:  # with the lock held
-        source, kind, commands = self.source, self.kind, self.commands
-        self.source, self.ingest, self.kind, self.target, self.commands = None, None, None, None, None
+        source, kind, commands, params = self.source, self.kind, self.commands, self.params
+        self.source, self.ingest, self.kind, self.target, self.commands, self.params = (None,) * 6
         if source is not None:
             try:
                 source.stop()
@@ -487,6 +510,8 @@ class Sources:
                 log.exception("stopping the %s source failed", kind)
         if commands is not None:
             commands.close("the link was closed")
+        if params is not None:
+            params.close("the link was closed")
 
     def health(self) -> dict[str, Any] | None:
         """The source's kind ("link" | "log"), target, its own health (LiveLink ``health`` / replay

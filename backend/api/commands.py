@@ -5,6 +5,7 @@ commands and their results; the modes a vehicle offers.
     POST /api/commands {"kind": "calibrate", "sensor": "gyro", "confirm": true}   (gyro, accel, baro, mag)
     POST /api/commands {"kind": "accept_mag_cal"}      (save the compass fit the operator has seen)
     POST /api/commands {"kind": "cancel_mag_cal"}
+    POST /api/commands {"kind": "arm", "arm": true, "confirm": true[, "force": true, "confirm_force": true]}
     GET  /api/commands, GET /api/commands/{id}, GET /api/modes?sysid=
 
 Every POST takes a ``sysid`` (optional while one vehicle is on the link; with several, 409 without it) and
@@ -14,7 +15,9 @@ follow in the telemetry frames (``commands``) and in ``GET /api/commands/{id}``.
 ``"confirm": true`` (428 otherwise): the vehicle must be still and disarmed; so do mode changes (the vehicle flies
 the new mode at once). Only a live link takes
 commands (409 for a log replay or without a source); 409 too while a command of the same MAV_CMD is in
-flight on that vehicle or when the vehicle is lost; 422 for an unknown mode.
+flight on that vehicle or when the vehicle is lost; 422 for an unknown mode. Arming and disarming need
+``confirm``; forcing it (param2 21196: arming without the vehicle's pre-arm checks, disarming in flight) needs
+a second, explicit ``confirm_force`` as well (428 otherwise).
 """
 
 from __future__ import annotations
@@ -74,7 +77,16 @@ class AcceptMagCalRequest(_Request):
     kind: Literal["accept_mag_cal"]
 
 
-AnyRequest = ModeRequest | CalibrateRequest | CancelMagCalRequest | AcceptMagCalRequest
+class ArmRequest(_Request):
+    """Arm (``arm`` true) or disarm; needs ``confirm``, and ``force`` needs ``confirm_force`` too."""
+
+    kind: Literal["arm"]
+    arm: bool
+    force: bool = Field(False, description="skip the vehicle's pre-arm checks (arm) / disarm in flight")
+    confirm_force: bool = Field(False, description="the user confirmed forcing, a second time")
+
+
+AnyRequest = ModeRequest | CalibrateRequest | CancelMagCalRequest | AcceptMagCalRequest | ArmRequest
 CommandRequest = Annotated[AnyRequest, Field(discriminator="kind")]
 
 SENSOR_WORDS: dict[Sensor, str] = {"gyro": "gyroscopes", "accel": "accelerometers", "baro": "barometer",
@@ -97,12 +109,21 @@ def _confirmed(body: AnyRequest) -> None:
     if isinstance(body, CalibrateRequest) and not body.confirm:
         raise HTTPException(428, f"calibrating the {SENSOR_WORDS[body.sensor]} needs \"confirm\": true - the vehicle "
                                  "must be still and disarmed (ArduPilot refuses calibration while armed)")
+    if isinstance(body, ArmRequest):
+        what = "arming" if body.arm else "disarming"
+        if not body.confirm:
+            raise HTTPException(428, f"{what} needs \"confirm\": true - " + (
+                "the motors may start" if body.arm else "a flying vehicle falls"))
+        if body.force and not body.confirm_force:
+            why = "it skips the vehicle's pre-arm checks" if body.arm else "it disarms even in flight"
+            raise HTTPException(428, f"forcing {what} needs \"confirm_force\": true as well - {why}")
 
 
 @router.post("/commands", status_code=201, responses={
     409: {"model": Problem, "description": "no live link, the vehicle is lost, or a command of that MAV_CMD is "
                                            "in flight"},
-    428: {"model": Problem, "description": "a mode change or calibration without \"confirm\": true"}})
+    428: {"model": Problem, "description": "a mode change, calibration or arming without \"confirm\": true, "
+                                           "a forced one without \"confirm_force\""}})
 def submit(body: CommandRequest, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
     """Send a command to the vehicle; 201 with its record (state "queued"; results follow in the frames)."""
     _confirmed(body)
@@ -112,6 +133,8 @@ def submit(body: CommandRequest, sources: SourcesDep, _: TokenDep) -> dict[str, 
             record = service.submit_mode(body.mode, body.sysid)
         elif isinstance(body, CalibrateRequest):
             record = service.submit_calibration(body.sensor, body.sysid)
+        elif isinstance(body, ArmRequest):
+            record = service.submit_arm(body.arm, body.force, body.sysid)
         elif isinstance(body, AcceptMagCalRequest):
             record = service.accept_mag_cal(body.sysid)
         else:

@@ -62,6 +62,12 @@ before arming), or ``submit_cancel_mag_cal`` throws the fit away. A failure is `
 MAV_CMD_DO_CANCEL_MAG_CAL; its ACCEPTED ``cancelled`` the running compass calibration (ArduPilot then refuses
 to arm until rebooted: the result says so).
 
+Arming (MAV_CMD_COMPONENT_ARM_DISARM: param1 1 arm / 0 disarm; param2 21196 forces: arming without the
+pre-arm checks, disarming in flight): resent while unanswered like a mode (ArduPilot acks a repeat, armed
+already is ACCEPTED); a refusal (FAILED) carries the vehicle's reasons, "PreArm: ..." / "Arm: ..." STATUSTEXTs
+sent before or just after its ACK; after ACCEPTED the next HEARTBEAT that shows it sets ``confirmed`` (one
+still showing otherwise ``ARM_SHOW_S`` s after the ACK sets it False).
+
 Thread-safety: one lock guards every command; ``submit_*`` and the readers run on any thread, ``tick`` and
 the ``on_*`` feeds on the link thread (the ingest routes the vehicle's records to them). ``on_change``
 is called with the lock held, so the published lists arrive in order; it must not call back into the service.
@@ -94,7 +100,7 @@ from backend.link.decode import (
 
 log = logging.getLogger(__name__)
 
-CommandKind = Literal["mode", "calibrate", "cancel_mag_cal"]
+CommandKind = Literal["mode", "calibrate", "cancel_mag_cal", "arm"]
 Sensor = Literal["gyro", "accel", "baro", "mag"]
 CommandState = Literal["queued", "sent", "in_progress", "fitted", "accepted", "denied", "unsupported",
                        "temporarily_rejected", "failed", "cancelled", "timed_out"]
@@ -119,9 +125,13 @@ _HINTS: Mapping[tuple[str, str], str] = MappingProxyType({
     ("calibrate", "failed"): "the vehicle moved or was not level: keep it still and level",
     ("mode", "failed"): "the vehicle has no such mode or cannot enter it now",
     ("mode", "denied"): "the vehicle refuses custom modes",
+    ("arm", "failed"): "the vehicle's pre-arm checks failed (ArduPilot says which in \"PreArm: ...\")",
+    ("arm", "denied"): "the vehicle refuses to arm or disarm now",
 })
 _MAG_CAL_STATUS = {k: v.name.removeprefix("MAG_CAL_") for k, v in mavlink.enums["MAG_CAL_STATUS"].items()}
 VEHICLE_TEXT_KEEP = 10  # STATUSTEXTs kept per command
+FORCE_ARM_DISARM = 21196.0  # COMPONENT_ARM_DISARM param2: arm without the pre-arm checks, disarm in flight
+ARM_SHOW_S = 1.0  # wall s after an arm/disarm ACK: a HEARTBEAT showing otherwise may have left before it
 
 
 def mode_names(autopilot: int | None, mav_type: int | None) -> Mapping[int, str]:
@@ -193,12 +203,13 @@ class CommandSettings:
 class CommandRecord:
     """One command as the user sees it (a snapshot).
 
-    id: sequential; kind and params: what was asked ({"mode", "custom_mode"} / {"sensor"}); sysid, compid: the
-    target; command: the MAV_CMD being sent (or last sent); state: module docstring; progress: % (None
-    before any); attempts: COMMAND_LONGs sent; created / sent / updated / finished: Unix s (None: not yet);
-    result: the MAV_RESULT name of the last ACK; text: what happened, in words; vehicle_text: the vehicle's
-    STATUSTEXTs while in flight; report: the compass calibration's result; confirmed: for a mode, whether
-    the HEARTBEAT after it shows that mode (None: not seen yet, or not a mode command).
+    id: sequential; kind and params: what was asked ({"mode", "custom_mode"} / {"sensor"} / {"arm", "force"});
+    sysid, compid: the target; command: the MAV_CMD being sent (or last sent); state: module docstring;
+    progress: % (None before any); attempts: COMMAND_LONGs sent; created / sent / updated / finished: Unix s
+    (None: not yet); result: the MAV_RESULT name of the last ACK; text: what happened, in words;
+    vehicle_text: the vehicle's STATUSTEXTs while in flight; report: the compass calibration's result;
+    confirmed: for a mode, whether the HEARTBEAT after it shows that mode, for arming whether it shows the
+    vehicle armed / disarmed as asked (None: not seen yet, or another command).
     """
 
     id: int
@@ -406,6 +417,18 @@ class CommandService:
                           frozenset({mavlink.MAV_CMD_DO_CANCEL_MAG_CAL}), self.settings.retry_interval)
             return self._changed(c)
 
+    def submit_arm(self, arm: bool, force: bool = False, sysid: int | None = None) -> CommandRecord:
+        """Arm (``arm`` True) or disarm the vehicle: MAV_CMD_COMPONENT_ARM_DISARM, param2 ``FORCE_ARM_DISARM``
+        with ``force`` (arming skips the vehicle's pre-arm checks, disarming works in flight). Resent while
+        unanswered (the vehicle acks a repeat: already armed is ACCEPTED); a refusal carries the vehicle's
+        reasons ("PreArm: ..."); after ACCEPTED the next HEARTBEAT confirms it (``confirmed``)."""
+        with self._lock:
+            target = self._target(sysid)
+            c = self._add("arm", {"arm": bool(arm), "force": bool(force)}, target, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                          (1.0 if arm else 0.0, FORCE_ARM_DISARM if force else 0.0),
+                          frozenset({mavlink.MAV_CMD_COMPONENT_ARM_DISARM}), self.settings.retry_interval)
+            return self._changed(c)
+
     def close(self, reason: str = "the link was closed") -> None:
         """Time out every unfinished command with ``reason`` (the link is going away)."""
         with self._lock:
@@ -483,6 +506,12 @@ class CommandService:
             booting = self._booting(hb, now)
             changed = False
             for c in self._commands:
+                if (c.kind == "arm" and c.target[0] == hb.sysid and c.state == "accepted" and c.confirmed is None
+                        and (hb.armed == c.params["arm"] or time.time() - (c.finished or 0.0) > ARM_SHOW_S)):
+                    c.confirmed = hb.armed == c.params["arm"]
+                    shown = "armed" if hb.armed else "disarmed"
+                    c.result_text += f"; the HEARTBEAT shows it {shown}" + ("" if c.confirmed else " (not as asked)")
+                    c.text, c.updated, changed = self._render(c), time.time(), True
                 if c.kind != "mode" or c.target[0] != hb.sysid or c.custom_mode is None:
                     continue
                 if c.held_for_boot and not booting:
@@ -745,6 +774,8 @@ def _describe(c: _Command) -> str:
         return f"mode {c.params['mode']}"
     if c.kind == "calibrate":
         return f"calibrate {c.params['sensor']}"
+    if c.kind == "arm":
+        return ("force " if c.params["force"] else "") + ("arm" if c.params["arm"] else "disarm")
     return "cancel compass calibration"
 
 
@@ -783,7 +814,7 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dic
             "modes": [{"number": n, "name": name} for n, name in names.items()], "current": current}
 
 
-__all__ = ["CommandError", "CommandInvalid", "CommandKind", "CommandLink",
+__all__ = ["ARM_SHOW_S", "CommandError", "FORCE_ARM_DISARM", "CommandInvalid", "CommandKind", "CommandLink",
            "CommandRecord", "CommandRefused", "CommandService", "CommandSettings", "CommandState", "FINAL_STATES",
            "SENSORS", "Sensor", "command_name", "mode_label", "mode_names",
            "mode_table_body", "result_name", "settable_modes"]

@@ -68,8 +68,11 @@ command                         result
 SET_MODE message, DO_SET_MODE   ACCEPTED (COMMAND_ACK for 176 in both cases, as ArduPilot); custom
 (176)                           mode not in MODES -> FAILED (ArduPilot's answer); base_mode without
                                 CUSTOM_MODE_ENABLED -> DENIED
-COMPONENT_ARM_DISARM (400)      arm: ACCEPTED, FAILED while a calibration runs; disarm: ACCEPTED,
-                                FAILED while flying unless param2 = 21196 (force)
+COMPONENT_ARM_DISARM (400)      arm: ACCEPTED; FAILED after a STATUSTEXT per failed pre-arm check
+                                ("PreArm: Compass calibration running", "PreArm: Gyro calibration
+                                running", "PreArm: GPS 1: not healthy" without a fix) unless param2 =
+                                2989 or 21196 (force); disarm: ACCEPTED, FAILED while flying unless
+                                param2 = 21196
 PREFLIGHT_CALIBRATION (241)     armed or another calibration running -> TEMPORARILY_REJECTED.
                                 gyro (param1=1): collects ``gyro_cal_time`` s, then ACCEPTED, or
                                 FAILED if the vehicle moved (estimators.calibration.calibrate_gyro);
@@ -95,6 +98,10 @@ SET_MESSAGE_INTERVAL (511)      ACCEPTED (param2 us; -1 off, 0 default); a messa
                                 faster than ``max_stream_rate`` -> DENIED with ArduPilot's STATUSTEXT
 GET_MESSAGE_INTERVAL (510)      MESSAGE_INTERVAL then ACCEPTED; unknown message -> FAILED
 REQUEST_MESSAGE (512)           the message once, ACCEPTED; unknown message -> FAILED
+PARAM_REQUEST_LIST / _READ,     the parameters of backend.sim.vehicle_params (calibration ones and a few
+PARAM_SET messages              others): the list streamed ``param_burst`` per loop pass, a read by index
+                                or name, a set echoed (index 65535) as stored (float32, integers
+                                truncated), "Param write denied" for the read-only SYSID_SW_TYPE
 REQUEST_DATA_STREAM message     no ack (as ArduPilot); RAW_SENSORS: HIGHRES_IMU, SCALED_PRESSURE;
                                 EXTENDED_STATUS: SYS_STATUS, GPS_RAW_INT; POSITION: GLOBAL_POSITION_INT;
                                 EXTRA1: ATTITUDE, SIMSTATE; ALL: every stream but HEARTBEAT
@@ -130,6 +137,7 @@ from scipy.signal import lfilter
 
 from backend.link.spec import LinkSpec, bound_port, mavlink, open_link, parse_link
 from backend.sim.simulate import SimResult, simulate
+from backend.sim.vehicle_params import VehicleParams
 from backend.vehicle_types import MAV_TYPE_FLAPPING_WING
 from estimators import quaternion as quat
 from estimators.calibration import GyroCalibrationSettings, calibrate_gyro, calibrate_mag, sphere_coverage
@@ -157,6 +165,7 @@ DATA_STREAMS: Mapping[int, tuple[str, ...]] = MappingProxyType({
 """REQUEST_DATA_STREAM stream id -> the messages it sets (ArduPilot's grouping)."""
 
 FORCE_DISARM = 21196  # param2 of COMPONENT_ARM_DISARM that overrides the checks (ArduPilot)
+FORCE_ARM = 2989  # param2 that arms without the pre-arm checks (ArduPilot's older magic number)
 MAG_CAL_MAX_ATTEMPTS = 3
 STEP_SPAN = 0.05  # s of flight processed per pass of the loop between looks at commands and stop
 _MAG_CAL_RUNNING = (mavlink.MAG_CAL_RUNNING_STEP_ONE, mavlink.MAG_CAL_RUNNING_STEP_TWO)
@@ -214,6 +223,7 @@ class VehicleSettings:
     mag_cal_coverage: float = 0.7  # sphere coverage (of 80 bins) at which the compass fit is attempted
     mag_cal_separation: float = 0.03  # G: a field sample is kept only this far from the last kept one
     retry_window: float = 5.0  # WALL seconds during which a confirmation > 0 repeat is a GCS retry
+    param_burst: int = 20  # PARAM_VALUEs of a requested list sent per pass of the loop
     poll_interval: float = 0.005  # WALL seconds, longest sleep of the pacing loop
 
     def __post_init__(self) -> None:
@@ -236,6 +246,8 @@ class VehicleSettings:
                      "retry_window", "poll_interval"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not (isinstance(self.param_burst, int) and self.param_burst >= 1):
+            raise ValueError(f"param_burst must be an integer >= 1, got {self.param_burst!r}")
         if not 0.0 < self.mag_cal_coverage <= 1.0:
             raise ValueError(f"mag_cal_coverage must be in (0, 1], got {self.mag_cal_coverage}")
 
@@ -388,6 +400,7 @@ class SimVehicle:
         self._job: _PreflightJob | None = None
         self._mag_cal: _MagCal | None = None
         self._mag_report_pending: dict | None = None
+        self.params = VehicleParams(settings.system_id)
         self.calibrations: dict[str, dict] = {}
         self.sent: dict[str, int] = {}
         self._gps_fix = True
@@ -594,8 +607,10 @@ class SimVehicle:
         for _ in range(100):
             msg = self.conn.recv_match(blocking=False)
             if msg is None:
-                return
+                break
             self._receive(msg)
+        for value in self.params.due(self.settings.param_burst):
+            self.conn.mav.send(value)
 
     # ------------------------------------------------------------------ senders
     def _send_heartbeat(self, i: int, t: float) -> None:
@@ -709,10 +724,27 @@ class SimVehicle:
             result = self._set_mode(msg.base_mode, msg.custom_mode)
             self._record(mavlink.MAV_CMD_DO_SET_MODE, result)
             self._ack(requester, result)
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET") and self._for_us(msg):
+            self._param_message(kind, msg)
         elif kind == "REQUEST_DATA_STREAM" and self._for_us(msg):
             names = DATA_STREAMS.get(msg.req_stream_id, ())
             for name in names:
                 self._streams[name].set_rate(msg.req_message_rate if msg.start_stop else 0.0)
+
+    def _param_message(self, kind: str, msg: Any) -> None:
+        if kind == "PARAM_REQUEST_LIST":
+            self.params.request_list()
+            return
+        name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
+        name = name.rstrip("\x00")
+        if kind == "PARAM_REQUEST_READ":
+            answer, text = self.params.read(msg.param_index, name), None
+        else:
+            answer, text = self.params.set(name, float(msg.param_value))
+        if text is not None:
+            self._text(mavlink.MAV_SEVERITY_WARNING, text)
+        if answer is not None:
+            self.conn.mav.send(answer)
 
     def _record(self, command: int, result: int | None) -> int:
         with self._lock:
@@ -746,7 +778,7 @@ class SimVehicle:
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
             return self._set_mode(int(p[0]), int(p[1]))
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._arm_command(p[0] == 1.0, int(p[1]) == FORCE_DISARM)
+            return self._arm_command(p[0] == 1.0, int(p[1]))
         if cmd == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
             return self._start_preflight(requester, record, p)
         if cmd == mavlink.MAV_CMD_DO_START_MAG_CAL:
@@ -803,16 +835,31 @@ class SimVehicle:
             self.armed = armed
         self._text(mavlink.MAV_SEVERITY_INFO, "Throttle armed" if armed else "Throttle disarmed")
 
-    def _arm_command(self, arm: bool, force: bool) -> int:
+    def prearm_failures(self) -> list[str]:
+        """What ArduPilot's pre-arm checks would say now (empty: it may arm)."""
+        failures = []
+        if self._mag_cal is not None:
+            failures.append("Compass calibration running")
+        if self._job is not None:
+            failures.append(f"{'/'.join(self._job.parts).capitalize()} calibration running")
+        if not self._gps_fix:
+            failures.append("GPS 1: not healthy")
+        return failures
+
+    def _arm_command(self, arm: bool, force: int) -> int:
+        """COMPONENT_ARM_DISARM: ``force`` is param2 (ArduPilot: 2989 or 21196 arm without the pre-arm checks,
+        21196 disarms in flight); a refusal says why in STATUSTEXTs before its FAILED."""
         if arm:
-            if not force and (self._job is not None or self._mag_cal is not None):
-                self._text(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: calibration running")
+            failures = [] if self.armed or force in (FORCE_ARM, FORCE_DISARM) else self.prearm_failures()
+            for failure in failures:
+                self._text(mavlink.MAV_SEVERITY_CRITICAL, f"PreArm: {failure}")
+            if failures:
                 return mavlink.MAV_RESULT_FAILED
             if not self.armed:
                 self._set_armed(True)
             return mavlink.MAV_RESULT_ACCEPTED
         i = max(self._index - 1, 0)
-        if self.armed and not force and self.flight.truth.airspeed[i] > 2.0:
+        if self.armed and force != FORCE_DISARM and self.flight.truth.airspeed[i] > 2.0:
             self._text(mavlink.MAV_SEVERITY_CRITICAL, "Disarm refused: flying")
             return mavlink.MAV_RESULT_FAILED
         if self.armed:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ast
 import json
+import random
 import re
 import select
 import socket
@@ -33,6 +34,7 @@ from backend.link.commands import (
 )
 from backend.link.decode import CommandAck, Heartbeat, MagCalProgress
 from backend.link.live import LiveLink, LiveLinkSettings
+from backend.link.params import ParamService, ParamSettings
 from backend.link.spec import mavlink
 from backend.sim import simulate
 from backend.sim.vehicle import MODE_NUMBERS, SimVehicle, VehicleSettings
@@ -44,6 +46,7 @@ RATES = {"HIGHRES_IMU": 10.0, "SCALED_PRESSURE": 5.0, "GPS_RAW_INT": 5.0, "ATTIT
          "GLOBAL_POSITION_INT": 5.0, "SIMSTATE": 5.0}  # asked of the vehicle: light on the ingest
 WAIT = 20.0  # s, longest wait for a state (a deadline, not a timing assertion)
 FAST = CommandSettings(retry_interval=1.0, calibration_timeout=10.0)
+PARAMS = ParamSettings()  # its defaults: a loaded machine answers late
 SET_MODE, PREFLIGHT = mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION
 
 
@@ -129,6 +132,7 @@ class Rig:
     vehicle: SimVehicle
     store: StateStore
     relay: LossyRelay
+    params: ParamService
 
     def wait(self, record: CommandRecord, condition: Callable[[CommandRecord], bool] = lambda r: r.state in
              ("accepted", "denied", "unsupported", "temporarily_rejected", "failed", "cancelled", "timed_out"),
@@ -143,16 +147,20 @@ class Rig:
 
 @contextmanager
 def rig(flight, commands: CommandSettings = FAST, start_at: float = 0.0, speed: float = 10.0,
-        lost_after: float = 3.5, drop_up: Callable | None = None, drop_down: Callable | None = None) -> Iterator[Rig]:
+        lost_after: float = 3.5, drop_up: Callable | None = None, drop_down: Callable | None = None,
+        params: ParamSettings = PARAMS, first_only: bool = True) -> Iterator[Rig]:
     """The simulated vehicle (fast-forwarded to ``start_at`` s) -> [a lossy relay] -> a LiveLink whose
-    records go through the server's Ingest into a store, with a command service fed by that ingest."""
+    records go through the server's Ingest into a store, with a command and a parameter service fed by that
+    ingest (``first_only`` False: the relay drops every packet its rules match)."""
     store = StateStore(60.0, 10.0)
     ingest = Ingest(store, history_rate_hz=10.0, trajectory_rate_hz=2.0)
     link = LiveLink("udpin:127.0.0.1:0", ingest.on_record, LiveLinkSettings(rates=RATES, lost_after=lost_after))
     with link:
         service = CommandService(link, commands, on_change=store.set_commands)
         ingest.commands = service
+        ingest.params = param_service = ParamService(link, params)
         with LossyRelay(link.local_port, drop_up, drop_down) as relay:
+            relay.first_only = first_only
             settings = VehicleSettings(speed=speed, rates={"HIGHRES_IMU": 10.0})
             with SimVehicle(flight, f"udpout:127.0.0.1:{relay.port}", settings) as vehicle:
                 vehicle.step_until(start_at)
@@ -160,7 +168,13 @@ def rig(flight, commands: CommandSettings = FAST, start_at: float = 0.0, speed: 
                 assert wait_until(lambda: link.health.state == "up" and any(
                     v["custom_mode"] is not None for v in store.vehicles())
                     and store.snapshot()["heartbeat"]["streaming"]), link.health  # booted: it streams
-                yield Rig(link, service, vehicle, store, relay)
+                yield Rig(link, service, vehicle, store, relay, param_service)
+
+
+def random_loss(fraction: float, seed: int) -> Callable:
+    """A relay rule dropping each packet with probability ``fraction`` (repeatable by ``seed``)."""
+    rng = random.Random(seed)
+    return lambda m: rng.random() < fraction
 
 
 def is_command_long(command: int) -> Callable:

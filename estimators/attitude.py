@@ -69,7 +69,11 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
   heading was): K = P h / (h P h + w), w = noise_density^2 / dt (``bias_tilt_noise``,
   ``bias_heading_noise``); P grows by ``bias_walk^2 dt`` up to ``bias_sigma_init^2``. The first
   ``bias_settle_time`` s after a start, a re-anchor or a transient (a correction faster than
-  ``bias_max_rate``) are not fed: an alignment error's own decay is not in the model. A re-anchor
+  ``bias_max_rate`` for less than ``bias_settle_time``, or faster than it plus ``bias_transient_sigmas``
+  times the largest bias 1-sigma: an unlearned bias is corrected steadily at its own rate, see
+  :func:`_is_transient`; or a sample interval above ``bias_gap_ratio`` times the typical one: samples a
+  link lost) are not fed: an alignment error's own decay, or the gyro integrated across a gap, is not in
+  the model. A re-anchor
   restarts the loop copy, a yaw set from the GPS course its heading part. Roll and pitch
   bias are observable from gravity, the heading axis from the compass or the GPS course; without one
   the vertical bias keeps its uncertainty. The bias, its 1-sigma and ``bias_converged`` (every 1-sigma
@@ -152,6 +156,11 @@ class AttitudeSettings:
     bias_settle_time: float = 5.0  # s after a start, re-anchor or transient before the correction feeds
     # the bias
     bias_max_rate: float = np.radians(2.0)  # rad/s: a correction (gain x error) above this is a transient
+    # while it lasts less than bias_settle_time, or exceeds it by more than
+    bias_transient_sigmas: float = 3.0  # this many of the largest bias 1-sigma (a steady correction within
+    # that is a bias not yet learned: 2-3 deg/s after a hand launch must feed the filter, not block it)
+    bias_gap_ratio: float = 3.0  # a sample interval above this many times the typical one (a lost stretch
+    # of a link) is a transient too: the gyro integrated across it misses the wingbeat's rates
     bias_converged_sigma: float = np.radians(0.1)  # every bias 1-sigma below this: converged, rad/s
 
     def __post_init__(self) -> None:
@@ -194,8 +203,8 @@ _P_MREJ, _P_MNORM, _P_MDIP, _P_MTAU, _P_MMAXREJ = 12, 13, 14, 15, 16
 _P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
 _P_GPSV, _P_GPST, _P_RVEL, _P_GPSD, _P_GHDG, _P_GHDGV = 22, 23, 24, 25, 26, 27
 _P_RSIG, _P_MB, _P_BP0, _P_BWALK, _P_BNH, _P_BND, _P_BSET, _P_BCONV = 28, 29, 30, 31, 32, 33, 34, 35
-_P_GPSHOLD, _P_BMAXR, _P_ANCHORTOL, _P_ANCHORW = 36, 37, 38, 39
-_N_PARAMS = _P_ANCHORW + 1
+_P_GPSHOLD, _P_BMAXR, _P_ANCHORTOL, _P_ANCHORW, _P_BTRS, _P_BGAP = 36, 37, 38, 39, 40, 41
+_N_PARAMS = _P_BGAP + 1
 
 # state vector indices
 _S_Q = 0  # 0..3 quaternion body -> NED
@@ -229,7 +238,12 @@ _S_LBW = 64  # 64, 65 loop model, reference stage, of R b (n, e), rad
 _S_LBU = 66  # 66, 67 loop model, error stage, of R b (n, e), rad
 _S_LBD = 68  # loop model of (R b)_d, rad
 _S_BT = 69  # time since the start, the last re-anchor or the last transient, s
-_N_STATE = _S_BT + 1
+_S_BHI = 70  # time the correction has been above bias_max_rate, less the time below since, s (>= 0)
+_S_DTLP = 71  # typical sample interval (mean over about 1 / _DT_WEIGHT samples), s; 0 until the first step
+_N_STATE = _S_DTLP + 1
+
+_DT_WEIGHT = 0.01  # weight of each sample in the typical interval the bias filter's gap test compares with
+# (per sample, not per second: a time-weighted mean would be dominated by the gaps themselves)
 
 # flag bits returned by the step kernel
 _F_ACC_REJ, _F_MAG_REJ, _F_MAG_USED, _F_REST, _F_SKIP = 1, 2, 4, 8, 16
@@ -251,6 +265,7 @@ def _params(s: AttitudeSettings) -> FloatArray:
     p[_P_BWALK], p[_P_BNH], p[_P_BND] = s.bias_walk, s.bias_tilt_noise, s.bias_heading_noise
     p[_P_BSET], p[_P_BCONV], p[_P_GPSHOLD] = s.bias_settle_time, s.bias_converged_sigma, s.gps_coast_time
     p[_P_BMAXR], p[_P_ANCHORTOL], p[_P_ANCHORW] = s.bias_max_rate, s.reanchor_accel_tolerance, s.reanchor_max_rate
+    p[_P_BTRS], p[_P_BGAP] = s.bias_transient_sigmas, s.bias_gap_ratio
     return p
 
 
@@ -372,10 +387,8 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
         if s[_S_BP + j] < p[_P_BP0]:
             s[_S_BP + j] = min(p[_P_BP0], s[_S_BP + j] + walk)
     s[_S_BT] += dt
-    # a correction faster than any bias we learn is a transient (alignment, the reference catching
-    # up, an acceleration the compensation missed), not in the model: wait until it has settled
-    limit = p[_P_BMAXR] * p[_P_BMAXR]
-    if (tilt_used and kp * kp * (mn * mn + me * me) > limit) or (heading_used and kpm * kpm * md * md > limit):
+    if _is_gap(s, p, dt) or _is_transient(s, p, dt, kp * kp * (mn * mn + me * me) if tilt_used else 0.0,
+                     kpm * kpm * md * md if heading_used else 0.0):
         s[_S_BT] = 0.0
     if p[_P_MB] > 0.0 and s[_S_BT] >= p[_P_BSET]:
         lim = p[_P_BLIM]
@@ -420,6 +433,36 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
 
 
 @njit(cache=True)
+def _is_gap(s: FloatArray, p: FloatArray, dt: float) -> bool:
+    """Whether ``dt`` (s) exceeds ``bias_gap_ratio`` x the typical sample interval (a running mean per
+    sample), which then takes it in. Samples lost on a link leave the gyro integrated with one rate
+    across the gap: on a flapping wing (4 Hz, tens of deg/s) an attitude error that is not a bias."""
+    typical = s[_S_DTLP]
+    s[_S_DTLP] = dt if typical == 0.0 else typical + _DT_WEIGHT * (dt - typical)
+    return typical > 0.0 and dt > p[_P_BGAP] * typical
+
+
+@njit(cache=True)
+def _is_transient(s: FloatArray, p: FloatArray, dt: float, tilt2: float, heading2: float) -> bool:
+    """Whether this step's correction, squared rates ``tilt2`` and ``heading2`` ((rad/s)^2), is a transient
+    (alignment, the reference catching up, an acceleration the compensation missed: not in the model).
+
+    A bias error is corrected at its own rate, steadily. So a correction above ``bias_max_rate`` is a
+    transient while it is short (above it for less than ``bias_settle_time``, less the time below it
+    since: a noisy steady correction dips below now and then), or while it is faster than
+    the bias error can be: ``bias_max_rate`` + ``bias_transient_sigmas`` x the largest bias 1-sigma. A
+    steady one within that bound is an unlearned bias (2-3 deg/s after a hand launch) and feeds the filter.
+    """
+    fast = max(tilt2, heading2)
+    if not fast > p[_P_BMAXR] * p[_P_BMAXR]:
+        s[_S_BHI] = max(0.0, s[_S_BHI] - dt)  # a noisy steady correction dips below now and then
+        return False
+    s[_S_BHI] += dt
+    bound = p[_P_BMAXR] + p[_P_BTRS] * np.sqrt(max(s[_S_BP], s[_S_BP + 1], s[_S_BP + 2], 0.0))
+    return s[_S_BHI] < p[_P_BSET] or fast > bound * bound
+
+
+@njit(cache=True)
 def _bias_converged(s: FloatArray, p: FloatArray) -> bool:
     """Whether every gyro bias variance of state ``s`` is below ``bias_converged_sigma^2``."""
     conv = p[_P_BCONV] * p[_P_BCONV]
@@ -429,7 +472,7 @@ def _bias_converged(s: FloatArray, p: FloatArray) -> bool:
 @njit(cache=True)
 def _restart_bias_model(s: FloatArray) -> None:
     """The attitude was set anew: the loop model starts again from no misalignment, the settle time anew."""
-    s[_S_LW:_S_BT + 1] = 0.0
+    s[_S_LW:_S_BHI + 1] = 0.0
 
 
 @njit(cache=True)

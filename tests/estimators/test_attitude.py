@@ -332,6 +332,53 @@ def test_gyro_bias_is_learned_in_motion():
     assert np.degrees(angle_between(without.q[late], q_true[late])).max() > 5.0  # 0.9 deg/s of yaw drift
 
 
+def test_a_bias_beyond_the_transient_rate_is_learned_in_motion():
+    """2.5 deg/s per axis, above ``bias_max_rate`` (2 deg/s): the correction that holds it is not taken for
+    a transient while the bias is uncertain, so it is learned without a still second; with the guard at
+    the fixed rate alone (``bias_transient_sigmas`` = 0) it never is."""
+    bias = np.radians([2.5, -2.5, 2.5])
+    t, g, f, m, q_true = tumbling_flight(bias)
+    settings = AttitudeSettings()
+    assert np.abs(bias).max() > settings.bias_max_rate
+    late = t >= 60.0
+    track = track_attitude(t, g, f, m, settings, q0=q_true[0])
+    assert np.degrees(np.abs(track.gyro_bias[late] - bias)).max() < 0.05 and track.bias_converged[late].all()
+    assert np.degrees(angle_between(track.q[late], q_true[late])).max() < 0.5
+    fixed = track_attitude(t, g, f, m, dataclasses.replace(settings, bias_transient_sigmas=0.0), q0=q_true[0])
+    assert np.degrees(np.abs(fixed.gyro_bias[late] - bias)).min() > 2.0 and not fixed.bias_converged.any()
+
+
+def flapping_through_a_lossy_link(seconds: float = 60.0, rate: float = 200.0, seed: int = 0):
+    """A 4 Hz, 4 deg pitch wingbeat with rocking in roll and a yaw swing, no gyro bias; every 0.2 s a
+    link loses 0.05-0.1 s of samples (a third of them). Returns t, gyro, accel, mag, q_true, all kept rows."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * rate)
+    t = np.arange(n) / rate
+    w = np.zeros((n, 3))
+    w[:, 0] = 0.2 * np.sin(0.7 * t)
+    w[:, 1] = 2.0 * np.pi * 4.0 * np.radians(4.0) * np.cos(2.0 * np.pi * 4.0 * t)
+    w[:, 2] = 0.1 * np.sin(0.05 * t)
+    q = estimate_attitude(t, w, np.tile([0.0, 0.0, -G], (n, 1)), None, GYRO_ONLY, q0=np.array([1.0, 0, 0, 0]))
+    f = rotate(q, np.array([0.0, 0.0, -G]), inverse=True) + rng.normal(0.0, 0.3, (n, 3))
+    dip = np.radians(30.0)
+    m = rotate(q, np.array([np.cos(dip), 0.0, np.sin(dip)]), inverse=True) + rng.normal(0.0, 0.003, (n, 3))
+    keep = np.ones(n, dtype=bool)
+    for start in range(0, n, int(0.2 * rate)):
+        keep[start + 10:start + 10 + rng.integers(10, 20)] = False
+    return t[keep], w[keep], f[keep], m[keep], q[keep]
+
+
+def test_a_lossy_link_teaches_no_false_bias():
+    """The gyro integrated across lost samples misses the wingbeat's rates: an attitude error that is not a
+    bias. Gaps (``bias_gap_ratio`` x the typical interval) count as transients, so nothing is learned from
+    them; fed anyway, the filter learns a bias the gyro does not have."""
+    t, g, f, m, q_true = flapping_through_a_lossy_link()
+    track = track_attitude(t, g, f, m, AttitudeSettings(), q0=q_true[0])
+    assert np.degrees(np.abs(track.gyro_bias)).max() < 0.05
+    fed = track_attitude(t, g, f, m, dataclasses.replace(AttitudeSettings(), bias_gap_ratio=np.inf), q0=q_true[0])
+    assert np.degrees(np.abs(fed.gyro_bias)).max() > 0.3
+
+
 def test_streaming_equals_batch_for_the_bias():
     bias = np.radians([0.5, 0.4, -0.7])
     t, g, f, m, q_true = tumbling_flight(bias, seconds=30.0)

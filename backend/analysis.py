@@ -1,7 +1,9 @@
 """``wingbeat analyze``: the whole pipeline over a recorded flight, beside the vehicle's own estimate.
 
 Writes ``states.csv`` (DESIGN.md: ``t,qw,qx,qy,qz,pos_n,pos_e,pos_d,vel_n,vel_e,vel_d,height_source``,
-then the same names prefixed ``onboard_`` for the vehicle's estimate at that time, empty where absent),
+then the same names prefixed ``onboard_`` for the vehicle's estimate at that time, empty where absent,
+then our gyro bias ``gyro_bias_x,_y,_z`` and its 1-sigma ``gyro_bias_sigma_x,_y,_z`` (rad/s, body) and
+``bias_converged`` (1 when every 1-sigma is below ``AttitudeSettings.bias_converged_sigma``, else 0)),
 the same table as ``states.parquet`` (NaN where absent; for DuckDB, pandas, Spark) and ``metrics.json``
 (ours against the onboard estimate, and against the truth where the log carries it: SITL's SIMSTATE or
 DataFlash SIM/SIM2).
@@ -35,6 +37,9 @@ from estimators.position import HEIGHT_SOURCES
 
 MAX_AGE = 1.0  # s: a reference sample older than this at one of our times counts as absent
 STATE_NAMES = ("qw", "qx", "qy", "qz", "pos_n", "pos_e", "pos_d", "vel_n", "vel_e", "vel_d")
+#: ours only, after the onboard columns: the gyro bias (rad/s, body), its 1-sigma and convergence (0 or 1)
+BIAS_NAMES = ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z", "gyro_bias_sigma_x", "gyro_bias_sigma_y",
+              "gyro_bias_sigma_z", "bias_converged")
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,6 +166,9 @@ def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None 
     theirs = np.column_stack([onboard.q, onboard.pos, onboard.vel])
     for i, name in enumerate(STATE_NAMES):
         columns[f"onboard_{name}"] = theirs[:, i]
+    bias = np.column_stack([track.gyro_bias, track.gyro_bias_sigma, track.bias_converged])
+    for i, name in enumerate(BIAS_NAMES):
+        columns[name] = bias[:, i]
     metrics = {
         "log": str(log.source), "format": log.format, "duration_s": log.duration,
         "vehicle": {"sysid": log.vehicle.sysid, "mav_type": log.vehicle.mav_type,

@@ -294,7 +294,8 @@ class StateStore:
         crosscheck = None
         if state is not None:
             ours = {"t": _num(state.t), "aligned": state.aligned, "q": _vec(state.q), "euler": _vec(state.euler),
-                    "gyro_bias": _vec(state.gyro_bias), "pos_ned": _vec(state.pos_ned),
+                    "gyro_bias": _vec(state.gyro_bias), "gyro_bias_sigma": _vec(state.gyro_bias_sigma),
+                    "bias_converged": state.bias_converged, "pos_ned": _vec(state.pos_ned),
                     "vel_ned": _vec(state.vel_ned), "height_source": state.height_source,
                     "origin_lla": _vec(state.origin_lla), "wingbeat_freq": _num(state.wingbeat_freq)}
             if state.aligned and att is not None:

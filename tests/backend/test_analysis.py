@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend.analysis import STATE_NAMES, analyze, declination_for, sample_at, settings_for
+from backend.analysis import BIAS_NAMES, STATE_NAMES, analyze, declination_for, sample_at, settings_for
 from backend.cli import main
 from backend.geomag import WMM_SOURCE
 from backend.link.logs import read_log
@@ -28,8 +28,11 @@ def test_analyze_writes_states_and_metrics(shared_data: Path, tmp_path: Path, na
         reader = csv.reader(handle)
         header = next(reader)
         rows = [next(reader) for _ in range(200)]
-    expected = ["t", *STATE_NAMES, "height_source", *(f"onboard_{n}" for n in STATE_NAMES)]
+    expected = ["t", *STATE_NAMES, "height_source", *(f"onboard_{n}" for n in STATE_NAMES), *BIAS_NAMES]
     assert header == expected
+    bias = np.array([[float(r[header.index(n)]) for n in BIAS_NAMES] for r in rows])
+    assert np.all(np.isfinite(bias)) and np.all(bias[:, 3:6] > 0.0)  # rad/s and its 1-sigma, every row
+    assert set(bias[:, 6]) <= {0.0, 1.0}
     assert {r[header.index("height_source")] for r in rows} <= {"baro", "gps"}
     t = np.array([float(r[0]) for r in rows])
     assert np.all(np.diff(t) > 0)

@@ -7,7 +7,8 @@ forkserver of the log readers (:mod:`backend.link.log_process`, bound to the set
 :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources` (a live link
 gets a :class:`~backend.link.commands.CommandService`, ``/api/commands``); compile the estimators
 (:func:`backend.warmup.warm_up`, before any sample arrives); start the source
-(``settings.link`` -> a live link, else ``settings.log`` -> a log replay, else none: connect one with
+(``settings.link`` -> a live link, else ``settings.log`` -> a log replay (none, and an error logged, when it
+cannot be read), else none: connect one with
 ``POST /api/links`` or open a log of ``settings.log_dir`` with ``POST /api/replay``); run the
 :class:`~backend.api.telemetry.TelemetryHub` and the :class:`~backend.scene.SceneController` (viser on
 127.0.0.1, any free port, bridged at ``/viser/``); at shutdown stop them all.
@@ -23,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -47,12 +49,14 @@ from backend.ingest import (
     log_replay_factory,
 )
 from backend.link.log_process import LogReader, read_log_isolated, start_reader_server
-from backend.link.logs import ReadLimits
+from backend.link.logs import LogError, ReadLimits
 from backend.link.scratch import remove_stale
 from backend.scene import SceneController
 from backend.store import StateStore
 from backend.warmup import warm_up
 from estimators.pipeline import PipelineSettings
+
+log = logging.getLogger(__name__)
 
 FRONTEND_DIST = Path(__file__).resolve().parent.parent / "frontend" / "dist"
 
@@ -93,7 +97,10 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
         if settings.link is not None:
             await run_in_threadpool(sources.connect, settings.link)
         elif settings.log is not None:
-            await run_in_threadpool(sources.open_log, settings.log)
+            try:
+                await run_in_threadpool(sources.open_log, settings.log)
+            except LogError as exc:  # the station still starts: a log or a link can be opened from the API
+                log.error("the log to replay cannot be read, no source: %s", exc)
         app.state.scene = scene = await run_in_threadpool(SceneController, store)
         scene.start()
         task = asyncio.create_task(hub.run(), name="telemetry-hub")

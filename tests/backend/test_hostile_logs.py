@@ -259,3 +259,9 @@ def test_stale_temporary_and_partial_files_are_removed_at_start(tmp_path):
     with RealServer(settings):
         assert not any(p.exists() for p in stale) and all(p.exists() for p in kept)
     assert remove_stale(tmp_path / "missing") == []
+
+
+def test_a_gzip_bomb_given_at_start_leaves_the_station_running_without_a_source(bomb, tmp_path):
+    settings = Settings(log=bomb, temp_dir=tmp_path / "tmp", token=TOKEN, allowed_hosts=())
+    with RealServer(settings) as server:
+        assert server.app.state.sources.source is None and not temp_files(settings.temp_dir)

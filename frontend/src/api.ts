@@ -1,8 +1,10 @@
 // REST calls of the dashboard: link connect/disconnect (POST/DELETE /api/links), log replay (/api/logs,
-// /api/replay, upload with progress), commands to the vehicle (/api/commands, /api/modes) and the history
-// reads. Failures carry the server's problem body.
+// /api/replay, upload with progress), commands to the vehicle (/api/commands, /api/modes), its parameters
+// (/api/params) and the history reads. Failures carry the server's problem body.
 
-import type { CommandRecord, CommandRequest, History, LogFile, ModeTable, Problem, ReplayStatus } from "./types";
+import type {
+  CommandRecord, CommandRequest, History, LogFile, ModeTable, ParamListing, ParamSetRecord, Problem, ReplayStatus,
+} from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
 export class ApiError extends Error {
@@ -102,3 +104,18 @@ export const submitCommand = (request: CommandRequest, token: string) =>
 
 /** The flight modes vehicle ``sysid`` offers (GET /api/modes). */
 export const fetchModes = (sysid: number) => call<ModeTable>("GET", `/api/modes?sysid=${sysid}`, "");
+
+/** The parameters of vehicle ``sysid`` whose name contains ``search`` (at most ``limit``), and the list's progress. */
+export const fetchParams = (sysid: number, search: string, limit: number) =>
+  call<ParamListing>("GET", `/api/params?sysid=${sysid}&search=${encodeURIComponent(search)}&limit=${limit}`, "");
+
+/** Read the whole list of vehicle ``sysid`` again (POST /api/params/refresh). */
+export const refreshParams = (sysid: number, token: string) =>
+  call<unknown>("POST", "/api/params/refresh", token, { sysid });
+
+/** Set parameter ``name`` of vehicle ``sysid`` (the user confirmed it): the set's record, state "queued". */
+export const setParam = (name: string, value: number, sysid: number, token: string) =>
+  call<ParamSetRecord>("PUT", `/api/params/${encodeURIComponent(name)}`, token, { value, confirm: true, sysid });
+
+/** One set's record (GET /api/params/sets/{id}). */
+export const fetchParamSet = (id: number) => call<ParamSetRecord>("GET", `/api/params/sets/${id}`, "");

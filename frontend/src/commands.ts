@@ -1,6 +1,8 @@
 // The Commands panel: the flight-mode select (GET /api/modes of the streamed vehicle) and "Set mode", the
 // sensor calibrations, each behind a confirmation (the vehicle must be still and disarmed), the compass
-// calibration's progress, its fit to accept (after seeing its fitness) or cancel, and the command log. Every
+// calibration's progress, its fit to accept (after seeing its fitness) or cancel, arm / disarm (a confirmation;
+// "force" asks a second, explicit one: it skips the pre-arm checks), and the command log; a refusal shows the
+// vehicle's own reasons ("PreArm: ...") in the log. Every
 // command names its vehicle: the one shown (the picker's), written on the panel and in each confirmation. The records come in every telemetry frame
 // (``commands``), so nothing polls. The controls are disabled unless the source is a live link with a vehicle.
 
@@ -24,6 +26,7 @@ const FINAL = new Set(["accepted", "denied", "unsupported", "temporarily_rejecte
 export function describe(r: CommandRecord): string {
   if (r.kind === "mode") return `mode ${r.params.mode ?? r.params.custom_mode}`;
   if (r.kind === "calibrate") return `calibrate ${r.params.sensor}`;
+  if (r.kind === "arm") return `${r.params.force ? "force " : ""}${r.params.arm ? "arm" : "disarm"}`;
   return "cancel compass calibration";
 }
 
@@ -68,6 +71,8 @@ export class CommandsPanel {
     byId("cal-mag-cancel").addEventListener("click", () => {
       if (this.sysid != null) void this.send({ kind: "cancel_mag_cal", sysid: this.sysid });
     });
+    byId("arm").addEventListener("click", () => this.arm(true));
+    byId("disarm").addEventListener("click", () => this.arm(false));
     this.render(null);
   }
 
@@ -116,6 +121,18 @@ export class CommandsPanel {
     if (this.sysid == null) return;
     if (!window.confirm(`Calibrate the ${SENSOR_WORDS[sensor]} of vehicle ${this.sysid}?\n\n${STILL_AND_DISARMED}`)) return;
     void this.send({ kind: "calibrate", sensor, confirm: true, sysid: this.sysid });
+  }
+
+  /** Arm or disarm after a confirmation; forced, after a second one naming what forcing skips. */
+  private arm(arm: boolean): void {
+    if (this.sysid == null) return;
+    const force = byId<HTMLInputElement>("arm-force").checked;
+    const what = arm ? "Arm" : "Disarm";
+    const risk = arm ? "The motors may start." : "A flying vehicle falls.";
+    if (!window.confirm(`${what} vehicle ${this.sysid}?\n\n${risk}`)) return;
+    if (force && !window.confirm(`FORCE: ${what.toLowerCase()} vehicle ${this.sysid} even though ${
+      arm ? "its pre-arm checks fail (they are skipped)" : "it may be flying"}?`)) return;
+    void this.send({ kind: "arm", arm, force, confirm: true, confirm_force: force, sysid: this.sysid });
   }
 
   private async send(request: CommandRequest): Promise<void> {

@@ -1,11 +1,12 @@
 // The Wingbeat dashboard: one reconnecting telemetry socket (of the picked vehicle) feeds the panels,
-// the replay controls, the commands panel and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
+// the replay controls, the commands and parameters panels and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
 // viser's own page in an iframe (/viser/). The API token comes with the URL the server printed (./token.ts).
 
 import "./style.css";
 import { connectLink, disconnectLink, fetchHistory, problemText } from "./api";
 import { DashboardCharts } from "./charts";
 import { CommandsPanel } from "./commands";
+import { ParamsPanel } from "./params";
 import { byId } from "./dom";
 import { ReplayPanel } from "./replay";
 import { TelemetrySocket } from "./socket";
@@ -38,12 +39,14 @@ function reloadSceneIfRefused(): void {
 const charts = new DashboardCharts();
 const replay = new ReplayPanel(() => token.value);
 const commands = new CommandsPanel(() => token.value);
+const params = new ParamsPanel(() => token.value);
 
 function onFrame(frame: TelemetryFrame): void {
   renderLink(frame);
   renderVehicle(frame.vehicle);
   replay.render(frame.link);
   commands.render(frame);
+  params.render(frame);
   picker.render(frame.vehicles ?? []);
   if (frame.vehicle) charts.pushFrame(frame.vehicle);
 }

@@ -128,8 +128,8 @@ export type CommandState =
 /** A command to the vehicle and its result (backend/link/commands.py CommandRecord); times Unix s. */
 export interface CommandRecord {
   id: number;
-  kind: "mode" | "calibrate" | "cancel_mag_cal";
-  params: { mode?: string; custom_mode?: number; sensor?: string };
+  kind: "mode" | "calibrate" | "cancel_mag_cal" | "arm";
+  params: { mode?: string; custom_mode?: number; sensor?: string; arm?: boolean; force?: boolean };
   sysid: number;
   compid: number;
   command: number;
@@ -163,7 +163,46 @@ export type CommandRequest =
   | { kind: "mode"; mode: string | number; confirm: boolean; sysid: number }
   | { kind: "calibrate"; sensor: "gyro" | "accel" | "baro" | "mag"; confirm: boolean; sysid: number }
   | { kind: "accept_mag_cal"; sysid: number }
-  | { kind: "cancel_mag_cal"; sysid: number };
+  | { kind: "cancel_mag_cal"; sysid: number }
+  | { kind: "arm"; arm: boolean; force: boolean; confirm: boolean; confirm_force: boolean; sysid: number };
+
+/** One parameter as the vehicle reported it (GET /api/params). */
+export interface ParamEntry {
+  name: string;
+  value: number;
+  param_type: number;
+  type: string; // "REAL32", "INT8", ...
+  index: number | null;
+}
+
+/** GET /api/params: the list's progress and the parameters matching the search. */
+export interface ParamListing {
+  status: {
+    sysid: number;
+    state: "idle" | "requesting" | "complete" | "incomplete" | "failed";
+    received: number;
+    total: number | null;
+    missing: number[];
+    missing_count: number;
+    text: string;
+  };
+  matches: number;
+  params: ParamEntry[];
+}
+
+/** A parameter set and its answer (backend/link/params.py ParamSetRecord). */
+export interface ParamSetRecord {
+  id: number;
+  sysid: number;
+  name: string;
+  value: number;
+  previous: number | null;
+  stored: number | null;
+  state: "queued" | "sent" | "confirmed" | "rounded" | "refused" | "timed_out";
+  attempts: number;
+  text: string;
+  vehicle_text: string[];
+}
 
 export interface TelemetryFrame {
   type: "telemetry";

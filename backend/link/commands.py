@@ -134,6 +134,26 @@ FORCE_ARM_DISARM = 21196.0  # COMPONENT_ARM_DISARM param2: arm without the pre-a
 ARM_SHOW_S = 1.0  # wall s after an arm/disarm ACK: a HEARTBEAT showing otherwise may have left before it
 
 
+def link_target(link: Any, sysid: int | None, lost_ok: bool = False) -> tuple[int, int]:
+    """(sysid, compid) of vehicle ``sysid`` on ``link`` (its ``router.vehicles`` and ``health.vehicles``), or of
+    the only vehicle heard when None (with several the caller must say which: a new vehicle never changes where
+    a request goes). :class:`CommandRefused` when unknown, ambiguous or (unless ``lost_ok``) lost."""
+    heard = link.router.vehicles
+    if sysid is None:
+        if not heard:
+            raise CommandRefused("no vehicle heard on the link yet")
+        if len(heard) > 1:
+            raise CommandRefused(f"{len(heard)} vehicles on the link ({', '.join(map(str, heard))}): say which "
+                                 "one (sysid)")
+        sysid = next(iter(heard))
+    target = heard.get(sysid)
+    if target is None:
+        raise CommandRefused(f"no vehicle {sysid} heard on the link")
+    if not lost_ok and sysid not in link.health.vehicles:
+        raise CommandRefused(f"vehicle {sysid} is lost (no HEARTBEAT): nothing sent would reach it")
+    return target
+
+
 def mode_names(autopilot: int | None, mav_type: int | None) -> Mapping[int, str]:
     """custom_mode -> name of every mode of a vehicle's firmware (empty when unknown: set modes by number)."""
     return MappingProxyType(mode_table(autopilot, mav_type))
@@ -605,21 +625,7 @@ class CommandService:
                      and c.params.get("sensor") == "mag"), None)
 
     def _target(self, sysid: int | None) -> tuple[int, int]:
-        health = self.link.health
-        if sysid is None:
-            heard = list(self.link.router.vehicles)
-            if not heard:
-                raise CommandRefused("no vehicle heard on the link yet")
-            if len(heard) > 1:
-                raise CommandRefused(f"{len(heard)} vehicles on the link ({', '.join(map(str, heard))}): say which "
-                                     "one (sysid)")
-            sysid = heard[0]
-        target = self.link.router.vehicles.get(sysid)
-        if target is None:
-            raise CommandRefused(f"no vehicle {sysid} heard on the link")
-        if sysid not in health.vehicles:
-            raise CommandRefused(f"vehicle {sysid} is lost (no HEARTBEAT): the command would not reach it")
-        return target
+        return link_target(self.link, sysid)
 
     def _add(self, kind: CommandKind, params: dict[str, Any], target: tuple[int, int], command: int,
              mav_params: tuple[float, ...], uses: frozenset[int], retry_interval: float) -> _Command:
@@ -814,7 +820,7 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dic
             "modes": [{"number": n, "name": name} for n, name in names.items()], "current": current}
 
 
-__all__ = ["ARM_SHOW_S", "CommandError", "FORCE_ARM_DISARM", "CommandInvalid", "CommandKind", "CommandLink",
-           "CommandRecord", "CommandRefused", "CommandService", "CommandSettings", "CommandState", "FINAL_STATES",
-           "SENSORS", "Sensor", "command_name", "mode_label", "mode_names",
-           "mode_table_body", "result_name", "settable_modes"]
+__all__ = ["ARM_SHOW_S", "CommandError", "CommandInvalid", "CommandKind", "CommandLink", "CommandRecord",
+           "CommandRefused", "CommandService", "CommandSettings", "CommandState", "FINAL_STATES", "FORCE_ARM_DISARM",
+           "SENSORS", "Sensor", "command_name", "link_target", "mode_label", "mode_names", "mode_table_body",
+           "result_name", "settable_modes"]

@@ -53,7 +53,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from backend.link.commands import VEHICLE_TEXT_KEEP, CommandInvalid, CommandRefused, CommandSettings
+from backend.link.commands import VEHICLE_TEXT_KEEP, CommandInvalid, CommandRefused, CommandSettings, link_target
 from backend.link.decode import Parameter, mavlink
 
 ListState = Literal["idle", "requesting", "complete", "incomplete", "failed"]
@@ -429,20 +429,7 @@ class ParamService:
 
     # ------------------------------------------------------------------ helpers (lock held)
     def _target(self, sysid: int | None, lost_ok: bool = False) -> tuple[int, int]:
-        heard = self.link.router.vehicles
-        if sysid is None:
-            if not heard:
-                raise CommandRefused("no vehicle heard on the link yet")
-            if len(heard) > 1:
-                raise CommandRefused(f"{len(heard)} vehicles on the link ({', '.join(map(str, heard))}): say which "
-                                     "one (sysid)")
-            sysid = next(iter(heard))
-        target = heard.get(sysid)
-        if target is None:
-            raise CommandRefused(f"no vehicle {sysid} heard on the link")
-        if not lost_ok and sysid not in self.link.health.vehicles:
-            raise CommandRefused(f"vehicle {sysid} is lost (no HEARTBEAT): nothing would reach it")
-        return target
+        return link_target(self.link, sysid, lost_ok)
 
     def _table(self, target: tuple[int, int]) -> _Table:
         table = self._tables.get(target[0])

@@ -415,6 +415,10 @@ class MavlinkDecoderSettings:
     climb_baseline: s of fixes the GPS_RAW_INT climb rate is differenced over (module docstring).
     uere: m of 1-sigma position error per unit DOP, for receivers that report DOP only.
     max_pending: messages held before the vehicle and its clock are known (older ones are dropped).
+    max_systems: system ids a :class:`MavlinkRouter` decodes at once (others are ignored and counted);
+    max_unidentified: of them, systems still holding messages unidentified (a new one drops the oldest's):
+    the bound on what a link of many system ids can make the station keep (~ max_unidentified x
+    max_pending messages held, max_systems vehicles' states).
     """
 
     sysid: int | None = None
@@ -426,6 +430,8 @@ class MavlinkDecoderSettings:
     climb_baseline: float = 1.0
     uere: float = 1.0
     max_pending: int = 20_000
+    max_systems: int = 8
+    max_unidentified: int = 4  # a log's vehicle, GCS and radio (RADIO_STATUS, no HEARTBEAT) fit
 
     def __post_init__(self) -> None:
         if self.imu_source is not None and self.imu_source not in IMU_PREFERENCE:
@@ -433,8 +439,9 @@ class MavlinkDecoderSettings:
         for name in ("imu_rate_window", "reboot_backstep", "gps_max_lag", "climb_gap", "climb_baseline", "uere"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.max_pending < 1:
-            raise ValueError(f"max_pending must be >= 1, got {self.max_pending}")
+        for name in ("max_pending", "max_systems", "max_unidentified"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
 
 
 class _BootClock:
@@ -585,6 +592,11 @@ class MavlinkDecoder:
     def now(self) -> float | None:
         """The vehicle's latest clock reading, s on the monotonic base (None before any)."""
         return self._clock.now
+
+    @property
+    def pending(self) -> int:
+        """Messages held until the vehicle and its clock are known."""
+        return len(self._pending)
 
     def decode(self, msg: Any) -> list[Record]:
         """Records of one pymavlink message (empty when it holds none, or while held)."""
@@ -813,7 +825,9 @@ class MavlinkRouter:
     (sysid, compid) whose latest HEARTBEAT says MAV_AUTOPILOT_INVALID (a GCS (255), a radio (51), a
     companion computer) is a bystander: its messages are ignored, not held, so it never becomes a
     vehicle (what it sent before its first HEARTBEAT stays held, bounded, like any unidentified
-    system's). With ``settings.sysid`` set only that system is decoded.
+    system's). With ``settings.sysid`` set only that system is decoded. At most ``settings.max_systems``
+    systems are decoded, at most ``max_unidentified`` of them still unidentified (the oldest of those is
+    forgotten for a new one): a link that names every system id keeps a bounded amount.
 
     ``decode(msg)`` returns the records of that message, preceded by a :class:`VehicleTag` when they
     are of another vehicle than the records it returned last (records are not wrapped, order is kept).
@@ -872,12 +886,29 @@ class MavlinkRouter:
             return []
         decoder = self.decoders.get(sysid)
         if decoder is None:
+            if not self._room_for_a_system():
+                self._ignored[sysid] += 1
+                return []
             decoder = self.decoders[sysid] = MavlinkDecoder(replace(self.settings, sysid=sysid))
         out = decoder.decode(msg)
         if out and sysid != self._current:
             self._current = sysid
             out.insert(0, VehicleTag(out[0].t, sysid))
         return out
+
+    def _room_for_a_system(self) -> bool:
+        """Whether a new system id gets a decoder (``max_systems``); beyond ``max_unidentified`` systems not
+        identified yet, the oldest of them is forgotten (a "link:unidentified_forgotten" rejection; its held
+        messages counted as ignored)."""
+        if len(self.decoders) >= self.settings.max_systems:
+            return False
+        unidentified = [sysid for sysid, d in self.decoders.items() if d.vehicle is None]
+        if len(unidentified) >= self.settings.max_unidentified:
+            oldest = self.decoders.pop(unidentified[0])
+            self._rejected["link:unidentified_forgotten"] += 1
+            self._ignored.update(dict(oldest.ignored))
+            self._ignored[unidentified[0]] += oldest.pending
+        return True
 
 
 # --------------------------------------------------------------------------- DataFlash

@@ -92,7 +92,8 @@ class LiveLinkSettings:
     rates: Mapping[str, float] = field(default_factory=lambda: STREAM_RATES)  # SET_MESSAGE_INTERVAL requests
     heartbeat_interval: float = 1.0  # between GCS heartbeats
     lost_after: float = 3.5  # since the last vehicle heartbeat: the link is "lost"
-    ack_timeout: float = 0.5  # for the ack of one SET_MESSAGE_INTERVAL
+    ack_timeout: float = 1.2  # for the ack of one SET_MESSAGE_INTERVAL (QGroundControl waits 1.2 s; a loaded
+    # station or a slow radio takes most of a second)
     ack_retries: int = 2  # resends of an unanswered SET_MESSAGE_INTERVAL before REQUEST_DATA_STREAM
     fallback_rate: float = 10.0  # REQUEST_DATA_STREAM(ALL) rate before the per-group requests
     rate_step: float = 0.7  # a refused rate is asked again at this fraction of it

@@ -45,7 +45,7 @@ class ForeignSender:
 
     address: str  # "host:port"
     datagrams: int
-    claimed_sysid: int | None
+    claimed_sysid: int | None  # of its latest datagram
 
 
 def peek_header(data: bytes) -> tuple[int, int] | None:
@@ -67,9 +67,11 @@ class UdpPeers:
         self._udp_server = bool(getattr(conn, "udp_server", False))
         self.admit_sysids = admit_sysids
         self.locked: dict[int, Address] = {}  # sysid -> the address its vehicle speaks from
+        self._locked_addresses: frozenset[Address] = frozenset()
         self.last_address: Address | None = None  # of the datagram the last message returned came from
         self._queue: deque[tuple[Any, Address]] = deque()  # messages of the datagram being returned
-        self._foreign: OrderedDict[Address, list[Any]] = OrderedDict()  # address -> [count, claimed sysid]
+        # address -> [datagrams, the latest one]; entries added under _lock, counts bumped by the loop alone
+        self._foreign: OrderedDict[Address, list[Any]] = OrderedDict()
         self._foreign_other = 0
         self._lock = threading.Lock()
         conn.recv_msg = self.recv_msg
@@ -86,15 +88,18 @@ class UdpPeers:
         self._answer_locked()
 
     def _answer_locked(self) -> None:
+        self._locked_addresses = frozenset(self.locked.values())
         if self._udp_server and self.locked:  # pymavlink's udpin writes to every address in ``clients``
             self._conn.clients = set(self.locked.values())
 
     # ------------------------------------------------------------------ counters (any thread)
     @property
     def foreign(self) -> tuple[ForeignSender, ...]:
-        """Ignored senders, most recently heard last."""
+        """Ignored senders, in the order first heard (the oldest forgotten beyond ``FOREIGN_KEPT``)."""
         with self._lock:
-            return tuple(ForeignSender(f"{a[0]}:{a[1]}", n, claimed) for a, (n, claimed) in self._foreign.items())
+            entries = [(a, n, latest) for a, (n, latest) in self._foreign.items()]
+        return tuple(ForeignSender(f"{a[0]}:{a[1]}", n, None if (h := peek_header(latest)) is None else h[0])
+                     for a, n, latest in entries)
 
     @property
     def foreign_other(self) -> int:
@@ -129,24 +134,30 @@ class UdpPeers:
         return msg
 
     def _admits(self, address: Address, data: bytes) -> bool:
-        if not self.locked or address in self.locked.values():
+        """Whether a datagram is decoded; if not, it is counted against its sender (the flood's path: kept
+        short)."""
+        locked = self._locked_addresses
+        if not locked or address in locked:
             return True
-        header = peek_header(data)
-        if (header is not None and header[1] == _HEARTBEAT and self.admit_sysids is not None
-                and header[0] in self.admit_sysids and header[0] not in self.locked):
-            return True  # an allowed vehicle not locked yet introduces itself
-        with self._lock:
-            entry = self._foreign.get(address)
-            if entry is None:
-                if len(self._foreign) >= FOREIGN_KEPT:
-                    _, (n, _) = self._foreign.popitem(last=False)
-                    self._foreign_other += n
-                entry = self._foreign[address] = [0, None]
-            else:
-                self._foreign.move_to_end(address)
-            entry[0] += 1
-            entry[1] = None if header is None else header[0]
+        if self.admit_sysids is not None:
+            header = peek_header(data)
+            if (header is not None and header[1] == _HEARTBEAT and header[0] in self.admit_sysids
+                    and header[0] not in self.locked):
+                return True  # an allowed vehicle not locked yet introduces itself
+        entry = self._foreign.get(address)
+        if entry is None:
+            entry = self._new_foreign(address)
+        entry[0] += 1
+        entry[1] = data
         return False
+
+    def _new_foreign(self, address: Address) -> list[Any]:
+        with self._lock:
+            if len(self._foreign) >= FOREIGN_KEPT:
+                _, (n, _) = self._foreign.popitem(last=False)
+                self._foreign_other += n
+            entry = self._foreign[address] = [0, b""]
+            return entry
 
 
 __all__ = ["FOREIGN_KEPT", "ForeignSender", "UdpPeers", "peek_header"]

@@ -76,8 +76,8 @@ def test_link_comes_up_requests_streams_and_records_flow(flight):
     with live(records) as link:
         assert link.health.state == "waiting" and not link.health.connected
         with vehicle_for(link, flight) as vehicle:
-            assert wait_until(up(link), 5.0), link.health
-            assert wait_until(lambda: link.health.stream_request == "interval", 5.0), link.health
+            assert wait_until(up(link)), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval"), link.health
             health = link.health
             assert health.vehicle == (1, 1) and health.acks == len(RATES)
             interval_cmds = [r for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
@@ -139,8 +139,8 @@ def test_falls_back_to_request_data_stream(answer):
 
 def test_loss_fraction_measures_dropped_packets(flight):
     with live(lambda r: None) as link, vehicle_for(link, flight, LinkFaults(loss=0.2, seed=7)):
-        assert wait_until(up(link), 5.0), link.health
-        assert wait_until(lambda: link.health.received > 1500, 10.0), link.health
+        assert wait_until(up(link)), link.health
+        assert wait_until(lambda: link.health.received > 1500), link.health
         health = link.health
     assert 0.15 < health.loss_fraction < 0.25, health
     assert health.crc_errors == 0
@@ -149,31 +149,31 @@ def test_loss_fraction_measures_dropped_packets(flight):
 def test_corrupt_packets_count_as_crc_errors_and_records_still_flow(flight):
     records = Collector()
     with live(records) as link, vehicle_for(link, flight, LinkFaults(corrupt=0.1, seed=8)):
-        assert wait_until(up(link), 5.0), link.health
-        assert wait_until(lambda: link.health.received > 1000, 10.0), link.health
+        assert wait_until(up(link)), link.health
+        assert wait_until(lambda: link.health.received > 1000 and records.kinds["ImuSample"] > 500), \
+            (link.health, records.kinds)
         health = link.health
     assert health.crc_errors > 20, health  # ~10 % of > 1000 packets
-    assert health.received > 1000 and records.kinds["ImuSample"] > 500, records.kinds
 
 
 def test_link_lost_after_heartbeats_stop_and_up_again_with_a_new_vehicle(flight):
     records = Collector()
     with live(records) as link:
         with vehicle_for(link, flight):
-            assert wait_until(up(link), 5.0), link.health
-            assert wait_until(lambda: link.health.stream_request == "interval", 5.0), link.health
+            assert wait_until(up(link)), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval"), link.health
         stopped = time.monotonic()
-        assert wait_until(lambda: link.health.state == "lost", 10.0), link.health
+        assert wait_until(lambda: link.health.state == "lost"), link.health
         lost_after = time.monotonic() - stopped
         lost = link.health
         assert not lost.connected and lost.last_heartbeat_age_s > 3.5  # never before 3.5 s of silence
         assert lost_after > 3.0, lost_after  # (the last heartbeat came <= 0.5 s before the stop; no upper
         # bound asserted: a loaded machine only delays the check, which the wait above bounds)
         with vehicle_for(link, flight) as vehicle:
-            assert wait_until(up(link), 5.0), link.health
-            assert wait_until(lambda: link.health.stream_request == "interval", 5.0), link.health
+            assert wait_until(up(link)), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval"), link.health
             t0 = time.monotonic()
-            assert wait_until(lambda: records.imu_since(t0) > 50, 5.0), records.kinds
+            assert wait_until(lambda: records.imu_since(t0) > 50), records.kinds
             requested = [r for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
             health = link.health
     assert len(requested) == len(RATES)  # asked again after the link came back
@@ -192,14 +192,14 @@ def test_callback_errors_are_counted_and_commands_reach_the_vehicle(flight):
         with pytest.raises(LiveLinkError):
             link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         with vehicle_for(link, flight) as vehicle:
-            assert wait_until(up(link), 5.0), link.health
+            assert wait_until(up(link)), link.health
             link.send_command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-            assert wait_until(lambda: vehicle.armed, 3.0)
+            assert wait_until(lambda: vehicle.armed)
             link.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                                            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-            assert wait_until(lambda: not vehicle.armed, 3.0)
+            assert wait_until(lambda: not vehicle.armed)
             n = calls["n"]
-            assert wait_until(lambda: calls["n"] > n + 20, 3.0)  # the thread survived its callback
+            assert wait_until(lambda: calls["n"] > n + 20)  # the thread survived its callback
             health = link.health
     assert health.callback_errors >= 10 and health.callback_errors == pytest.approx(calls["n"] / 2, abs=1)
 
@@ -287,19 +287,19 @@ def test_two_allowed_vehicles_on_one_port_each_get_their_streams_and_a_gcs_is_no
             bystander_gcs(link.local_port) as gcs_heard:
         with vehicle_for(link, flight, system_id=1) as one:
             with vehicle_for(link, flight, system_id=2) as two:
-                assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2], 5.0), link.health
+                assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2]), link.health
                 for vehicle in (one, two):  # each asked for every stream, each answered every request
-                    assert wait_until(lambda v=vehicle: len(interval_requests(v)) == len(RATES), 5.0)
+                    assert wait_until(lambda v=vehicle: len(interval_requests(v)) == len(RATES))
                     assert all(r.result == mavlink.MAV_RESULT_ACCEPTED for r in interval_requests(vehicle))
                 n1, n2 = records.imu_of(1), records.imu_of(2)
-                assert wait_until(lambda: records.imu_of(1) > n1 + 50 and records.imu_of(2) > n2 + 50, 5.0)
+                assert wait_until(lambda: records.imu_of(1) > n1 + 50 and records.imu_of(2) > n2 + 50)
                 locked = link.health.locked
             # vehicle 2 is gone: lost on its own (its address released), the link stays up on vehicle 1
-            assert wait_until(lambda: link.health.vehicles == (1,), 5.0), link.health
+            assert wait_until(lambda: link.health.vehicles == (1,)), link.health
             assert link.health.state == "up" and set(link.health.locked) == {1}
             with vehicle_for(link, flight, system_id=2) as two_again:  # back, from a new address: asked again
-                assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2], 5.0), link.health
-                assert wait_until(lambda: len(interval_requests(two_again)) == len(RATES), 5.0)
+                assert wait_until(lambda: sorted(link.health.vehicles) == [1, 2]), link.health
+                assert wait_until(lambda: len(interval_requests(two_again)) == len(RATES))
                 again = len(interval_requests(one))
         assert again == len(RATES)  # vehicle 1, never lost, was not asked again
         health = link.health
@@ -317,7 +317,7 @@ def test_udp_locks_onto_the_vehicle_and_a_spoofed_ack_from_elsewhere_changes_not
     records: list = []
     with live(records.append) as link, bystander_gcs(link.local_port) as gcs_heard:
         with vehicle_for(link, flight, system_id=1):
-            assert wait_until(lambda: 1 in link.health.locked, 5.0), link.health
+            assert wait_until(lambda: 1 in link.health.locked), link.health
             before = len(gcs_heard)
             spoofer = open_link(f"udpout:127.0.0.1:{link.local_port}", 1, 1)  # claims to be the vehicle
             try:
@@ -346,7 +346,7 @@ def test_a_vehicle_outside_the_allow_list_is_never_heard(flight):
     records: list = []
     with live(records.append, allowed_sysids=frozenset({7})) as link:
         with vehicle_for(link, flight, system_id=1):
-            assert wait_until(lambda: link.health.not_allowed > 100, 5.0), link.health
+            assert wait_until(lambda: link.health.not_allowed > 100), link.health
             health = link.health
     assert health.vehicles == () and health.state == "waiting" and not records
 
@@ -363,7 +363,7 @@ def test_a_denied_rate_is_asked_again_slower_until_granted(flight):
         settings = VehicleSettings(speed=SPEED, rates={"HIGHRES_IMU": VEHICLE_IMU_HZ}, max_stream_rate=50.0)
         with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", settings) as vehicle:
             vehicle.start()
-            assert wait_until(lambda: link.health.stream_request == "interval", 10.0), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval"), link.health
             streams = {s.name: s for s in link.health.streams[1]}
             results = [r.result for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
             assert wait_until(lambda: {s.name: s for s in link.health.streams[1]}["HIGHRES_IMU"].rate_hz
@@ -384,7 +384,7 @@ def test_a_rate_refused_down_to_the_floor_is_given_up():
         settings = VehicleSettings(speed=SPEED, max_stream_rate=0.5)
         with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", settings) as vehicle:
             vehicle.start()
-            assert wait_until(lambda: link.health.stream_request == "interval", 10.0), link.health
+            assert wait_until(lambda: link.health.stream_request == "interval"), link.health
             streams = {s.name: s for s in link.health.streams[1]}
     assert streams["HIGHRES_IMU"].state == "refused" and streams["HIGHRES_IMU"].asked_hz == 1.0  # 4, 2, 1 Hz
     assert streams["SCALED_PRESSURE"].state == "refused" and streams["SCALED_PRESSURE"].granted_hz is None

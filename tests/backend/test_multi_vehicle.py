@@ -36,8 +36,9 @@ def free_udp_port() -> int:
 
 
 def light_link(url: str, on_record: Callable[[Record], None]) -> Source:
-    """The server's source: a LiveLink like the default one, asking for lower rates."""
-    return LiveLink(url, on_record, LiveLinkSettings(rates=RATES))
+    """The server's source: a LiveLink like the default one for vehicles 1 and 2 (each sends from its own
+    address: both must be allowed), asking for lower rates."""
+    return LiveLink(url, on_record, LiveLinkSettings(rates=RATES, allowed_sysids=frozenset({1, 2})))
 
 
 @contextmanager
@@ -130,5 +131,7 @@ def test_two_vehicles_and_a_gcs_on_one_port(flights):
 
         # the GCS-like system never became a vehicle
         assert set(by_sysid(c)) == {1, 2} and sorted(c.get("/api/health").json()["vehicles"]) == [1, 2]
-        assert GCS_SYSID not in c.app.state.sources.source.router.vehicles
-        assert c.app.state.sources.source.router.ignored[GCS_SYSID] > 0
+        source = c.app.state.sources.source
+        assert GCS_SYSID not in source.router.vehicles and GCS_SYSID not in source.router.decoders
+        health = source.health  # not allowed before the vehicles locked their addresses, ignored after
+        assert health.not_allowed > 0 or any(f.claimed_sysid == GCS_SYSID for f in health.foreign), health

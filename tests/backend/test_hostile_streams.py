@@ -1,0 +1,112 @@
+"""Issue 10 section 3, written as the attacks: a link that names every system id, and a flood of datagrams
+from another address beside the real vehicle. Real UDP on 127.0.0.1; the flood comes from another process."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from backend.ingest import Ingest
+from backend.link.decode import MavlinkDecoderSettings
+from backend.link.live import LiveLink, LiveLinkSettings
+from backend.link.spec import mavlink, open_link
+from backend.sim import simulate
+from backend.sim.vehicle import SimVehicle, VehicleSettings
+from backend.store import StateStore
+from tests.waiting import wait_until
+
+RATES = {"HIGHRES_IMU": 50.0, "SCALED_PRESSURE": 10.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 10.0}
+FLOOD_HZ = 30_000  # datagrams/s of the flood (the issue's figure)
+
+FLOODER = """
+import socket, sys, time
+port, rate, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+junk = bytes(range(256)) * 2  # 512 bytes, starting 00 01 02 ...: never a MAVLink header
+start = time.monotonic(); sent = 0
+while (now := time.monotonic()) < start + seconds:
+    due = int((now - start) * rate)
+    while sent < due:
+        sock.sendto(junk, ("127.0.0.1", port)); sent += 1
+    time.sleep(0.001)
+print(sent)
+"""
+
+
+def test_a_link_naming_254_system_ids_keeps_a_bounded_amount():
+    """Seen: each unidentified sysid held up to 20,000 messages, each identified one a history ring. Now at
+    most ``max_systems`` systems are decoded (``max_unidentified`` of them unidentified), the rest counted."""
+    store = StateStore()
+    decoder = MavlinkDecoderSettings()
+    with LiveLink("udpin:127.0.0.1:0", Ingest(store).on_record, LiveLinkSettings(rates=RATES)) as link:
+        sender = open_link(f"udpout:127.0.0.1:{link.local_port}", 1, 1)
+        try:
+            sent = 0
+            for boot_ms in (1000, 2000, 3000):
+                for sysid in range(1, 255):
+                    sender.mav.srcSystem = sysid
+                    if sysid % 2:  # half of them say they are autopilots, half never do
+                        sender.mav.heartbeat_send(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                  0, 0, mavlink.MAV_STATE_ACTIVE)
+                        sent += 1
+                    for k in range(10):
+                        sender.mav.highres_imu_send(boot_ms * 1000 + k * 5000, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0,
+                                                    0.2, 0.0, 0.4, 1013.0, 0.0, 0.0, 20.0, 0x1FFF)
+                        sent += 1
+            assert wait_until(lambda: link.health.received >= sent), (link.health.received, sent)
+        finally:
+            sender.close()
+        ignored, decoders = link.router.ignored, dict(link.router.decoders)
+        health = link.health
+    assert len(decoders) <= decoder.max_systems
+    assert sum(1 for d in decoders.values() if d.vehicle is None) <= decoder.max_unidentified
+    assert sum(d.pending for d in decoders.values()) <= decoder.max_unidentified * decoder.max_pending
+    assert len(store.sysids()) <= decoder.max_systems
+    assert len(ignored) >= 254 - decoder.max_systems  # every other system id counted, not kept
+    assert health.callback_errors == 0 and health.failures == 0
+
+
+@contextmanager
+def flood(port: int, seconds: float) -> Iterator[subprocess.Popen]:
+    proc = subprocess.Popen([sys.executable, "-c", FLOODER, str(port), str(FLOOD_HZ), str(seconds)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_flood_from_another_address_never_loses_the_vehicle():
+    """Seen: 37k junk datagrams/s made the real vehicle's link "lost". Once the vehicle's address is locked,
+    a flood from another is counted and dropped before parsing: the vehicle stays up and at least half of
+    its messages get through (its rate during the flood against its rate just before, same run)."""
+    seconds = 4.0
+    flight = simulate("static", seed=4, duration=300.0)
+    records: list = []
+    with LiveLink("udpin:127.0.0.1:0", records.append, LiveLinkSettings(rates=RATES)) as link, \
+            SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", VehicleSettings(speed=1.0)) as vehicle:
+        vehicle.start()
+        assert wait_until(lambda: link.health.stream_request == "interval" and 1 in link.health.locked), link.health
+        received_before, t_before = link.health.received, time.monotonic()
+        assert wait_until(lambda: time.monotonic() - t_before >= seconds)  # a baseline as long as the flood
+        baseline = (link.health.received - received_before) / (time.monotonic() - t_before)
+        states, flooded = [], 0
+        with flood(link.local_port, seconds) as proc:
+            received_start, t_start = link.health.received, time.monotonic()
+            while proc.poll() is None:
+                states.append(link.health.state)
+                time.sleep(0.05)
+            rate = (link.health.received - received_start) / (time.monotonic() - t_start)
+            flooded = int(proc.stdout.read())
+        health = link.health
+    dropped = sum(f.datagrams for f in health.foreign)  # counted (the kernel may have dropped more)
+    print(f"vehicle messages/s: {baseline:.0f} before, {rate:.0f} during a flood of {flooded / seconds:.0f}/s "
+          f"({dropped} of {flooded} counted as foreign)")
+    assert flooded > 0.5 * FLOOD_HZ * seconds and dropped > 0.5 * flooded  # the flood happened, reached us
+    assert set(states) == {"up"}, states
+    assert rate >= 0.5 * baseline, (rate, baseline)
+    assert health.crc_errors == 0 and health.vehicles == (1,)

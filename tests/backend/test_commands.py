@@ -412,8 +412,10 @@ def test_rest_commands_token_confirmation_results_and_frames(static):
 
 def test_no_live_link_no_commands(tmp_path):
     log = tmp_path / "acks.tlog"
+    imu = [mavlink.MAVLink_highres_imu_message(1_000_000 + 10_000 * k, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0,
+                                               0.4, 1013.0, 0.0, 0.0, 20.0, 0x1FFF) for k in range(50)]
     write_tlog(log, [mavlink.MAVLink_heartbeat_message(16, 3, 0x81, 0, 3, 3),
-                     mavlink.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0, 0, 0),
+                     mavlink.MAVLink_attitude_message(1000, 0.0, 0.0, 0.0, 0, 0, 0), *imu,
                      mavlink.MAVLink_command_ack_message(SET_MODE, 0, 0, 0, 255, 190)])
     body = {"kind": "calibrate", "sensor": "gyro", "confirm": True}
     auth = {"Authorization": "Bearer commands-test-token"}

@@ -18,6 +18,7 @@ writer never waits for a reader's I/O. Read methods return plain JSON-ready valu
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 from collections import deque
@@ -44,6 +45,7 @@ TRAJECTORY_KINDS: tuple[str, ...] = ("ours", "onboard", "gps")
 """Trajectory point kinds: our position, the vehicle's own position, raw GPS fixes."""
 
 TRAJECTORY_CHUNK = 4096  # rows per trajectory chunk
+TRAJECTORY_MAX_ROWS = 1_000_000  # per vehicle, 48 MB: 11 h at the default 25 points/s before thinning
 STATUS_KEEP = 50  # STATUSTEXT messages kept per vehicle
 
 
@@ -85,31 +87,67 @@ class RingBuffer:
 
 
 class Trajectory:
-    """Append-only rows (kind index, t, n, e, d) in fixed-size chunks; the cursor is a row count."""
+    """Rows (kind index, t, n, e, d) in fixed-size chunks, each numbered in the order appended: a cursor is
+    the number of rows a reader has seen. Bounded: when ``max_rows`` are stored, every other row of the
+    older half is dropped (numbers are kept, so a cursor stays valid; a reader that keeps up misses none,
+    one starting afresh gets the old track at half the density, a day's flight at a quarter, ...)."""
 
-    def __init__(self) -> None:
-        self._chunks: list[FloatArray] = []
-        self._count = 0
+    def __init__(self, max_rows: int = TRAJECTORY_MAX_ROWS) -> None:
+        if max_rows < 2 * TRAJECTORY_CHUNK:
+            raise ValueError(f"max_rows must be >= {2 * TRAJECTORY_CHUNK}, got {max_rows}")
+        self.max_rows = max_rows
+        self._chunks: list[FloatArray] = []  # (TRAJECTORY_CHUNK, 6): the row and its number
+        self._stored = 0
+        self._appended = 0
 
     def __len__(self) -> int:
-        return self._count
+        """Rows appended so far (the cursor of a reader that has seen them all)."""
+        return self._appended
+
+    @property
+    def stored(self) -> int:
+        """Rows kept now (at most ``max_rows``)."""
+        return self._stored
 
     def append(self, kind: int, t: float, ned: FloatArray) -> None:
-        i = self._count % TRAJECTORY_CHUNK
+        i = self._stored % TRAJECTORY_CHUNK
         if i == 0:
-            self._chunks.append(np.empty((TRAJECTORY_CHUNK, 5)))
-        self._chunks[-1][i] = (kind, t, ned[0], ned[1], ned[2])
-        self._count += 1
+            self._chunks.append(np.empty((TRAJECTORY_CHUNK, 6)))
+        self._chunks[-1][i] = (kind, t, ned[0], ned[1], ned[2], self._appended)
+        self._stored += 1
+        self._appended += 1
+        if self._stored >= self.max_rows:
+            self._thin()
 
-    def since(self, cursor: int, limit: int) -> FloatArray:
-        """A copy of at most ``limit`` rows from row ``cursor`` on (empty past the end)."""
-        stop = min(self._count, cursor + limit)
-        if cursor >= stop:
-            return np.empty((0, 5))
-        first, last = cursor // TRAJECTORY_CHUNK, (stop - 1) // TRAJECTORY_CHUNK
-        rows = np.concatenate(self._chunks[first:last + 1])
-        offset = first * TRAJECTORY_CHUNK
-        return rows[cursor - offset:stop - offset].copy()
+    def _thin(self) -> None:
+        rows = np.concatenate(self._chunks)[:self._stored]
+        half = self._stored // 2
+        kept = np.concatenate([rows[:half:2], rows[half:]])
+        self._chunks = []
+        for start in range(0, kept.shape[0], TRAJECTORY_CHUNK):
+            chunk = np.empty((TRAJECTORY_CHUNK, 6))
+            part = kept[start:start + TRAJECTORY_CHUNK]
+            chunk[:part.shape[0]] = part
+            self._chunks.append(chunk)
+        self._stored = kept.shape[0]
+
+    def since(self, cursor: int, limit: int) -> tuple[FloatArray, int]:
+        """A copy of at most ``limit`` rows numbered ``cursor`` or later, (k, 5), and the cursor after them."""
+        if cursor >= self._appended:
+            return np.empty((0, 5)), self._appended
+        firsts = [int(chunk[0, 5]) for chunk in self._chunks]
+        first = max(0, bisect.bisect_right(firsts, cursor) - 1)
+        out, need = [], limit
+        for c in range(first, len(self._chunks)):
+            filled = min(TRAJECTORY_CHUNK, self._stored - c * TRAJECTORY_CHUNK)
+            rows = self._chunks[c][:filled]
+            rows = rows[np.searchsorted(rows[:, 5], cursor):] if c == first else rows
+            out.append(rows[:need])
+            need -= out[-1].shape[0]
+            if need == 0:
+                break
+        picked = np.concatenate(out)
+        return picked[:, :5].copy(), int(picked[-1, 5]) + 1 if picked.shape[0] else cursor
 
 
 @dataclass
@@ -347,11 +385,11 @@ class StateStore:
             if picked is None:
                 return None
             key, v = picked
-            rows = v.trajectory.since(cursor, limit)
+            rows, next_cursor = v.trajectory.since(cursor, limit)
             total = len(v.trajectory)
         points = {}
         for i, kind in enumerate(TRAJECTORY_KINDS):
             sel = rows[rows[:, 0] == i]
             points[kind] = {"t": sel[:, 1].tolist(), "ned": sel[:, 2:].tolist()}
-        return {"sysid": key, "cursor": cursor, "next_cursor": min(total, cursor + rows.shape[0]),
+        return {"sysid": key, "cursor": cursor, "next_cursor": next_cursor,
                 "total": total, "points": points}

@@ -9,13 +9,15 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import numpy as np
+
 from backend.ingest import Ingest
 from backend.link.decode import MavlinkDecoderSettings
 from backend.link.live import LiveLink, LiveLinkSettings
 from backend.link.spec import mavlink, open_link
 from backend.sim import simulate
 from backend.sim.vehicle import SimVehicle, VehicleSettings
-from backend.store import StateStore
+from backend.store import TRAJECTORY_CHUNK, StateStore, Trajectory
 from tests.waiting import wait_until
 
 RATES = {"HIGHRES_IMU": 50.0, "SCALED_PRESSURE": 10.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 10.0}
@@ -110,3 +112,28 @@ def test_a_flood_from_another_address_never_loses_the_vehicle():
     assert set(states) == {"up"}, states
     assert rate >= 0.5 * baseline, (rate, baseline)
     assert health.crc_errors == 0 and health.vehicles == (1,)
+
+
+def test_the_trajectory_is_thinned_beyond_its_bound_and_cursors_stay_valid():
+    """Seen: the trajectory grew without end. Past ``max_rows`` stored rows the older half is thinned; row
+    numbers are kept, so a reader that keeps up misses nothing and a new reader gets the whole track."""
+    track = Trajectory(max_rows=4 * TRAJECTORY_CHUNK)
+    follower, seen = 0, []
+    for i in range(40 * TRAJECTORY_CHUNK):
+        track.append(0, i * 0.1, np.array([float(i), 0.0, 0.0]))
+        if i % 1000 == 999:
+            rows, follower = track.since(follower, 10_000)
+            seen.append(rows[:, 2])
+    rows, follower = track.since(follower, 10_000)
+    seen.append(rows[:, 2])
+    assert len(track) == 40 * TRAJECTORY_CHUNK and track.stored <= 4 * TRAJECTORY_CHUNK
+    np.testing.assert_array_equal(np.concatenate(seen), np.arange(40 * TRAJECTORY_CHUNK))  # nothing missed
+    fresh, cursor = [], 0
+    while cursor < len(track):
+        rows, cursor = track.since(cursor, 1000)
+        fresh.append(rows[:, 2])
+    whole = np.concatenate(fresh)
+    assert whole.size == track.stored and np.all(np.diff(whole) > 0)  # in order, thinned
+    assert whole[0] == 0.0 and whole[-1] == 40 * TRAJECTORY_CHUNK - 1  # from the launch to now
+    recent = 2 * TRAJECTORY_CHUNK  # the newer half of max_rows is always at full density
+    np.testing.assert_array_equal(whole[-recent:], np.arange(40 * TRAJECTORY_CHUNK - recent, 40 * TRAJECTORY_CHUNK))

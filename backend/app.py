@@ -48,9 +48,11 @@ from backend.ingest import (
     live_param_factory,
     log_replay_factory,
 )
+from backend.link.live import LiveLinkSettings
 from backend.link.log_process import LogReader, read_log_isolated, start_reader_server
 from backend.link.logs import LogError, ReadLimits
 from backend.link.scratch import remove_stale
+from backend.link.signing import signing_key
 from backend.scene import SceneController
 from backend.store import StateStore
 from backend.warmup import warm_up
@@ -73,6 +75,13 @@ def log_reader(settings: Settings) -> LogReader:
     return functools.partial(read_log_isolated, limits=limits, memory=settings.log_memory_bytes)
 
 
+def link_settings(settings: Settings) -> LiveLinkSettings:
+    """The live link's settings from the server's: its allow-list of system ids and its signing key."""
+    key = settings.signing_key
+    return LiveLinkSettings(allowed_sysids=frozenset(settings.sysids) or None,
+                            signing_key=None if key is None else signing_key(key.get_secret_value()))
+
+
 def create_app(settings: Settings | None = None, source_factory: SourceFactory | None = None,
                log_factory: LogFactory | None = None,
                pipeline_settings: PipelineSettings | None = None,
@@ -87,7 +96,8 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
             remove_stale(directory)
         start_reader_server()
         store = StateStore(settings.history_s, settings.history_rate_hz)
-        sources = Sources(store, pipeline_settings, source_factory or live_link_factory,
+        sources = Sources(store, pipeline_settings,
+                          source_factory or functools.partial(live_link_factory, settings=link_settings(settings)),
                           log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
                           command_factory=live_command_factory, param_factory=live_param_factory,
                           log_reader=log_reader(settings))

@@ -18,7 +18,7 @@ import secrets
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import Field, field_validator
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from backend.link.scratch import default_temp_dir
@@ -58,11 +58,15 @@ class Settings(BaseSettings):
     # names the server answers to besides the bound host and loopback: WINGBEAT_ALLOWED_HOSTS=gcs.local,10.0.0.5
     allowed_hosts: Annotated[tuple[str, ...], NoDecode] = ()
     private_view: bool | None = None  # viewing needs the token too (None: only when bound beyond loopback)
+    # the live link hears only these vehicles: WINGBEAT_SYSIDS=1,2 (empty: any; on UDP the first one's address)
+    sysids: Annotated[tuple[Annotated[int, Field(ge=1, le=255)], ...], NoDecode] = ()
+    # MAVLink 2 signing of the live link: a passphrase (its SHA-256 is the key, as MAVProxy's) or 64 hex digits
+    signing_key: SecretStr | None = Field(None, min_length=8)
 
-    @field_validator("allowed_hosts", mode="before")
+    @field_validator("allowed_hosts", "sysids", mode="before")
     @classmethod
     def _comma_separated(cls, value: Any) -> Any:
-        """``WINGBEAT_ALLOWED_HOSTS`` is a comma-separated list of names."""
+        """``WINGBEAT_ALLOWED_HOSTS`` and ``WINGBEAT_SYSIDS`` are comma-separated lists."""
         if isinstance(value, str):
             return tuple(name.strip() for name in value.split(",") if name.strip())
         return value

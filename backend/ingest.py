@@ -39,7 +39,7 @@ from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -73,6 +73,9 @@ from estimators import quaternion
 from estimators.geodesy import lla_to_ned, pressure_altitude
 from estimators.pipeline import HEIGHT_SOURCES, Pipeline, PipelineSettings, VehicleState
 from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample
+
+if TYPE_CHECKING:
+    from backend.link.live import LiveLinkSettings
 
 log = logging.getLogger(__name__)
 
@@ -329,11 +332,13 @@ CommandFactory = Callable[[Source, Callable[[list[dict[str, Any]]], None]], Comm
 """(a started source, on_change) -> its command service, or None when it takes no commands."""
 
 
-def live_link_factory(url: str, on_record: Callable[[Record], None]) -> Source:
-    """The default source of a link URL: a :class:`~backend.link.live.LiveLink`."""
-    from backend.link.live import LiveLink
+def live_link_factory(url: str, on_record: Callable[[Record], None],
+                      settings: LiveLinkSettings | None = None) -> Source:
+    """The default source of a link URL: a :class:`~backend.link.live.LiveLink` (default settings unless
+    given: the server passes its allow-list and signing key)."""
+    from backend.link.live import LiveLink, LiveLinkSettings
 
-    return LiveLink(url, on_record)
+    return LiveLink(url, on_record, settings or LiveLinkSettings())
 
 
 def live_command_factory(source: Source, on_change: Callable[[list[dict[str, Any]]], None]) -> CommandService | None:

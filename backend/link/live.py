@@ -59,6 +59,7 @@ from typing import Any, Literal
 
 from backend.link.decode import Heartbeat, MavlinkDecoderSettings, MavlinkRouter, Reboot, Record, still_booting
 from backend.link.peers import ForeignSender, UdpPeers
+from backend.link.signing import rejected_by_signing, sign_link
 from backend.link.spec import LinkOpenError, LinkSpec, bound_port, mavlink, open_link, parse_link
 
 log = logging.getLogger(__name__)
@@ -106,6 +107,7 @@ class LiveLinkSettings:
     source_component: int = GCS_COMPONENT_ID
     decoder: MavlinkDecoderSettings = field(default_factory=MavlinkDecoderSettings)
     allowed_sysids: frozenset[int] | None = None  # only these vehicles are heard (None: any)
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (backend.link.signing)
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_interval", "lost_after", "ack_timeout", "fallback_rate", "rate_window",
@@ -158,7 +160,8 @@ class LinkHealth:
     locked: on UDP, the address each vehicle speaks from (sysid -> "host:port"; only these are heard once
     any is locked, :mod:`backend.link.peers`); foreign: the senders ignored meanwhile, foreign_other: their
     datagrams beyond the senders listed; not_allowed: messages of system ids outside ``allowed_sysids``;
-    failures: loop passes that raised (each closes and reopens the connection).
+    failures: loop passes that raised (each closes and reopens the connection); signing: packets are
+    signed and only signed ones accepted; signature_rejects: packets refused for a bad or missing signature.
     """
 
     connected: bool
@@ -183,6 +186,8 @@ class LinkHealth:
     foreign_other: int = 0
     not_allowed: int = 0
     failures: int = 0
+    signing: bool = False
+    signature_rejects: int = 0
 
 
 @dataclass
@@ -299,6 +304,8 @@ class LiveLink:
         self._received = 0
         self._bad_data = 0
         self._receive_errors = 0  # pymavlink's total_receive_errors, copied by the loop
+        self._signature_rejects = 0  # copied by the loop, summed over the connections opened
+        self._signature_rejects_before = 0  # of the connections closed
         self._sequence = _SequenceCounter()
         self._callback_errors = 0
         self._failures = 0  # loop passes that raised
@@ -324,6 +331,8 @@ class LiveLink:
 
     def _open(self) -> Any:
         conn = open_link(self._spec, self.settings.source_system, self.settings.source_component)
+        if self.settings.signing_key is not None:
+            sign_link(conn, self.settings.signing_key)
         peers = UdpPeers(conn, self.settings.allowed_sysids) if self._spec.kind in ("udpin", "udpout") else None
         with self._lock:
             self._peers = peers
@@ -377,7 +386,8 @@ class LiveLink:
                               "none" if first is None else first.stream_request, 0 if first is None else first.acks,
                               self._callback_errors, streams, self._reopens, self._link_error, self._dropped_sends,
                               locked, () if peers is None else peers.foreign,
-                              0 if peers is None else peers.foreign_other, self._not_allowed, self._failures)
+                              0 if peers is None else peers.foreign_other, self._not_allowed, self._failures,
+                              self.settings.signing_key is not None, self._signature_rejects)
 
     def add_tick_hook(self, hook: Callable[[float], None]) -> None:
         """Call ``hook(now)`` (now: monotonic s) on the loop thread once per loop pass (at least every
@@ -449,6 +459,7 @@ class LiveLink:
             pass
         with self._lock:
             self._conn, self._link_error, self._peers = None, reason, None
+            self._signature_rejects_before = self._signature_rejects
         self._next_open, self._reopen_wait = time.monotonic() + wait, self.settings.reopen_delay
 
     def _reopen(self, now: float) -> None:
@@ -578,6 +589,7 @@ class LiveLink:
                                     mavlink.MAV_STATE_ACTIVE)
         with self._lock:
             self._receive_errors = int(conn.mav.total_receive_errors)
+            self._signature_rejects = self._signature_rejects_before + rejected_by_signing(conn)
         for vehicle in self._mark_lost(now):
             self._request_streams(conn, vehicle, now)
         self._run_tick_hooks(now)

@@ -117,6 +117,10 @@ corrupt (one byte after the header flipped, so the receiver's CRC check fails), 
 reorder (held back and sent after the next packet). Sequence numbers are assigned before the faults,
 so a receiver can measure loss from gaps.
 
+Signing: with ``VehicleSettings.signing_key`` every packet is signed and only signed packets are taken
+(:mod:`backend.link.signing`, as the station does): unsigned commands are ignored, as ArduPilot does once
+signing is set up.
+
 Pacing: sim time advances at ``speed`` x wall time (``math.inf``: as fast as possible); the loop
 catches up in bursts when the machine is slow. The stream ends with the flight: :meth:`run` returns.
 """
@@ -135,6 +139,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
+from backend.link.signing import sign_link
 from backend.link.spec import LinkSpec, bound_port, mavlink, open_link, parse_link
 from backend.sim.simulate import SimResult, simulate
 from backend.sim.vehicle_params import VehicleParams
@@ -208,6 +213,7 @@ class VehicleSettings:
     component_id: int = COMPONENT_ID
     rates: Mapping[str, float] = field(default_factory=lambda: DEFAULT_RATES)  # name -> Hz; others: default
     max_stream_rate: float = math.inf  # Hz: faster SET_MESSAGE_INTERVAL requests are DENIED (ArduPilot's scheduler)
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (module docstring)
     attitude_error: float = math.radians(1.5)  # rms per axis of the onboard attitude error
     attitude_error_tau: float = 30.0  # correlation time of that error
     position_error: float = 1.5  # m rms per NED axis of the onboard position error
@@ -384,6 +390,8 @@ class SimVehicle:
         self.spec = parse_link(link) if isinstance(link, str) else link
         self._prepare(flight, settings)
         self.conn = open_link(self.spec, settings.system_id, settings.component_id)
+        if settings.signing_key is not None:
+            sign_link(self.conn, settings.signing_key)
         self._output = _FaultyOutput(self.conn.write, faults) if faults.active else None
         if self._output is not None:
             self.conn.mav.file = self._output  # pymavlink's MAVLink.send writes packets to .file

@@ -10,10 +10,12 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import numpy as np
+import pytest
 
 from backend.ingest import Ingest
 from backend.link.decode import MavlinkDecoderSettings
 from backend.link.live import LiveLink, LiveLinkSettings
+from backend.link.signing import signing_key
 from backend.link.spec import mavlink, open_link
 from backend.sim import simulate
 from backend.sim.vehicle import SimVehicle, VehicleSettings
@@ -137,3 +139,70 @@ def test_the_trajectory_is_thinned_beyond_its_bound_and_cursors_stay_valid():
     assert whole[0] == 0.0 and whole[-1] == 40 * TRAJECTORY_CHUNK - 1  # from the launch to now
     recent = 2 * TRAJECTORY_CHUNK  # the newer half of max_rows is always at full density
     np.testing.assert_array_equal(whole[-recent:], np.arange(40 * TRAJECTORY_CHUNK - recent, 40 * TRAJECTORY_CHUNK))
+
+
+KEY = signing_key("wingbeat field kit 7")
+
+
+def signed_pair(station_key: bytes | None, vehicle_key: bytes | None):
+    flight = simulate("static", seed=5, duration=300.0)
+    link = LiveLink("udpin:127.0.0.1:0", lambda r: None, LiveLinkSettings(rates=RATES, signing_key=station_key))
+    link.start()
+    vehicle = SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}",
+                         VehicleSettings(speed=2.0, signing_key=vehicle_key))
+    vehicle.start()
+    return link, vehicle
+
+
+def test_a_signed_link_talks_to_a_vehicle_with_the_same_key():
+    link, vehicle = signed_pair(KEY, KEY)
+    try:
+        assert wait_until(lambda: link.health.stream_request == "interval"), link.health
+        health = link.health
+    finally:
+        vehicle.close()
+        link.stop()
+    assert health.signing and health.signature_rejects == 0 and health.vehicles == (1,)
+    assert len([r for r in vehicle.executed if r.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]) == len(RATES)
+
+
+def test_a_signed_vehicle_ignores_an_unsigned_station():
+    """What reaches a vehicle that signs must be signed: the station's unsigned stream requests (commands
+    and REQUEST_DATA_STREAM) change nothing there."""
+    link, vehicle = signed_pair(None, KEY)
+    try:
+        assert wait_until(lambda: link.health.stream_request == "data_stream"), link.health  # no acks came
+        assert wait_until(lambda: vehicle.conn.mav.signing.reject_count > 10)  # our packets, refused there
+        executed = list(vehicle.executed)
+    finally:
+        vehicle.close()
+        link.stop()
+    assert executed == []
+
+
+def test_a_station_with_another_key_hears_no_vehicle():
+    link, vehicle = signed_pair(signing_key("0" * 64), KEY)
+    try:
+        assert wait_until(lambda: link.health.signature_rejects > 100), link.health
+        health = link.health
+    finally:
+        vehicle.close()
+        link.stop()
+    assert health.vehicles == () and health.state == "waiting" and vehicle.executed == []
+
+
+def test_the_server_settings_reach_the_live_link(monkeypatch):
+    """WINGBEAT_SYSIDS and WINGBEAT_SIGNING_KEY configure the server's live link."""
+    from backend.app import link_settings
+    from backend.config import Settings
+
+    monkeypatch.setenv("WINGBEAT_SYSIDS", "1, 7")
+    monkeypatch.setenv("WINGBEAT_SIGNING_KEY", "wingbeat field kit 7")
+    settings = link_settings(Settings())
+    assert settings.allowed_sysids == frozenset({1, 7}) and settings.signing_key == KEY
+    assert "field kit" not in repr(Settings())  # the passphrase is never printed
+    monkeypatch.delenv("WINGBEAT_SYSIDS")
+    monkeypatch.delenv("WINGBEAT_SIGNING_KEY")
+    assert link_settings(Settings()) == LiveLinkSettings()
+    with pytest.raises(ValueError, match="sysids"):
+        Settings(sysids=(0,))

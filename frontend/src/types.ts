@@ -18,7 +18,23 @@ export interface LinkSourceHealth {
   /** Times a closed connection was reopened; why it is closed now (null while open). */
   reopens?: number;
   link_error?: string | null;
+  /** UDP: the address each vehicle speaks from (sysid as a string); senders ignored meanwhile. */
+  locked?: Record<string, string>;
+  foreign?: ForeignSender[];
+  foreign_other?: number;
+  /** Messages of system ids outside the allow-list; loop passes that failed (and restarted the link). */
+  not_allowed?: number;
+  failures?: number;
+  signing?: boolean;
+  signature_rejects?: number;
   [key: string]: unknown;
+}
+
+/** A sender the link ignores (backend/link/peers.py ForeignSender). */
+export interface ForeignSender {
+  address: string;
+  datagrams: number;
+  claimed_sysid: number | null;
 }
 
 /** One message stream of a vehicle (backend/link/live.py StreamStatus): rates in Hz. */

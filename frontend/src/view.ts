@@ -57,9 +57,25 @@ export function renderLink(frame: TelemetryFrame): void {
   setText("ws-dropped", String(frame.dropped));
   setText("link-reopens", src?.reopens == null ? "-" : String(src.reopens));
   setText("link-closed-reason", src?.link_error ? `closed: ${src.link_error}; reopening` : "");
+  renderLinkGuard(src);
   const sysid = frame.vehicle?.sysid;
   const streams = sysid == null ? [] : (src?.streams?.[String(sysid)] ?? []);
   setLines("stream-rates", streams.map(streamLine));
+}
+
+/** Who the link listens to: each vehicle's address, signing, and what it ignores (with the reason). */
+function renderLinkGuard(src: LinkSourceHealth | null): void {
+  const locked = Object.entries(src?.locked ?? {}).map(([sysid, at]) => `${sysid} @ ${at}`);
+  setText("link-locked", locked.length ? locked.join(", ") : "-");
+  const rejects = src?.signature_rejects ?? 0;
+  setText("link-signing", src?.signing == null ? "-" : src.signing ? `on (${rejects} rejected)` : "off");
+  const ignored = (src?.foreign ?? []).map((f) =>
+    `ignored ${f.address}: ${f.datagrams} datagrams` + (f.claimed_sysid == null ? "" : `, says sysid ${f.claimed_sysid}`));
+  if (src?.foreign_other) ignored.push(`ignored ${src.foreign_other} datagrams from other senders`);
+  if (src?.not_allowed) ignored.push(`ignored ${src.not_allowed} messages of system ids not allowed`);
+  if (src?.failures) ignored.push(`the link failed ${src.failures} times and was restarted`);
+  setLines("link-ignored", ignored);
+  byId("link-ignored").hidden = ignored.length === 0;
 }
 
 export function renderVehicle(v: Vehicle | null): void {

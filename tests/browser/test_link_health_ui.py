@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from backend.link.spec import mavlink, open_link
 from backend.sim import simulate
 from backend.sim.vehicle import SimVehicle, VehicleSettings
 from tests.browser.conftest import ARTIFACTS, ServeServer, free_tcp_port
@@ -48,3 +49,25 @@ def test_a_slow_imu_is_warned_and_the_granted_rate_shown(slow_vehicle_server: Se
     assert warning.startswith("IMU at 3.") or warning.startswith("IMU at 4."), warning  # 200 x 0.7^11 = 3.95 Hz
     ARTIFACTS.mkdir(exist_ok=True)
     element_picture(page, page.locator("#panel-vehicle"), ARTIFACTS / "input-warnings.png")
+
+
+def test_a_sender_beside_the_vehicle_is_shown_ignored(slow_vehicle_server: ServeServer, page) -> None:
+    """Once the vehicle's address is locked, a spoofer claiming to be the vehicle is listed as ignored and the
+    panel names the address the vehicle speaks from."""
+    page.goto(slow_vehicle_server.dashboard_url)
+    page.wait_for_function("/^1 @ 127\\.0\\.0\\.1:\\d+$/.test(document.querySelector('#link-locked').textContent)",
+                           timeout=UI_TIMEOUT_MS)
+    port = int(slow_vehicle_server.link.rsplit(":", 1)[1])
+    spoofer = open_link(f"udpout:127.0.0.1:{port}", 1, 1)
+    try:
+        for _ in range(5):
+            spoofer.mav.heartbeat_send(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
+                                       mavlink.MAV_STATE_ACTIVE)
+        address = f"127.0.0.1:{spoofer.port.getsockname()[1]}"
+        page.wait_for_function(f"document.querySelector('#link-ignored').textContent.includes("
+                               f"'ignored {address}: 5 datagrams, says sysid 1')", timeout=UI_TIMEOUT_MS)
+    finally:
+        spoofer.close()
+    assert page.is_visible("#link-ignored") and page.text_content("#link-signing") == "off"
+    assert page.text_content("#link-locked") != f"1 @ {address}"
+    element_picture(page, page.locator("#panel-link"), ARTIFACTS / "link-ignored.png")

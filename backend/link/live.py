@@ -46,6 +46,7 @@ other threads enqueue messages and read :attr:`LiveLink.health`, a snapshot take
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -331,6 +332,8 @@ class LiveLink:
 
     def _open(self) -> Any:
         conn = open_link(self._spec, self.settings.source_system, self.settings.source_component)
+        if self._spec.port == 0 and (port := bound_port(conn)) is not None:
+            self._spec = dataclasses.replace(self._spec, port=port)  # reopened on the same port, not a new one
         if self.settings.signing_key is not None:
             sign_link(conn, self.settings.signing_key)
         peers = UdpPeers(conn, self.settings.allowed_sysids) if self._spec.kind in ("udpin", "udpout") else None

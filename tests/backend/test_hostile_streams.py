@@ -206,3 +206,28 @@ def test_the_server_settings_reach_the_live_link(monkeypatch):
     assert link_settings(Settings()) == LiveLinkSettings()
     with pytest.raises(ValueError, match="sysids"):
         Settings(sysids=(0,))
+
+
+def test_an_exception_in_the_link_thread_is_shown_and_the_link_restarted(caplog):
+    """A surprise anywhere in a pass of the loop (here the decoder, on one message) must not leave the link
+    silently dead: it is logged with its traceback, counted, shown as the reason, and the link reopened."""
+    flight = simulate("static", seed=6, duration=300.0)
+    with LiveLink("udpin:127.0.0.1:0", lambda r: None, LiveLinkSettings(rates=RATES)) as link:
+        decode, calls = link.router.decode, {"n": 0}
+
+        def fails_once(msg):
+            calls["n"] += 1
+            if calls["n"] == 200:
+                raise RuntimeError("a decoder surprise")
+            return decode(msg)
+
+        link.router.decode = fails_once
+        with SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", VehicleSettings(speed=2.0)) as vehicle:
+            vehicle.start()
+            assert wait_until(lambda: link.health.failures == 1), link.health
+            assert wait_until(lambda: link.health.reopens == 1 and link.health.state == "up"), link.health
+            received = link.health.received
+            assert wait_until(lambda: link.health.received > received + 100), link.health  # flowing again
+            health = link.health
+    assert health.link_error is None and health.failures == 1
+    assert any("a decoder surprise" in r.exc_text for r in caplog.records if r.exc_text), caplog.text

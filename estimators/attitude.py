@@ -66,14 +66,15 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
   constant bias whatever b did meanwhile: the measurement does not depend on the estimate and the
   gain can be large while P is (no loop to destabilise, unlike a faster Mahony integral). Scalar
   updates per used channel (north and east tilt when the gravity correction was applied, down when the
-  heading was): K = P h / (h P h + w), w = noise_density^2 / dt (``bias_tilt_noise``,
-  ``bias_heading_noise``); P grows by ``bias_walk^2 dt`` up to ``bias_sigma_init^2``. The first
-  ``bias_settle_time`` s after a start, a re-anchor or a transient (a correction faster than
-  ``bias_max_rate`` for less than ``bias_settle_time``, or faster than it plus ``bias_transient_sigmas``
-  times the largest bias 1-sigma: an unlearned bias is corrected steadily at its own rate, see
-  :func:`_is_transient`; or a sample interval above ``bias_gap_ratio`` times the typical one: samples a
-  link lost) are not fed: an alignment error's own decay, or the gyro integrated across a gap, is not in
-  the model. A re-anchor
+  heading was): K = P h / (h P h + w), w = noise_density^2 / dt (``bias_tilt_noise``; for the heading
+  from ``bias_heading_noise_clean`` for a field like the learned reference to ``bias_heading_noise`` for
+  one at the rejection bounds, :func:`_heading_noise`); P grows by ``bias_walk^2 dt`` up to
+  ``bias_sigma_init^2``. The first ``bias_settle_time`` s after a start, a re-anchor or a transient are
+  not fed: an alignment error's own decay, or the gyro integrated across a gap, is not in the model. A
+  transient (:func:`_is_transient`) is a correction faster than ``bias_max_rate``, unless steady - an
+  unlearned bias is corrected steadily at its own rate - and then one faster than that plus
+  ``bias_transient_sigmas`` times the largest bias 1-sigma; or a sample interval above
+  ``bias_gap_ratio`` times the typical one (samples a link lost, :func:`_is_gap`). A re-anchor
   restarts the loop copy, a yaw set from the GPS course its heading part. Roll and pitch
   bias are observable from gravity, the heading axis from the compass or the GPS course; without one
   the vertical bias keeps its uncertainty. The bias, its 1-sigma and ``bias_converged`` (every 1-sigma
@@ -152,11 +153,13 @@ class AttitudeSettings:
     bias_sigma_init: float = np.radians(1.0)  # initial 1-sigma of each bias component, rad/s
     bias_walk: float = np.radians(0.01)  # bias random walk, rad/s/sqrt(s) (VQF: 0.1 deg/s per 100 s)
     bias_tilt_noise: float = 0.005  # noise density of the measured tilt error, rad sqrt(s)
-    bias_heading_noise: float = 0.05  # noise density of the measured heading error, rad sqrt(s)
+    bias_heading_noise: float = 0.15  # noise density of the measured heading error, rad sqrt(s), from a field
+    # at the rejection bounds (norm, dip), without field rejection, or from the GPS course
+    bias_heading_noise_clean: float = 0.005  # ... from a field just like the reference (in between: linear)
     bias_settle_time: float = 5.0  # s after a start, re-anchor or transient before the correction feeds
     # the bias
-    bias_max_rate: float = np.radians(2.0)  # rad/s: a correction (gain x error) above this is a transient
-    # while it lasts less than bias_settle_time, or exceeds it by more than
+    bias_max_rate: float = np.radians(2.0)  # rad/s: a correction (gain x error) above this is a transient,
+    # unless steady (its 1 s mean held half this for bias_settle_time); then only above this plus
     bias_transient_sigmas: float = 3.0  # this many of the largest bias 1-sigma (a steady correction within
     # that is a bias not yet learned: 2-3 deg/s after a hand launch must feed the filter, not block it)
     bias_gap_ratio: float = 3.0  # a sample interval above this many times the typical one (a lost stretch
@@ -203,8 +206,8 @@ _P_MREJ, _P_MNORM, _P_MDIP, _P_MTAU, _P_MMAXREJ = 12, 13, 14, 15, 16
 _P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
 _P_GPSV, _P_GPST, _P_RVEL, _P_GPSD, _P_GHDG, _P_GHDGV = 22, 23, 24, 25, 26, 27
 _P_RSIG, _P_MB, _P_BP0, _P_BWALK, _P_BNH, _P_BND, _P_BSET, _P_BCONV = 28, 29, 30, 31, 32, 33, 34, 35
-_P_GPSHOLD, _P_BMAXR, _P_ANCHORTOL, _P_ANCHORW, _P_BTRS, _P_BGAP = 36, 37, 38, 39, 40, 41
-_N_PARAMS = _P_BGAP + 1
+_P_GPSHOLD, _P_BMAXR, _P_ANCHORTOL, _P_ANCHORW, _P_BTRS, _P_BGAP, _P_BNDC = 36, 37, 38, 39, 40, 41, 42
+_N_PARAMS = _P_BNDC + 1
 
 # state vector indices
 _S_Q = 0  # 0..3 quaternion body -> NED
@@ -238,10 +241,13 @@ _S_LBW = 64  # 64, 65 loop model, reference stage, of R b (n, e), rad
 _S_LBU = 66  # 66, 67 loop model, error stage, of R b (n, e), rad
 _S_LBD = 68  # loop model of (R b)_d, rad
 _S_BT = 69  # time since the start, the last re-anchor or the last transient, s
-_S_BHI = 70  # time the correction has been above bias_max_rate, less the time below since, s (>= 0)
+_S_BHI = 70  # time the mean correction has held half bias_max_rate without a break, s
 _S_DTLP = 71  # typical sample interval (mean over about 1 / _DT_WEIGHT samples), s; 0 until the first step
-_N_STATE = _S_DTLP + 1
+_S_MDIST = 72  # the last accepted field's departure from the reference, fraction of the rejection bounds
+_S_CLP = 73  # 73..75 mean correction rate over _CORRECTION_TAU, NED (tilt n, e; heading d), rad/s
+_N_STATE = _S_CLP + 3
 
+_CORRECTION_TAU = 1.0  # s, time constant of the mean correction the transient guard tests
 _DT_WEIGHT = 0.01  # weight of each sample in the typical interval the bias filter's gap test compares with
 # (per sample, not per second: a time-weighted mean would be dominated by the gaps themselves)
 
@@ -265,7 +271,7 @@ def _params(s: AttitudeSettings) -> FloatArray:
     p[_P_BWALK], p[_P_BNH], p[_P_BND] = s.bias_walk, s.bias_tilt_noise, s.bias_heading_noise
     p[_P_BSET], p[_P_BCONV], p[_P_GPSHOLD] = s.bias_settle_time, s.bias_converged_sigma, s.gps_coast_time
     p[_P_BMAXR], p[_P_ANCHORTOL], p[_P_ANCHORW] = s.bias_max_rate, s.reanchor_accel_tolerance, s.reanchor_max_rate
-    p[_P_BTRS], p[_P_BGAP] = s.bias_transient_sigmas, s.bias_gap_ratio
+    p[_P_BTRS], p[_P_BGAP], p[_P_BNDC] = s.bias_transient_sigmas, s.bias_gap_ratio, s.bias_heading_noise_clean
     return p
 
 
@@ -387,8 +393,7 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
         if s[_S_BP + j] < p[_P_BP0]:
             s[_S_BP + j] = min(p[_P_BP0], s[_S_BP + j] + walk)
     s[_S_BT] += dt
-    if _is_gap(s, p, dt) or _is_transient(s, p, dt, kp * kp * (mn * mn + me * me) if tilt_used else 0.0,
-                     kpm * kpm * md * md if heading_used else 0.0):
+    if _is_gap(s, p, dt) or _is_transient(s, p, dt, kp * mn, kp * me, kpm * md):
         s[_S_BT] = 0.0
     if p[_P_MB] > 0.0 and s[_S_BT] >= p[_P_BSET]:
         lim = p[_P_BLIM]
@@ -403,7 +408,7 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
             h0, h1, h2 = s[_S_LD], s[_S_LD + 1], s[_S_LD + 2]
             y = md + s[_S_LBD]
             _bias_measure(s, h0, h1, h2, y - (h0 * s[_S_B] + h1 * s[_S_B + 1] + h2 * s[_S_B + 2]),
-                          p[_P_BND] * p[_P_BND] / dt, lim)
+                          _heading_noise(s, p) ** 2 / dt, lim)
     # the loop model: this step's proportional correction, then the drift R b dt of the propagation
     if tilt_used:
         c = 1.0 - kp * dt
@@ -433,6 +438,16 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
 
 
 @njit(cache=True)
+def _heading_noise(s: FloatArray, p: FloatArray) -> float:
+    """Noise density (rad sqrt(s)) of this step's heading error for the bias filter: from
+    ``bias_heading_noise_clean`` for a field like the reference to ``bias_heading_noise`` at the rejection
+    bounds (a field that departs from the Earth's is disturbed: indoors, near iron), the latter too for a
+    heading from the GPS course (wind crab) or without field rejection (nothing to compare with)."""
+    d = min(1.0, s[_S_MDIST]) if p[_P_MREJ] > 0.0 and s[_S_MAGSEEN] > 0.0 else 1.0
+    return p[_P_BNDC] + (p[_P_BND] - p[_P_BNDC]) * d
+
+
+@njit(cache=True)
 def _is_gap(s: FloatArray, p: FloatArray, dt: float) -> bool:
     """Whether ``dt`` (s) exceeds ``bias_gap_ratio`` x the typical sample interval (a running mean per
     sample), which then takes it in. Samples lost on a link leave the gyro integrated with one rate
@@ -443,23 +458,31 @@ def _is_gap(s: FloatArray, p: FloatArray, dt: float) -> bool:
 
 
 @njit(cache=True)
-def _is_transient(s: FloatArray, p: FloatArray, dt: float, tilt2: float, heading2: float) -> bool:
-    """Whether this step's correction, squared rates ``tilt2`` and ``heading2`` ((rad/s)^2), is a transient
-    (alignment, the reference catching up, an acceleration the compensation missed: not in the model).
+def _is_transient(s: FloatArray, p: FloatArray, dt: float, cn: float, ce: float, cd: float) -> bool:
+    """Whether this step's correction, NED rates ``cn, ce`` (tilt) and ``cd`` (heading) in rad/s, is a
+    transient (alignment, the reference catching up, an acceleration the compensation missed, a wingbeat
+    the reference did not average out: not in the model).
 
-    A bias error is corrected at its own rate, steadily. So a correction above ``bias_max_rate`` is a
-    transient while it is short (above it for less than ``bias_settle_time``, less the time below it
-    since: a noisy steady correction dips below now and then), or while it is faster than
-    the bias error can be: ``bias_max_rate`` + ``bias_transient_sigmas`` x the largest bias 1-sigma. A
-    steady one within that bound is an unlearned bias (2-3 deg/s after a hand launch) and feeds the filter.
+    A correction faster than ``bias_max_rate`` is, unless it is steady: its mean over ``_CORRECTION_TAU``
+    (an oscillation averages out, a bias error does not) has held at least half ``bias_max_rate`` for
+    ``bias_settle_time`` - an unlearned bias of 2-3 deg/s after a hand launch, which must feed the filter.
+    A steady one is a transient only above ``bias_max_rate`` + ``bias_transient_sigmas`` x the largest bias
+    1-sigma: faster than the bias error can be.
     """
-    fast = max(tilt2, heading2)
-    if not fast > p[_P_BMAXR] * p[_P_BMAXR]:
-        s[_S_BHI] = max(0.0, s[_S_BHI] - dt)  # a noisy steady correction dips below now and then
-        return False
-    s[_S_BHI] += dt
+    k = min(1.0, dt / _CORRECTION_TAU)
+    s[_S_CLP] += k * (cn - s[_S_CLP])
+    s[_S_CLP + 1] += k * (ce - s[_S_CLP + 1])
+    s[_S_CLP + 2] += k * (cd - s[_S_CLP + 2])
+    limit = p[_P_BMAXR] * p[_P_BMAXR]
+    if s[_S_CLP] ** 2 + s[_S_CLP + 1] ** 2 + s[_S_CLP + 2] ** 2 >= 0.25 * limit:
+        s[_S_BHI] += dt
+    else:
+        s[_S_BHI] = 0.0
+    fast = max(cn * cn + ce * ce, cd * cd)
+    if s[_S_BHI] < p[_P_BSET]:
+        return fast > limit
     bound = p[_P_BMAXR] + p[_P_BTRS] * np.sqrt(max(s[_S_BP], s[_S_BP + 1], s[_S_BP + 2], 0.0))
-    return s[_S_BHI] < p[_P_BSET] or fast > bound * bound
+    return fast > bound * bound
 
 
 @njit(cache=True)
@@ -473,6 +496,7 @@ def _bias_converged(s: FloatArray, p: FloatArray) -> bool:
 def _restart_bias_model(s: FloatArray) -> None:
     """The attitude was set anew: the loop model starts again from no misalignment, the settle time anew."""
     s[_S_LW:_S_BHI + 1] = 0.0
+    s[_S_CLP:_S_CLP + 3] = 0.0
 
 
 @njit(cache=True)
@@ -648,7 +672,10 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
                 k = 1.0 - np.exp(-dt / p[_P_MTAU])
                 if s[_S_MREF + 2] == 0.0:
                     s[_S_MREF], s[_S_MREF + 1], s[_S_MREF + 2] = norm, dip, 1.0
-                if abs(norm / s[_S_MREF] - 1.0) <= p[_P_MNORM] and abs(dip - s[_S_MREF + 1]) <= p[_P_MDIP]:
+                dn, dd = abs(norm / s[_S_MREF] - 1.0), abs(dip - s[_S_MREF + 1])
+                if dn <= p[_P_MNORM] and dd <= p[_P_MDIP]:
+                    # how far inside the bounds (0 .. 1): the heading's noise for the bias filter
+                    s[_S_MDIST] = max(dn / p[_P_MNORM] if dn > 0.0 else 0.0, dd / p[_P_MDIP] if dd > 0.0 else 0.0)
                     _mag_reference(s, norm, dip, k)
                     s[_S_MREJ_T] = 0.0
                 else:

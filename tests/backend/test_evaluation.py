@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+import numpy as np
 import pytest
 
 from backend.evaluation import evaluate, format_report
 from backend.sim import simulate
+from backend.sim.scenarios import SCENARIO_SENSORS
 
 
 @pytest.fixture(scope="module", params=[0, 1, 2, 3], ids=lambda s: f"seed{s}")
@@ -51,15 +55,30 @@ def hand_launch(request):
 def test_hand_launch_learns_the_bias_in_flight(hand_launch) -> None:
     """Issue 9: recorded from the throw, the gyro bias up to 1 deg/s per axis off its calibration and
     drifting; scored from 60 s after the launch. The bias is within 0.1 deg/s by 60 s and stays there
-    (the issue's 0.05 deg/s is met at 120 s by five seeds of eight, not by seeds 2, 6 and 7)."""
+    (the issue's 0.05 deg/s at 120 s is met by five seeds of eight, not by seeds 2, 6 and 7: 0.064, 0.050,
+    0.054; the largest from 120 s on is 0.061-0.089 - the simulated gyro's bias random walk, 1e-4 rad/s
+    per sqrt(s), moves it 0.08 deg/s in 180 s, more than the bar, and the filter follows it with a lag)."""
     ev = hand_launch
     assert ev.scored_from == pytest.approx(60.0)
     assert ev.inclination_rms <= 0.5
     assert ev.heading_rms <= 2.0
     errors = dict(ev.bias_error)
     assert errors[10.0] > 0.1  # at first the bias is not known ...
-    assert errors[60.0] < 0.1 and ev.bias_error_after_deadline < 0.11  # ... then it is, and is tracked
+    assert errors[60.0] < 0.1 and ev.bias_error_after_deadline < 0.1  # ... then it is, and is tracked
     assert ev.bias_converged_at is not None and ev.bias_converged_at < 60.0
+
+
+@pytest.mark.parametrize("seed", [2, 3, 5])
+def test_hand_launch_learns_a_bias_beyond_the_transient_rate(seed: int) -> None:
+    """This power-up's bias up to 2.5 deg/s per axis off its calibration (these seeds draw more than
+    2 deg/s on an axis, the transient guard's bias_max_rate): learned in flight all the same, the attitude
+    within the issue's bars."""
+    imu = replace(SCENARIO_SENSORS["handlaunch"].imu, gyro_turn_on=float(np.radians(2.5)))
+    flight = simulate("handlaunch", seed=seed, sensors=replace(SCENARIO_SENSORS["handlaunch"], imu=imu))
+    ev = evaluate(flight)
+    assert np.degrees(np.abs(flight.truth.gyro_bias[0] - ev.calibrations.gyro.offset)).max() > 2.0
+    assert ev.inclination_rms <= 0.5 and ev.heading_rms <= 2.0
+    assert ev.bias_error_after_deadline < 0.1
 
 
 def test_report_names_the_bias_figures(hand_launch) -> None:

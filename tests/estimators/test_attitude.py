@@ -333,9 +333,9 @@ def test_gyro_bias_is_learned_in_motion():
 
 
 def test_a_bias_beyond_the_transient_rate_is_learned_in_motion():
-    """2.5 deg/s per axis, above ``bias_max_rate`` (2 deg/s): the correction that holds it is not taken for
-    a transient while the bias is uncertain, so it is learned without a still second; with the guard at
-    the fixed rate alone (``bias_transient_sigmas`` = 0) it never is."""
+    """2.5 deg/s per axis, above ``bias_max_rate`` (2 deg/s): the correction that holds it is steady, not a
+    transient, while within ``bias_transient_sigmas`` of the bias's uncertainty, so it is learned without
+    a still second; with the bound at the fixed rate alone (``bias_transient_sigmas`` = 0) it never is."""
     bias = np.radians([2.5, -2.5, 2.5])
     t, g, f, m, q_true = tumbling_flight(bias)
     settings = AttitudeSettings()
@@ -377,6 +377,19 @@ def test_a_lossy_link_teaches_no_false_bias():
     assert np.degrees(np.abs(track.gyro_bias)).max() < 0.05
     fed = track_attitude(t, g, f, m, dataclasses.replace(AttitudeSettings(), bias_gap_ratio=np.inf), q0=q_true[0])
     assert np.degrees(np.abs(fed.gyro_bias)).max() > 0.3
+
+
+def test_a_field_like_its_reference_is_trusted_more_for_the_yaw_bias():
+    """The heading's noise for the bias filter runs from ``bias_heading_noise_clean`` (a field like the
+    learned reference) to ``bias_heading_noise`` (at the rejection bounds, or with no reference to compare):
+    the same clean flight learns the vertical bias with a smaller 1-sigma than without field rejection."""
+    bias = np.radians([0.3, -0.2, 0.4])
+    t, g, f, m, q_true = tumbling_flight(bias, seconds=60.0)
+    settings = AttitudeSettings()
+    clean = track_attitude(t, g, f, m, settings, q0=q_true[0])
+    blind = track_attitude(t, g, f, m, dataclasses.replace(settings, mag_rejection=False), q0=q_true[0])
+    assert clean.gyro_bias_sigma[-1, 2] < 0.7 * blind.gyro_bias_sigma[-1, 2]
+    assert np.degrees(abs(clean.gyro_bias[-1, 2] - bias[2])) < 0.02
 
 
 def test_streaming_equals_batch_for_the_bias():

@@ -3,7 +3,8 @@
 Errors are BROAD's (estimators/metrics.py) over the movement samples, the estimate converted from
 NED to BROAD's ENU earth frame; the IMU data are given to the filter unchanged (specific force,
 IMU body axes). Bar: mean total RMSE <= 3.0 deg and mean inclination RMSE <= 1.0 deg (VQF: 2.91 /
-0.66); the plain paper filter must be clearly worse.
+0.66), and since issue 9 (in-flight gyro bias) no worse than before it: 2.17 / 0.72 deg; the plain paper
+filter must be clearly worse.
 """
 
 from __future__ import annotations
@@ -42,8 +43,8 @@ def test_defaults_meet_the_broad_bar(broad: Path):
     rmse = broad_rmse(broad, AttitudeSettings())
     assert rmse.shape[0] == 9
     total, _, inclination = rmse.mean(axis=0)
-    assert total <= 3.0, f"mean total RMSE {total:.2f} deg"
-    assert inclination <= 1.0, f"mean inclination RMSE {inclination:.2f} deg"
+    assert total <= 2.17, f"mean total RMSE {total:.2f} deg"
+    assert inclination <= 0.72, f"mean inclination RMSE {inclination:.3f} deg"
 
 
 def test_plain_paper_filter_is_worse(broad: Path):

@@ -18,7 +18,9 @@ COMMAND_ACK would close a command). :class:`UdpPeers` replaces the connection's 
   lock left, everyone is heard again.
 
 Messages are parsed one datagram at a time (MAVLink packets never span UDP datagrams), so each message's
-address is exact. Thread-safety: the link's loop thread alone calls ``recv_msg``, ``lock``, ``release``;
+address is exact; a frame cut by the end of its datagram is dropped there as BAD_DATA (pymavlink's parser
+would keep it and swallow the next datagrams into it: one 2-byte datagram ``fd ff`` lost the vehicle's next
+255 bytes). Thread-safety: the link's loop thread alone calls ``recv_msg``, ``lock``, ``release``;
 ``foreign`` is copied under a lock for other threads.
 """
 
@@ -28,6 +30,8 @@ import threading
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 from typing import Any
+
+from backend.link.spec import mavlink
 
 MAX_DATAGRAM = 65535
 FOREIGN_KEPT = 32  # senders listed by address; the rest are summed in ``foreign_other``
@@ -56,6 +60,17 @@ def peek_header(data: bytes) -> tuple[int, int] | None:
     if len(data) >= 6 and data[0] == _MAGIC_V1:
         return data[3], data[5]
     return None
+
+
+def _drop_cut_frame(mav: Any) -> Any | None:
+    """Empty pymavlink's parser ``mav`` of what a datagram left in it (the start of a frame its end cut); that
+    is counted as a receive error and returned as BAD_DATA (None when nothing was left)."""
+    if mav.buf_len() == 0:
+        return None
+    cut = mav.buf[mav.buf_index:]
+    mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+    mav.total_receive_errors += 1
+    return mavlink.MAVLink_bad_data(cut, "frame cut by the end of its datagram")
 
 
 class UdpPeers:
@@ -127,6 +142,8 @@ class UdpPeers:
                 conn.auto_mavlink_version(data)
             for msg in conn.mav.parse_buffer(data) or ():
                 self._queue.append((msg, address))
+            if (cut := _drop_cut_frame(conn.mav)) is not None:
+                self._queue.append((cut, address))
             if not self._queue:
                 return None
         msg, self.last_address = self._queue.popleft()

@@ -107,6 +107,7 @@ DISK_CHECK_EVERY = 64 << 20  # bytes written between free-space checks while inf
 TLOG_PROBE_BYTES = 1 << 20  # a .tlog without one valid MAVLink message in these first bytes is not one
 MIB = 1 << 20
 GIB = 1 << 30
+ULOG_READ_FACTOR = 4  # pyulog reads a ULog about once (twice with appended data): more is a loop on damage
 
 
 class LogError(ValueError):
@@ -534,9 +535,31 @@ def _read_dataflash_pymavlink(path: Path, progress: _Progress, name: str) -> _Re
                            reader.data_len, notes, name)
 
 
+class _UlogLooping(Exception):
+    """pyulog read more than its read budget (not a ValueError: pyulog takes those for corruption and goes on)."""
+
+
+class _ReadBudget(io.BufferedReader):
+    """A file pyulog may read at most ``ULOG_READ_FACTOR`` times its size over: its corruption recovery seeks
+    back by a message's declared size even when the file's end cut that message short, so on such a file it
+    reads the same bytes again forever (pyulog 1.3)."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(io.FileIO(path, "rb"))
+        self._left = ULOG_READ_FACTOR * path.stat().st_size + MIB
+
+    def read(self, size: int | None = -1) -> bytes:
+        data = super().read(size)
+        self._left -= len(data)
+        if self._left < 0:
+            raise _UlogLooping(f"pyulog read over {ULOG_READ_FACTOR} times the file's size: it loops on damage")
+        return data
+
+
 def _read_ulog(path: Path, progress: _Progress, name: str) -> _Read:
     try:
-        ulog = ULog(str(path), message_name_filter_list=list(UlogDecoder.TOPICS))
+        with _ReadBudget(path) as f:
+            ulog = ULog(f, message_name_filter_list=list(UlogDecoder.TOPICS))
     except Exception as exc:  # pyulog raises assorted errors on damaged input
         raise LogError(f"{name}: not a readable ULog ({type(exc).__name__}: {exc})") from exc
     progress(0.8)

@@ -38,8 +38,10 @@ NETWORK_KINDS = ("udpin", "udpout", "tcp", "tcpin")
 LISTENING_KINDS = ("udpin", "tcpin")  # these may bind port 0 (any free port)
 SERIAL_KIND = "serial"
 _ALIASES = {"udp": "udpin"}
-UDP_RECEIVE_BUFFER = 4 * 1024 * 1024  # bytes asked of the OS (Linux caps it at net.core.rmem_max): seconds of a
-# 500-message/s stream, so a link thread kept from the CPU for a moment loses nothing
+UDP_RECEIVE_BUFFER = 1 << 20  # bytes asked of the OS (Linux caps it at net.core.rmem_max; ~1 KiB per small
+# datagram): about a second of a 1000-message/s stream, so a link thread kept from the CPU for a moment loses
+# nothing, yet an overloaded station drops rather than answering seconds late (4 MiB queued ~5 s of backlog
+# and timed out stream requests on a loaded machine)
 _HOST = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.\-]*[A-Za-z0-9])?$")
 _SERIAL_DEVICE = re.compile(r"^(/dev/\S+|COM\d+)$", re.IGNORECASE)
 

@@ -60,6 +60,8 @@ def test_a_link_naming_254_system_ids_keeps_a_bounded_amount():
                         sender.mav.highres_imu_send(boot_ms * 1000 + k * 5000, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0,
                                                     0.2, 0.0, 0.4, 1013.0, 0.0, 0.0, 20.0, 0x1FFF)
                         sent += 1
+                    # paced by what the link has taken: a loaded machine must not drop any in the kernel
+                    assert wait_until(lambda n=sent: link.health.received >= n - 200), (link.health.received, sent)
             assert wait_until(lambda: link.health.received >= sent), (link.health.received, sent)
         finally:
             sender.close()

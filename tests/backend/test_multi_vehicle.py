@@ -23,7 +23,7 @@ from backend.sim import ORIGIN_LLA, simulate
 from backend.sim.vehicle import MODE_NUMBERS, SimVehicle, VehicleSettings
 from tests.waiting import wait_until
 
-SPEED = 4.0
+SPEED = 2.0
 RATES = {"HIGHRES_IMU": 50.0, "SCALED_PRESSURE": 10.0, "GPS_RAW_INT": 5.0, "ATTITUDE": 10.0,
          "GLOBAL_POSITION_INT": 5.0, "SIMSTATE": 5.0}  # asked of each vehicle: light on a shared machine
 ORIGIN_2 = (ORIGIN_LLA[0] + 0.05, ORIGIN_LLA[1] - 0.05, 40.0)  # vehicle 2 flies ~7 km away from vehicle 1

@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint setup clean
+.PHONY: run test bench lint setup clean fuzz soak
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +37,15 @@ test: $(STAMP) frontend/dist/index.html
 
 bench: $(STAMP)
 	$(PY) -m bench
+
+# The long fuzz campaign (hypothesis profile wingbeat-long: 50x the examples of make test's, randomly seeded).
+fuzz: $(STAMP)
+	WINGBEAT_FUZZ=long $(PY) -m pytest -q -m fuzz tests/fuzz
+
+# The demo for SOAK_MINUTES minutes with WebSocket and REST clients: server RSS and lag over time (table, PNG).
+SOAK_MINUTES ?= 10
+soak: $(STAMP)
+	SOAK_MINUTES=$(SOAK_MINUTES) $(PY) -m bench soak
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check backend estimators tests bench

@@ -5,14 +5,15 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = ("attitude", "pipeline", "ingest", "logread", "sitl")
+BENCHMARKS = ("attitude", "pipeline", "ingest", "logread", "sitl")  # run by default
+ON_REQUEST = ("soak",)  # run only when named (minutes long: ``make soak``)
 
 
 def main(names: list[str]) -> int:
-    """Run the named benchmarks in order; returns the exit status."""
-    unknown = sorted(set(names) - set(BENCHMARKS))
+    """Run the named benchmarks in order (the default ones when none is named); returns the exit status."""
+    unknown = sorted(set(names) - set(BENCHMARKS) - set(ON_REQUEST))
     if unknown:
-        print(f"unknown benchmark(s) {', '.join(unknown)}; choose from {', '.join(BENCHMARKS)}")
+        print(f"unknown benchmark(s) {', '.join(unknown)}; choose from {', '.join(BENCHMARKS + ON_REQUEST)}")
         return 2
     for name in names or BENCHMARKS:
         print(f"\n=== bench.{name} ===", flush=True)

@@ -638,6 +638,9 @@ class LiveLink:
                 vehicle.stream_request, vehicle.acks, vehicle.tries = "pending", 0, 0
                 vehicle.streams = {name: _Stream(name, hz, hz) for name, hz in s.rates.items()}
                 vehicle.to_request = list(s.rates)
+                if not vehicle.to_request:  # nothing to ask for
+                    vehicle.stream_request = "interval"
+                    return
             elif request != "pending" or stream is None:
                 return
             elif result == mavlink.MAV_RESULT_UNSUPPORTED:

@@ -233,3 +233,14 @@ def test_an_exception_in_the_link_thread_is_shown_and_the_link_restarted(caplog)
             health = link.health
     assert health.link_error is None and health.failures == 1
     assert any("a decoder surprise" in r.exc_text for r in caplog.records if r.exc_text), caplog.text
+
+
+def test_a_link_asking_for_no_streams_takes_the_vehicle_as_it_is():
+    """Found by the fuzz campaign: rates={} raised IndexError on every loop pass."""
+    flight = simulate("static", seed=7, duration=300.0)
+    with LiveLink("udpin:127.0.0.1:0", lambda r: None, LiveLinkSettings(rates={})) as link, \
+            SimVehicle(flight, f"udpout:127.0.0.1:{link.local_port}", VehicleSettings(speed=2.0)) as vehicle:
+        vehicle.start()
+        assert wait_until(lambda: link.health.stream_request == "interval"), link.health
+        health = link.health
+    assert health.failures == 0 and health.state == "up" and vehicle.executed == []

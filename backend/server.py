@@ -14,7 +14,7 @@ from urllib.parse import quote
 
 import uvicorn
 
-from backend.app import create_app
+from backend.app import create_app, link_settings
 from backend.config import WILDCARD_HOSTS, Settings
 from backend.warmup import warm_up
 
@@ -67,7 +67,8 @@ def _start_when_serving(vehicle: SimVehicle, settings: Settings, timeout: float 
 
 def demo(host: str = "127.0.0.1", port: int = 8000, speed: float = 1.0, seed: int = 0) -> None:
     """The server with a simulated vehicle (``DEMO_SCENARIO`` at ``speed`` x real time) sending to it
-    over UDP; prints the dashboard URL; stops both on Ctrl-C."""
+    over UDP (signed, with the server's signing key, when one is set); prints the dashboard URL; stops both
+    on Ctrl-C."""
     from backend.sim.simulate import simulate
     from backend.sim.vehicle import SimVehicle, VehicleSettings
 
@@ -76,7 +77,8 @@ def demo(host: str = "127.0.0.1", port: int = 8000, speed: float = 1.0, seed: in
     flight = simulate(DEMO_SCENARIO, seed=seed, duration=DEMO_DURATION_S)
     print("Wingbeat demo: preparing the estimators (compiled on the first run only) ...", flush=True)
     warm_up()
-    with SimVehicle(flight, f"udpout:127.0.0.1:{udp_port}", VehicleSettings(speed=speed)) as vehicle:
+    key = link_settings(settings).signing_key  # WINGBEAT_SIGNING_KEY signs both ends
+    with SimVehicle(flight, f"udpout:127.0.0.1:{udp_port}", VehicleSettings(speed=speed, signing_key=key)) as vehicle:
         # the vehicle takes off once the server listens, so that its still seconds on the ground (where the
         # gyro bias is learned) reach the estimators, as a real vehicle's would before a flight
         threading.Thread(target=_start_when_serving, args=(vehicle, settings), name="demo-vehicle",

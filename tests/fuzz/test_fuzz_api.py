@@ -14,6 +14,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import pytest
 from fastapi.testclient import TestClient
@@ -59,7 +60,7 @@ def operations(client: TestClient) -> list[tuple[str, str, dict[str, Any]]]:
 def requests(draw: st.DrawFn, ops: list[tuple[str, str, dict[str, Any]]]) -> tuple[str, str, dict[str, Any]]:
     """A request to one of ``ops``: path parameters and query values random, some left out; a random body."""
     method, template, op = draw(st.sampled_from(ops))
-    path = re.sub(r"\{[^}]+\}", lambda _: draw(names).replace("/", "%2F") or "x", template)
+    path = re.sub(r"\{[^}]+\}", lambda _: quote(draw(names), safe="") or "x", template)  # as a client sends it
     query = {p["name"]: draw(query_values) for p in op.get("parameters", [])
              if p["in"] == "query" and draw(st.booleans())}
     query.update(draw(st.dictionaries(st.text(max_size=8), query_values, max_size=2)))
@@ -90,7 +91,8 @@ def test_random_requests_on_every_route_get_no_server_error(client: TestClient, 
 
 @campaign(40)
 @given(method=st.sampled_from(["GET", "POST", "PUT", "PATCH", "DELETE"]),
-       path=st.lists(names, min_size=1, max_size=4).map(lambda parts: "/api/" + "/".join(parts)),
+       path=st.lists(names.map(lambda name: quote(name, safe="")), min_size=1, max_size=4).map(
+           lambda parts: "/api/" + "/".join(parts)),
        body=json_values)
 def test_random_paths_get_no_server_error(client: TestClient, method: str, path: str, body: Any) -> None:
     kwargs: dict[str, Any] = {"headers": dict(AUTH)} | ({"json": body} if method != "GET" else {})

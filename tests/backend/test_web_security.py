@@ -290,7 +290,7 @@ def test_a_cross_origin_websocket_is_refused_by_a_real_server(real_server, path)
             assert '"type":"telemetry"' in ws.recv(timeout=10)
     else:  # viser answers its own subprotocol only; the bridge's handshake is accepted from the own origin
         with websockets.sync.client.connect(url, origin=own, subprotocols=subprotocols, open_timeout=10) as ws:
-            assert ws.protocol.state.name == "OPEN"
+            assert ws.response.status_code == 101  # (whether viser keeps a silent client open is viser's affair)
 
 
 def test_a_foreign_host_is_refused_by_a_real_server(real_server):

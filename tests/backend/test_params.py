@@ -32,7 +32,7 @@ CALIBRATION = {**{f"COMPASS_OFS_{a}": v for a, v in zip("XYZ", (112.5, -48.25, 3
 
 @pytest.fixture(scope="module")
 def static():
-    return simulate("static", seed=1, duration=240.0)
+    return simulate("static", seed=1, duration=900.0)  # outlasts any test here at 10x (a 30 % lossy list takes long)
 
 
 def finished(r, set_id: int):

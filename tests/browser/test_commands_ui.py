@@ -8,7 +8,7 @@ from __future__ import annotations
 from tests.browser.conftest import DemoServer
 
 LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard
-RESULT_TIMEOUT_MS = 20_000  # a command's final state (a deadline, not a timing assertion)
+RESULT_TIMEOUT_MS = 60_000  # a command's final state (a deadline, not a timing assertion; a loaded machine)
 
 
 def log_entry(what: str, states: list[str]) -> str:

@@ -13,6 +13,9 @@ COMMAND_ACK would close a command). :class:`UdpPeers` replaces the connection's 
   elsewhere costs one ``recvfrom`` each;
 * ``admit_sysids``: system ids whose vehicle may still lock a new address (the link's allow-list; a
   HEARTBEAT datagram claiming one of them is decoded so that its vehicle can be locked);
+* a locked vehicle silent for ``RELOCK_SILENCE`` s whose HEARTBEAT comes from a new address moves there
+  (ArduPilot opens a new socket, so a new source port, when it reboots; a live vehicle streams without
+  pause, so a spoofer cannot take its lock this way - signing is the answer to a spoofer in general);
 * :meth:`UdpPeers.release` (the vehicle was lost): its address is no longer locked; the vehicle's next
   heartbeat, from wherever it comes (a radio bridge restarted on another port), locks again. With no
   lock left, everyone is heard again.
@@ -26,16 +29,21 @@ would keep it and swallow the next datagrams into it: one 2-byte datagram ``fd f
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 from typing import Any
 
 from backend.link.spec import mavlink
 
+log = logging.getLogger(__name__)
+
 MAX_DATAGRAM = 65535
 FOREIGN_KEPT = 32  # senders listed by address; the rest are summed in ``foreign_other``
 FOREIGN_PER_CALL = 4096  # dropped datagrams drained per receive call before the loop gets a turn
+RELOCK_SILENCE = 1.5  # s a locked address must have been silent before its vehicle's heartbeat moves the lock
 _MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
 _HEARTBEAT = 0
 
@@ -83,6 +91,7 @@ class UdpPeers:
         self.admit_sysids = admit_sysids
         self.locked: dict[int, Address] = {}  # sysid -> the address its vehicle speaks from
         self._locked_addresses: frozenset[Address] = frozenset()
+        self._heard: dict[Address, float] = {}  # locked address -> monotonic s of its latest datagram
         self.last_address: Address | None = None  # of the datagram the last message returned came from
         self._queue: deque[tuple[Any, Address]] = deque()  # messages of the datagram being returned
         # address -> [datagrams, the latest one]; entries added under _lock, counts bumped by the loop alone
@@ -95,6 +104,7 @@ class UdpPeers:
     def lock(self, sysid: int, address: Address) -> None:
         """``address`` is vehicle ``sysid``'s: only locked addresses are heard and answered from now on."""
         self.locked[sysid] = address
+        self._heard[address] = time.monotonic()
         self._answer_locked()
 
     def release(self, sysid: int) -> None:
@@ -104,6 +114,7 @@ class UdpPeers:
 
     def _answer_locked(self) -> None:
         self._locked_addresses = frozenset(self.locked.values())
+        self._heard = {a: t for a, t in self._heard.items() if a in self._locked_addresses}
         if self._udp_server and self.locked:  # pymavlink's udpin writes to every address in ``clients``
             self._conn.clients = set(self.locked.values())
 
@@ -154,13 +165,21 @@ class UdpPeers:
         """Whether a datagram is decoded; if not, it is counted against its sender (the flood's path: kept
         short)."""
         locked = self._locked_addresses
-        if not locked or address in locked:
+        if not locked:
             return True
-        if self.admit_sysids is not None:
-            header = peek_header(data)
-            if (header is not None and header[1] == _HEARTBEAT and header[0] in self.admit_sysids
-                    and header[0] not in self.locked):
+        if address in locked:
+            self._heard[address] = time.monotonic()
+            return True
+        header = peek_header(data)
+        if header is not None and header[1] == _HEARTBEAT:
+            sysid = header[0]
+            if self.admit_sysids is not None and sysid in self.admit_sysids and sysid not in self.locked:
                 return True  # an allowed vehicle not locked yet introduces itself
+            if sysid in self.locked and time.monotonic() - self._heard[self.locked[sysid]] >= RELOCK_SILENCE:
+                log.info("vehicle %d now speaks from %s:%d (silent at %s:%d): the lock moves", sysid, *address,
+                         *self.locked[sysid])
+                self.lock(sysid, address)  # rebooted on a new port
+                return True
         entry = self._foreign.get(address)
         if entry is None:
             entry = self._new_foreign(address)

@@ -373,7 +373,10 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 def test_rest_commands_token_confirmation_results_and_frames(static):
     port = free_udp_port()
     settings = Settings(link=f"udpin:127.0.0.1:{port}", token=TOKEN, ws_rate_hz=20.0, health_interval_s=0.1)
-    vehicle_settings = VehicleSettings(speed=5.0, rates={"HIGHRES_IMU": 10.0})
+    # a light stream (~60 msg/s): the vehicle shares this process, and on a slow machine a 5x stream overflowed
+    # the station's socket, losing the one calibration ACK (never resent, by design)
+    quiet = {"HIGHRES_IMU": 10.0, "SCALED_PRESSURE": 10.0, "ATTITUDE": 5.0, "SIMSTATE": 5.0}
+    vehicle_settings = VehicleSettings(speed=2.0, rates=quiet)
     with TestClient(create_app(settings)) as c, SimVehicle(static, f"udpout:127.0.0.1:{port}", vehicle_settings) as v:
         v.start()
         assert wait_until(lambda: c.get("/api/modes").status_code == 200
@@ -404,7 +407,7 @@ def test_rest_commands_token_confirmation_results_and_frames(static):
         cal = c.post("/api/commands", json={"kind": "calibrate", "sensor": "gyro", "confirm": True}, headers=AUTH)
         assert cal.status_code == 201
         assert wait_until(lambda: c.get(f"/api/commands/{cal.json()['id']}").json()["state"] == "accepted"), \
-            str(c.get(f"/api/commands/{cal.json()['id']}").json())
+            (c.get(f"/api/commands/{cal.json()['id']}").json(), c.get("/api/state").json().get("link"))
         listed = c.get("/api/commands").json()
         assert [x["id"] for x in listed] == [cal.json()["id"], first["id"]]
         assert c.get("/api/commands/999").status_code == 404

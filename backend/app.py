@@ -2,11 +2,13 @@
 WebSocket hub and the dashboard.
 
 Lifespan: remove the temporary and partial files of stations that ended without doing so
-(:func:`backend.link.scratch.remove_stale` in ``settings.temp_dir`` and ``settings.log_dir``); start the
+(:func:`backend.link.scratch.remove_stale` in ``settings.temp_dir`` and ``settings.log_dir``); recover the
+recordings a crash left open (:func:`backend.flights.recorder.recover_recordings`); start the
 forkserver of the log readers (:mod:`backend.link.log_process`, bound to the settings' limits); create the
 :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources` (a live link
 gets a :class:`~backend.link.commands.CommandService`, ``/api/commands``); compile the estimators
-(:func:`backend.warmup.warm_up`, before any sample arrives); start the source
+(:func:`backend.warmup.warm_up`, before any sample arrives); start the source (a live link's session is
+recorded, :class:`~backend.flights.recorder.TlogRecorder`, unless ``settings.record`` is off)
 (``settings.link`` -> a live link, else ``settings.log`` -> a log replay (none, and an error logged, when it
 cannot be read), else none: connect one with
 ``POST /api/links`` or open a log of ``settings.log_dir`` with ``POST /api/replay``); run the
@@ -39,6 +41,7 @@ from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
 from backend.config import MIB, Settings
+from backend.flights.recorder import RecorderSettings, recover_recordings
 from backend.ingest import (
     LogFactory,
     SourceFactory,
@@ -82,6 +85,15 @@ def link_settings(settings: Settings) -> LiveLinkSettings:
                             signing_key=None if key is None else signing_key(key.get_secret_value()))
 
 
+def link_factory(settings: Settings) -> SourceFactory:
+    """The server's live links: its :func:`link_settings`, each session recorded into
+    ``settings.recordings_dir`` unless ``settings.record`` is off."""
+    recorder = RecorderSettings(min_free_bytes=int(settings.record_min_free_mb * MIB))
+    return functools.partial(live_link_factory, settings=link_settings(settings),
+                             recordings=settings.recordings_dir if settings.record else None,
+                             recorder_settings=recorder)
+
+
 def create_app(settings: Settings | None = None, source_factory: SourceFactory | None = None,
                log_factory: LogFactory | None = None,
                pipeline_settings: PipelineSettings | None = None,
@@ -94,10 +106,12 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         for directory in (settings.temp_dir, settings.log_dir):
             remove_stale(directory)
+        if settings.recordings_dir.is_dir():
+            recover_recordings(settings.recordings_dir)
         start_reader_server()
         store = StateStore(settings.history_s, settings.history_rate_hz)
         sources = Sources(store, pipeline_settings,
-                          source_factory or functools.partial(live_link_factory, settings=link_settings(settings)),
+                          source_factory or link_factory(settings),
                           log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
                           command_factory=live_command_factory, param_factory=live_param_factory,
                           log_reader=log_reader(settings))

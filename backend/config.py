@@ -7,8 +7,9 @@ commands) always need ``Authorization: Bearer <token>``: ``WINGBEAT_TOKEN``, els
 the settings are made (the server prints the dashboard URL carrying it). Viewing (reads, telemetry, the 3D
 scene) needs the token too when ``WINGBEAT_PRIVATE_VIEW`` says so; by default only beyond loopback.
 Requests must name the server by a host it answers to (``host_names``: DNS rebinding is refused).
-Logs are read under bounds (``max_unpacked_mb``, ``log_memory_mb``: :mod:`backend.link.log_process`), their
-temporary files kept in ``temp_dir``.
+Live sessions are recorded into ``data_dir/recordings`` unless ``record`` is off. Logs are read under
+bounds (``max_unpacked_mb``, ``log_memory_mb``: :mod:`backend.link.log_process`), their temporary files
+kept in ``temp_dir``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ class Settings(BaseSettings):
     trajectory_rate_hz: float = Field(10.0, gt=0.0, le=1000.0)  # rate of our and onboard trajectory points
     health_interval_s: float = Field(0.5, gt=0.0, le=60.0)  # link health is copied into the store this often
     data_dir: Path = Path("data")  # recordings and flight library
+    record: bool = True  # every live link session is recorded into data_dir/recordings (a .tlog each)
+    record_min_free_mb: float = Field(512.0, ge=0.0)  # recording stops before the disk has less free, MiB
     # replayable logs (GET /api/logs, POST /api/replay, uploads); created on the first upload
     log_dir: Path = Field(default_factory=lambda values: values["data_dir"] / "logs")
     max_upload_mb: float = Field(1024.0, gt=0.0)  # largest log upload, MiB (2**20 bytes)
@@ -76,6 +79,11 @@ class Settings(BaseSettings):
         """The names (lower case) a request's Host may carry: the bound host, loopback, ``allowed_hosts``."""
         bound = () if self.host in WILDCARD_HOSTS else (self.host,)
         return frozenset(name.lower() for name in (*LOOPBACK_NAMES, *bound, *self.allowed_hosts))
+
+    @property
+    def recordings_dir(self) -> Path:
+        """Where live sessions are recorded: ``data_dir/recordings``."""
+        return self.data_dir / "recordings"
 
     @property
     def log_memory_bytes(self) -> int | None:

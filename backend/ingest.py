@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
+from backend.flights.recorder import RecorderSettings, TlogRecorder
 from backend.geomag import WMM_SOURCE, declination_at_fix
 from backend.input_check import LiveInputMonitor
 from backend.link.commands import CommandService
@@ -333,12 +334,17 @@ CommandFactory = Callable[[Source, Callable[[list[dict[str, Any]]], None]], Comm
 
 
 def live_link_factory(url: str, on_record: Callable[[Record], None],
-                      settings: LiveLinkSettings | None = None) -> Source:
+                      settings: LiveLinkSettings | None = None, recordings: Path | None = None,
+                      recorder_settings: RecorderSettings | None = None) -> Source:
     """The default source of a link URL: a :class:`~backend.link.live.LiveLink` (default settings unless
-    given: the server passes its allow-list and signing key)."""
+    given: the server passes its allow-list and signing key), its session recorded into a new .tlog of the
+    directory ``recordings`` (none: not recorded)."""
     from backend.link.live import LiveLink, LiveLinkSettings
 
-    return LiveLink(url, on_record, settings or LiveLinkSettings())
+    recorder = None
+    if recordings is not None:
+        recorder = TlogRecorder.create(recordings, url, recorder_settings or RecorderSettings())
+    return LiveLink(url, on_record, settings or LiveLinkSettings(), recorder)
 
 
 def live_command_factory(source: Source, on_change: Callable[[list[dict[str, Any]]], None]) -> CommandService | None:

@@ -3,12 +3,23 @@
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("WINGBEAT_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
+# The servers the tests start (in process or not) record their live sessions here, not in the clone's data/
+if "WINGBEAT_DATA_DIR" not in os.environ:
+    _TEST_DATA = os.environ["WINGBEAT_DATA_DIR"] = tempfile.mkdtemp(prefix="wingbeat-test-data-")
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Remove the test servers' data directory made above."""
+    if "_TEST_DATA" in globals():
+        shutil.rmtree(_TEST_DATA, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

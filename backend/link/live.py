@@ -35,6 +35,10 @@ vehicles (other system ids are counted in ``not_allowed``). A loop pass that rai
 the decoder, ours) is logged with its traceback, counted in ``failures``, and the connection closed and
 reopened (``link_error`` says why meanwhile; repeated failures back off like failed reopenings).
 
+With a ``recorder`` (:class:`~backend.flights.recorder.TlogRecorder`), every packet decoded (BAD_DATA aside) and
+every packet sent is handed to it with its Unix time as it passes (``LinkHealth.recording`` shows its status);
+the link closes it when it stops.
+
 A connection that closes (a TCP peer that reboots or dies: :class:`~backend.link.spec.LinkClosedError`;
 a serial device unplugged: OSError) is reopened with a backoff from ``reopen_delay`` doubling to
 ``reopen_max_delay`` s, one warning per outage, nothing queued meanwhile is sent late (it is dropped and
@@ -56,7 +60,7 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from backend.link.decode import Heartbeat, MavlinkDecoderSettings, MavlinkRouter, Reboot, Record, still_booting
 from backend.link.peers import ForeignSender, UdpPeers
@@ -162,7 +166,8 @@ class LinkHealth:
     any is locked, :mod:`backend.link.peers`); foreign: the senders ignored meanwhile, foreign_other: their
     datagrams beyond the senders listed; not_allowed: messages of system ids outside ``allowed_sysids``;
     failures: loop passes that raised (each closes and reopens the connection); signing: packets are
-    signed and only signed ones accepted; signature_rejects: packets refused for a bad or missing signature.
+    signed and only signed ones accepted; signature_rejects: packets refused for a bad or missing signature;
+    recording: the recorder's status (None without one).
     """
 
     connected: bool
@@ -189,6 +194,18 @@ class LinkHealth:
     failures: int = 0
     signing: bool = False
     signature_rejects: int = 0
+    recording: Any = None
+
+
+class PacketRecorder(Protocol):
+    """Where the link hands every packet it receives or sends (:class:`~backend.flights.recorder.TlogRecorder`)."""
+
+    def packet(self, data: bytes, unix_time: float) -> None: ...
+
+    @property
+    def status(self) -> Any: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -286,8 +303,9 @@ class LiveLink:
     """
 
     def __init__(self, url: str | LinkSpec, on_record: Callable[[Record], None],
-                 settings: LiveLinkSettings = LiveLinkSettings()) -> None:
+                 settings: LiveLinkSettings = LiveLinkSettings(), recorder: PacketRecorder | None = None) -> None:
         self.url = url
+        self.recorder = recorder
         self._spec = parse_link(url) if isinstance(url, str) else url
         self.on_record = on_record
         self.settings = settings
@@ -336,6 +354,8 @@ class LiveLink:
             self._spec = dataclasses.replace(self._spec, port=port)  # reopened on the same port, not a new one
         if self.settings.signing_key is not None:
             sign_link(conn, self.settings.signing_key)
+        if self.recorder is not None:
+            conn.mav.set_send_callback(self._sent)
         peers = UdpPeers(conn, self.settings.allowed_sysids) if self._spec.kind in ("udpin", "udpout") else None
         with self._lock:
             self._peers = peers
@@ -351,6 +371,8 @@ class LiveLink:
         if self._conn is not None:
             self._conn.close()
             self._conn = None
+        if self.recorder is not None:
+            self.recorder.close()
 
     def __enter__(self) -> LiveLink:
         if self._thread is None:
@@ -390,7 +412,8 @@ class LiveLink:
                               self._callback_errors, streams, self._reopens, self._link_error, self._dropped_sends,
                               locked, () if peers is None else peers.foreign,
                               0 if peers is None else peers.foreign_other, self._not_allowed, self._failures,
-                              self.settings.signing_key is not None, self._signature_rejects)
+                              self.settings.signing_key is not None, self._signature_rejects,
+                              None if self.recorder is None else self.recorder.status)
 
     def add_tick_hook(self, hook: Callable[[float], None]) -> None:
         """Call ``hook(now)`` (now: monotonic s) on the loop thread once per loop pass (at least every
@@ -489,12 +512,18 @@ class LiveLink:
         self._next_heartbeat = now  # say who we are at once (ArduPilot SITL waits for a client)
         log.info("live link %s reopened", self.url)
 
+    def _sent(self, msg: Any) -> None:
+        """pymavlink's send callback: the packet just written goes to the recorder."""
+        self.recorder.packet(msg.get_msgbuf(), time.time())  # type: ignore[union-attr]  # set with a recorder
+
     def _receive(self, msg: Any, now: float) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             with self._lock:
                 self._bad_data += 1
             return
+        if self.recorder is not None:
+            self.recorder.packet(msg.get_msgbuf(), time.time())
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         allowed = self.settings.allowed_sysids
         if allowed is not None and source[0] not in allowed:
@@ -693,4 +722,5 @@ class LiveLink:
 
 
 __all__ = ["DATA_STREAM_GROUPS", "GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "LinkHealth", "LinkState", "LiveLink",
-           "LiveLinkError", "LiveLinkSettings", "STREAM_RATES", "StreamRequest", "StreamState", "StreamStatus"]
+           "LiveLinkError", "LiveLinkSettings", "PacketRecorder", "STREAM_RATES", "StreamRequest", "StreamState",
+           "StreamStatus"]

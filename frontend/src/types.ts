@@ -27,7 +27,20 @@ export interface LinkSourceHealth {
   failures?: number;
   signing?: boolean;
   signature_rejects?: number;
+  /** The session's .tlog (backend/flights/recorder.py RecordingStatus); null when not recorded. */
+  recording?: RecordingStatus | null;
   [key: string]: unknown;
+}
+
+/** A live session's recording: "stopped" says why in ``reason`` (the live view goes on). */
+export interface RecordingStatus {
+  state: "recording" | "stopped" | "closed";
+  file: string;
+  started: number;
+  packets: number;
+  bytes: number;
+  lost: number;
+  reason: string | null;
 }
 
 /** A sender the link ignores (backend/link/peers.py ForeignSender). */

@@ -76,6 +76,24 @@ function renderLinkGuard(src: LinkSourceHealth | null): void {
   if (src?.failures) ignored.push(`the link failed ${src.failures} times and was restarted`);
   setLines("link-ignored", ignored);
   byId("link-ignored").hidden = ignored.length === 0;
+  renderRecording(src);
+}
+
+/** Where the live session is recorded, or why it is not (any more). */
+function renderRecording(src: LinkSourceHealth | null): void {
+  const rec = src?.recording ?? null;
+  const el = byId("link-recording");
+  el.dataset.state = rec?.state ?? (src?.connected == null ? "" : "off");
+  if (rec == null) {
+    setText("link-recording", src?.connected == null ? "-" : "off");
+    return;
+  }
+  const name = rec.file.split("/").pop() ?? rec.file;
+  const size = `${(rec.bytes / 2 ** 20).toFixed(1)} MiB`;
+  const lost = rec.lost ? `, ${rec.lost} packets not recorded` : "";
+  setText("link-recording", rec.state === "stopped" ? `stopped: ${rec.reason ?? "unknown"} (${name}, ${size}${lost})`
+    : `${name}, ${rec.packets} packets, ${size}`);
+  el.title = rec.file;
 }
 
 export function renderVehicle(v: Vehicle | null): void {

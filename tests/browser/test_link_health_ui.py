@@ -71,3 +71,24 @@ def test_a_sender_beside_the_vehicle_is_shown_ignored(slow_vehicle_server: Serve
     assert page.is_visible("#link-ignored") and page.text_content("#link-signing") == "off"
     assert page.text_content("#link-locked") != f"1 @ {address}"
     element_picture(page, page.locator("#panel-link"), ARTIFACTS / "link-ignored.png")
+
+
+def test_the_recording_is_shown_and_why_it_stopped(slow_vehicle_server: ServeServer, page, tmp_path) -> None:
+    """The Link panel names the session's .tlog as it grows; a server whose disk is "nearly full" (a free-space
+    reserve larger than any disk) says that recording stopped and why, in red, while the link goes on."""
+    page.goto(slow_vehicle_server.dashboard_url)
+    page.wait_for_function("/^\\d{8}T\\d{6}Z_udpin_127\\.0\\.0\\.1_\\d+\\.tlog, [1-9]\\d* packets, [\\d.]+ MiB$/"
+                           ".test(document.querySelector('#link-recording').textContent)", timeout=UI_TIMEOUT_MS)
+    assert page.get_attribute("#link-recording", "data-state") == "recording"
+    full = ServeServer(free_tcp_port(), tmp_path / "logs", {"WINGBEAT_RECORD_MIN_FREE_MB": str(2.0**40)})
+    full.start()
+    try:
+        page.goto(full.dashboard_url)
+        page.wait_for_function("document.querySelector('#link-recording').textContent.startsWith("
+                               "'stopped: the disk is nearly full')", timeout=UI_TIMEOUT_MS)
+        assert page.get_attribute("#link-recording", "data-state") == "stopped"
+        color = page.eval_on_selector("#link-recording", "el => getComputedStyle(el).color")
+        assert color == "rgb(221, 51, 51)", color
+        assert page.text_content("#link-state") in ("waiting", "up")  # the link itself goes on
+    finally:
+        full.stop()

@@ -1,0 +1,1 @@
+"""Flights: the recorder of live sessions (:mod:`backend.flights.recorder`)."""

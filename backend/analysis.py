@@ -150,11 +150,27 @@ def data_warnings(log: FlightLog, settings: PipelineSettings) -> list[str]:
     return input_warnings(summary, settings.attitude)
 
 
-def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:
-    """Read ``path``, run the pipeline, write ``states.csv`` (and the same table as ``states.parquet``),
-    ``metrics.json`` and the plots
-    ``report.png`` (:mod:`backend.report`) into ``out_dir``; returns the metrics."""
-    log = read_log(path, progress)
+@dataclass(frozen=True, slots=True)
+class Analysis:
+    """The pipeline's result over one flight log, in memory: what :func:`analyze` writes.
+
+    columns: the states table (the ``states.csv`` columns in order, 1-D arrays of one length; t in s on the
+    log's boot clock, positions NED m about ``track.origin_lla``, velocities m/s NED, quaternions body ->
+    NED scalar first; NaN where the onboard estimate is absent); metrics: the ``metrics.json`` payload;
+    track: our estimate; estimates: (q, pos) of ours, onboard and truth where present, for the report;
+    gps_ned: (N, 3) m, the 3D GPS fixes about our origin (empty without an origin)."""
+
+    log: FlightLog
+    track: StateTrack
+    columns: dict[str, np.ndarray]
+    metrics: dict
+    estimates: dict[str, tuple[np.ndarray, np.ndarray]]
+    gps_ned: np.ndarray
+
+
+def analyze_log(log: FlightLog) -> Analysis:
+    """Run the pipeline over a flight log already read, beside its onboard estimate (and truth); nothing is
+    written (:func:`write_analysis` writes the result)."""
     settings = settings_for(log)
     track = run_pipeline(log.sensors, settings)
     onboard = reference_at(log.onboard, track.t, track.origin_lla, track.pos_ned)
@@ -188,15 +204,29 @@ def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None 
         metrics["vs_truth"] = compare(track, truth)
         metrics["onboard_vs_truth_attitude_deg"] = _reference_attitude(onboard, truth)
         estimates["truth"] = (truth.q, truth.pos)
-    out_dir = Path(out_dir)
-    write_csv(out_dir / "states.csv", columns)
-    write_parquet(out_dir / "states.parquet", columns)
-    write_json(out_dir / "metrics.json", metrics)
     gps_ned = (lla_to_ned(log.sensors.gps_lla, track.origin_lla).reshape(-1, 3) if track.origin_lla is not None
                else np.empty((0, 3)))
-    write_report(out_dir / "report.png", f"{log.source.name} ({log.format}, {log.duration:.0f} s)", track.t,
-                 estimates, gps_ned)
-    return metrics
+    return Analysis(log, track, columns, metrics, estimates, gps_ned)
+
+
+def write_analysis(result: Analysis, out_dir: Path) -> None:
+    """Write ``states.csv``, ``states.parquet``, ``metrics.json`` and ``report.png`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    log = result.log
+    write_csv(out_dir / "states.csv", result.columns)
+    write_parquet(out_dir / "states.parquet", result.columns)
+    write_json(out_dir / "metrics.json", result.metrics)
+    write_report(out_dir / "report.png", f"{log.source.name} ({log.format}, {log.duration:.0f} s)", result.track.t,
+                 result.estimates, result.gps_ned)
+
+
+def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:
+    """Read ``path``, run the pipeline (:func:`analyze_log`), write ``states.csv`` (and the same table as
+    ``states.parquet``), ``metrics.json`` and ``report.png`` into ``out_dir`` (:func:`write_analysis`);
+    returns the metrics."""
+    result = analyze_log(read_log(path, progress))
+    write_analysis(result, out_dir)
+    return result.metrics
 
 
 def _reference_attitude(a: Reference, b: Reference) -> dict | None:

@@ -1,0 +1,484 @@
+"""The flight library: every flight recorded or imported, one SQLite row each, its derived series as Parquet.
+
+    library = FlightLibrary(settings.data_dir, reader=log_reader_for(settings))
+    result = library.import_file(Path("flight.tlog.gz"), progress=print)   # added, or a duplicate
+    library.query("SELECT id, duration_s FROM flights")                    # DuckDB over rows and series
+
+Layout under ``data_dir``:
+
+* ``library.sqlite`` - the ``flights`` table (WAL journal; ``PRAGMA user_version`` is the schema version, the
+  ordered ``MIGRATIONS`` are applied at open). One row per flight: the file's sha256 (unique: a second import
+  of the same bytes is a duplicate naming the first), source ("recorded" | "imported"), file (relative to
+  ``data_dir`` when inside it), format and the :class:`~backend.flights.summary.FlightSummary` (JSON columns:
+  modes, events, calibration, tags), notes, imported_at (UTC ISO 8601).
+* ``imports/`` - imported logs, copied byte for byte as ``<sha256 prefix>_<name>``; a recording is not
+  copied (its file stays where the recorder wrote it).
+* ``series/flight_id=<id>/states.parquet`` - the states table of :func:`backend.analysis.analyze_log` (ours
+  and the onboard estimate at our times: the columns of ``wingbeat analyze``'s states.csv) and
+  ``metrics.json`` beside it. The hive layout lets DuckDB, Spark or any Arrow engine read the whole archive
+  with ``flight_id`` as a column.
+
+An import is all or nothing. The log is read by ``reader`` (by default in a killable child process under
+memory and decompression limits: :func:`backend.link.log_process.read_log_isolated`), analysed, its series
+written and its copy made under temporary names (``.tmp-*``) in the data directory, then the row is inserted
+and the temporary names renamed into place in one write transaction. A file that cannot be imported raises
+:class:`ImportRefused` (naming the file and what was wrong) after removing whatever it had written. A log cut
+short is imported with what it holds (``note`` says where it was cut): a crash-left recording is one.
+
+Import and analysis take seconds: call them off a request thread. Each call opens its own SQLite connection,
+so one library may be used from several threads, and the server and the CLI may share a data directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import functools
+import hashlib
+import json
+import os
+import shutil
+import sqlite3
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from backend.analysis import analyze_log
+from backend.config import MIB, Settings
+from backend.flights.summary import summarize
+from backend.link.log_process import LogReader, read_log_isolated
+from backend.link.logs import LogError, ReadLimits
+from backend.tables import write_json, write_parquet
+
+Progress = Callable[[float], None]
+Source = Literal["recorded", "imported"]
+DB_NAME = "library.sqlite"
+TEMP_PREFIX = ".tmp-"
+STALE_TEMP_S = 6 * 3600.0  # s: a temporary name older than this was left by a process that died mid-import
+HASH_CHUNK = 1 << 20  # bytes read at a time while hashing or copying
+BUSY_TIMEOUT_MS = 30_000  # another process's write transaction is waited for this long
+READ_SHARE = 0.6  # of an import's progress bar: reading the log; the rest is the analysis and the writes
+
+MIGRATIONS: tuple[str, ...] = (
+    """
+    CREATE TABLE flights (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        sha256 TEXT NOT NULL UNIQUE,
+        source TEXT NOT NULL CHECK (source IN ('recorded', 'imported')),
+        file TEXT NOT NULL,
+        original_name TEXT NOT NULL,
+        size_bytes INTEGER NOT NULL,
+        format TEXT NOT NULL,
+        compressed INTEGER NOT NULL,
+        sysid INTEGER,
+        mav_type INTEGER,
+        autopilot INTEGER,
+        firmware TEXT,
+        start_utc TEXT,
+        duration_s REAL NOT NULL,
+        distance_m REAL,
+        max_alt_m REAL,
+        max_alt_amsl_m REAL,
+        gps_fixes INTEGER NOT NULL,
+        modes TEXT,
+        events TEXT NOT NULL,
+        calibration TEXT NOT NULL,
+        note TEXT,
+        notes TEXT NOT NULL DEFAULT '',
+        tags TEXT NOT NULL DEFAULT '[]',
+        imported_at TEXT NOT NULL
+    );
+    """,
+)
+"""The schema, one script per version: version n is reached by applying ``MIGRATIONS[:n]`` in order (never
+edit one that shipped; append)."""
+JSON_COLUMNS = ("modes", "events", "calibration", "tags")
+
+
+class ImportRefused(ValueError):
+    """A file that was not imported; the message names the file and what was wrong. Nothing was left behind."""
+
+
+class FlightNotFound(KeyError):
+    """No flight with that id."""
+
+    def __str__(self) -> str:
+        return f"no flight {self.args[0]} in the library"
+
+
+@dataclass(frozen=True, slots=True)
+class Flight:
+    """One row of the library. file: the kept log (absolute); duration_s s; distance_m m horizontal over the
+    3D GPS fixes; max_alt_m m above the first 3D fix (max_alt_amsl_m above mean sea level); start_utc ISO 8601
+    or None; modes, events, calibration: see :mod:`backend.flights.summary`; imported_at UTC ISO 8601."""
+
+    id: int
+    sha256: str
+    source: Source
+    file: Path
+    original_name: str
+    size_bytes: int
+    format: str
+    compressed: bool
+    sysid: int | None
+    mav_type: int | None
+    autopilot: int | None
+    firmware: str | None
+    start_utc: str | None
+    duration_s: float
+    distance_m: float | None
+    max_alt_m: float | None
+    max_alt_amsl_m: float | None
+    gps_fixes: int
+    modes: list[dict] | None
+    events: list[dict]
+    calibration: dict[str, float]
+    note: str | None
+    notes: str
+    tags: list[str]
+    imported_at: str
+
+    @property
+    def vehicle(self) -> dict[str, Any]:
+        """sysid, MAV_TYPE, MAV_AUTOPILOT and firmware (None where the log does not say)."""
+        return {"sysid": self.sysid, "mav_type": self.mav_type, "autopilot": self.autopilot,
+                "firmware": self.firmware}
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict of every field, with ``vehicle`` grouped and ``file`` as text."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["file"] = str(self.file)
+        out["vehicle"] = self.vehicle
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class ImportResult:
+    """The outcome of an import: the flight added, or the one already in the library with the same bytes."""
+
+    flight: Flight
+    duplicate: bool
+
+    @property
+    def added(self) -> bool:
+        return not self.duplicate
+
+
+def log_reader_for(settings: Settings) -> LogReader:
+    """The reader the server opens logs with, bound to the settings' limits (decompressed size, memory,
+    temporary directory): a child process per log (:func:`read_log_isolated`)."""
+    limits = ReadLimits(max_unpacked=int(settings.max_unpacked_mb * MIB), temp_dir=settings.temp_dir)
+    return functools.partial(read_log_isolated, limits=limits, memory=settings.log_memory_bytes)
+
+
+def file_sha256(path: Path) -> str:
+    """Hex sha256 of a file's bytes, read HASH_CHUNK bytes at a time."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        while chunk := f.read(HASH_CHUNK):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _copy_hashing(src: Path, dst: Path) -> str:
+    """Copy ``src`` to ``dst`` (fsynced) and return the hex sha256 of the bytes copied."""
+    digest = hashlib.sha256()
+    with src.open("rb") as f, dst.open("wb") as out:
+        while chunk := f.read(HASH_CHUNK):
+            digest.update(chunk)
+            out.write(chunk)
+        out.flush()
+        os.fsync(out.fileno())
+    return digest.hexdigest()
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def _scaled(progress: Progress | None, lo: float, hi: float) -> Progress | None:
+    return None if progress is None else (lambda fraction: progress(lo + (hi - lo) * fraction))
+
+
+class FlightLibrary:
+    """The flights under ``data_dir`` (module docstring). reader: (path, progress, stop) -> FlightLog, by
+    default :func:`read_log_isolated` with default limits (the server's: :func:`log_reader_for`);
+    max_bytes: largest log accepted (None: any)."""
+
+    def __init__(self, data_dir: Path, reader: LogReader | None = None, max_bytes: int | None = None) -> None:
+        self.data_dir = Path(data_dir).resolve()
+        self.db_path = self.data_dir / DB_NAME
+        self.imports_dir = self.data_dir / "imports"
+        self.series_root = self.data_dir / "series"
+        self._reader: LogReader = reader if reader is not None else read_log_isolated
+        self.max_bytes = max_bytes
+        for d in (self.data_dir, self.imports_dir, self.series_root):
+            d.mkdir(parents=True, exist_ok=True)
+        self._migrate()
+        self._remove_stale_temps()
+
+    # ------------------------------------------------------------------ the database
+    @contextmanager
+    def _connect(self) -> Iterator[sqlite3.Connection]:
+        """A connection of its own (autocommit off: ``with conn`` commits or rolls back), closed after."""
+        conn = sqlite3.connect(self.db_path, timeout=BUSY_TIMEOUT_MS / 1000)
+        conn.row_factory = sqlite3.Row
+        try:
+            conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+            yield conn
+        finally:
+            conn.close()
+
+    def _migrate(self) -> None:
+        """Bring the schema to ``len(MIGRATIONS)``: WAL journal, then each missing migration in its own
+        transaction with its version."""
+        with self._connect() as conn:
+            conn.execute("PRAGMA journal_mode = WAL")
+            conn.isolation_level = None  # explicit transactions: a migration and its version bump together
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            if version > len(MIGRATIONS):
+                raise RuntimeError(f"{self.db_path}: schema version {version} is newer than this program's "
+                                   f"{len(MIGRATIONS)}")
+            for number in range(version, len(MIGRATIONS)):
+                conn.execute("BEGIN IMMEDIATE")
+                try:
+                    if conn.execute("PRAGMA user_version").fetchone()[0] != number:  # another process did it
+                        conn.execute("ROLLBACK")
+                        continue
+                    for statement in MIGRATIONS[number].split(";"):
+                        if statement.strip():
+                            conn.execute(statement)
+                    conn.execute(f"PRAGMA user_version = {number + 1}")
+                    conn.execute("COMMIT")
+                except BaseException:
+                    conn.execute("ROLLBACK")
+                    raise
+
+    @property
+    def schema_version(self) -> int:
+        """``PRAGMA user_version`` of the database."""
+        with self._connect() as conn:
+            return int(conn.execute("PRAGMA user_version").fetchone()[0])
+
+    def _flight(self, row: sqlite3.Row) -> Flight:
+        values = dict(row)
+        for name in JSON_COLUMNS:
+            values[name] = None if values[name] is None else json.loads(values[name])
+        values["file"] = self.data_dir / values["file"]  # (an absolute path stays as it is)
+        values["compressed"] = bool(values["compressed"])
+        return Flight(**values)
+
+    def _by_hash(self, conn: sqlite3.Connection, sha256: str) -> Flight | None:
+        row = conn.execute("SELECT * FROM flights WHERE sha256 = ?", (sha256,)).fetchone()
+        return None if row is None else self._flight(row)
+
+    def _stored_path(self, path: Path) -> str:
+        """How a file is named in its row: relative to the data directory when inside it, else absolute."""
+        path = path.resolve()
+        try:
+            return str(path.relative_to(self.data_dir.resolve()))
+        except ValueError:
+            return str(path)
+
+    def _remove_stale_temps(self) -> None:
+        """Remove temporary names left by a process that died mid-import (older than STALE_TEMP_S)."""
+        cutoff = time.time() - STALE_TEMP_S
+        for parent in (self.imports_dir, self.series_root):
+            for path in parent.glob(f"{TEMP_PREFIX}*"):
+                try:
+                    if path.lstat().st_mtime < cutoff:
+                        _remove(path)
+                except FileNotFoundError:
+                    pass
+
+    # ------------------------------------------------------------------ reading
+    def list(self) -> list[Flight]:
+        """Every flight, by id."""
+        with self._connect() as conn:
+            return [self._flight(r) for r in conn.execute("SELECT * FROM flights ORDER BY id")]
+
+    def get(self, flight_id: int) -> Flight:
+        """The flight ``flight_id``; FlightNotFound if there is none."""
+        with self._connect() as conn:
+            row = conn.execute("SELECT * FROM flights WHERE id = ?", (flight_id,)).fetchone()
+        if row is None:
+            raise FlightNotFound(flight_id)
+        return self._flight(row)
+
+    def series_dir(self, flight_id: int) -> Path:
+        """The folder of a flight's derived series (``series/flight_id=<id>``)."""
+        return self.series_root / f"flight_id={flight_id}"
+
+    # ------------------------------------------------------------------ changes
+    def update(self, flight_id: int, notes: str | None = None, tags: list[str] | None = None) -> Flight:
+        """Replace a flight's notes and/or tags (None: unchanged); returns the flight."""
+        if tags is not None and not (isinstance(tags, list) and all(isinstance(t, str) for t in tags)):
+            raise ValueError(f"tags must be a list of strings, not {tags!r}")
+        if notes is not None and not isinstance(notes, str):
+            raise ValueError(f"notes must be text, not {notes!r}")
+        with self._connect() as conn, conn:
+            if conn.execute("SELECT 1 FROM flights WHERE id = ?", (flight_id,)).fetchone() is None:
+                raise FlightNotFound(flight_id)
+            if notes is not None:
+                conn.execute("UPDATE flights SET notes = ? WHERE id = ?", (notes, flight_id))
+            if tags is not None:
+                conn.execute("UPDATE flights SET tags = ? WHERE id = ?", (json.dumps(tags), flight_id))
+        return self.get(flight_id)
+
+    def delete(self, flight_id: int) -> None:
+        """Remove a flight: its row, its series and (if imported) its copied log; a recording's file stays."""
+        flight = self.get(flight_id)
+        with self._connect() as conn, conn:
+            conn.execute("DELETE FROM flights WHERE id = ?", (flight_id,))
+        _remove(self.series_dir(flight_id))
+        if flight.source == "imported" and flight.file.parent.resolve() == self.imports_dir.resolve():
+            flight.file.unlink(missing_ok=True)
+
+    def add_recording(self, path: Path, progress: Progress | None = None) -> ImportResult:
+        """Add a live session's recording (source "recorded"): the file stays where it is."""
+        return self.import_file(path, source="recorded", progress=progress)
+
+    def import_file(self, path: Path, source: Source = "imported", progress: Progress | None = None) -> ImportResult:
+        """Import a .tlog / .bin / .ulg (or a .gz of one): hash it, return the flight it duplicates if any,
+        else read and analyse it, write its series, copy it into ``imports/`` (source "imported"; a
+        "recorded" file stays where it is) and add its row. progress: called with 0..1 as it goes. Raises
+        ImportRefused (nothing left behind) for a file that is missing, over ``max_bytes``, not a readable
+        log, or that the estimators fail on."""
+        if source not in ("recorded", "imported"):
+            raise ValueError(f"source must be 'recorded' or 'imported', not {source!r}")
+        path = Path(path)
+        if not path.is_file():
+            raise ImportRefused(f"{path}: no such file")
+        size = path.stat().st_size
+        if self.max_bytes is not None and size > self.max_bytes:
+            raise ImportRefused(f"{path}: refused: {size} bytes is over the limit of {self.max_bytes} bytes")
+        sha256 = file_sha256(path)
+        with self._connect() as conn:
+            if (existing := self._by_hash(conn, sha256)) is not None:
+                return ImportResult(existing, duplicate=True)
+        try:
+            log = self._reader(path, _scaled(progress, 0.0, READ_SHARE), None)
+        except LogError as exc:
+            raise ImportRefused(str(exc)) from exc
+        try:
+            analysis = analyze_log(log)
+        except Exception as exc:  # the estimators on a log that reads but makes no sense to them
+            raise ImportRefused(f"{path}: refused: the estimators failed on it ({type(exc).__name__}: {exc})") \
+                from exc
+        summary = summarize(log, analysis)
+        if progress is not None:
+            progress(0.9)
+        flight = self._commit(path, source, sha256, size, analysis.columns, analysis.metrics, summary)
+        if progress is not None:
+            progress(1.0)
+        return flight
+
+    def _commit(self, path: Path, source: Source, sha256: str, size: int, columns: dict, metrics: dict,
+                summary: Any) -> ImportResult:
+        """Write the series and the copy under temporary names, then insert the row and rename them into place
+        in one write transaction; on any failure remove everything written."""
+        token = uuid.uuid4().hex
+        series_tmp = self.series_root / f"{TEMP_PREFIX}{token}"
+        copy_tmp = self.imports_dir / f"{TEMP_PREFIX}{token}"
+        placed: list[Path] = []
+        try:
+            series_tmp.mkdir()
+            write_parquet(series_tmp / "states.parquet", columns)
+            write_json(series_tmp / "metrics.json", metrics)
+            if source == "imported":
+                kept = self.imports_dir / f"{sha256[:16]}_{path.name}"
+                if _copy_hashing(path, copy_tmp) != sha256:
+                    raise ImportRefused(f"{path}: refused: the file changed while it was imported")
+            else:
+                kept = path
+            with self._connect() as conn:
+                conn.isolation_level = None
+                conn.execute("BEGIN IMMEDIATE")  # one writer from here to COMMIT: the id below stays ours
+                try:
+                    if (existing := self._by_hash(conn, sha256)) is not None:  # imported meanwhile elsewhere
+                        conn.execute("ROLLBACK")
+                        return ImportResult(existing, duplicate=True)
+                    row = {**dataclasses.asdict(summary), "sha256": sha256, "source": source,
+                           "file": self._stored_path(kept), "original_name": path.name, "size_bytes": size,
+                           "imported_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds").replace(
+                               "+00:00", "Z")}
+                    for name in ("modes", "events", "calibration"):
+                        row[name] = None if row[name] is None else json.dumps(row[name])
+                    names = ", ".join(row)
+                    cursor = conn.execute(f"INSERT INTO flights ({names}) VALUES ({', '.join('?' * len(row))})",
+                                          tuple(row.values()))
+                    flight_id = int(cursor.lastrowid)
+                    series = self.series_dir(flight_id)
+                    _remove(series)  # a folder of this id not committed by a process that died here
+                    series_tmp.rename(series)
+                    placed.append(series)
+                    if source == "imported":
+                        copy_tmp.replace(kept)
+                        placed.append(kept)
+                    conn.execute("COMMIT")
+                except BaseException:
+                    conn.execute("ROLLBACK")
+                    raise
+                flight = self._flight(conn.execute("SELECT * FROM flights WHERE id = ?", (flight_id,)).fetchone())
+            return ImportResult(flight, duplicate=False)
+        except BaseException:
+            for p in placed:
+                _remove(p)
+            raise
+        finally:
+            _remove(series_tmp)
+            _remove(copy_tmp)
+
+    # ------------------------------------------------------------------ SQL over the archive
+    def query(self, sql: str) -> Any:
+        """Run ``sql`` in DuckDB over the view ``flights`` (the library's rows; JSON columns as text, ``file``
+        absolute) and, once a flight has series, ``states`` (every ``series/flight_id=*/states.parquet``,
+        with the column ``flight_id``). Returns a pyarrow Table; raises ValueError for a bad query."""
+        import duckdb  # (imported here: only queries need it)
+        import pyarrow as pa
+
+        con = duckdb.connect()
+        try:
+            con.register("flights", self._flights_table())
+            pattern = self.series_root / "flight_id=*" / "states.parquet"
+            if any(self.series_root.glob("flight_id=*/states.parquet")):
+                con.execute(f"CREATE VIEW states AS SELECT * FROM read_parquet('{_sql_text(pattern)}', "
+                            "hive_partitioning = true, union_by_name = true)")
+            try:
+                relation = con.sql(sql)  # (None for a statement without a result)
+                if relation is None:
+                    return pa.table({})
+                # (duckdb 2 names it to_arrow_table; duckdb 1 arrow)
+                return relation.to_arrow_table() if hasattr(relation, "to_arrow_table") else relation.arrow()
+            except duckdb.Error as exc:
+                raise ValueError(f"query failed: {' '.join(str(exc).split())}") from exc
+        finally:
+            con.close()
+
+    def _flights_table(self) -> Any:
+        """The flights table as a pyarrow Table with the SQLite columns' types (text, int64, float64)."""
+        import pyarrow as pa
+
+        types = {"INTEGER": pa.int64(), "REAL": pa.float64(), "TEXT": pa.string()}
+        with self._connect() as conn:
+            schema = pa.schema([(r["name"], types[r["type"]]) for r in conn.execute("PRAGMA table_info(flights)")])
+            rows = [dict(r) for r in conn.execute("SELECT * FROM flights ORDER BY id")]
+        for row in rows:
+            row["file"] = str(self.data_dir / row["file"])
+        return pa.Table.from_pylist(rows, schema=schema)
+
+
+def _sql_text(path: Path) -> str:
+    """A path as the body of an SQL string literal."""
+    return str(path).replace("'", "''")
+
+
+__all__ = ["MIGRATIONS", "Flight", "FlightLibrary", "FlightNotFound", "ImportRefused", "ImportResult",
+           "file_sha256", "log_reader_for"]

@@ -1,4 +1,7 @@
-"""The ``wingbeat`` command line (DESIGN.md "Interfaces"): offline estimation, calibration, simulation.
+"""The ``wingbeat`` command line (DESIGN.md "Interfaces"): offline estimation, calibration, simulation, flights.
+
+The flight library commands (``wingbeat import``, ``wingbeat flights``) work on ``WINGBEAT_DATA_DIR``, which
+the server shares.
 
 Every command validates its input first and writes nothing when it fails; errors go to stderr as one
 line naming the file and what was wrong, with exit status 2.
@@ -12,10 +15,14 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from backend.tables import TableError, read_numeric_csv, write_csv, write_json
+
+if TYPE_CHECKING:
+    from backend.flights.library import FlightLibrary
 
 EXIT_USAGE = 2
 
@@ -190,6 +197,91 @@ def cmd_demo(args: argparse.Namespace) -> None:
     demo(args.host, args.port, args.speed)
 
 
+def _library() -> FlightLibrary:
+    """The flight library of ``WINGBEAT_DATA_DIR`` (Settings), reading logs under the server's limits."""
+    from pydantic import ValidationError
+
+    from backend.config import MIB, Settings
+    from backend.flights.library import FlightLibrary, log_reader_for
+
+    try:
+        settings = Settings()
+    except ValidationError as exc:
+        raise CliError(f"invalid WINGBEAT_* settings: {' '.join(str(exc).split())}") from exc
+    return FlightLibrary(settings.data_dir, reader=log_reader_for(settings),
+                         max_bytes=int(settings.max_upload_mb * MIB))
+
+
+def _print_table(names: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    """Rows as aligned text columns under a header (floats to 6 significant digits, None as empty)."""
+    def cell(value: object) -> str:
+        if value is None:
+            return ""
+        return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+    cells = [[cell(v) for v in row] for row in rows]
+    widths = [max([len(n), *(len(r[i]) for r in cells)]) for i, n in enumerate(names)]
+    for row in [list(names), *cells]:
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+
+
+def cmd_import(args: argparse.Namespace) -> None:
+    """``wingbeat import FILES...``: each log into the flight library (a progress bar each); a duplicate is
+    named with the flight it duplicates; a refused file is reported on stderr and the others still imported
+    (exit status 2 when any was refused)."""
+    from tqdm import tqdm
+
+    from backend.flights.library import ImportRefused
+
+    library = _library()
+    refused = 0
+    for path in args.files:
+        with tqdm(total=100, unit="%", desc=f"importing {path.name}", bar_format="{l_bar}{bar}| {n:.0f}%",
+                  leave=False) as bar:
+            def progress(fraction: float, bar: tqdm = bar) -> None:
+                bar.update(100 * fraction - bar.n)
+
+            try:
+                result = library.import_file(path, progress=progress)
+            except ImportRefused as exc:
+                result = None
+                refused += 1
+                message = str(exc)
+        if result is None:
+            print(f"wingbeat: error: {message}", file=sys.stderr)
+        elif result.duplicate:
+            print(f"duplicate: {path} is already flight {result.flight.id} ({result.flight.file})")
+        else:
+            f = result.flight
+            distance = "no GPS fix" if f.distance_m is None else f"{f.distance_m:.0f} m flown"
+            print(f"added flight {f.id}: {path} ({f.format}, {f.duration_s:.0f} s, {distance})")
+    if refused:
+        raise CliError(f"{refused} of {len(args.files)} files refused (the others are in the library)")
+
+
+def cmd_flights_list(args: argparse.Namespace) -> None:
+    """``wingbeat flights list [--json]``: every flight in the library."""
+    flights = _library().list()
+    if args.json:
+        print(json.dumps([f.to_json() for f in flights], indent=2))
+        return
+    _print_table(["id", "source", "format", "start_utc", "duration_s", "distance_m", "max_alt_m", "vehicle", "file"],
+                 [[f.id, f.source, f.format, f.start_utc, f.duration_s, f.distance_m, f.max_alt_m,
+                   f.firmware or f"MAV_TYPE {f.mav_type}", f.file.name] for f in flights])
+
+
+def cmd_flights_query(args: argparse.Namespace) -> None:
+    """``wingbeat flights query "SQL" [--json]``: DuckDB over the views ``flights`` and ``states``."""
+    try:
+        table = _library().query(args.sql)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    if args.json:
+        print(json.dumps(table.to_pylist(), indent=2, default=str))
+        return
+    _print_table(table.column_names, [list(r.values()) for r in table.to_pylist()])
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``wingbeat`` command."""
     parser = argparse.ArgumentParser(prog="wingbeat", description=__doc__.splitlines()[0])
@@ -237,6 +329,20 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--port", type=int, default=8000)
     dm.add_argument("--speed", type=float, default=1.0, help="sim-time speed factor")
     dm.set_defaults(func=cmd_demo)
+
+    imp = sub.add_parser("import", help="import flight logs into the flight library (WINGBEAT_DATA_DIR)")
+    imp.add_argument("files", type=Path, nargs="+", help=".tlog, .bin or .ulg (optionally .gz)")
+    imp.set_defaults(func=cmd_import)
+
+    fl = sub.add_parser("flights", help="the flight library: list, query")
+    fl_sub = fl.add_subparsers(dest="what", required=True)
+    fl_list = fl_sub.add_parser("list", help="every flight in the library")
+    fl_list.add_argument("--json", action="store_true", help="a JSON list of objects instead of a table")
+    fl_list.set_defaults(func=cmd_flights_list)
+    fl_query = fl_sub.add_parser("query", help="SQL (DuckDB) over the views flights and states")
+    fl_query.add_argument("sql", help='e.g. "SELECT id, duration_s FROM flights"')
+    fl_query.add_argument("--json", action="store_true", help="a JSON list of row objects instead of a table")
+    fl_query.set_defaults(func=cmd_flights_query)
 
     ev = sub.add_parser("evaluate", help="fly a simulated scenario through the estimators, print accuracy")
     ev.add_argument("--scenario", default="circuit")

@@ -369,9 +369,10 @@ class FlightLibrary:
             raise ImportRefused(str(exc)) from exc
         try:
             analysis = analyze_log(log)
-        except Exception as exc:  # the estimators on a log that reads but makes no sense to them
-            raise ImportRefused(f"{path}: refused: the estimators failed on it ({type(exc).__name__}: {exc})") \
-                from exc
+        except Exception as exc:  # a log that reads but that the estimators cannot use (too short...)
+            why = str(exc) if isinstance(exc, ValueError) else \
+                f"the estimators failed on it ({type(exc).__name__}: {exc})"
+            raise ImportRefused(f"{path}: refused: {why}" + (f" ({log.note})" if log.note else "")) from exc
         summary = summarize(log, analysis)
         if progress is not None:
             progress(0.9)

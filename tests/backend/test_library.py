@@ -369,3 +369,32 @@ def test_cli_import_exit_codes_list_and_query(sim_tlog, tmp_path, monkeypatch, c
     assert main(["flights", "query", "SELECT nothing FROM nowhere"]) == 2
     assert "query failed" in capsys.readouterr().err
     assert math.isfinite(listed["duration_s"])
+
+
+def test_a_failure_while_writing_leaves_nothing_and_stale_temporaries_are_removed(library, sim_tlog, tmp_path,
+                                                                                   monkeypatch):
+    from backend.flights import library as library_module
+
+    def full_disk(src: Path, dst: Path) -> str:
+        dst.write_bytes(src.read_bytes()[:1000])
+        raise OSError(28, "No space left on device")
+
+    copy = tmp_path / "another.tlog"
+    write_sim_tlog(copy, seed=2)
+    flights, before = library.list(), snapshot(library.data_dir)
+    monkeypatch.setattr(library_module, "_copy_hashing", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        library.import_file(copy)
+    assert snapshot(library.data_dir) == before and library.list() == flights
+    monkeypatch.undo()
+
+    stale, fresh = library.series_root / ".tmp-dead", library.imports_dir / ".tmp-busy"
+    stale.mkdir()
+    (stale / "states.parquet").write_bytes(b"partial")
+    fresh.write_bytes(b"another process importing now")
+    old = time.time() - 7 * 3600
+    os.utime(stale, (old, old))
+    FlightLibrary(library.data_dir)  # a process that died mid-import left them: the next open removes the old
+    assert not stale.exists() and fresh.exists()
+    fresh.unlink()
+    assert snapshot(library.data_dir) == before

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sqlite3
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -208,8 +209,11 @@ def _library() -> FlightLibrary:
         settings = Settings()
     except ValidationError as exc:
         raise CliError(f"invalid WINGBEAT_* settings: {' '.join(str(exc).split())}") from exc
-    return FlightLibrary(settings.data_dir, reader=log_reader_for(settings),
-                         max_bytes=int(settings.max_upload_mb * MIB))
+    try:
+        return FlightLibrary(settings.data_dir, reader=log_reader_for(settings),
+                             max_bytes=int(settings.max_upload_mb * MIB))
+    except (OSError, sqlite3.Error, RuntimeError) as exc:
+        raise CliError(f"{settings.data_dir}: cannot open the flight library ({exc})") from exc
 
 
 def _print_table(names: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
@@ -244,10 +248,11 @@ def cmd_import(args: argparse.Namespace) -> None:
             try:
                 result = library.import_file(path, progress=progress)
             except ImportRefused as exc:
-                result = None
-                refused += 1
-                message = str(exc)
+                result, message = None, str(exc)
+            except OSError as exc:  # not the file's fault (a full disk...), but this file is not in the library
+                result, message = None, f"{path}: not imported: {exc}"
         if result is None:
+            refused += 1
             print(f"wingbeat: error: {message}", file=sys.stderr)
         elif result.duplicate:
             print(f"duplicate: {path} is already flight {result.flight.id} ({result.flight.file})")

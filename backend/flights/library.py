@@ -95,7 +95,7 @@ MIGRATIONS: tuple[str, ...] = (
     """,
 )
 """The schema, one script per version: version n is reached by applying ``MIGRATIONS[:n]`` in order (never
-edit one that shipped; append)."""
+edit one that shipped; append). Statements are separated by ";" (none inside a literal)."""
 JSON_COLUMNS = ("modes", "events", "calibration", "tags")
 
 
@@ -361,8 +361,11 @@ class FlightLibrary:
             raise ImportRefused(f"{path}: refused: {size} bytes is over the limit of {self.max_bytes} bytes")
         sha256 = file_sha256(path)
         with self._connect() as conn:
-            if (existing := self._by_hash(conn, sha256)) is not None:
-                return ImportResult(existing, duplicate=True)
+            existing = self._by_hash(conn, sha256)
+        if existing is not None:
+            if progress is not None:
+                progress(1.0)
+            return ImportResult(existing, duplicate=True)
         try:
             log = self._reader(path, _scaled(progress, 0.0, READ_SHARE), None)
         except LogError as exc:

@@ -138,8 +138,9 @@ def test_plots_fill_from_frames_and_history(demo_server: DemoServer, page) -> No
     page.wait_for_function("(document.querySelector('#plot-innovations').dataset.filled || '').includes('baro')",
                            timeout=LIVE_TIMEOUT_MS)  # the server's test ratios, GPS and baro
     assert "gps_n" in page.get_attribute("#plot-innovations", "data-filled")
+    # the demo's vehicle waits on the ground, disarmed, before its launch (a restarted demo starts again)
+    page.wait_for_function("document.querySelector('#armed').textContent === 'ARMED'", timeout=LIVE_TIMEOUT_MS)
     assert page.text_content("#mode") == "AUTO (10)"  # the simulator flies ArduPlane AUTO (custom_mode 10)
-    assert page.text_content("#armed") == "ARMED"
     assert page.get_attribute("#armed", "data-armed") == "true"
     page.wait_for_function("document.querySelector('#vehicle-select').options.length === 2")  # auto + sysid 1
     assert page.text_content("#vehicle-select option[value='1']") == "1: flapping wing, armed"

@@ -14,6 +14,7 @@ import sqlite3
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from backend.analysis import STATE_NAMES  # noqa: E402
 from backend.cli import main  # noqa: E402
 from backend.flights.library import MIGRATIONS, FlightLibrary, FlightNotFound, ImportRefused  # noqa: E402
 from backend.link.log_process import read_log_isolated  # noqa: E402
-from backend.link.logs import ReadLimits  # noqa: E402
+from backend.link.logs import ReadLimits, read_log  # noqa: E402
 from backend.sim import simulate  # noqa: E402
 from backend.sim.vehicle import SimVehicle  # noqa: E402
 from tests.conftest import REPO_ROOT  # noqa: E402
@@ -41,7 +42,7 @@ SHARED_LOGS = ["logs/ardupilot-copter-realflight-dronekit-log171.bin",
                "logs/px4-quad-realflight-cubeorange-hop.ulg", "sitl/arduplane_sitl_flight.BIN.gz",
                "sitl/arduplane_sitl_flight.tlog", "sitl/arduplane_sitl_takeoff_speedup.tlog.gz"]  # every shared log
 EARTH_RADIUS_M = 6_371_008.8  # mean radius: the haversine below is a sphere's, ours the WGS84 tangent plane
-DISTANCE_RTOL, DISTANCE_ATOL = 0.01, 1.0  # m: a sphere against the ellipsoid, well under 1 %
+DISTANCE_RTOL, DISTANCE_ATOL = 0.005, 1.0  # m: a sphere against the ellipsoid (measured <= 0.2 %)
 DURATION_ATOL = 1.5  # s: the IMU stream's span against the boot clock's (a message period or two)
 SIM_SECONDS = 90.0  # the shortest circuit the simulator flies
 TLOG_T0_US = 1_750_000_000_000_000  # the generated tlog's first arrival time: 2025-06-15T15:06:40Z
@@ -398,3 +399,24 @@ def test_a_failure_while_writing_leaves_nothing_and_stale_temporaries_are_remove
     assert not stale.exists() and fresh.exists()
     fresh.unlink()
     assert snapshot(library.data_dir) == before
+
+
+def test_two_imports_of_one_file_at_once_add_it_once(library, tmp_path):
+    path = write_sim_tlog(tmp_path / "twice.tlog", seed=3)
+    both = FlightLibrary(library.data_dir, reader=lambda p, progress, stop: read_log(p, progress))  # in-process
+    results, start = [], threading.Barrier(2)
+
+    def run() -> None:
+        start.wait()
+        results.append(both.import_file(path))
+
+    threads = [threading.Thread(target=run) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert sorted(r.duplicate for r in results) == [False, True]
+    assert results[0].flight.id == results[1].flight.id
+    assert [f.original_name for f in library.list()].count("twice.tlog") == 1
+    assert not list(library.imports_dir.glob(".tmp-*")) and not list(library.series_root.glob(".tmp-*"))
+    library.delete(results[0].flight.id)

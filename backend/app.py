@@ -3,7 +3,8 @@ WebSocket hub and the dashboard.
 
 Lifespan: remove the temporary and partial files of stations that ended without doing so
 (:func:`backend.link.scratch.remove_stale` in ``settings.temp_dir`` and ``settings.log_dir``); recover the
-recordings a crash left open (:func:`backend.flights.recorder.recover_recordings`); start the
+recordings a crash left open (:func:`backend.flights.recorder.recover_recordings`) and bring every recording
+not yet in the flight library into it (:func:`open_intake`); start the
 forkserver of the log readers (:mod:`backend.link.log_process`, bound to the settings' limits); create the
 :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources` (a live link
 gets a :class:`~backend.link.commands.CommandService`, ``/api/commands``); compile the estimators
@@ -27,7 +28,8 @@ import asyncio
 import contextlib
 import functools
 import logging
-from collections.abc import AsyncIterator
+import sqlite3
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -41,6 +43,8 @@ from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
 from backend.config import MIB, Settings
+from backend.flights.intake import RecordingIntake
+from backend.flights.library import FlightLibrary, log_reader_for
 from backend.flights.recorder import RecorderSettings, recover_recordings
 from backend.ingest import (
     LogFactory,
@@ -52,8 +56,8 @@ from backend.ingest import (
     log_replay_factory,
 )
 from backend.link.live import LiveLinkSettings
-from backend.link.log_process import LogReader, read_log_isolated, start_reader_server
-from backend.link.logs import LogError, ReadLimits
+from backend.link.log_process import start_reader_server
+from backend.link.logs import LogError
 from backend.link.scratch import remove_stale
 from backend.link.signing import signing_key
 from backend.scene import SceneController
@@ -71,13 +75,6 @@ NOT_BUILT_PAGE = """<!doctype html><html><head><meta charset="utf-8"><title>Wing
 </body></html>"""
 
 
-def log_reader(settings: Settings) -> LogReader:
-    """The server's log reader: a child process bound to the settings' limits (decompressed size, memory,
-    temporary directory)."""
-    limits = ReadLimits(max_unpacked=int(settings.max_unpacked_mb * MIB), temp_dir=settings.temp_dir)
-    return functools.partial(read_log_isolated, limits=limits, memory=settings.log_memory_bytes)
-
-
 def link_settings(settings: Settings) -> LiveLinkSettings:
     """The live link's settings from the server's: its allow-list of system ids and its signing key."""
     key = settings.signing_key
@@ -85,13 +82,32 @@ def link_settings(settings: Settings) -> LiveLinkSettings:
                             signing_key=None if key is None else signing_key(key.get_secret_value()))
 
 
-def link_factory(settings: Settings) -> SourceFactory:
+def link_factory(settings: Settings, on_recorded: Callable[[Path], None] | None = None) -> SourceFactory:
     """The server's live links: its :func:`link_settings`, each session recorded into
-    ``settings.recordings_dir`` unless ``settings.record`` is off."""
+    ``settings.recordings_dir`` unless ``settings.record`` is off, each recording handed to ``on_recorded``
+    when it closes."""
     recorder = RecorderSettings(min_free_bytes=int(settings.record_min_free_mb * MIB))
     return functools.partial(live_link_factory, settings=link_settings(settings),
                              recordings=settings.recordings_dir if settings.record else None,
-                             recorder_settings=recorder)
+                             recorder_settings=recorder, on_recorded=on_recorded)
+
+
+def open_intake(settings: Settings) -> RecordingIntake | None:
+    """The server's flight library and the intake of its recordings into it, started (the recordings a crash
+    left open recovered first); None, with the error logged, when the library cannot be opened (the
+    station runs on, recording)."""
+    if settings.recordings_dir.is_dir():
+        recover_recordings(settings.recordings_dir)
+    try:
+        library = FlightLibrary(settings.data_dir, reader=log_reader_for(settings),
+                                max_bytes=int(settings.max_upload_mb * MIB))
+    except (OSError, sqlite3.Error, RuntimeError) as exc:
+        log.error("the flight library in %s cannot be opened (%s): recordings are kept but not added to it",
+                  settings.data_dir, exc)
+        return None
+    intake = RecordingIntake(library, settings.recordings_dir)
+    intake.start()
+    return intake
 
 
 def create_app(settings: Settings | None = None, source_factory: SourceFactory | None = None,
@@ -106,15 +122,15 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         for directory in (settings.temp_dir, settings.log_dir):
             remove_stale(directory)
-        if settings.recordings_dir.is_dir():
-            recover_recordings(settings.recordings_dir)
         start_reader_server()
+        intake = await run_in_threadpool(open_intake, settings)
+        app.state.intake = intake
         store = StateStore(settings.history_s, settings.history_rate_hz)
         sources = Sources(store, pipeline_settings,
-                          source_factory or link_factory(settings),
+                          source_factory or link_factory(settings, None if intake is None else intake.add),
                           log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
                           command_factory=live_command_factory, param_factory=live_param_factory,
-                          log_reader=log_reader(settings))
+                          log_reader=log_reader_for(settings))
         hub = TelemetryHub(store, sources, settings.ws_rate_hz, settings.health_interval_s)
         app.state.settings, app.state.store, app.state.sources, app.state.hub = settings, store, sources, hub
         await run_in_threadpool(warm_up)  # compile the estimators before a link delivers (backend.warmup)
@@ -136,6 +152,8 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
             with contextlib.suppress(asyncio.CancelledError):
                 await task
             await run_in_threadpool(sources.disconnect)
+            if intake is not None:
+                await run_in_threadpool(intake.stop)
 
     app = FastAPI(title="Wingbeat", summary="Ground station for flapping-wing robots", lifespan=lifespan,
                   strict_content_type=True)  # a text/plain body (a form's, a no-cors fetch's) is not JSON

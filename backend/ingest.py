@@ -335,15 +335,16 @@ CommandFactory = Callable[[Source, Callable[[list[dict[str, Any]]], None]], Comm
 
 def live_link_factory(url: str, on_record: Callable[[Record], None],
                       settings: LiveLinkSettings | None = None, recordings: Path | None = None,
-                      recorder_settings: RecorderSettings | None = None) -> Source:
+                      recorder_settings: RecorderSettings | None = None,
+                      on_recorded: Callable[[Path], None] | None = None) -> Source:
     """The default source of a link URL: a :class:`~backend.link.live.LiveLink` (default settings unless
     given: the server passes its allow-list and signing key), its session recorded into a new .tlog of the
-    directory ``recordings`` (none: not recorded)."""
+    directory ``recordings`` (none: not recorded) handed to ``on_recorded`` when it closes."""
     from backend.link.live import LiveLink, LiveLinkSettings
 
     recorder = None
     if recordings is not None:
-        recorder = TlogRecorder.create(recordings, url, recorder_settings or RecorderSettings())
+        recorder = TlogRecorder.create(recordings, url, recorder_settings or RecorderSettings(), on_recorded)
     return LiveLink(url, on_record, settings or LiveLinkSettings(), recorder)
 
 

@@ -22,7 +22,9 @@ full disk: ENOSPC) or when the free space of the directory falls below ``min_fre
 packets cannot fill the disk). What was written stays a valid .tlog.
 
 Recovery (:func:`recover_recordings`, at the next start): a marker whose process is gone is a recording a
-crash left open; its file is cut after its last whole packet (a torn batch) and the marker removed.
+crash left open; its file is cut after its last whole packet (a torn batch) and the marker removed. A
+closed recording goes to ``on_closed`` (the server's :class:`~backend.flights.intake.RecordingIntake`: the
+flight library).
 """
 
 from __future__ import annotations
@@ -88,9 +90,10 @@ class TlogRecorder:
     and ``close`` for any."""
 
     def __init__(self, path: Path, settings: RecorderSettings = RecorderSettings(),
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, on_closed: Callable[[Path], None] | None = None) -> None:
         self.path = path
         self.settings = settings
+        self.on_closed = on_closed
         self._marker = path.with_name(path.name + MARKER_SUFFIX)
         self._queue: queue.Queue[bytes] = queue.Queue(settings.max_queued)
         self._closing = threading.Event()
@@ -113,16 +116,17 @@ class TlogRecorder:
         self._thread.start()
 
     @classmethod
-    def create(cls, directory: Path, link: str, settings: RecorderSettings = RecorderSettings()) -> TlogRecorder:
+    def create(cls, directory: Path, link: str, settings: RecorderSettings = RecorderSettings(),
+               on_closed: Callable[[Path], None] | None = None) -> TlogRecorder:
         """A new recording of ``link`` in ``directory`` (created if needed), named by :func:`recording_name`
         (``-2``, ``-3``, ... when a session of the same second exists); "stopped" with the reason when it
-        cannot be created."""
+        cannot be created. ``on_closed(path)`` is called when a recording that holds packets is closed."""
         name = recording_name(link, time.time())
         path, n = directory / name, 1
         while path.exists():
             n += 1
             path = directory / name.replace(".tlog", f"-{n}.tlog")
-        return cls(path, settings)
+        return cls(path, settings, on_closed=on_closed)
 
     # ------------------------------------------------------------------ the link's side
     def packet(self, data: bytes, unix_time: float) -> None:
@@ -144,17 +148,21 @@ class TlogRecorder:
                                    self._lost, self._reason)
 
     def close(self, timeout: float = 5.0) -> None:
-        """Write what is queued, fsync, close the file and remove its marker. Idempotent."""
+        """Write what is queued, fsync, close the file, remove its marker, then hand it to ``on_closed`` when it
+        holds packets. Idempotent."""
         self._closing.set()  # the writer drains the queue once more, then ends
         if self._thread.is_alive():
             self._thread.join(timeout)
         with self._lock:
             if self._state == "recording":  # a stopped one stays "stopped", its reason shown
                 self._state = "closed"
-        if self._fd >= 0:
-            os.close(self._fd)
-            self._fd = -1
+        if self._fd < 0:
+            return
+        os.close(self._fd)
+        self._fd = -1
         self._remove_marker()
+        if self.on_closed is not None and self._packets:
+            self.on_closed(self.path)
 
     def _remove_marker(self) -> None:
         with contextlib.suppress(OSError):
@@ -216,13 +224,9 @@ def recover_recordings(directory: Path) -> list[Path]:
     last whole packet and its marker removed; recordings still being written by a live process are left."""
     recovered = []
     for marker in sorted(directory.glob(f"*.tlog{MARKER_SUFFIX}")):
-        try:
-            pid = int(marker.read_text().strip() or 0)
-        except (OSError, ValueError):
-            pid = 0
-        if pid and pid != os.getpid() and _alive(pid):
-            continue
         path = marker.with_name(marker.name.removesuffix(MARKER_SUFFIX))
+        if recording_open(path):
+            continue
         if path.exists():
             whole = complete_length(path)
             if whole < path.stat().st_size:
@@ -241,7 +245,14 @@ def complete_length(path: Path) -> int:
     return int(frames.end[good[-1]]) if good.size else 0
 
 
-def _alive(pid: int) -> bool:
+def recording_open(path: Path) -> bool:
+    """Whether the recording at ``path`` is being written: its marker names a process that is alive."""
+    try:
+        pid = int(path.with_name(path.name + MARKER_SUFFIX).read_text().strip() or 0)
+    except (OSError, ValueError):
+        return False
+    if pid <= 0:
+        return False
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -252,4 +263,4 @@ def _alive(pid: int) -> bool:
 
 
 __all__ = ["MARKER_SUFFIX", "RecorderSettings", "RecordingStatus", "TlogRecorder", "complete_length",
-           "recording_name", "recover_recordings"]
+           "recording_name", "recording_open", "recover_recordings"]

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from backend.flights.library import FlightLibrary
 from backend.flights.recorder import (
     MARKER_SUFFIX,
     RecorderSettings,
@@ -159,7 +160,8 @@ def _link_source(server: ServeServer) -> dict:
 def test_a_server_killed_mid_flight_keeps_all_but_the_last_second(tmp_path, static):
     """The issue's bar: a simulated flight recorded live, the server SIGKILLed, restarted: the .tlog holds
     every message the server had received more than a second before the kill, pymavlink reads it without
-    error, and the restarted server recovers it (its crash marker removed) and records a new session."""
+    error, and the restarted server recovers it (its crash marker removed) into the flight library and
+    records a new session."""
     data_dir = tmp_path / "data"
     udp = free_udp_port()
     server = ServeServer(free_tcp_port(), tmp_path / "logs", {"WINGBEAT_DATA_DIR": str(data_dir)},
@@ -191,5 +193,9 @@ def test_a_server_killed_mid_flight_keeps_all_but_the_last_second(tmp_path, stat
         assert not path.with_name(path.name + MARKER_SUFFIX).exists()  # recovered
         assert path.stat().st_size == size and len(tlog_messages(path)) == len(messages)
         assert len(list((data_dir / "recordings").glob("*.tlog"))) == 2  # the new session's
+        library = FlightLibrary(data_dir)
+        assert wait_until(lambda: any(f.file.name == path.name for f in library.list()), 60.0), library.list()
+        flight = next(f for f in library.list() if f.file.name == path.name)
+        assert flight.source == "recorded" and flight.duration_s >= RUN_BEFORE_KILL_S, flight
     finally:
         server.stop()

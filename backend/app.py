@@ -4,7 +4,8 @@ WebSocket hub and the dashboard.
 Lifespan: remove the temporary and partial files of stations that ended without doing so
 (:func:`backend.link.scratch.remove_stale` in ``settings.temp_dir`` and ``settings.log_dir``); recover the
 recordings a crash left open (:func:`backend.flights.recorder.recover_recordings`) and bring every recording
-not yet in the flight library into it (:func:`open_intake`); start the
+not yet in the flight library into it (:func:`open_intake`, ``/api/flights`` then; without a library those
+routes answer 503); start the
 forkserver of the log readers (:mod:`backend.link.log_process`, bound to the settings' limits); create the
 :class:`~backend.store.StateStore` and :class:`~backend.ingest.Sources` (a live link
 gets a :class:`~backend.link.commands.CommandService`, ``/api/commands``); compile the estimators
@@ -37,13 +38,13 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import commands, links, params, replay, telemetry, viser_bridge
+from backend.api import commands, flights, links, params, replay, telemetry, viser_bridge
 from backend.api.auth import PrivateViewGate
 from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
 from backend.api.telemetry import TelemetryHub
 from backend.config import MIB, Settings
-from backend.flights.intake import RecordingIntake
+from backend.flights.intake import LibraryIntake
 from backend.flights.library import FlightLibrary, log_reader_for
 from backend.flights.recorder import RecorderSettings, recover_recordings
 from backend.ingest import (
@@ -92,10 +93,10 @@ def link_factory(settings: Settings, on_recorded: Callable[[Path], None] | None 
                              recorder_settings=recorder, on_recorded=on_recorded)
 
 
-def open_intake(settings: Settings) -> RecordingIntake | None:
-    """The server's flight library and the intake of its recordings into it, started (the recordings a crash
-    left open recovered first); None, with the error logged, when the library cannot be opened (the
-    station runs on, recording)."""
+def open_intake(settings: Settings) -> LibraryIntake | None:
+    """The server's flight library and the one intake of uploads and recordings into it, started (the
+    recordings a crash left open recovered first); None, with the error logged, when the library cannot be
+    opened (the station runs on, recording)."""
     if settings.recordings_dir.is_dir():
         recover_recordings(settings.recordings_dir)
     try:
@@ -105,7 +106,7 @@ def open_intake(settings: Settings) -> RecordingIntake | None:
         log.error("the flight library in %s cannot be opened (%s): recordings are kept but not added to it",
                   settings.data_dir, exc)
         return None
-    intake = RecordingIntake(library, settings.recordings_dir)
+    intake = LibraryIntake(library, settings.recordings_dir)
     intake.start()
     return intake
 
@@ -127,7 +128,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
         app.state.intake = intake
         store = StateStore(settings.history_s, settings.history_rate_hz)
         sources = Sources(store, pipeline_settings,
-                          source_factory or link_factory(settings, None if intake is None else intake.add),
+                          source_factory or link_factory(settings, None if intake is None else intake.add_recording),
                           log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
                           command_factory=live_command_factory, param_factory=live_param_factory,
                           log_reader=log_reader_for(settings))
@@ -165,6 +166,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     app.include_router(commands.router)
     app.include_router(params.router)
     app.include_router(replay.router)
+    app.include_router(flights.router)
     app.include_router(viser_bridge.router)
     if (frontend_dist / "index.html").is_file():
         app.mount("/", StaticFiles(directory=frontend_dist, html=True), name="dashboard")

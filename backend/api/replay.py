@@ -20,13 +20,10 @@ while a log is read stops that read (its reader process killed): its request is 
 replaces the source, read: the answer is its status. Log names are plain file names in log_dir with a
 replayable extension (``LOG_SUFFIXES``, optionally + ``.gz``): 422 otherwise (415 for an upload), 404 for a
 missing file.
-Uploads must be sent as ``Content-Type: application/octet-stream`` (415 otherwise): no plain HTML form can
-send that, so no other site's page can upload without the browser asking the station first (CORS), which
-it refuses. They are streamed to a hidden partial file in log_dir (created when missing; named by
+Uploads are sent as :mod:`backend.api.uploads` says (application/octet-stream, at most
+``settings.max_upload_mb``), streamed to a hidden partial file in log_dir (created when missing; named by
 :mod:`backend.link.scratch`, so that a later start removes it if the server dies first) and linked to a
-free name when complete (``flight.bin``, else ``flight-1.bin``, ...). Over ``settings.max_upload_mb`` the
-body is read to its end (so that the client gets the answer, not a reset connection) but not kept, and the
-answer is a 413 problem with the limit and the bytes received. Changes need the token
+free name when complete (``flight.bin``, else ``flight-1.bin``, ...). Changes need the token
 (:mod:`backend.api.auth`).
 """
 
@@ -43,6 +40,15 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.deps import ReplayDep, SettingsDep, SourcesDep, TokenDep
 from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.api.uploads import (
+    MAX_NAME,
+    UPLOAD_BODY,
+    log_suffix,
+    plain_log_name,
+    receive_upload,
+    require_octet_stream,
+    suffix_problem,
+)
 from backend.ingest import ReplaySource, Sources, replay_body
 from backend.link.log_process import LogReadStopped
 from backend.link.logs import LogError
@@ -51,40 +57,9 @@ from backend.link.scratch import scratch_path
 
 router = APIRouter(responses=PROBLEM_RESPONSES)
 
-LOG_SUFFIXES = (".tlog", ".bin", ".ulg")
-GZIP_SUFFIX = ".gz"
-MIB = 2**20  # bytes
-MAX_NAME = 255  # characters of a log name
-UPLOAD_MEDIA_TYPE = "application/octet-stream"  # the only media type of an upload (not a "simple" one)
 
 CONFLICT = {409: {"model": Problem, "description": "the source is not a log replay, or it cannot seek yet"}}
 REPLACED = {409: {"model": Problem, "description": "another source was chosen while the log was read"}}
-UPLOAD_BODY = {"requestBody": {"required": True, "description": "the raw log file",
-                               "content": {"application/octet-stream": {"schema": {"type": "string",
-                                                                                   "format": "binary"}}}}}
-
-
-def log_suffix(name: str) -> str | None:
-    """The replayable extension of a file name as written (".tlog", ".BIN.gz", ...), or None."""
-    lower = name.lower()
-    inner = lower.removesuffix(GZIP_SUFFIX)
-    for suffix in LOG_SUFFIXES:
-        if inner.endswith(suffix) and len(inner) > len(suffix):
-            return name[len(name) - len(lower) + len(inner) - len(suffix):]
-    return None
-
-
-def _plain_name(name: str) -> str:
-    """``name`` when it is a plain, visible file name (422 otherwise: no path, no "..")."""
-    if "/" in name or "\\" in name or "\0" in name or ".." in name or name.startswith(".") or not name.strip():
-        raise HTTPException(422, f"{name!r} is not a plain log file name (no path separators, no '..', "
-                                 "not hidden)")
-    return name
-
-
-def _suffix_problem(name: str) -> str:
-    return (f"{name!r} is not a replayable log name: expected {', '.join(LOG_SUFFIXES)} (optionally "
-            f"{GZIP_SUFFIX})")
 
 
 def list_logs(log_dir: Path) -> list[dict[str, Any]]:
@@ -149,9 +124,9 @@ def logs(settings: SettingsDep) -> list[dict[str, Any]]:
 @router.post("/api/replay", status_code=201, responses=REPLACED)
 async def open_replay(body: OpenRequest, settings: SettingsDep, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
     """Replace the source by a replay of a log of log_dir; its status (422 when the log cannot be read)."""
-    name = _plain_name(body.name)
+    name = plain_log_name(body.name)
     if log_suffix(name) is None:
-        raise HTTPException(422, _suffix_problem(name))
+        raise HTTPException(422, suffix_problem(name))
     path = settings.log_dir / name
     if not path.is_file():
         raise HTTPException(404, f"no log {name!r} in the log directory {settings.log_dir} (see GET /api/logs)")
@@ -168,23 +143,15 @@ async def upload_replay(request: Request, settings: SettingsDep, sources: Source
                         ) -> dict[str, Any]:
     """Save the request body (the raw log file) into log_dir, then open it as ``POST /api/replay`` does;
     ``name`` of the status is the name it was saved as. 415 unless sent as application/octet-stream."""
-    media_type = request.headers.get("content-type", "").partition(";")[0].strip().lower()
-    if media_type != UPLOAD_MEDIA_TYPE:
-        came = f"as {media_type}" if media_type else "without a content type"
-        raise HTTPException(415, f"an upload must be sent as Content-Type: {UPLOAD_MEDIA_TYPE} (the raw file); "
-                                 f"this one came {came}")
-    name = _plain_name(name)
+    require_octet_stream(request)
+    name = plain_log_name(name)
     if log_suffix(name) is None:
-        raise HTTPException(415, _suffix_problem(name))
+        raise HTTPException(415, suffix_problem(name))
     log_dir = settings.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
     part = scratch_path(log_dir, ".part", hidden=True)
-    limit = int(settings.max_upload_mb * MIB)
     try:
-        received = await _receive(request, part, limit)
-        if received > limit:
-            raise HTTPException(413, f"the upload is {received} bytes, over the limit of {settings.max_upload_mb:g} "
-                                     f"MiB ({limit} bytes, WINGBEAT_MAX_UPLOAD_MB); it was not kept")
+        await receive_upload(request, part, settings.max_upload_mb)
         path = _link_free_name(part, log_dir, name)
     finally:
         part.unlink(missing_ok=True)
@@ -193,26 +160,6 @@ async def upload_replay(request: Request, settings: SettingsDep, sources: Source
     except HTTPException:
         path.unlink(missing_ok=True)  # not a log: not kept
         raise
-
-
-async def _receive(request: Request, part: Path, limit: int) -> int:
-    """Stream the body into ``part``, deleting it once more than ``limit`` bytes came (the rest is read and
-    dropped); the bytes received."""
-    received = 0
-    out = part.open("wb")
-    try:
-        async for chunk in request.stream():
-            received += len(chunk)
-            if out is not None and received > limit:
-                out.close()
-                part.unlink()
-                out = None
-            if out is not None:
-                out.write(chunk)
-    finally:
-        if out is not None:
-            out.close()
-    return received
 
 
 def _link_free_name(part: Path, log_dir: Path, name: str) -> Path:

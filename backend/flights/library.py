@@ -345,12 +345,14 @@ class FlightLibrary:
         """Add a live session's recording (source "recorded"): the file stays where it is."""
         return self.import_file(path, source="recorded", progress=progress)
 
-    def import_file(self, path: Path, source: Source = "imported", progress: Progress | None = None) -> ImportResult:
+    def import_file(self, path: Path, source: Source = "imported", progress: Progress | None = None,
+                    name: str | None = None) -> ImportResult:
         """Import a .tlog / .bin / .ulg (or a .gz of one): hash it, return the flight it duplicates if any,
         else read and analyse it, write its series, copy it into ``imports/`` (source "imported"; a
         "recorded" file stays where it is) and add its row. progress: called with 0..1 as it goes. Raises
         ImportRefused (nothing left behind) for a file that is missing, over ``max_bytes``, not a readable
-        log, or that the estimators fail on."""
+        log, or that the estimators fail on. ``name``: the file's own name when ``path`` is a temporary copy (an
+        upload): kept as its original name and in the name of its copy."""
         if source not in ("recorded", "imported"):
             raise ValueError(f"source must be 'recorded' or 'imported', not {source!r}")
         path = Path(path)
@@ -379,13 +381,14 @@ class FlightLibrary:
         summary = summarize(log, analysis)
         if progress is not None:
             progress(0.9)
-        flight = self._commit(path, source, sha256, size, analysis.columns, analysis.metrics, summary)
+        flight = self._commit(path, name or path.name, source, sha256, size, analysis.columns, analysis.metrics,
+                              summary)
         if progress is not None:
             progress(1.0)
         return flight
 
-    def _commit(self, path: Path, source: Source, sha256: str, size: int, columns: dict, metrics: dict,
-                summary: Any) -> ImportResult:
+    def _commit(self, path: Path, original_name: str, source: Source, sha256: str, size: int, columns: dict,
+                metrics: dict, summary: Any) -> ImportResult:
         """Write the series and the copy under temporary names, then insert the row and rename them into place
         in one write transaction; on any failure remove everything written."""
         token = uuid.uuid4().hex
@@ -397,7 +400,7 @@ class FlightLibrary:
             write_parquet(series_tmp / "states.parquet", columns)
             write_json(series_tmp / "metrics.json", metrics)
             if source == "imported":
-                kept = self.imports_dir / f"{sha256[:16]}_{path.name}"
+                kept = self.imports_dir / f"{sha256[:16]}_{original_name}"
                 if _copy_hashing(path, copy_tmp) != sha256:
                     raise ImportRefused(f"{path}: refused: the file changed while it was imported")
             else:
@@ -410,7 +413,7 @@ class FlightLibrary:
                         conn.execute("ROLLBACK")
                         return ImportResult(existing, duplicate=True)
                     row = {**dataclasses.asdict(summary), "sha256": sha256, "source": source,
-                           "file": self._stored_path(kept), "original_name": path.name, "size_bytes": size,
+                           "file": self._stored_path(kept), "original_name": original_name, "size_bytes": size,
                            "imported_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds").replace(
                                "+00:00", "Z")}
                     for name in ("modes", "events", "calibration"):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from backend.flights.intake import REFUSED_SUFFIX, RecordingIntake
+from backend.flights.intake import REFUSED_SUFFIX, LibraryIntake
 from backend.flights.library import FlightLibrary
 from backend.flights.recorder import MARKER_SUFFIX
 from tests.backend.test_library import write_sim_tlog
@@ -23,7 +23,7 @@ def test_recordings_left_out_are_added_refused_ones_marked_open_ones_left(tmp_pa
     writing.write_bytes(flight.read_bytes()[:4096])
     writing.with_name(writing.name + MARKER_SUFFIX).write_text(str(os.getpid()))  # its writer is alive
     library = FlightLibrary(tmp_path)
-    intake = RecordingIntake(library, recordings)
+    intake = LibraryIntake(library, recordings)
     intake.start()
     try:
         assert wait_until(lambda: empty.with_name(empty.name + REFUSED_SUFFIX).exists() and library.list(), 120.0)
@@ -34,7 +34,7 @@ def test_recordings_left_out_are_added_refused_ones_marked_open_ones_left(tmp_pa
     assert "no such file" not in empty.with_name(empty.name + REFUSED_SUFFIX).read_text()
     assert not writing.with_name(writing.name + REFUSED_SUFFIX).exists()  # not touched while written
 
-    again = RecordingIntake(library, recordings)  # the next start: nothing left to try
+    again = LibraryIntake(library, recordings)  # the next start: nothing left to try
     again.start()
     again.stop()
     assert again._queue.empty() and len(library.list()) == 1
@@ -43,9 +43,9 @@ def test_recordings_left_out_are_added_refused_ones_marked_open_ones_left(tmp_pa
 def test_a_closed_session_is_added_as_it_closes(tmp_path):
     recordings = tmp_path / "recordings"
     library = FlightLibrary(tmp_path)
-    intake = RecordingIntake(library, recordings)
+    intake = LibraryIntake(library, recordings)
     intake.start()
     path = write_sim_tlog(Path(tmp_path / "session.tlog"))
-    intake.add(path)
+    intake.add_recording(path)
     intake.stop(timeout=120.0)  # the import under way finishes
     assert [f.file for f in library.list()] == [path.resolve()]

@@ -287,6 +287,22 @@ def cmd_flights_query(args: argparse.Namespace) -> None:
     _print_table(table.column_names, [list(r.values()) for r in table.to_pylist()])
 
 
+def cmd_flights_export(args: argparse.Namespace) -> None:
+    """``wingbeat flights export ID --format csv|kml|gpx|html|log -o FILE``: one flight as states CSV, tracks
+    (KML, GPX), a self-contained HTML report or its original log (:mod:`backend.flights.export`)."""
+    from backend.flights.export import export_flight
+    from backend.flights.library import FlightNotFound
+
+    library = _library()
+    try:
+        path = export_flight(library, args.id, args.format, args.output)
+    except (FlightNotFound, ValueError) as exc:  # no such flight; an unknown format; a kept log unreadable now
+        raise CliError(str(exc)) from exc
+    except OSError as exc:
+        raise CliError(f"{args.output}: not written: {exc}") from exc
+    print(f"wrote flight {args.id} as {args.format} to {path}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``wingbeat`` command."""
     parser = argparse.ArgumentParser(prog="wingbeat", description=__doc__.splitlines()[0])
@@ -339,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("files", type=Path, nargs="+", help=".tlog, .bin or .ulg (optionally .gz)")
     imp.set_defaults(func=cmd_import)
 
-    fl = sub.add_parser("flights", help="the flight library: list, query")
+    fl = sub.add_parser("flights", help="the flight library: list, query, export")
     fl_sub = fl.add_subparsers(dest="what", required=True)
     fl_list = fl_sub.add_parser("list", help="every flight in the library")
     fl_list.add_argument("--json", action="store_true", help="a JSON list of objects instead of a table")
@@ -348,6 +364,11 @@ def build_parser() -> argparse.ArgumentParser:
     fl_query.add_argument("sql", help='e.g. "SELECT id, duration_s FROM flights"')
     fl_query.add_argument("--json", action="store_true", help="a JSON list of row objects instead of a table")
     fl_query.set_defaults(func=cmd_flights_query)
+    fl_export = fl_sub.add_parser("export", help="one flight as CSV, KML, GPX, an HTML report or its original log")
+    fl_export.add_argument("id", type=int, help="the flight's id (wingbeat flights list)")
+    fl_export.add_argument("--format", required=True, help="csv | kml | gpx | html | log")
+    fl_export.add_argument("-o", "--output", type=Path, required=True, help="the file to write")
+    fl_export.set_defaults(func=cmd_flights_export)
 
     ev = sub.add_parser("evaluate", help="fly a simulated scenario through the estimators, print accuracy")
     ev.add_argument("--scenario", default="circuit")

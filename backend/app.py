@@ -47,6 +47,7 @@ from backend.config import MIB, Settings
 from backend.flights.intake import LibraryIntake
 from backend.flights.library import FlightLibrary, log_reader_for
 from backend.flights.recorder import RecorderSettings, recover_recordings
+from backend.flights.series import SeriesCache
 from backend.ingest import (
     LogFactory,
     SourceFactory,
@@ -126,6 +127,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
         start_reader_server()
         intake = await run_in_threadpool(open_intake, settings)
         app.state.intake = intake
+        app.state.series_cache = None if intake is None else SeriesCache(intake.library)
         store = StateStore(settings.history_s, settings.history_rate_hz)
         sources = Sources(store, pipeline_settings,
                           source_factory or link_factory(settings, None if intake is None else intake.add_recording),

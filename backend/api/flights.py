@@ -3,6 +3,8 @@
     GET    /api/flights?q=TEXT                  flights newest first (Flight.to_json each); q searches the
                                                 vehicle, firmware, file, start date, modes, notes and tags
     GET    /api/flights/{id}                    one flight
+    GET    /api/flights/{id}/series?names=roll,onboard_roll&t0=&t1=&width=800
+                                                its plot series decimated to min/max per pixel column
     PATCH  /api/flights/{id} {"notes", "tags"}  change its notes and/or tags (token); the flight
     DELETE /api/flights/{id}                    remove it: row, series, and the copy of an imported log (token)
     POST   /api/flights/import?name=F.bin       body: the raw log (application/octet-stream, token): 202 with
@@ -38,6 +40,7 @@ from backend.api.uploads import (
 )
 from backend.flights.intake import LibraryIntake
 from backend.flights.library import Flight, FlightNotFound
+from backend.flights.series import MAX_WIDTH, SeriesCache
 from backend.link.scratch import scratch_path
 
 router = APIRouter(responses=PROBLEM_RESPONSES)
@@ -123,6 +126,24 @@ async def import_flight(request: Request, settings: SettingsDep, intake: IntakeD
         upload.unlink(missing_ok=True)
         raise
     return intake.submit(upload, "imported", name=name, remove=True).to_json()
+
+
+@router.get("/api/flights/{flight_id}/series", responses=NOT_FOUND)
+def flight_series(flight_id: int, request: Request, intake: IntakeDep,
+                  names: Annotated[str, Query(description="comma-separated series, e.g. roll,onboard_roll")],
+                  t0: float | None = None, t1: float | None = None,
+                  width: Annotated[int, Query(ge=1, le=MAX_WIDTH)] = 1000) -> dict[str, Any]:
+    """Series of a flight over [t0, t1] (s of the log's time) decimated to ``width`` min/max buckets
+    (:mod:`backend.flights.series`: names, units, frames); 422 for an unknown name or a bad window."""
+    cache: SeriesCache = request.app.state.series_cache
+    try:
+        series = cache.get(flight_id)
+    except FlightNotFound as exc:
+        raise HTTPException(404, str(exc)) from exc
+    try:
+        return series.window([n.strip() for n in names.split(",") if n.strip()], t0, t1, width)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from exc
 
 
 @router.get("/api/flights/{flight_id}", responses=NOT_FOUND)

@@ -50,6 +50,13 @@ def test_an_upload_is_imported_off_the_request_thread_then_found_changed_and_del
         assert flight["source"] == "imported" and flight["duration_s"] > 80.0 and flight["distance_m"] > 100.0
         assert Path(flight["file"]).read_bytes() == sim_log
 
+        plot = c.get(f"/api/flights/{flight['id']}/series", params={"names": "roll,onboard_roll,alt", "width": 300})
+        assert plot.status_code == 200, plot.json()
+        assert 0 < len(plot.json()["t"]) <= 300 and set(plot.json()["columns"]) == {"roll", "onboard_roll", "alt"}
+        assert any(v is not None for v in plot.json()["columns"]["onboard_roll"]["max"])
+        assert c.get(f"/api/flights/{flight['id']}/series", params={"names": "rol"}).status_code == 422
+        assert c.get("/api/flights/999/series", params={"names": "roll"}).status_code == 404
+
         again = finished(c, c.post("/api/flights/import?name=copy.tlog", content=sim_log, headers=UPLOAD).json())
         assert again["state"] == "duplicate" and again["flight_id"] == flight["id"]
 

@@ -9,8 +9,9 @@ Formats (:data:`FORMATS`):
   writer of ``wingbeat analyze``'s states.csv (:func:`backend.tables.write_csv`): ours, then ``onboard_*``
   (empty where absent), then our gyro bias. t s on the log's boot clock; positions NED m about the origin
   (the first 3D GPS fix, ``metrics.json`` ``origin_lla``).
-* ``kml`` / ``gpx`` - three tracks: ``ours``, ``onboard`` and ``gps``. GPS: every 3D fix of the log (the
-  reader's ``sensors.gps_lla``: fix type >= 3; one point each, none dropped); ours and onboard: the states rows
+* ``kml`` / ``gpx`` - three tracks: ``ours``, ``onboard`` and ``gps``. GPS: every 3D fix of the log as the
+  reader gives it (``sensors.gps_lla``: fix type >= 3, the library's ``gps_fixes``; one point each - the reader
+  drops only a fix delivered out of time order, counted in ``FlightLog.rejected``); ours and onboard: the states rows
   with a finite position, thinned to at most :data:`STATE_TRACK_RATE_HZ` points per second (a one-hour 200 Hz
   flight would otherwise make a file no map viewer opens), placed back in WGS84 from NED about the origin with
   :func:`estimators.geodesy.ned_to_lla`. Coordinates: latitude / longitude deg (WGS84), altitude m as the

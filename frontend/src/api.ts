@@ -1,9 +1,11 @@
 // REST calls of the dashboard: link connect/disconnect (POST/DELETE /api/links), log replay (/api/logs,
 // /api/replay, upload with progress), commands to the vehicle (/api/commands, /api/modes), its parameters
-// (/api/params) and the history reads. Failures carry the server's problem body.
+// (/api/params), the history reads and the flight library (/api/flights). Failures carry the server's problem
+// body.
 
 import type {
-  CommandRecord, CommandRequest, History, LogFile, ModeTable, ParamListing, ParamSetRecord, Problem, ReplayStatus,
+  CommandRecord, CommandRequest, Flight, FlightChange, History, ImportJob, LogFile, ModeTable, ParamListing,
+  ParamSetRecord, Problem, ReplayStatus, SeriesWindow,
 } from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
@@ -65,12 +67,12 @@ export interface ReplayControl {
 export const controlReplay = (change: ReplayControl, token: string) =>
   call<ReplayStatus>("PATCH", "/api/replay", token, change);
 
-/** Upload ``file`` as the raw request body and open it for replay; ``onProgress`` gets the sent
- * fraction 0..1 (XMLHttpRequest, since fetch reports no upload progress). */
-export function uploadLog(file: File, token: string, onProgress: (fraction: number) => void): Promise<ReplayStatus> {
+/** POST ``file`` to ``path`` as the raw request body (application/octet-stream) with XMLHttpRequest, since
+ * fetch reports no upload progress; ``onProgress`` gets the sent fraction 0..1. The answer's JSON. */
+function postFile<T>(path: string, file: File, token: string, onProgress: (fraction: number) => void): Promise<T> {
   return new Promise((resolve, reject) => {
     const xhr = new XMLHttpRequest();
-    xhr.open("POST", `/api/replay/upload?name=${encodeURIComponent(file.name)}`);
+    xhr.open("POST", path);
     xhr.setRequestHeader("Content-Type", "application/octet-stream");
     xhr.setRequestHeader("Accept", "application/json");
     for (const [k, v] of Object.entries(authHeaders(token))) xhr.setRequestHeader(k, v);
@@ -78,13 +80,17 @@ export function uploadLog(file: File, token: string, onProgress: (fraction: numb
       if (ev.lengthComputable && ev.total > 0) onProgress(ev.loaded / ev.total);
     };
     xhr.onload = () => {
-      if (xhr.status >= 200 && xhr.status < 300) resolve(parseJson(xhr.responseText) as ReplayStatus);
+      if (xhr.status >= 200 && xhr.status < 300) resolve(parseJson(xhr.responseText) as T);
       else reject(apiError(xhr.status, xhr.statusText, xhr.responseText));
     };
     xhr.onerror = () => reject(new ApiError({ status: 0, title: "network error", detail: "the upload did not reach the server" }));
     xhr.send(file);
   });
 }
+
+/** Upload ``file`` and open it for replay; ``onProgress`` gets the sent fraction 0..1. */
+export const uploadLog = (file: File, token: string, onProgress: (fraction: number) => void) =>
+  postFile<ReplayStatus>(`/api/replay/upload?name=${encodeURIComponent(file.name)}`, file, token, onProgress);
 
 /** The last ``seconds`` s of decimated history of vehicle ``sysid`` (null: the server's default), or null
  * when that vehicle has sent no data yet (404). */
@@ -119,3 +125,32 @@ export const setParam = (name: string, value: number, sysid: number, token: stri
 
 /** One set's record (GET /api/params/sets/{id}). */
 export const fetchParamSet = (id: number) => call<ParamSetRecord>("GET", `/api/params/sets/${id}`, "");
+
+/** The library's flights, newest first; ``q``: only those whose vehicle, file, date, modes, notes or tags
+ * contain it (searched by the server). */
+export const listFlights = (q: string) =>
+  call<Flight[]>("GET", `/api/flights${q ? `?q=${encodeURIComponent(q)}` : ""}`, "");
+
+export const fetchFlight = (id: number) => call<Flight>("GET", `/api/flights/${id}`, "");
+
+/** Change a flight's notes and/or tags: the flight. */
+export const changeFlight = (id: number, change: FlightChange, token: string) =>
+  call<Flight>("PATCH", `/api/flights/${id}`, token, change);
+
+export const deleteFlight = (id: number, token: string) => call<null>("DELETE", `/api/flights/${id}`, token);
+
+/** Upload ``file`` into the library: its import job (state "queued"; follow it with fetchImport). */
+export const importFlight = (file: File, token: string, onProgress: (fraction: number) => void) =>
+  postFile<ImportJob>(`/api/flights/import?name=${encodeURIComponent(file.name)}`, file, token, onProgress);
+
+export const fetchImport = (job: number) => call<ImportJob>("GET", `/api/flights/imports/${job}`, "");
+
+/** Series ``names`` of flight ``id`` over [t0, t1] (s, log time; null: the flight's start / end) in ``width``
+ * min/max buckets. */
+export function fetchSeries(id: number, names: string[], t0: number | null, t1: number | null,
+  width: number): Promise<SeriesWindow> {
+  const q = new URLSearchParams({ names: names.join(","), width: String(Math.round(width)) });
+  if (t0 != null) q.set("t0", String(t0));
+  if (t1 != null) q.set("t1", String(t1));
+  return call<SeriesWindow>("GET", `/api/flights/${id}/series?${q}`, "");
+}

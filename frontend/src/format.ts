@@ -28,3 +28,22 @@ export function clock(seconds: number | null | undefined): string {
   const s = Math.floor(seconds);
   return `${String(Math.floor(s / 60)).padStart(2, "0")}:${String(s % 60).padStart(2, "0")}`;
 }
+
+/** A distance for people: "850 m", "1.23 km"; "-" when missing. */
+export function distance(m: number | null | undefined): string {
+  if (m == null || !Number.isFinite(m)) return "-";
+  return m < 1000 ? `${m.toFixed(0)} m` : `${(m / 1000).toFixed(2)} km`;
+}
+
+/** An ISO 8601 UTC time as "2025-06-15 15:06:40Z"; "-" when missing. */
+export function utcTime(iso: string | null | undefined): string {
+  if (!iso) return "-";
+  const d = new Date(iso);
+  return Number.isNaN(d.getTime()) ? iso : `${d.toISOString().slice(0, 19).replace("T", " ")}Z`;
+}
+
+/** "mm:ss.s" of a duration in s ("--:--" when missing or negative). */
+export function clockTenths(seconds: number | null | undefined): string {
+  if (seconds == null || !Number.isFinite(seconds) || seconds < 0) return "--:--";
+  return `${clock(seconds)}.${Math.floor((seconds * 10) % 10)}`;
+}

@@ -259,3 +259,59 @@ export interface Problem {
   title: string;
   detail: string;
 }
+
+/** One flight of the library (GET /api/flights, backend/flights/library.py Flight.to_json): duration_s s,
+ * distance_m m horizontal over the GPS fixes, max_alt_m m above the first fix, start_utc ISO 8601 or null. */
+export interface Flight {
+  id: number;
+  sha256: string;
+  source: "recorded" | "imported";
+  file: string;
+  original_name: string;
+  size_bytes: number;
+  format: string;
+  compressed: boolean;
+  vehicle: { sysid: number | null; mav_type: number | null; autopilot: number | null; firmware: string | null };
+  start_utc: string | null;
+  duration_s: number;
+  distance_m: number | null;
+  max_alt_m: number | null;
+  max_alt_amsl_m: number | null;
+  gps_fixes: number;
+  modes: { mode?: string; [key: string]: unknown }[] | null;
+  events: { [key: string]: unknown }[];
+  notes: string;
+  tags: string[];
+  imported_at: string;
+}
+
+/** PATCH /api/flights/{id}: a field left out is unchanged. */
+export interface FlightChange {
+  notes?: string;
+  tags?: string[];
+}
+
+export type ImportState = "queued" | "importing" | "added" | "duplicate" | "refused" | "failed";
+
+/** An import job (GET /api/flights/imports/{id}, backend/flights/intake.py ImportJob); progress 0..1;
+ * flight_id: the flight added, or the one a duplicate duplicates. */
+export interface ImportJob {
+  id: number;
+  name: string;
+  source: string;
+  state: ImportState;
+  progress: number;
+  flight_id: number | null;
+  message: string | null;
+  created: number;
+  finished: number | null;
+}
+
+/** GET /api/flights/{id}/series: min/max buckets over [t0, t1] (s, log time); t: each bucket's first sample
+ * time; null where a bucket holds no finite sample (backend/flights/series.py). */
+export interface SeriesWindow {
+  t0: number;
+  t1: number;
+  t: number[];
+  columns: Record<string, { min: (number | null)[]; max: (number | null)[] }>;
+}

@@ -1,6 +1,8 @@
 // The Wingbeat dashboard: one reconnecting telemetry socket (of the picked vehicle) feeds the panels,
 // the replay controls, the commands and parameters panels and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
 // viser's own page in an iframe (/viser/). The API token comes with the URL the server printed (./token.ts).
+// The "Flights" view (./flights.ts) shares the page: the hash picks the view (./router.ts); the live one
+// keeps running while hidden.
 
 import "./style.css";
 import { connectLink, disconnectLink, fetchHistory, problemText } from "./api";
@@ -8,7 +10,9 @@ import { DashboardCharts } from "./charts";
 import { CommandsPanel } from "./commands";
 import { ParamsPanel } from "./params";
 import { byId } from "./dom";
+import { FlightsView } from "./flights";
 import { ReplayPanel } from "./replay";
+import { followRoute, type Route } from "./router";
 import { TelemetrySocket } from "./socket";
 import { adoptToken, saveToken } from "./token";
 import type { TelemetryFrame } from "./types";
@@ -98,5 +102,16 @@ function setupLinkForm(): void {
   byId("link-disconnect").addEventListener("click", () => void run(() => disconnectLink(token.value), "disconnected"));
 }
 
+/** Show the view ``route`` names; its nav link is marked current. */
+function showView(route: Route): void {
+  byId("live-view").hidden = route.view !== "live";
+  flights.show(route);
+  const live = route.view === "live";
+  byId("nav-live").toggleAttribute("aria-current", live);
+  byId("nav-flights").toggleAttribute("aria-current", !live);
+}
+
+const flights = new FlightsView(() => token.value);
 setupLinkForm();
 socket.start();
+followRoute(showView);

@@ -14,7 +14,7 @@ export interface SeriesSpec {
 }
 
 const WINDOW_S = 60; // s of vehicle time shown
-const HEIGHT_PX = 190;
+export const HEIGHT_PX = 190;
 
 export class LiveChart {
   private readonly cols: (number | null)[][];

@@ -123,11 +123,6 @@ def read_metrics(library: FlightLibrary, flight_id: int) -> dict:
     return json.loads((library.series_dir(flight_id) / "metrics.json").read_text(encoding="utf-8"))
 
 
-def _read_log(library: FlightLibrary, flight: Flight) -> FlightLog:
-    """The flight's kept log, read with the library's reader (its limits; raises LogError)."""
-    return library._reader(flight.file, None, None)  # (the reader the library imports with)
-
-
 # --------------------------------------------------------------------------- tracks
 def _thin(t: np.ndarray, rate_hz: float) -> np.ndarray:
     """Indices of the first of ``t`` (s, increasing) in each 1 / rate_hz interval from t[0]."""
@@ -405,7 +400,8 @@ def export_flight(library: FlightLibrary, flight_id: int, fmt: str, out_path: Pa
         with atomic_path(out_path) as tmp:
             shutil.copyfile(flight.file, tmp)
         return out_path
-    states, metrics, log = read_states(library, flight_id), read_metrics(library, flight_id), _read_log(library, flight)
+    states, metrics = read_states(library, flight_id), read_metrics(library, flight_id)
+    log = library.read_log(flight_id)
     writers: dict[str, Callable[[Path], None]] = {
         "kml": lambda p: _write_xml(p, kml_document(flight, flight_tracks(flight, states, metrics, log))),
         "gpx": lambda p: _write_xml(p, gpx_document(flight, flight_tracks(flight, states, metrics, log))),

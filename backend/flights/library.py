@@ -51,7 +51,7 @@ from backend.analysis import analyze_log
 from backend.config import MIB, Settings
 from backend.flights.summary import summarize
 from backend.link.log_process import LogReader, read_log_isolated
-from backend.link.logs import LogError, ReadLimits
+from backend.link.logs import FlightLog, LogError, ReadLimits
 from backend.tables import write_json, write_parquet
 
 Progress = Callable[[float], None]
@@ -340,6 +340,11 @@ class FlightLibrary:
         _remove(self.series_dir(flight_id))
         if flight.source == "imported" and flight.file.parent.resolve() == self.imports_dir.resolve():
             flight.file.unlink(missing_ok=True)
+
+    def read_log(self, flight_id: int) -> FlightLog:
+        """Flight ``flight_id``'s log read again in full, by the reader the library imports with (FlightNotFound;
+        LogError when its file is gone or unreadable)."""
+        return self._reader(self.get(flight_id).file, None, None)
 
     def add_recording(self, path: Path, progress: Progress | None = None) -> ImportResult:
         """Add a live session's recording (source "recorded"): the file stays where it is."""

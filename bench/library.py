@@ -1,0 +1,122 @@
+"""The flight library on a one-hour 200 Hz simulated flight (issue 8's bench): import, open, one plot request.
+
+In one run, on the .tlog of :func:`bench.logread.flight_files`: pymavlink reading it (the anchor), then
+``wingbeat import`` of it into a fresh data directory (a child process: start-up, hash, read, analyse,
+Parquet, SQLite row; its peak resident memory from ``wait4``), then a ``wingbeat serve`` on that data
+directory (a child process) answering, over HTTP on 127.0.0.1, the first series request of the flight
+("open": its Parquet read and its plot columns derived) and then plot requests (four series at 1000
+pixel columns, the whole flight and a one-minute zoom; median of 20), and that server's peak resident
+memory (VmHWM) at the end. Goals (issue 8): open < 1 s, a plot request < 50 ms, peak < 1 GB.
+Re-estimation is not built yet. Run: ``.venv/bin/python -m bench library``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import statistics
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+from bench import REPO_ROOT
+from bench.logread import BENCH_DIR, child, flight_files, pymavlink_read
+
+OPEN_GOAL_S, PLOT_GOAL_S, PEAK_GOAL_MB = 1.0, 0.050, 1000.0
+PLOT = "roll,onboard_roll,alt,onboard_alt"
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _get(url: str) -> tuple[dict, float]:
+    start = time.perf_counter()
+    with urllib.request.urlopen(url, timeout=120) as resp:
+        body = json.load(resp)
+    return body, time.perf_counter() - start
+
+
+def _peak_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _serve(data_dir: Path) -> tuple[subprocess.Popen, str]:
+    port = _free_port()
+    env = {**os.environ, "WINGBEAT_DATA_DIR": str(data_dir), "WINGBEAT_RECORD": "false"}
+    proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port)], cwd=REPO_ROOT,
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        try:
+            _get(f"{url}/api/flights")
+            return proc, url
+        except OSError:
+            time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("the server did not answer within 120 s")
+
+
+def run() -> dict:
+    """Print the table; returns the figures."""
+    tlog, _ = flight_files()
+    _, pymavlink_s = pymavlink_read(tlog)
+    data_dir = BENCH_DIR / "library"
+    shutil.rmtree(data_dir, ignore_errors=True)
+    wingbeat = str(Path(sys.executable).with_name("wingbeat"))
+    env_before = os.environ.get("WINGBEAT_DATA_DIR")
+    os.environ["WINGBEAT_DATA_DIR"] = str(data_dir)
+    try:
+        import_s, import_mb, status = child([wingbeat, "import", str(tlog)])
+    finally:
+        if env_before is None:
+            os.environ.pop("WINGBEAT_DATA_DIR")
+        else:
+            os.environ["WINGBEAT_DATA_DIR"] = env_before
+    if status != 0:
+        raise RuntimeError(f"wingbeat import {tlog} failed with status {status}")
+    proc, url = _serve(data_dir)
+    try:
+        [flight], _ = _get(f"{url}/api/flights")
+        series = f"{url}/api/flights/{flight['id']}/series?names={PLOT}&width=1000"
+        _, open_s = _get(series)
+        whole = statistics.median(_get(series)[1] for _ in range(20))
+        t0 = flight["duration_s"] / 2
+        zoom = statistics.median(_get(f"{series}&t0={t0}&t1={t0 + 60.0}")[1] for _ in range(20))
+        peak_mb = _peak_mb(proc.pid)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    figures = {"file_mb": tlog.stat().st_size / 1e6, "pymavlink_s": pymavlink_s, "import_s": import_s,
+               "import_peak_mb": import_mb, "open_s": open_s, "plot_s": whole, "zoom_s": zoom,
+               "server_peak_mb": peak_mb}
+
+    def verdict(value: float, goal: float) -> str:
+        return "goal" if value < goal else "MISSED"
+
+    print(f"one-hour 200 Hz flight, {figures['file_mb']:.0f} MB .tlog; pymavlink reads it in {pymavlink_s:.1f} s")
+    print(f"import (wingbeat import, first time): {import_s:.1f} s = {import_s / pymavlink_s:.2f}x pymavlink's read, "
+          f"peak {import_mb:.0f} MB")
+    print(f"open (first series request):  {open_s * 1e3:7.0f} ms  (goal < {OPEN_GOAL_S * 1e3:.0f}: "
+          f"{verdict(open_s, OPEN_GOAL_S)})")
+    print(f"plot request, whole flight:   {whole * 1e3:7.1f} ms  (goal < {PLOT_GOAL_S * 1e3:.0f}: "
+          f"{verdict(whole, PLOT_GOAL_S)})")
+    print(f"plot request, one-minute zoom:{zoom * 1e3:7.1f} ms  ({verdict(zoom, PLOT_GOAL_S)})")
+    print(f"server peak memory:           {peak_mb:7.0f} MB  (goal < {PEAK_GOAL_MB:.0f}: "
+          f"{verdict(peak_mb, PEAK_GOAL_MB)})")
+    print("re-estimate: not built yet")
+    return figures
+
+
+if __name__ == "__main__":
+    run()

@@ -2,7 +2,8 @@
 // lines with the band between them filled, so that a window of many samples per pixel shows the signal's
 // envelope (a window sent raw has min = max: one line). A vertical cursor marks a time; dragging across the
 // plot asks the owner to zoom (``onZoom``), a double click to zoom out (``onReset``): the owner sets the x
-// window of every chart and feeds each the data of that window (./reviewplots.ts).
+// window of every chart and feeds each the data of that window (./reviewplots.ts); a resize tells it
+// (``onResize``) so that it can ask again at the new width. A legend click shows / hides a series' band.
 //
 // Read from the page (tests/browser), on the chart's element: ``data-rows`` (buckets shown), ``data-t0`` /
 // ``data-t1`` (the window the data was requested for, s), ``data-x-min`` / ``data-x-max`` (the x scale shown,
@@ -18,9 +19,10 @@ export interface BandSeries extends SeriesSpec {
   name: string;
 }
 
-export interface ZoomHandlers {
+export interface ChartHandlers {
   onZoom(t0: number, t1: number): void;
   onReset(): void;
+  onResize(): void;
 }
 
 const BAND_ALPHA = "33"; // hex alpha of the band fill
@@ -32,7 +34,7 @@ export class BandChart {
   private cursorT: number | null = null;
 
   constructor(private readonly el: HTMLElement, title: string, yLabel: string, readonly series: BandSeries[],
-    zoom: ZoomHandlers) {
+    handlers: ChartHandlers) {
     const lines: uPlot.Series[] = series.flatMap((s) => {
       const line = { stroke: s.color, dash: s.dash, width: 1.25, spanGaps: false, points: { show: false } };
       return [{ ...line, label: s.label }, { ...line, label: `${s.label} (min)`, class: "band-low" }];
@@ -48,11 +50,12 @@ export class BandChart {
       legend: { live: false },
       cursor: {
         drag: { x: true, y: false, setScale: false },
-        bind: { dblclick: () => () => { zoom.onReset(); return null; } },
+        bind: { dblclick: () => () => { handlers.onReset(); return null; } },
       },
       hooks: {
-        setSelect: [(u) => this.selected(u, zoom)],
+        setSelect: [(u) => this.selected(u, handlers)],
         setScale: [(_u, key) => { if (key === "x") this.scaled(); }],
+        setSeries: [(u, i) => { if (i != null && i % 2 === 1) u.setSeries(i + 1, { show: u.series[i].show }); }],
       },
     };
     this.plot = new uPlot(opts, [[], ...lines.map(() => [])] as uPlot.AlignedData, el);
@@ -62,6 +65,7 @@ export class BandChart {
     new ResizeObserver(() => {
       this.plot.setSize({ width: this.cssWidth(), height: HEIGHT_PX });
       this.placeCursor();
+      handlers.onResize();
     }).observe(el);
   }
 
@@ -82,6 +86,17 @@ export class BandChart {
       this.plot.setScale("x", { min: w.t0, max: w.t1 });
     });
     Object.assign(this.el.dataset, { rows: String(w.t.length), t0: String(w.t0), t1: String(w.t1), width: String(width) });
+  }
+
+  /** No data (a flight being opened). */
+  clear(): void {
+    this.plot.setData([[], ...this.series.flatMap(() => [[], []])] as uPlot.AlignedData, true);
+    for (const k of ["rows", "t0", "t1", "width"]) delete this.el.dataset[k];
+  }
+
+  /** Whether the data held was asked for at the chart's present width. */
+  get sized(): boolean {
+    return this.el.dataset.width === String(this.buckets);
   }
 
   /** Show [t0, t1] (s) of the data held (until the owner feeds that window's data). */
@@ -116,7 +131,7 @@ export class BandChart {
   }
 
   /** A drag across the plot ended: zoom to its span (the selection is cleared; the owner zooms every chart). */
-  private selected(u: uPlot, zoom: ZoomHandlers): void {
+  private selected(u: uPlot, zoom: ChartHandlers): void {
     const { left, width } = u.select;
     if (width < MIN_DRAG_PX) return;
     const t0 = u.posToVal(left, "x");

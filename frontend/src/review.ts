@@ -1,8 +1,9 @@
-// One flight's review (#/flights/<id>): its summary, the timeline and the plots, the plots' cursors at the
-// timeline's time.
+// One flight's review (#/flights/<id>): its summary, the timeline with the flight's events marked and the
+// plots, the plots' cursors at the timeline's time.
 
 import { fetchFlight, problemText } from "./api";
 import { byId } from "./dom";
+import { markEvents } from "./eventmarks";
 import { flightFields, tagsText } from "./flightformat";
 import { fixed } from "./format";
 import { ReviewPlots } from "./reviewplots";
@@ -30,6 +31,9 @@ export class FlightReview {
     this.showError("");
     this.title.textContent = `flight ${id}`;
     this.summary.replaceChildren();
+    byId("review-events").replaceChildren();
+    this.plots.clear();
+    this.timeline.setRange(0, 0); // (stops playing)
     try {
       const flight = await fetchFlight(id);
       if (opened !== this.opened) return;
@@ -38,6 +42,7 @@ export class FlightReview {
       if (opened !== this.opened) return;
       if (span == null) throw new Error(`flight ${id} has no series to plot`);
       this.timeline.setRange(span.t0, span.t1);
+      markEvents(byId("review-events"), flight.events, span.t0, span.t1, (t) => this.timeline.seek(t));
       this.root.dataset.state = "ready";
     } catch (e) {
       if (opened !== this.opened) return;

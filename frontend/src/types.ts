@@ -279,10 +279,20 @@ export interface Flight {
   max_alt_amsl_m: number | null;
   gps_fixes: number;
   modes: { mode?: string; [key: string]: unknown }[] | null;
-  events: { [key: string]: unknown }[];
+  events: FlightEvent[];
   notes: string;
   tags: string[];
   imported_at: string;
+}
+
+/** A flight's event (backend/flights/summary.py): t s of the log's time; kind "text" (a STATUSTEXT of warning
+ * severity or worse), "reboot", "height_source" (``to``: the new source), ... */
+export interface FlightEvent {
+  t: number;
+  kind: string;
+  severity?: number;
+  text?: string;
+  to?: string;
 }
 
 /** PATCH /api/flights/{id}: a field left out is unchanged. */

@@ -55,6 +55,8 @@ def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page
     page.wait_for_function(log_entry("mode FBWA", ["failed"]), timeout=RESULT_TIMEOUT_MS)
     assert "no such mode" in page.locator("#command-log li", has_text="mode FBWA").first.text_content()
 
+    # the demo's vehicle waits on the ground, disarmed, for its first seconds: the refusal below needs it flying
+    page.wait_for_function("document.querySelector('#armed').textContent === 'ARMED'", timeout=RESULT_TIMEOUT_MS)
     page.click("#cal-gyro")  # dismissed: nothing is sent
     page.click("#cal-gyro")  # accepted: the demo vehicle flies (armed), so the station refuses it with the reason
     page.wait_for_function("document.querySelector('#command-error').dataset.kind === 'error'"

@@ -44,6 +44,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
 
+from backend.link.scratch import process_running
 from backend.link.tlog_columns import KIND_BAD, read_tlog
 
 log = logging.getLogger(__name__)
@@ -251,15 +252,7 @@ def recording_open(path: Path) -> bool:
         pid = int(path.with_name(path.name + MARKER_SUFFIX).read_text().strip() or 0)
     except (OSError, ValueError):
         return False
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process
-        return True
-    return True
+    return pid > 0 and process_running(pid)
 
 
 __all__ = ["MARKER_SUFFIX", "RecorderSettings", "RecordingStatus", "TlogRecorder", "complete_length",

@@ -35,7 +35,8 @@ def scratch_path(directory: Path, suffix: str = "", hidden: bool = False) -> Pat
     return directory / f"{'.' if hidden else ''}{PREFIX}{os.getpid()}-{secrets.token_hex(8)}{suffix}"
 
 
-def _running(pid: int) -> bool:
+def process_running(pid: int) -> bool:
+    """Whether process ``pid`` exists (another user's counts)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -53,10 +54,10 @@ def remove_stale(directory: Path) -> list[Path]:
     removed = []
     for entry in os.scandir(directory):
         match = NAME_PATTERN.match(entry.name)
-        if match is not None and entry.is_file(follow_symlinks=False) and not _running(int(match.group(1))):
+        if match is not None and entry.is_file(follow_symlinks=False) and not process_running(int(match.group(1))):
             Path(entry.path).unlink(missing_ok=True)
             removed.append(Path(entry.path))
     return removed
 
 
-__all__ = ["PREFIX", "default_temp_dir", "remove_stale", "scratch_path"]
+__all__ = ["PREFIX", "default_temp_dir", "process_running", "remove_stale", "scratch_path"]

@@ -31,6 +31,7 @@ from backend.link.log_process import read_log_isolated  # noqa: E402
 from backend.link.logs import ReadLimits  # noqa: E402
 from estimators.geodesy import lla_to_ned  # noqa: E402
 from tests.backend.test_library import write_sim_tlog  # noqa: E402
+from tests.chromium import CHROMIUM, CHROMIUM_ARGS, chromium_skip_reason  # noqa: E402
 from tests.conftest import REPO_ROOT  # noqa: E402
 
 KML_NS = {"k": "http://www.opengis.net/kml/2.2", "gx": "http://www.google.com/kml/ext/2.2"}
@@ -42,9 +43,6 @@ TRACKS = ["ours", "onboard", "gps"]
 FIX_DEG = 1e-7  # deg: a fix as written (8 decimals) against the log's own (1e-7 deg integers)
 NED_ATOL = 0.01  # m: a track point placed back in NED against the stored state (8 decimals of a degree ~ 1 mm)
 CSV_RTOL = 1e-8  # the CSV's 9 significant digits
-CHROMIUM = Path(os.environ.get("WINGBEAT_CHROMIUM", "/usr/bin/chromium"))
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run", "--disable-quic"]
 
 
 # --------------------------------------------------------------------------- independent reference
@@ -208,17 +206,6 @@ def test_log_is_the_original_bytes(case, library, tmp_path):
 
 
 # --------------------------------------------------------------------------- HTML in Chromium, network off
-def chromium_skip_reason() -> str | None:
-    """Why Chromium cannot be driven here, or None (as tests/browser/conftest.py: never a browser download)."""
-    if not CHROMIUM.is_file():
-        return f"{CHROMIUM} is absent (`make test` installs Debian's chromium; no browser is downloaded)"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "the Python package playwright is not installed (pip install -e '.[dev]')"
-    return None
-
-
 @pytest.fixture(scope="module")
 def browser():
     reason = chromium_skip_reason()

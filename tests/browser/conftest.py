@@ -8,31 +8,23 @@ Every test here skips, with the reason, when Chromium, Playwright or the dashboa
 
 from __future__ import annotations
 
-import os
 import re
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
+from tests.chromium import CHROMIUM, CHROMIUM_ARGS, chromium_skip_reason
 from tests.servers import ARTIFACTS, REPO_ROOT, DemoServer, ServeServer, free_tcp_port, free_udp_port
 
 __all__ = ["ARTIFACTS", "DemoServer", "ServeServer", "free_tcp_port", "free_udp_port"]
 
-CHROMIUM = Path(os.environ.get("WINGBEAT_CHROMIUM", "/usr/bin/chromium"))
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run", "--disable-quic"]
 DASHBOARD_INDEX = REPO_ROOT / "frontend" / "dist" / "index.html"
 
 
 def skip_reason() -> str | None:
     """Why the browser tests cannot run here, or None."""
-    if not CHROMIUM.is_file():
-        return f"{CHROMIUM} is absent (`make test` installs Debian's chromium; no browser is downloaded)"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "the Python package playwright is not installed (pip install -e '.[dev]')"
+    if (reason := chromium_skip_reason()) is not None:
+        return reason
     if not DASHBOARD_INDEX.is_file():
         return f"{DASHBOARD_INDEX} is not built (`make test` or `npm ci && npm run build` in frontend/)"
     return None

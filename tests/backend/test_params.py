@@ -102,7 +102,9 @@ def test_one_set_per_parameter_at_a_time(static):
 def test_thirty_percent_loss_both_ways_list_batch_and_arming_complete(static):
     """The issue's bar: with 30 % of packets dropped each way, the list completes (its gaps read by index), a
     calibration upload completes with every value read back equal, and arming completes through retries."""
-    with rig(static, CommandSettings(retry_interval=0.5), lost_after=10.0, first_only=False,
+    # a round trip gets through with p = 0.7 x 0.7 = 0.49: 4 attempts (the default 3 retries) all fail 7 % of the
+    # time (a loaded run saw it); 9 attempts 0.2 %, sent within the 4.5 s the simulator takes them as retries
+    with rig(static, CommandSettings(retry_interval=0.5, retries=8), lost_after=10.0, first_only=False,
              drop_up=random_loss(LOSS, 1), drop_down=random_loss(LOSS, 2),
              params=ParamSettings(retries=20)) as r:
         r.params.request_list()

@@ -350,7 +350,8 @@ def report_html(flight: Flight, states: dict[str, np.ndarray], metrics: dict, lo
 
     _sub(body, "h2", "Modes")
     if flight.modes:
-        _table(body, ("t (s)", "mode"), [(m.get("t"), m.get("mode", m)) for m in flight.modes], "modes")
+        _table(body, ("start (s)", "end (s)", "mode", "duration (s)"),
+               [(m["start"], m["end"], m["mode"], m["duration_s"]) for m in flight.modes], "modes")
     else:
         _sub(body, "p", "The log's mode history is not known.")
     _sub(body, "h2", "Events")

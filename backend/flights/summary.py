@@ -11,11 +11,14 @@ into a :class:`FlightSummary`; it reads only what the log carries and invents no
   above mean sea level). None without a fix.
 * start_utc - ISO 8601 UTC of the first packet of a .tlog (the 8-byte big-endian microseconds of arrival
   that lead every .tlog packet); None for DataFlash and ULog (the reader keeps no GPS date).
-* modes - None: :class:`~backend.link.logs.FlightLog` keeps no mode history (its HEARTBEATs give the vehicle's
-  identity only), so the flight's modes are not known here.
+* modes - the modes flown (``FlightLog.modes``: a MAVLink log's HEARTBEATs, a DataFlash log's MODE records):
+  one dict per stretch in one mode, ``{"mode": name, "custom_mode", "start", "end", "duration_s"}`` (s, the
+  log's boot clock; a stretch ends where the next begins, the last at the log's last IMU sample; names from
+  pymavlink's ArduPilot tables, else "mode N"). None when the log shows no mode (ULog: not read yet).
 * events - time-ordered dicts with ``t`` (s, the log's boot clock) and ``kind``: "text" (a STATUSTEXT /
   logged message of severity WARNING or worse: ``severity`` MAV_SEVERITY, ``text``), "reboot" (the last
-  message before a reboot), "height_source" (our estimate switched its height source ``to``).
+  message before a reboot), "height_source" (our estimate switched its height source ``to``), "armed" /
+  "disarmed" (``FlightLog.arming``: the first HEARTBEAT showing it, DataFlash EV / ARM).
 * calibration - the sensor calibration parameters in force (the last value of each: ArduPilot
   COMPASS_OFS*/DIA*/ODI*/MOT*, INS_ACC*/GYR* offsets and scales; PX4 CAL_*), by name.
 """
@@ -32,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.analysis import Analysis
+from backend.link.decode import mode_table
 from backend.link.logs import FlightLog
 from estimators.geodesy import lla_to_ned
 
@@ -88,6 +92,26 @@ def tlog_start_utc(path: Path, compressed: bool) -> str | None:
     return dt.datetime.fromtimestamp(us / 1e6, dt.UTC).isoformat().replace("+00:00", "Z")
 
 
+def flight_modes(log: FlightLog) -> list[dict] | None:
+    """The modes flown (module docstring), None when the log shows none."""
+    if not log.modes:
+        return None
+    names = mode_table(log.vehicle.autopilot, log.vehicle.mav_type)
+    end = float(log.sensors.imu_t[-1]) if log.sensors.imu_t.size else log.modes[-1].t
+    spans = []
+    for k, change in enumerate(log.modes):
+        stop = log.modes[k + 1].t if k + 1 < len(log.modes) else max(end, change.t)
+        spans.append({"mode": names.get(change.custom_mode, f"mode {change.custom_mode}"),
+                      "custom_mode": change.custom_mode, "start": change.t, "end": stop,
+                      "duration_s": stop - change.t})
+    return spans
+
+
+def arming_events(log: FlightLog) -> list[dict]:
+    """"armed" / "disarmed" events, one per change of ``log.arming``."""
+    return [{"t": a.t, "kind": "armed" if a.armed else "disarmed"} for a in log.arming]
+
+
 def flight_events(log: FlightLog, analysis: Analysis) -> list[dict]:
     """The flight's events (module docstring), by time."""
     events = [{"t": s.t, "kind": "text", "severity": s.severity, "text": s.text} for s in log.status
@@ -95,6 +119,7 @@ def flight_events(log: FlightLog, analysis: Analysis) -> list[dict]:
     events += [{"t": t, "kind": "reboot"} for t in log.reboots]
     events += [{"t": s["t"], "kind": "height_source", "to": s["to"]}
                for s in analysis.metrics["height_source_switches"]]
+    events += arming_events(log)
     return sorted(events, key=lambda e: e["t"])
 
 
@@ -108,10 +133,12 @@ def summarize(log: FlightLog, analysis: Analysis) -> FlightSummary:
         mav_type=log.vehicle.mav_type, autopilot=log.vehicle.autopilot, firmware=log.vehicle.firmware,
         start_utc=start, duration_s=log.duration, distance_m=path_length_m(lla),
         max_alt_m=float(lla[:, 2].max() - lla[0, 2]) if has_fix else None,
-        max_alt_amsl_m=float(lla[:, 2].max()) if has_fix else None, gps_fixes=int(lla.shape[0]), modes=None,
+        max_alt_amsl_m=float(lla[:, 2].max()) if has_fix else None, gps_fixes=int(lla.shape[0]),
+        modes=flight_modes(log),
         events=flight_events(log, analysis),
         calibration={k: v for k, v in sorted(log.params.items()) if CALIBRATION_PARAMS.match(k)},
         note=log.note)
 
 
-__all__ = ["FlightSummary", "flight_events", "path_length_m", "summarize", "tlog_start_utc"]
+__all__ = ["FlightSummary", "arming_events", "flight_events", "flight_modes", "path_length_m", "summarize",
+           "tlog_start_utc"]

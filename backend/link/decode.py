@@ -66,6 +66,7 @@ ahead of) the clock, else the clock reading is (0 before a fix, or Unix time on 
 from __future__ import annotations
 
 import math
+import numbers
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
@@ -270,6 +271,23 @@ class MagCalReport:
 
 
 @dataclass(frozen=True, slots=True)
+class ModeChange:
+    """The vehicle entered its autopilot's mode number ``custom_mode`` at ``t`` s (DataFlash MODE; a MAVLink
+    log's modes come from its HEARTBEATs)."""
+
+    t: float
+    custom_mode: int
+
+
+@dataclass(frozen=True, slots=True)
+class ArmingChange:
+    """The vehicle armed (``armed`` True) or disarmed at ``t`` s (DataFlash EV 10 / 11 or ARM)."""
+
+    t: float
+    armed: bool
+
+
+@dataclass(frozen=True, slots=True)
 class VehicleTag:
     """The records after this one, up to the next tag, are of the vehicle with system id ``sysid``.
 
@@ -282,7 +300,8 @@ class VehicleTag:
 
 
 Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
-          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport | VehicleTag | Reboot)
+          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport | VehicleTag | Reboot | ModeChange
+          | ArmingChange)
 
 
 # --------------------------------------------------------------------------- modes
@@ -927,6 +946,9 @@ EKF_SOURCES = ("XKF1", "NKF1", "EKF1")  # EKF3, EKF2, the old EKF: position/velo
 EKF_OF_AHRS_TYPE = {2: "NKF1", 3: "XKF1"}  # AHRS_EKF_TYPE -> the EKF the vehicle flies on
 
 
+DATAFLASH_ARMING_EVENTS = {10: True, 11: False}  # ArduPilot LogEvent ARMED, DISARMED
+
+
 class DataflashDecoder:
     """ArduPilot DataFlash (.bin) messages from pymavlink's DFReader -> records.
 
@@ -936,11 +958,13 @@ class DataflashDecoder:
     which is used. Records without a time field (old PARM, MSG) take the latest time seen (0 before any).
     The onboard local estimate is the EKF named by AHRS_EKF_TYPE when that parameter precedes it, else
     the first of EKF_SOURCES seen. A GPS record waits for its GPA record (same TimeUS, HAcc/VAcc/SAcc in
-    m, m, m/s) once the log has shown it writes them; call :meth:`finish` at the end of the log.
+    m, m, m/s) once the log has shown it writes them; call :meth:`finish` at the end of the log. MODE gives
+    :class:`ModeChange` (its ModeNum, else Mode), EV 10 / 11 and ARM give :class:`ArmingChange`.
     MagX/Y/Z are the corrected field (module docstring): the logged OfsX/Y/Z are not applied again.
     """
 
-    MESSAGE_TYPES = ("IMU", "MAG", "BARO", "GPS", "GPA", "ATT", "AHR2", *EKF_SOURCES, "SIM", "SIM2", "PARM", "MSG")
+    MESSAGE_TYPES = ("IMU", "MAG", "BARO", "GPS", "GPA", "ATT", "AHR2", *EKF_SOURCES, "SIM", "SIM2", "PARM", "MSG",
+                     "MODE", "EV", "ARM")
 
     def __init__(self, settings: DataflashDecoderSettings = DataflashDecoderSettings()) -> None:
         self.settings = settings
@@ -954,6 +978,7 @@ class DataflashDecoder:
             "IMU": self._imu, "MAG": self._mag, "BARO": self._baro, "GPS": self._gps, "GPA": self._gpa,
             "ATT": self._attitude, "AHR2": self._attitude, **{name: self._ekf for name in EKF_SOURCES},
             "SIM": self._sim, "SIM2": self._sim2, "PARM": self._parm, "MSG": self._msg,
+            "MODE": self._mode, "EV": self._event, "ARM": self._arm,
         }
 
     def decode(self, msg: Any) -> list[Record]:
@@ -1069,6 +1094,21 @@ class DataflashDecoder:
 
     def _msg(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         self._gate.admit(out, "text", StatusText(t, None, str(msg.Message)), ordered=False)
+
+    def _mode(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        number = getattr(msg, "ModeNum", getattr(msg, "Mode", None))
+        if isinstance(number, numbers.Real) and math.isfinite(number):  # (numpy's too: the columnar reader's)
+            self._gate.admit(out, "mode", ModeChange(t, int(number)), ordered=False)
+        else:
+            self._gate.reject("mode", "no_mode_number")
+
+    def _event(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        armed = DATAFLASH_ARMING_EVENTS.get(int(getattr(msg, "Id", -1)))
+        if armed is not None:
+            self._gate.admit(out, "arming", ArmingChange(t, armed), ordered=False)
+
+    def _arm(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        self._gate.admit(out, "arming", ArmingChange(t, bool(msg.ArmState)), ordered=False)
 
 
 # --------------------------------------------------------------------------- ULog
@@ -1189,8 +1229,9 @@ def ulog_firmware(ulog: Any) -> str:
     return text
 
 
-__all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "CommandAck", "DataflashDecoder",
-           "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE", "MagCalProgress", "MagCalReport",
-           "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter", "OnboardAttitude", "OnboardLocal",
-           "OnboardPosition", "Parameter", "Reboot", "Record", "StatusText", "TruthState", "UlogDecoder", "VehicleTag",
-           "firmware_family", "imu_instance", "is_initialising", "mavlink", "mode_table", "ulog_firmware"]
+__all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "ArmingChange", "CommandAck",
+           "DataflashDecoder", "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE",
+           "MagCalProgress", "MagCalReport", "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter",
+           "ModeChange", "OnboardAttitude", "OnboardLocal", "OnboardPosition", "Parameter", "Reboot", "Record",
+           "StatusText", "TruthState", "UlogDecoder", "VehicleTag", "firmware_family", "imu_instance",
+           "is_initialising", "mavlink", "mode_table", "ulog_firmware"]

@@ -56,6 +56,7 @@ from backend.link.columnar import Block, ColumnarDataflashDecoder, ColumnarMavli
 from backend.link.decode import (
     AUTOPILOT_ARDUPILOT,
     AUTOPILOT_PX4,
+    ArmingChange,
     CommandAck,
     DataflashDecoder,
     Declination,
@@ -63,6 +64,7 @@ from backend.link.decode import (
     MagCalProgress,
     MagCalReport,
     MavlinkDecoder,
+    ModeChange,
     OnboardAttitude,
     OnboardLocal,
     OnboardPosition,
@@ -172,7 +174,10 @@ class FlightLog:
     None if absent or if COMPASS_AUTODEC computed it onboard without logging it (COMPASS_DEC 0);
     params: the last value of every parameter; sysids: every MAVLink system id seen; messages: count by
     message type (DataFlash: every type in the file; ULog: the topics read); rejected: records dropped by
-    the decoders, by "stream:reason"; reboots: times (s) of the last message before each reboot.
+    the decoders, by "stream:reason"; reboots: times (s) of the last message before each reboot;
+    modes: the vehicle's mode changes in time order (the first is the mode it started in: a MAVLink log's from
+    its HEARTBEATs' custom_mode, a DataFlash log's MODE records; none from ULog yet); arming: its arming
+    changes (HEARTBEAT armed flag; DataFlash EV / ARM), a repeat of the same state left out.
     """
 
     source: Path
@@ -191,6 +196,8 @@ class FlightLog:
     reboots: list[float]
     truncated_at: int | None = None
     note: str | None = None
+    modes: list[ModeChange] = field(default_factory=list)
+    arming: list[ArmingChange] = field(default_factory=list)
 
     @property
     def duration(self) -> float:
@@ -238,6 +245,9 @@ class _Assembler:
         self.params: dict[str, float] = {}
         self.declinations: dict[str, float] = {}  # rad, by the message or parameter that gave it
         self.status: list[StatusText] = []
+        self.heartbeats: list[Heartbeat] = []
+        self.modes: list[ModeChange] = []
+        self.arming: list[ArmingChange] = []
         self.blocks: dict[str, Block] = {}
         self._add: dict[type, Callable[[Any], None]] = {
             ImuSample: self.imu.append, MagSample: self.mag.append, BaroSample: self.baro.append,
@@ -245,10 +255,11 @@ class _Assembler:
             OnboardAttitude: lambda r: self.attitude.setdefault(r.source, []).append(r),
             OnboardPosition: self.position.append, OnboardLocal: self.local.append, TruthState: self.truth.append,
             Parameter: self._parameter, Declination: self._declination, StatusText: self.status.append,
-            Heartbeat: lambda r: None,  # the vehicle's identity comes from the decoder
+            Heartbeat: self.heartbeats.append,  # modes and arming (the vehicle's identity comes from the decoder)
             Reboot: lambda r: None,  # the decoder keeps one time base across it; the batch pipeline re-anchors
             # answers to a GCS's commands (a tlog keeps them): not part of the flight's data
             CommandAck: lambda r: None, MagCalProgress: lambda r: None, MagCalReport: lambda r: None,
+            ModeChange: self.modes.append, ArmingChange: self.arming.append,
         }
 
     def add(self, records: Iterable[Record]) -> None:
@@ -367,6 +378,17 @@ class _Assembler:
             cols.local_t, cols.local_source = local.t, local.source
             cols.pos_ned, cols.vel_ned = local.values["pos"], local.values["vel"]
         return cols
+
+    def mode_history(self, sysid: int | None) -> tuple[list[ModeChange], list[ArmingChange]]:
+        """The changes of mode and of arming (FlightLog ``modes``, ``arming``): the DataFlash records, or those
+        the HEARTBEATs of vehicle ``sysid`` show, in time order; repeats of one state left out."""
+        modes, arming = sorted(self.modes, key=lambda m: m.t), sorted(self.arming, key=lambda a: a.t)
+        for hb in (h for h in self.heartbeats if h.sysid == sysid):
+            modes.append(ModeChange(hb.t, hb.custom_mode))
+            arming.append(ArmingChange(hb.t, hb.armed))
+        kept_modes = [m for k, m in enumerate(modes) if k == 0 or m.custom_mode != modes[k - 1].custom_mode]
+        kept_arming = [a for k, a in enumerate(arming) if a.armed != (arming[k - 1].armed if k else False)]
+        return kept_modes, kept_arming
 
     def firmware(self) -> str | None:
         return next((s.text for s in self.status if FIRMWARE_PATTERN.match(s.text)), None)
@@ -700,11 +722,13 @@ def read_log(path: str | Path, progress: Progress | None = None, reference: bool
         truncated_at = unpacked  # the decompressed stream ends at a message boundary, by chance
     if progress is not None:
         progress(1.0)
+    modes, arming = asm.mode_history(read.vehicle.sysid)
     return FlightLog(
         source=path, format=kind, compressed=compressed, sensors=asm.sensors(), onboard=asm.onboard(),
         truth=asm.truth_columns(), declination=asm.declination(), params=asm.params, sysids=read.sysids,
         vehicle=read.vehicle, messages=read.messages, rejected=read.rejected, status=asm.status,
-        reboots=read.reboots, truncated_at=truncated_at, note="; ".join(notes) or None)
+        reboots=read.reboots, truncated_at=truncated_at, note="; ".join(notes) or None,
+        modes=modes, arming=arming)
 
 
 __all__ = ["ATTITUDE_PREFERENCE", "FlightLog", "LogError", "ReadLimits", "StateColumns", "VehicleInfo", "read_log"]

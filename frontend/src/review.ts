@@ -3,7 +3,7 @@
 
 import { fetchFlight, problemText } from "./api";
 import { byId } from "./dom";
-import { markEvents } from "./eventmarks";
+import { markEvents, markModes } from "./eventmarks";
 import { flightFields, tagsText } from "./flightformat";
 import { fixed } from "./format";
 import { ReviewPlots } from "./reviewplots";
@@ -32,6 +32,7 @@ export class FlightReview {
     this.title.textContent = `flight ${id}`;
     this.summary.replaceChildren();
     byId("review-events").replaceChildren();
+    byId("review-modes").replaceChildren();
     this.plots.clear();
     this.timeline.setRange(0, 0); // (stops playing)
     try {
@@ -43,6 +44,7 @@ export class FlightReview {
       if (span == null) throw new Error(`flight ${id} has no series to plot`);
       this.timeline.setRange(span.t0, span.t1);
       markEvents(byId("review-events"), flight.events, span.t0, span.t1, (t) => this.timeline.seek(t));
+      markModes(byId("review-modes"), flight.modes ?? [], span.t0, span.t1, (t) => this.timeline.seek(t));
       this.root.dataset.state = "ready";
     } catch (e) {
       if (opened !== this.opened) return;

@@ -278,7 +278,7 @@ export interface Flight {
   max_alt_m: number | null;
   max_alt_amsl_m: number | null;
   gps_fixes: number;
-  modes: { mode?: string; [key: string]: unknown }[] | null;
+  modes: FlightMode[] | null;
   events: FlightEvent[];
   notes: string;
   tags: string[];
@@ -287,6 +287,15 @@ export interface Flight {
 
 /** A flight's event (backend/flights/summary.py): t s of the log's time; kind "text" (a STATUSTEXT of warning
  * severity or worse), "reboot", "height_source" (``to``: the new source), ... */
+/** One stretch of a flight in one mode (backend/flights/summary.py): times in s of the log's clock. */
+export interface FlightMode {
+  mode: string;
+  custom_mode: number;
+  start: number;
+  end: number;
+  duration_s: number;
+}
+
 export interface FlightEvent {
   t: number;
   kind: string;

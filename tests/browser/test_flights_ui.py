@@ -138,6 +138,12 @@ def test_import_review_edit_delete(server: ServeServer, page, sim_tlog: Path, tm
     if inside:
         page.click("#review-events .event-mark >> nth=0")
         cursors_at(page, inside[0])
+    # the modes flown are bands under the timeline (the simulated autopilot's HEARTBEATs); a click seeks to one
+    modes = [m for m in flight["modes"] if m["end"] >= t0 and m["start"] <= t1]
+    assert modes and page.get_attribute("#review-modes", "data-modes") == str(len(modes))
+    assert page.text_content("#review-modes .mode-band >> nth=0") == modes[0]["mode"]
+    page.click(f"#review-modes .mode-band >> nth={len(modes) - 1}")
+    cursors_at(page, max(modes[-1]["start"], t0))
     # play: the time moves on (every plot's cursor with it), pause: it stays
     page.click("#review-play")
     wait_js(page, "t => Number(document.querySelector('#review-timeline').dataset.t) > t + 0.5", t_typed)

@@ -33,7 +33,7 @@ from backend.vehicle_types import pipeline_settings_for
 from estimators.geodesy import lla_to_ned
 from estimators.metrics import attitude_rmse, euler_rmse
 from estimators.pipeline import PipelineSettings, StateTrack, run_pipeline
-from estimators.position import HEIGHT_SOURCES
+from estimators.position import HEIGHT_SOURCES, SOURCE_NAMES
 
 MAX_AGE = 1.0  # s: a reference sample older than this at one of our times counts as absent
 STATE_NAMES = ("qw", "qx", "qy", "qz", "pos_n", "pos_e", "pos_d", "vel_n", "vel_e", "vel_d")
@@ -168,10 +168,27 @@ class Analysis:
     gps_ned: np.ndarray
 
 
-def analyze_log(log: FlightLog) -> Analysis:
+def innovation_summary(track: StateTrack) -> dict[str, dict]:
+    """The position filter's innovation consistency per measurement component (``SOURCE_NAMES``: gps_n,
+    gps_e, gps_d, gps_vd, baro): {"mean_nis" (dimensionless; about ``dim`` for a filter whose R and Q match
+    the data), "dim", "samples", "rejected" (fraction of those not fused)}. Check-only rows (baro while the
+    height source is GPS: infinite test ratio) are left out. Components never fused are absent."""
+    innovations = track.position.innovations
+    out: dict[str, dict] = {}
+    for code, name in enumerate(SOURCE_NAMES):
+        rows = (innovations.source == code) & np.isfinite(innovations.nis) & np.isfinite(innovations.test_ratio)
+        if rows.any():
+            out[name] = {"mean_nis": float(np.mean(innovations.nis[rows])),
+                         "dim": int(np.max(innovations.dim[rows])), "samples": int(rows.sum()),
+                         "rejected": float(np.mean(~innovations.accepted[rows]))}
+    return out
+
+
+def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Analysis:
     """Run the pipeline over a flight log already read, beside its onboard estimate (and truth); nothing is
-    written (:func:`write_analysis` writes the result)."""
-    settings = settings_for(log)
+    written (:func:`write_analysis` writes the result). settings: the pipeline's (a re-estimation's), by
+    default the vehicle's (:func:`settings_for`)."""
+    settings = settings_for(log) if settings is None else settings
     track = run_pipeline(log.sensors, settings)
     onboard = reference_at(log.onboard, track.t, track.origin_lla, track.pos_ned)
     columns: dict[str, np.ndarray] = {"t": track.t}
@@ -197,6 +214,7 @@ def analyze_log(log: FlightLog) -> Analysis:
         "rejected_samples": log.rejected, "truncated_at": log.truncated_at, "note": log.note,
         "warnings": data_warnings(log, settings),
         "vs_onboard": compare(track, onboard),
+        "nis": innovation_summary(track),
     }
     estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
     if log.truth is not None:

@@ -16,7 +16,11 @@ Layout under ``data_dir``:
 * ``series/flight_id=<id>/states.parquet`` - the states table of :func:`backend.analysis.analyze_log` (ours
   and the onboard estimate at our times: the columns of ``wingbeat analyze``'s states.csv) and
   ``metrics.json`` beside it. The hive layout lets DuckDB, Spark or any Arrow engine read the whole archive
-  with ``flight_id`` as a column.
+  with ``flight_id`` as a column. This is the import's analysis: run 0 of the flight.
+* ``series/flight_id=<id>/run=<run_id>/states.parquet`` and ``metrics.json`` - a re-estimation of the flight
+  with other settings (:meth:`FlightLibrary.add_run`), one row of the ``runs`` table each (id, flight_id,
+  created UTC, settings: the overrides as given, metrics, seconds, state "done" | "failed", message). Run ids
+  are unique across flights and never reused; 0 is the import's analysis.
 
 An import is all or nothing. The log is read by ``reader`` (by default in a killable child process under
 memory and decompression limits: :func:`backend.link.log_process.read_log_isolated`), analysed, its series
@@ -25,8 +29,8 @@ and the temporary names renamed into place in one write transaction. A file that
 :class:`ImportRefused` (naming the file and what was wrong) after removing whatever it had written. A log cut
 short is imported with what it holds (``note`` says where it was cut): a crash-left recording is one.
 
-Import and analysis take seconds: call them off a request thread. Each call opens its own SQLite connection,
-so one library may be used from several threads, and the server and the CLI may share a data directory.
+Import, analysis and re-estimation take seconds: call them off a request thread. Each call opens its own SQLite
+connection, so one library may be used from several threads, and the server and the CLI may share a data directory.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import json
 import os
 import shutil
 import sqlite3
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -47,12 +52,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from backend.analysis import analyze_log
+from backend.analysis import analyze_log, settings_for
 from backend.config import MIB, Settings
+from backend.flights.settings_schema import settings_from
 from backend.flights.summary import summarize
 from backend.link.log_process import LogReader, read_log_isolated
 from backend.link.logs import FlightLog, LogError, ReadLimits
 from backend.tables import write_json, write_parquet
+from backend.vehicle_types import pipeline_settings_for
+from estimators.pipeline import PipelineSettings
 
 Progress = Callable[[float], None]
 Source = Literal["recorded", "imported"]
@@ -62,6 +70,8 @@ STALE_TEMP_S = 6 * 3600.0  # s: a temporary name older than this was left by a p
 HASH_CHUNK = 1 << 20  # bytes read at a time while hashing or copying
 BUSY_TIMEOUT_MS = 30_000  # another process's write transaction is waited for this long
 READ_SHARE = 0.6  # of an import's progress bar: reading the log; the rest is the analysis and the writes
+RUN_READ_SHARE = 0.5  # of a run's progress bar: reading the log again (when it is not the one kept in memory)
+RUN_ESTIMATE_SHARE = 0.9  # ... up to the end of the estimation; the rest is the writes
 
 MIGRATIONS: tuple[str, ...] = (
     """
@@ -93,10 +103,26 @@ MIGRATIONS: tuple[str, ...] = (
         imported_at TEXT NOT NULL
     );
     """,
+    """
+    CREATE TABLE runs (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        flight_id INTEGER NOT NULL REFERENCES flights (id),
+        created TEXT NOT NULL,
+        settings TEXT NOT NULL,
+        metrics TEXT,
+        seconds REAL,
+        state TEXT NOT NULL CHECK (state IN ('done', 'failed')),
+        message TEXT
+    );
+    CREATE INDEX runs_by_flight ON runs (flight_id);
+    """,
 )
 """The schema, one script per version: version n is reached by applying ``MIGRATIONS[:n]`` in order (never
 edit one that shipped; append). Statements are separated by ";" (none inside a literal)."""
 JSON_COLUMNS = ("modes", "events", "calibration", "tags")
+
+
+RunState = Literal["done", "failed"]
 
 
 class ImportRefused(ValueError):
@@ -156,6 +182,36 @@ class Flight:
         return out
 
 
+class RunNotFound(KeyError):
+    """No run with that id of that flight (args: flight id, run id)."""
+
+    def __str__(self) -> str:
+        return f"no run {self.args[1]} of flight {self.args[0]}"
+
+
+@dataclass(frozen=True, slots=True)
+class Run:
+    """One estimation of a flight: run 0 is the import's analysis, the others re-estimations with other
+    settings. settings: the overrides of the vehicle's settings (``{}`` for run 0; the form:
+    :mod:`backend.flights.settings_schema`); metrics: the ``metrics.json`` of
+    :func:`backend.analysis.analyze_log` (None for a failed run); seconds: s of wall time the run took (reading
+    the log again if it had to, estimating, writing; None for run 0); created: UTC ISO 8601; state "done" or
+    "failed" (message: why)."""
+
+    id: int
+    flight_id: int
+    created: str
+    settings: dict[str, Any]
+    metrics: dict[str, Any] | None
+    seconds: float | None
+    state: RunState
+    message: str | None
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict of every field (metrics may hold NaN: see :func:`finite_json`)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
 @dataclass(frozen=True, slots=True)
 class ImportResult:
     """The outcome of an import: the flight added, or the one already in the library with the same bytes."""
@@ -196,6 +252,21 @@ def _copy_hashing(src: Path, dst: Path) -> str:
     return digest.hexdigest()
 
 
+def _utc_now() -> str:
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` (nested dicts, lists, numbers) with every non-finite float as None: strict JSON."""
+    if isinstance(value, float):
+        return value if value == value and value not in (float("inf"), float("-inf")) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    return value
+
+
 def _remove(path: Path) -> None:
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path, ignore_errors=True)
@@ -219,6 +290,10 @@ class FlightLibrary:
         self.series_root = self.data_dir / "series"
         self._reader: LogReader = reader if reader is not None else read_log_isolated
         self.max_bytes = max_bytes
+        # The log of the flight last re-estimated, kept so that another run of it does not read it again (a
+        # one-hour log takes seconds to read and ~100 MB to hold); (flight id, sha256) -> FlightLog.
+        self._kept_log: tuple[tuple[int, str], FlightLog] | None = None
+        self._kept_lock = threading.Lock()  # guards _kept_log (runs of one library from several threads)
         for d in (self.data_dir, self.imports_dir, self.series_root):
             d.mkdir(parents=True, exist_ok=True)
         self._migrate()
@@ -306,6 +381,8 @@ class FlightLibrary:
 
     def get(self, flight_id: int) -> Flight:
         """The flight ``flight_id``; FlightNotFound if there is none."""
+        if not _sql_integer(flight_id):
+            raise FlightNotFound(flight_id)
         with self._connect() as conn:
             row = conn.execute("SELECT * FROM flights WHERE id = ?", (flight_id,)).fetchone()
         if row is None:
@@ -315,6 +392,141 @@ class FlightLibrary:
     def series_dir(self, flight_id: int) -> Path:
         """The folder of a flight's derived series (``series/flight_id=<id>``)."""
         return self.series_root / f"flight_id={flight_id}"
+
+    def run_dir(self, flight_id: int, run_id: int) -> Path:
+        """The folder of a run's series: the flight's own for run 0, ``series/flight_id=<id>/run=<run_id>``."""
+        return self.series_dir(flight_id) if run_id == 0 else self.series_dir(flight_id) / f"run={run_id}"
+
+    def _run0(self, flight: Flight) -> Run:
+        path = self.series_dir(flight.id) / "metrics.json"
+        metrics = json.loads(path.read_text()) if path.is_file() else None
+        return Run(0, flight.id, flight.imported_at, {}, metrics, None, "done", "the import's analysis")
+
+    @staticmethod
+    def _run(row: sqlite3.Row) -> Run:
+        values = dict(row)
+        values["settings"] = json.loads(values["settings"])
+        values["metrics"] = None if values["metrics"] is None else json.loads(values["metrics"])
+        return Run(**values)
+
+    def list_runs(self, flight_id: int) -> list[Run]:
+        """The runs of a flight by id, run 0 (the import's analysis) first; FlightNotFound."""
+        flight = self.get(flight_id)
+        with self._connect() as conn:
+            rows = conn.execute("SELECT * FROM runs WHERE flight_id = ? ORDER BY id", (flight_id,)).fetchall()
+        return [self._run0(flight), *(self._run(r) for r in rows)]
+
+    def get_run(self, flight_id: int, run_id: int) -> Run:
+        """Run ``run_id`` of flight ``flight_id`` (0: the import's analysis); FlightNotFound, RunNotFound."""
+        flight = self.get(flight_id)
+        if run_id == 0:
+            return self._run0(flight)
+        if not _sql_integer(run_id):
+            raise RunNotFound(flight_id, run_id)
+        with self._connect() as conn:
+            row = conn.execute("SELECT * FROM runs WHERE id = ? AND flight_id = ?", (run_id, flight_id)).fetchone()
+        if row is None:
+            raise RunNotFound(flight_id, run_id)
+        return self._run(row)
+
+    def vehicle_settings(self, flight_id: int) -> PipelineSettings:
+        """The settings of the flight's vehicle type (:func:`~backend.vehicle_types.pipeline_settings_for`),
+        read without the log: a run's settings are these with the log's declination (``settings_for``) and the
+        run's overrides. FlightNotFound."""
+        return pipeline_settings_for(self.get(flight_id).mav_type)
+
+    def check_overrides(self, flight_id: int, overrides: dict[str, Any]) -> PipelineSettings:
+        """Validate a run's overrides without reading the log (on :meth:`vehicle_settings`); raises
+        SettingsError (per field), FlightNotFound."""
+        return settings_from(overrides, self.vehicle_settings(flight_id))
+
+    def _log_of(self, flight: Flight, progress: Progress | None) -> FlightLog:
+        """The flight's log: the one kept in memory if it is this flight's, else read again (and kept)."""
+        key = (flight.id, flight.sha256)
+        with self._kept_lock:
+            if self._kept_log is not None and self._kept_log[0] == key:
+                return self._kept_log[1]
+            self._kept_log = None  # (the previous flight's log is let go before the next one is read)
+        log = self._reader(flight.file, progress, None)
+        with self._kept_lock:
+            self._kept_log = (key, log)
+        return log
+
+    def add_run(self, flight_id: int, overrides: dict[str, Any], progress: Progress | None = None) -> Run:
+        """Re-estimate a flight with the vehicle's settings (:func:`~backend.analysis.settings_for`) changed by
+        ``overrides`` (:func:`~backend.flights.settings_schema.settings_from`) and keep the run: its series
+        and metrics under :meth:`run_dir` (written under a temporary name, renamed into place with the row's
+        insert) and its row. The log is read again unless it is the one of the last flight re-estimated (kept
+        in memory). progress: 0..1 as it goes. Raises SettingsError (nothing kept), FlightNotFound, LogError
+        (the kept file is gone or unreadable); a run the estimators fail on is kept as "failed" (message)."""
+        started = time.perf_counter()
+        flight = self.get(flight_id)
+        log = self._log_of(flight, _scaled(progress, 0.0, RUN_READ_SHARE))
+        read_s = time.perf_counter() - started
+        settings = settings_from(overrides, settings_for(log))
+        if progress is not None:
+            progress(RUN_READ_SHARE)
+        try:
+            analysis = analyze_log(log, settings)
+        except Exception as exc:  # settings the estimators cannot run with on this log (the log is short...)
+            why = str(exc) if isinstance(exc, ValueError) else f"the estimators failed ({type(exc).__name__}: {exc})"
+            return self._insert_run(flight_id, overrides, None, time.perf_counter() - started, "failed", why, None)
+        estimate_s = time.perf_counter() - started - read_s
+        if progress is not None:
+            progress(RUN_ESTIMATE_SHARE)
+        metrics = {**analysis.metrics, "run_timing_s": {"read": read_s, "estimate": estimate_s}}
+        token = uuid.uuid4().hex
+        series_tmp = self.series_root / f"{TEMP_PREFIX}{token}"
+        try:
+            series_tmp.mkdir()
+            write_parquet(series_tmp / "states.parquet", analysis.columns)
+            write_json(series_tmp / "metrics.json", metrics)
+            run = self._insert_run(flight_id, overrides, metrics, time.perf_counter() - started, "done", None,
+                                   series_tmp)
+        finally:
+            _remove(series_tmp)
+        if progress is not None:
+            progress(1.0)
+        return run
+
+    def _insert_run(self, flight_id: int, overrides: dict[str, Any], metrics: dict | None, seconds: float,
+                    state: RunState, message: str | None, series_tmp: Path | None) -> Run:
+        """Insert a run's row and rename its series folder into place in one write transaction."""
+        with self._connect() as conn:
+            conn.isolation_level = None
+            conn.execute("BEGIN IMMEDIATE")
+            placed: Path | None = None
+            try:
+                if conn.execute("SELECT 1 FROM flights WHERE id = ?", (flight_id,)).fetchone() is None:
+                    raise FlightNotFound(flight_id)  # deleted while it was re-estimated
+                cursor = conn.execute(
+                    "INSERT INTO runs (flight_id, created, settings, metrics, seconds, state, message) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    (flight_id, _utc_now(), json.dumps(overrides), None if metrics is None else json.dumps(metrics),
+                     seconds, state, message))
+                run_id = int(cursor.lastrowid)
+                if series_tmp is not None:
+                    placed = self.run_dir(flight_id, run_id)
+                    placed.parent.mkdir(parents=True, exist_ok=True)
+                    _remove(placed)  # a folder of this id not committed by a process that died here
+                    series_tmp.rename(placed)
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                if placed is not None:
+                    _remove(placed)
+                raise
+            return self._run(conn.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone())
+
+    def delete_run(self, flight_id: int, run_id: int) -> None:
+        """Remove a re-estimation: its row and series. Run 0 is the import's analysis: ValueError (delete the
+        flight instead); FlightNotFound, RunNotFound."""
+        if run_id == 0:
+            raise ValueError("run 0 is the import's analysis: it goes with the flight")
+        self.get_run(flight_id, run_id)
+        with self._connect() as conn, conn:
+            conn.execute("DELETE FROM runs WHERE id = ? AND flight_id = ?", (run_id, flight_id))
+        _remove(self.run_dir(flight_id, run_id))
 
     # ------------------------------------------------------------------ changes
     def update(self, flight_id: int, notes: str | None = None, tags: list[str] | None = None) -> Flight:
@@ -333,10 +545,15 @@ class FlightLibrary:
         return self.get(flight_id)
 
     def delete(self, flight_id: int) -> None:
-        """Remove a flight: its row, its series and (if imported) its copied log; a recording's file stays."""
+        """Remove a flight: its row, its runs, its series and (if imported) its copied log; a recording's file
+        stays."""
         flight = self.get(flight_id)
         with self._connect() as conn, conn:
+            conn.execute("DELETE FROM runs WHERE flight_id = ?", (flight_id,))
             conn.execute("DELETE FROM flights WHERE id = ?", (flight_id,))
+        with self._kept_lock:
+            if self._kept_log is not None and self._kept_log[0][0] == flight_id:
+                self._kept_log = None
         _remove(self.series_dir(flight_id))
         if flight.source == "imported" and flight.file.parent.resolve() == self.imports_dir.resolve():
             flight.file.unlink(missing_ok=True)
@@ -419,8 +636,7 @@ class FlightLibrary:
                         return ImportResult(existing, duplicate=True)
                     row = {**dataclasses.asdict(summary), "sha256": sha256, "source": source,
                            "file": self._stored_path(kept), "original_name": original_name, "size_bytes": size,
-                           "imported_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds").replace(
-                               "+00:00", "Z")}
+                           "imported_at": _utc_now()}
                     for name in ("modes", "events", "calibration"):
                         row[name] = None if row[name] is None else json.dumps(row[name])
                     names = ", ".join(row)
@@ -487,10 +703,37 @@ class FlightLibrary:
         return pa.Table.from_pylist(rows, schema=schema)
 
 
+COMPARED = ("attitude_deg", "euler_deg", "position_m", "velocity_rms_mps")  # of a run's metrics vs a reference
+
+
+def comparison_row(run: Run) -> dict[str, Any]:
+    """A run's line of the comparison table: its settings and seconds; ``vs_onboard`` and ``vs_truth`` (None
+    where the log has no truth): the RMSE of :func:`backend.analysis.compare` (attitude_deg total / heading /
+    inclination and euler_deg roll / pitch / yaw in degrees, position_m in m, velocity_rms_mps in m/s);
+    ``nis``: the innovation summary per measurement component (None for a run older than it);
+    ``height_source_switches``: how many times the height source switched."""
+    m = run.metrics or {}
+
+    def against(key: str) -> dict[str, Any] | None:
+        ref = m.get(key)
+        return None if ref is None else {k: ref[k] for k in COMPARED if k in ref}
+
+    switches = m.get("height_source_switches")
+    return {"run": run.id, "state": run.state, "created": run.created, "settings": run.settings,
+            "seconds": run.seconds, "periodic_correction": m.get("periodic_correction"),
+            "vs_onboard": against("vs_onboard"), "vs_truth": against("vs_truth"), "nis": m.get("nis"),
+            "height_source_switches": None if switches is None else len(switches)}
+
+
+def _sql_integer(value: int) -> bool:
+    """Whether ``value`` fits an SQLite INTEGER (a larger id from a request names no row)."""
+    return -(2**63) <= value < 2**63
+
+
 def _sql_text(path: Path) -> str:
     """A path as the body of an SQL string literal."""
     return str(path).replace("'", "''")
 
 
-__all__ = ["MIGRATIONS", "Flight", "FlightLibrary", "FlightNotFound", "ImportRefused", "ImportResult",
-           "file_sha256", "log_reader_for"]
+__all__ = ["MIGRATIONS", "Flight", "FlightLibrary", "FlightNotFound", "ImportRefused", "ImportResult", "Run",
+           "RunNotFound", "RunState", "comparison_row", "file_sha256", "finite_json", "log_reader_for"]

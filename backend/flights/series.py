@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.flights.library import FlightLibrary
+from backend.flights.library import FlightLibrary, RunNotFound
 from estimators.quaternion import angle_between, to_euler
 
 MAX_WIDTH = 10_000  # buckets of one request
@@ -115,24 +115,28 @@ class FlightSeries:
 
 
 class SeriesCache:
-    """The series of the flights last asked for (``keep`` of them), loaded once each: a plot request reads
-    no Parquet while its flight is open. Thread-safe."""
+    """The series of the flights (and runs) last asked for (``keep`` of them), loaded once each: a plot
+    request reads no Parquet while its flight is open, and plots overlaying a few runs read each once.
+    Thread-safe."""
 
     def __init__(self, library: FlightLibrary, keep: int = 4) -> None:
         self.library = library
         self.keep = keep
-        self._loaded: OrderedDict[tuple[int, str], FlightSeries] = OrderedDict()
+        self._loaded: OrderedDict[tuple[int, str, int], FlightSeries] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, flight_id: int) -> FlightSeries:
-        """Flight ``flight_id``'s series (FlightNotFound when it is not in the library)."""
+    def get(self, flight_id: int, run: int = 0) -> FlightSeries:
+        """The series of flight ``flight_id``'s run ``run`` (0: the import's analysis; FlightNotFound,
+        RunNotFound when the library has no such flight or run, or the run failed and has none)."""
         flight = self.library.get(flight_id)
-        key = (flight.id, flight.sha256)
+        if run != 0 and self.library.get_run(flight_id, run).state != "done":
+            raise RunNotFound(flight_id, run)
+        key = (flight.id, flight.sha256, run)  # (run ids are never reused: a deleted run's entry is not found)
         with self._lock:
             if key in self._loaded:
                 self._loaded.move_to_end(key)
                 return self._loaded[key]
-        series = FlightSeries.load(self.library.series_dir(flight_id) / "states.parquet")
+        series = FlightSeries.load(self.library.run_dir(flight_id, run) / "states.parquet")
         with self._lock:
             self._loaded[key] = series
             while len(self._loaded) > self.keep:

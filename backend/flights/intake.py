@@ -1,12 +1,13 @@
-"""Everything that goes into the flight library, one import at a time on one thread (off the link and request
-threads): uploads from the browser, each live session's recording as it closes, and at start the recordings a
-previous run left out.
+"""Everything that goes into the flight library, one job at a time on one thread (off the link and request
+threads): uploads from the browser, each live session's recording as it closes, at start the recordings a
+previous run left out, and the re-estimations of flights with other settings (runs).
 
     intake = LibraryIntake(library, settings.recordings_dir)
     intake.start()                                   # + the recordings a crash or a stop left out
     job = intake.submit(upload_path, name="flight.bin", remove=True)   # an upload: followed by its job
     intake.job(job.id)   # ImportJob(state="importing", progress=0.42, ...) -> "added", flight_id=7
     intake.add_recording(path)                       # the recorder's ``on_closed``
+    run = intake.submit_run(7, {"attitude": {"kp": 0.5}})   # kind "run": "running" -> "done", run_id=12
     intake.stop()
 
 A job is "queued", "importing", then "added" (``flight_id``), "duplicate" (``flight_id`` of the flight it
@@ -14,6 +15,11 @@ duplicates), "refused" (``message``: what was wrong with the file, named as the 
 error of the station's, e.g. a full disk). The latest ``keep`` jobs are kept. A recording the library refuses
 (a session with no vehicle, too short for the estimators) gets a ``<file>.refused`` beside it saying why, so
 that it is not tried again at every start; a recording still being written is left for its writer.
+
+A run job (``kind`` "run", ``flight_id`` the flight re-estimated) is "queued", "running", then "done"
+(``run_id``: :meth:`FlightLibrary.add_run`'s run), "refused" (``message``: settings the flight's log does not
+take) or "failed" (the flight is gone, its log unreadable, or the estimators failed: ``message``; a run the
+estimators failed on is kept, ``run_id``).
 """
 
 from __future__ import annotations
@@ -25,33 +31,39 @@ import queue
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from backend.flights.library import FlightLibrary, ImportRefused, Source
+from backend.flights.library import FlightLibrary, FlightNotFound, ImportRefused, Source
 from backend.flights.recorder import recording_open
+from backend.flights.settings_schema import SettingsError
+from backend.link.logs import LogError
 
 log = logging.getLogger(__name__)
 
 REFUSED_SUFFIX = ".refused"  # beside a recording the library refused: the reason
-JobState = Literal["queued", "importing", "added", "duplicate", "refused", "failed"]
+JobState = Literal["queued", "importing", "running", "added", "duplicate", "done", "refused", "failed"]
+JobKind = Literal["import", "run"]
 
 
 @dataclass(slots=True)
 class ImportJob:
-    """One file on its way into the library (module docstring for ``state``); progress 0..1; created,
-    finished: Unix s."""
+    """One file on its way into the library, or one re-estimation of a flight (``kind`` "run"; ``source``
+    None); module docstring for ``state``; progress 0..1; created, finished: Unix s."""
 
     id: int
     name: str
-    source: Source
+    source: Source | None
     state: JobState = "queued"
     progress: float = 0.0
     flight_id: int | None = None
     message: str | None = None
     created: float = field(default_factory=time.time)
     finished: float | None = None
+    kind: JobKind = "import"
+    run_id: int | None = None
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -60,12 +72,14 @@ class ImportJob:
 @dataclass(slots=True)
 class _Work:
     job: ImportJob
-    path: Path
+    path: Path | None  # the file to import (None for a run)
     remove: bool  # delete ``path`` afterwards (an upload's temporary file)
+    overrides: dict[str, Any] | None = None  # a run's settings overrides
 
 
 class LibraryIntake:
-    """The one import worker of a server (module docstring). Thread-safety: every method from any thread."""
+    """The one import and re-estimation worker of a server (module docstring). Thread-safety: every method from
+    any thread."""
 
     def __init__(self, library: FlightLibrary, recordings: Path, keep: int = 64) -> None:
         self.library = library
@@ -93,12 +107,21 @@ class LibraryIntake:
         """Queue ``path`` for import (``name``: what the user calls it, by default its file name; ``remove``:
         delete ``path`` once done, as for an upload's temporary copy); a copy of its job."""
         job = ImportJob(next(self._ids), name or path.name, source)
+        return self._enqueue(_Work(job, path, remove))
+
+    def submit_run(self, flight_id: int, overrides: dict[str, Any]) -> ImportJob:
+        """Queue a re-estimation of flight ``flight_id`` with the settings ``overrides`` (validate them first:
+        :meth:`FlightLibrary.check_overrides`); a copy of its job (kind "run")."""
+        job = ImportJob(next(self._ids), f"flight {flight_id}: re-estimation", None, flight_id=flight_id, kind="run")
+        return self._enqueue(_Work(job, None, False, overrides))
+
+    def _enqueue(self, work: _Work) -> ImportJob:
         with self._lock:
-            self._jobs[job.id] = job
+            self._jobs[work.job.id] = work.job
             while len(self._jobs) > self.keep:
                 self._jobs.popitem(last=False)
-            snapshot = dataclasses.replace(job)
-        self._queue.put(_Work(job, path, remove))
+            snapshot = dataclasses.replace(work.job)
+        self._queue.put(work)
         return snapshot
 
     def add_recording(self, path: Path) -> None:
@@ -128,30 +151,56 @@ class LibraryIntake:
             except queue.Empty:
                 break
             if work is not None:
-                self._finish(work.job, "failed", message="the station stopped before this import")
-                if work.remove:
+                self._finish(work.job, "failed", message=f"the station stopped before this {work.job.kind}",
+                             flight_id=work.job.flight_id)
+                if work.remove and work.path is not None:
                     work.path.unlink(missing_ok=True)
 
     # ------------------------------------------------------------------ the worker
     def _run(self) -> None:
         while (work := self._queue.get()) is not None:
             try:
-                self._import(work)
+                if work.path is None:
+                    self._estimate(work)
+                else:
+                    self._import(work)
             finally:
-                if work.remove:
+                if work.remove and work.path is not None:
                     work.path.unlink(missing_ok=True)
 
-    def _import(self, work: _Work) -> None:
-        job, path = work.job, work.path
-        with self._lock:
-            job.state = "importing"
-
+    def _progress(self, job: ImportJob) -> Callable[[float], None]:
         def progress(fraction: float) -> None:
             with self._lock:
                 job.progress = min(max(fraction, 0.0), 1.0)
 
+        return progress
+
+    def _estimate(self, work: _Work) -> None:
+        job = work.job
+        assert job.flight_id is not None and work.overrides is not None
+        with self._lock:
+            job.state = "running"
         try:
-            result = self.library.import_file(path, job.source, progress, name=job.name)
+            run = self.library.add_run(job.flight_id, work.overrides, self._progress(job))
+        except SettingsError as exc:
+            self._finish(job, "refused", job.flight_id, str(exc))
+        except (FlightNotFound, LogError) as exc:
+            self._finish(job, "failed", job.flight_id, f"flight {job.flight_id} not re-estimated: {exc}")
+        except Exception as exc:  # the station's fault (a full disk, a bug)
+            log.exception("flight %d could not be re-estimated", job.flight_id)
+            self._finish(job, "failed", job.flight_id,
+                         f"flight {job.flight_id} not re-estimated: {type(exc).__name__}: {exc}")
+        else:
+            self._finish(job, run.state, job.flight_id, run.message, run.id)
+            log.info("flight %d: run %d %s in %.2f s", job.flight_id, run.id, run.state, run.seconds or 0.0)
+
+    def _import(self, work: _Work) -> None:
+        job, path = work.job, work.path
+        assert path is not None and job.source is not None
+        with self._lock:
+            job.state = "importing"
+        try:
+            result = self.library.import_file(path, job.source, self._progress(job), name=job.name)
         except ImportRefused as exc:
             message = str(exc).replace(str(path), job.name)  # the user's name, not a temporary one
             self._finish(job, "refused", message=message)
@@ -170,11 +219,12 @@ class LibraryIntake:
                      else "")
 
     def _finish(self, job: ImportJob, state: JobState, flight_id: int | None = None,
-                message: str | None = None) -> None:
+                message: str | None = None, run_id: int | None = None) -> None:
         with self._lock:
             job.state, job.flight_id, job.message, job.finished = state, flight_id, message, time.time()
-            if state in ("added", "duplicate"):
+            job.run_id = run_id
+            if state in ("added", "duplicate", "done"):
                 job.progress = 1.0
 
 
-__all__ = ["REFUSED_SUFFIX", "ImportJob", "JobState", "LibraryIntake"]
+__all__ = ["REFUSED_SUFFIX", "ImportJob", "JobKind", "JobState", "LibraryIntake"]

@@ -3,15 +3,36 @@
     GET    /api/flights?q=TEXT                  flights newest first (Flight.to_json each); q searches the
                                                 vehicle, firmware, file, start date, modes, notes and tags
     GET    /api/flights/{id}                    one flight
-    GET    /api/flights/{id}/series?names=roll,onboard_roll&t0=&t1=&width=800
-                                                its plot series decimated to min/max per pixel column
+    GET    /api/flights/{id}/series?names=roll,onboard_roll&t0=&t1=&width=800&run=0
+                                                its plot series decimated to min/max per pixel column (of
+                                                run ``run``: 0, the import's analysis, by default)
     PATCH  /api/flights/{id} {"notes", "tags"}  change its notes and/or tags (token); the flight
     DELETE /api/flights/{id}                    remove it: row, series, and the copy of an imported log (token)
     POST   /api/flights/import?name=F.bin       body: the raw log (application/octet-stream, token): 202 with
                                                 its import job, which runs off the request thread
     GET    /api/flights/imports                 the latest import jobs, newest first
     GET    /api/flights/imports/{job}           one job: {"id", "name", "source", "state", "progress" (0..1),
-                                                "flight_id", "message", "created", "finished"}
+                                                "flight_id", "message", "created", "finished", "kind"
+                                                ("import" | "run"), "run_id"}
+
+Re-estimation and comparison (runs: :meth:`backend.flights.library.FlightLibrary.add_run`; run 0 is the
+import's analysis):
+
+    GET    /api/estimator-settings?flight=ID    the settings form (:mod:`backend.flights.settings_schema`),
+                                                with the defaults of that flight's vehicle type if given
+    GET    /api/flights/{id}/runs               its runs, run 0 first: {"id", "flight_id", "created",
+                                                "settings" (the overrides), "metrics", "seconds", "state",
+                                                "message"}
+    POST   /api/flights/{id}/runs {"settings": {"attitude": {"kp": 0.5}, "periodic": null}}
+                                                re-estimate it (token): 202 with the job (kind "run", followed
+                                                at /api/flights/imports/{job}; "done" with ``run_id``); 422
+                                                with one {"field", "message"} per bad setting in ``detail``
+    GET    /api/flights/{id}/runs/{run}         one run
+    DELETE /api/flights/{id}/runs/{run}         remove it, row and series (token); run 0 is a 409
+    GET    /api/flights/{id}/compare?runs=0,3,5 the metrics table, one row per run in that order (all runs
+                                                by default): :func:`backend.flights.library.comparison_row`
+
+Numbers that are not finite (a metric with nothing to compare) are null in the answers.
 
 Job states (:mod:`backend.flights.intake`): "queued", "importing", then "added" or "duplicate" (``flight_id``:
 the flight, or the one it duplicates), "refused" (``message``: what was wrong with the file) or "failed". An
@@ -28,7 +49,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.deps import SettingsDep, TokenDep
-from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.api.problems import PROBLEM_RESPONSES, FieldsProblem, Problem
 from backend.api.uploads import (
     MAX_NAME,
     UPLOAD_BODY,
@@ -39,13 +60,15 @@ from backend.api.uploads import (
     suffix_problem,
 )
 from backend.flights.intake import LibraryIntake
-from backend.flights.library import Flight, FlightNotFound
+from backend.flights.library import Flight, FlightNotFound, Run, RunNotFound, comparison_row, finite_json
 from backend.flights.series import MAX_WIDTH, SeriesCache
+from backend.flights.settings_schema import SettingsError, settings_schema, settings_schema_of
 from backend.link.scratch import scratch_path
 
 router = APIRouter(responses=PROBLEM_RESPONSES)
 
-NOT_FOUND = {404: {"model": Problem, "description": "no such flight (or import job)"}}
+NOT_FOUND = {404: {"model": Problem, "description": "no such flight (or import job, or run)"}}
+MAX_COMPARED = 32  # runs in one comparison
 MAX_NOTES = 10_000  # characters
 MAX_TAGS, MAX_TAG = 32, 64  # tags per flight, characters per tag
 
@@ -67,6 +90,14 @@ class FlightChange(BaseModel):
     model_config = ConfigDict(extra="forbid")
     notes: str | None = Field(None, max_length=MAX_NOTES)
     tags: list[Annotated[str, Field(min_length=1, max_length=MAX_TAG)]] | None = Field(None, max_length=MAX_TAGS)
+
+
+class RunRequest(BaseModel):
+    """A re-estimation: ``settings``, the nested overrides of the vehicle's estimator settings (the form:
+    ``GET /api/estimator-settings``); ``{}`` re-runs with the vehicle's own."""
+
+    model_config = ConfigDict(extra="forbid")
+    settings: dict[str, Any] = Field(default_factory=dict)
 
 
 def _matches(flight: Flight, needle: str) -> bool:
@@ -128,17 +159,95 @@ async def import_flight(request: Request, settings: SettingsDep, intake: IntakeD
     return intake.submit(upload, "imported", name=name, remove=True).to_json()
 
 
+@router.get("/api/estimator-settings", responses=NOT_FOUND)
+def estimator_settings(request: Request, flight: int | None = None) -> dict[str, Any]:
+    """The estimator settings form: each setting's type, default, unit and help, nested groups, the optional
+    ones (``null``: off); with ``flight``, the defaults are those of that flight's vehicle type (which needs
+    the library: 503 without it)."""
+    if flight is None:
+        return settings_schema()
+    try:
+        return settings_schema_of(get_intake(request).library.vehicle_settings(flight))
+    except FlightNotFound as exc:
+        raise HTTPException(404, str(exc)) from exc
+
+
+def _run(intake: LibraryIntake, flight_id: int, run_id: int) -> Run:
+    try:
+        return intake.library.get_run(flight_id, run_id)
+    except (FlightNotFound, RunNotFound) as exc:
+        raise HTTPException(404, str(exc)) from exc
+
+
+@router.get("/api/flights/{flight_id}/runs", responses=NOT_FOUND)
+def list_runs(flight_id: int, intake: IntakeDep) -> list[dict[str, Any]]:
+    """The runs of a flight, run 0 (the import's analysis) first."""
+    _flight(intake, flight_id)
+    return [finite_json(run.to_json()) for run in intake.library.list_runs(flight_id)]
+
+
+@router.post("/api/flights/{flight_id}/runs", status_code=202,
+             responses={**NOT_FOUND, 422: {"model": FieldsProblem, "description": "bad settings, one per field"}})
+def add_run(flight_id: int, body: RunRequest, intake: IntakeDep, _: TokenDep) -> dict[str, Any]:
+    """Re-estimate the flight with ``settings`` off the request thread; the job (kind "run")."""
+    _flight(intake, flight_id)
+    try:
+        intake.library.check_overrides(flight_id, body.settings)
+    except SettingsError as exc:
+        raise HTTPException(422, exc.to_list()) from exc
+    return intake.submit_run(flight_id, body.settings).to_json()
+
+
+@router.get("/api/flights/{flight_id}/runs/{run_id}", responses=NOT_FOUND)
+def get_run(flight_id: int, run_id: int, intake: IntakeDep) -> dict[str, Any]:
+    """One run of a flight (0: the import's analysis)."""
+    return finite_json(_run(intake, flight_id, run_id).to_json())
+
+
+@router.delete("/api/flights/{flight_id}/runs/{run_id}", status_code=204,
+               responses={**NOT_FOUND, 409: {"model": Problem, "description": "run 0 goes with its flight"}})
+def delete_run(flight_id: int, run_id: int, intake: IntakeDep, _: TokenDep) -> Response:
+    """Remove a run: its row and its series."""
+    _run(intake, flight_id, run_id)
+    try:
+        intake.library.delete_run(flight_id, run_id)
+    except ValueError as exc:
+        raise HTTPException(409, str(exc)) from exc
+    return Response(status_code=204)
+
+
+@router.get("/api/flights/{flight_id}/compare", responses=NOT_FOUND)
+def compare_runs(flight_id: int, intake: IntakeDep,
+                 runs: Annotated[str | None, Query(max_length=400, description="comma-separated run ids, e.g. "
+                                                   "0,3,5 (default: every run)")] = None) -> dict[str, Any]:
+    """The metrics table of a flight's runs (``comparison_row`` each), in the order asked."""
+    _flight(intake, flight_id)
+    if runs is None:
+        chosen = intake.library.list_runs(flight_id)
+    else:
+        try:
+            ids = [int(part) for part in runs.split(",") if part.strip()]
+        except ValueError as exc:
+            raise HTTPException(422, f"runs must be comma-separated run ids, got {runs!r}") from exc
+        if not 1 <= len(ids) <= MAX_COMPARED:
+            raise HTTPException(422, f"compare 1..{MAX_COMPARED} runs, got {len(ids)}")
+        chosen = [_run(intake, flight_id, run_id) for run_id in ids]
+    return {"flight_id": flight_id, "runs": [finite_json(comparison_row(run)) for run in chosen]}
+
+
 @router.get("/api/flights/{flight_id}/series", responses=NOT_FOUND)
 def flight_series(flight_id: int, request: Request, intake: IntakeDep,
                   names: Annotated[str, Query(description="comma-separated series, e.g. roll,onboard_roll")],
                   t0: float | None = None, t1: float | None = None,
-                  width: Annotated[int, Query(ge=1, le=MAX_WIDTH)] = 1000) -> dict[str, Any]:
-    """Series of a flight over [t0, t1] (s of the log's time) decimated to ``width`` min/max buckets
+                  width: Annotated[int, Query(ge=1, le=MAX_WIDTH)] = 1000,
+                  run: Annotated[int, Query(ge=0, description="the run (0: the import's analysis)")] = 0
+                  ) -> dict[str, Any]:
+    """Series of a flight's run over [t0, t1] (s of the log's time) decimated to ``width`` min/max buckets
     (:mod:`backend.flights.series`: names, units, frames); 422 for an unknown name or a bad window."""
     cache: SeriesCache = request.app.state.series_cache
     try:
-        series = cache.get(flight_id)
-    except FlightNotFound as exc:
+        series = cache.get(flight_id, run)
+    except (FlightNotFound, RunNotFound) as exc:
         raise HTTPException(404, str(exc)) from exc
     try:
         return series.window([n.strip() for n in names.split(",") if n.strip()], t0, t1, width)

@@ -27,11 +27,33 @@ class Problem(BaseModel):
     detail: str
 
 
-def problem(status: int, detail: str, title: str | None = None, headers: Mapping[str, str] | None = None
-            ) -> JSONResponse:
-    """A problem response; ``title`` defaults to the status phrase."""
-    body = Problem(status=status, title=title or HTTPStatus(status).phrase, detail=detail)
+class FieldProblem(BaseModel):
+    """What is wrong with one field of a request's body (``field``: its path, e.g. ``attitude.kp``)."""
+
+    field: str
+    message: str
+
+
+class FieldsProblem(BaseModel):
+    """An error about several fields of a request's body: ``detail`` lists each with its message."""
+
+    status: int
+    title: str
+    detail: list[FieldProblem]
+
+
+def problem(status: int, detail: str | list[dict[str, str]], title: str | None = None,
+            headers: Mapping[str, str] | None = None) -> JSONResponse:
+    """A problem response; ``title`` defaults to the status phrase; ``detail`` is text, or a list of
+    ``{"field", "message"}`` (:class:`FieldsProblem`) for errors per field."""
+    title = title or HTTPStatus(status).phrase
+    body = (Problem(status=status, title=title, detail=detail) if isinstance(detail, str)
+            else FieldsProblem(status=status, title=title, detail=[FieldProblem(**d) for d in detail]))
     return JSONResponse(body.model_dump(), status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+def _field_list(detail: object) -> bool:
+    return isinstance(detail, list) and all(isinstance(d, dict) and set(d) == {"field", "message"} for d in detail)
 
 
 WEBSOCKET_POLICY_VIOLATION = 1008  # close code of a refused handshake where no HTTP answer can be sent
@@ -57,6 +79,8 @@ def _validation_detail(exc: RequestValidationError) -> str:
 
 
 async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    if _field_list(exc.detail):  # errors per field (HTTPException(422, [{"field", "message"}, ...]))
+        return problem(exc.status_code, exc.detail, headers=exc.headers)
     detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
     if exc.status_code == 404 and detail == HTTPStatus.NOT_FOUND.phrase:
         detail = f"no resource at {request.url.path}"

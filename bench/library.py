@@ -5,9 +5,11 @@ In one run, on the .tlog of :func:`bench.logread.flight_files`: pymavlink readin
 Parquet, SQLite row; its peak resident memory from ``wait4``), then a ``wingbeat serve`` on that data
 directory (a child process) answering, over HTTP on 127.0.0.1, the first series request of the flight
 ("open": its Parquet read and its plot columns derived) and then plot requests (four series at 1000
-pixel columns, the whole flight and a one-minute zoom; median of 20), and that server's peak resident
-memory (VmHWM) at the end. Goals (issue 8): open < 1 s, a plot request < 50 ms, peak < 1 GB.
-Re-estimation is not built yet. Run: ``.venv/bin/python -m bench library``.
+pixel columns, the whole flight and a one-minute zoom; median of 20), two re-estimations of the flight with a
+gravity gain changed (``POST /api/flights/{id}/runs``, timed from the POST to its job done: the first reads the
+log again, the second finds it kept in memory; with the worker's own split: read, estimate, rest = the
+Parquet and SQLite writes), and that server's peak resident memory (VmHWM) at the end. Goals (issue 8): open
+< 1 s, re-estimate < 1 s, a plot request < 50 ms, peak < 1 GB. Run: ``.venv/bin/python -m bench library``.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from pathlib import Path
 from bench import REPO_ROOT
 from bench.logread import BENCH_DIR, child, flight_files, pymavlink_read
 
-OPEN_GOAL_S, PLOT_GOAL_S, PEAK_GOAL_MB = 1.0, 0.050, 1000.0
+OPEN_GOAL_S, RUN_GOAL_S, PLOT_GOAL_S, PEAK_GOAL_MB = 1.0, 1.0, 0.050, 1000.0
+TOKEN = "bench-library-token"
 PLOT = "roll,onboard_roll,alt,onboard_alt"
 
 
@@ -50,10 +53,29 @@ def _peak_mb(pid: int) -> float:
     return float("nan")
 
 
+def _rerun(url: str, flight_id: int, kp: float) -> tuple[float, dict]:
+    """(s from the POST of a re-estimation with the gravity gain ``kp`` to its job done, the run)."""
+    body = json.dumps({"settings": {"attitude": {"kp": kp}}}).encode()
+    request = urllib.request.Request(f"{url}/api/flights/{flight_id}/runs", data=body, method="POST",
+                                     headers={"Content-Type": "application/json", "Authorization": f"Bearer {TOKEN}"})
+    start = time.perf_counter()
+    with urllib.request.urlopen(request, timeout=120) as resp:
+        job = json.load(resp)
+    while job["state"] in ("queued", "running"):
+        time.sleep(0.01)
+        job, _ = _get(f"{url}/api/flights/imports/{job['id']}")
+    elapsed = time.perf_counter() - start
+    if job["state"] != "done":
+        raise RuntimeError(f"the re-estimation failed: {job}")
+    run, _ = _get(f"{url}/api/flights/{flight_id}/runs/{job['run_id']}")
+    return elapsed, run
+
+
 def _serve(data_dir: Path) -> tuple[subprocess.Popen, str]:
     port = _free_port()
-    env = {**os.environ, "WINGBEAT_DATA_DIR": str(data_dir), "WINGBEAT_RECORD": "false"}
-    proc = subprocess.Popen([sys.executable, "-m", "backend.cli", "serve", "--port", str(port)], cwd=REPO_ROOT,
+    env = {**os.environ, "WINGBEAT_DATA_DIR": str(data_dir), "WINGBEAT_RECORD": "false", "WINGBEAT_TOKEN": TOKEN}
+    argv = [sys.executable, "-m", "backend.cli", "serve", "--link", "udpin:127.0.0.1:0", "--port", str(port)]
+    proc = subprocess.Popen(argv, cwd=REPO_ROOT,
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 120.0
@@ -93,13 +115,16 @@ def run() -> dict:
         whole = statistics.median(_get(series)[1] for _ in range(20))
         t0 = flight["duration_s"] / 2
         zoom = statistics.median(_get(f"{series}&t0={t0}&t1={t0 + 60.0}")[1] for _ in range(20))
+        rerun_first_s, first = _rerun(url, flight["id"], 2.0)
+        rerun_s, again = _rerun(url, flight["id"], 0.5)
         peak_mb = _peak_mb(proc.pid)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
     figures = {"file_mb": tlog.stat().st_size / 1e6, "pymavlink_s": pymavlink_s, "import_s": import_s,
                "import_peak_mb": import_mb, "open_s": open_s, "plot_s": whole, "zoom_s": zoom,
-               "server_peak_mb": peak_mb}
+               "rerun_first_s": rerun_first_s, "rerun_s": rerun_s, "rerun_timing_s": again["metrics"]["run_timing_s"],
+               "rerun_worker_s": again["seconds"], "server_peak_mb": peak_mb}
 
     def verdict(value: float, goal: float) -> str:
         return "goal" if value < goal else "MISSED"
@@ -114,7 +139,12 @@ def run() -> dict:
     print(f"plot request, one-minute zoom:{zoom * 1e3:7.1f} ms  ({verdict(zoom, PLOT_GOAL_S)})")
     print(f"server peak memory:           {peak_mb:7.0f} MB  (goal < {PEAK_GOAL_MB:.0f}: "
           f"{verdict(peak_mb, PEAK_GOAL_MB)})")
-    print("re-estimate: not built yet")
+    timing = again["metrics"]["run_timing_s"]
+    print(f"re-estimate (POST to done):   {rerun_s * 1e3:7.0f} ms  (goal < {RUN_GOAL_S * 1e3:.0f}: "
+          f"{verdict(rerun_s, RUN_GOAL_S)}; the log kept in memory; worker {again['seconds']:.2f} s = estimate "
+          f"{timing['estimate']:.2f} s + writes {again['seconds'] - timing['estimate'] - timing['read']:.2f} s)")
+    print(f"re-estimate, first of the flight (reads the log again): {rerun_first_s:.1f} s "
+          f"(read {first['metrics']['run_timing_s']['read']:.1f} s)")
     return figures
 
 

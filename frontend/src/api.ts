@@ -4,7 +4,7 @@
 // body.
 
 import type {
-  CommandRecord, CommandRequest, Flight, FlightChange, History, ImportJob, LogFile, ModeTable, ParamListing,
+  CommandRecord, CommandRequest, Comparison, FieldProblem, Flight, FlightRun, RunJob, SettingsSchema, FlightChange, History, ImportJob, LogFile, ModeTable, ParamListing,
   ParamSetRecord, Problem, ReplayStatus, SeriesWindow,
 } from "./types";
 
@@ -154,3 +154,25 @@ export function fetchSeries(id: number, names: string[], t0: number | null, t1: 
   if (t1 != null) q.set("t1", String(t1));
   return call<SeriesWindow>("GET", `/api/flights/${id}/series?${q}`, "");
 }
+
+/** The per-field problems of a 422 whose detail lists them ({field, message} each), else null. */
+export function fieldProblems(e: unknown): FieldProblem[] | null {
+  if (!(e instanceof ApiError) || e.problem.status !== 422) return null;
+  const detail = e.problem.detail as unknown;
+  return Array.isArray(detail) ? (detail as FieldProblem[]) : null;
+}
+
+/** The estimator settings form, with the defaults of flight ``id``'s vehicle type. */
+export const fetchSettingsSchema = (id: number) =>
+  call<SettingsSchema>("GET", `/api/estimator-settings?flight=${id}`, "");
+
+/** Re-estimate flight ``id`` with ``settings`` (the overrides): its job (follow it with fetchRunJob). */
+export const submitRun = (id: number, settings: Record<string, unknown>, token: string) =>
+  call<RunJob>("POST", `/api/flights/${id}/runs`, token, { settings });
+
+export const fetchRunJob = (job: number) => call<RunJob>("GET", `/api/flights/imports/${job}`, "");
+
+export const listRuns = (id: number) => call<FlightRun[]>("GET", `/api/flights/${id}/runs`, "");
+
+/** The metrics table of every run of flight ``id``. */
+export const compareRuns = (id: number) => call<Comparison>("GET", `/api/flights/${id}/compare`, "");

@@ -14,7 +14,7 @@ export class FlightsView {
   private readonly list: FlightList;
   private review: FlightReview | null = null;
 
-  constructor(token: () => string) {
+  constructor(private readonly token: () => string) {
     this.list = new FlightList(token);
     new FlightImport(token, () => void this.list.refresh());
   }
@@ -25,7 +25,7 @@ export class FlightsView {
     this.reviewView.hidden = route.view !== "flight";
     if (route.view === "flights") void this.list.refresh();
     if (route.view === "flight") {
-      this.review ??= new FlightReview();
+      this.review ??= new FlightReview(this.token);
       void this.review.open(route.id);
     } else {
       this.review?.close();

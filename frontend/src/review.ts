@@ -1,11 +1,12 @@
 // One flight's review (#/flights/<id>): its summary, the timeline with the flight's events marked and the
-// plots, the plots' cursors at the timeline's time.
+// plots, the plots' cursors at the timeline's time; its re-estimation and the comparison of its runs.
 
 import { fetchFlight, problemText } from "./api";
 import { byId } from "./dom";
 import { markEvents, markModes } from "./eventmarks";
 import { flightFields, tagsText } from "./flightformat";
 import { fixed } from "./format";
+import { Reestimate } from "./reestimate";
 import { ReviewPlots } from "./reviewplots";
 import { Timeline } from "./timeline";
 import type { Flight } from "./types";
@@ -17,9 +18,11 @@ export class FlightReview {
   private readonly error = byId("review-error");
   private readonly plots = new ReviewPlots((text) => this.showError(text));
   private readonly timeline = new Timeline((t) => this.plots.setCursor(t));
+  private readonly reestimate: Reestimate;
   private opened = 0; // the latest open(); an older one's answers are dropped
 
-  constructor() {
+  constructor(token: () => string) {
+    this.reestimate = new Reestimate(token);
     byId("review-zoom-reset").addEventListener("click", () => void this.plots.resetZoom());
   }
 
@@ -39,6 +42,7 @@ export class FlightReview {
       const flight = await fetchFlight(id);
       if (opened !== this.opened) return;
       this.renderSummary(flight);
+      void this.reestimate.open(id);
       const span = await this.plots.load(id);
       if (opened !== this.opened) return;
       if (span == null) throw new Error(`flight ${id} has no series to plot`);

@@ -334,3 +334,69 @@ export interface SeriesWindow {
   t: number[];
   columns: Record<string, { min: (number | null)[]; max: (number | null)[] }>;
 }
+
+/** One setting of GET /api/estimator-settings (backend/flights/settings_schema.py): a value, a nested group
+ * (optional ones are switched off with null) or a calibration (not editable). */
+export interface SettingValue {
+  kind: "value";
+  type: "number" | "integer" | "boolean" | "enum" | "vector";
+  default: unknown;
+  unit: string | null;
+  help: string | null;
+  choices?: unknown[];
+  length?: number;
+}
+export interface SettingGroup {
+  kind: "group";
+  optional: boolean;
+  default_enabled: boolean;
+  help: string | null;
+  fields: Record<string, SettingSpec>;
+}
+export interface SettingCalibration {
+  kind: "calibration";
+  editable: false;
+  help: string | null;
+}
+export type SettingSpec = SettingValue | SettingGroup | SettingCalibration;
+export interface SettingsSchema {
+  title: string;
+  help: string | null;
+  infinity: string;
+  fields: Record<string, SettingSpec>;
+}
+
+/** A re-estimation job (GET /api/flights/imports/{job}, kind "run"). */
+export interface RunJob {
+  id: number;
+  state: string; // "queued" | "running" | "done" | "failed"
+  progress: number;
+  flight_id: number | null;
+  message: string | null;
+  kind?: string;
+  run_id?: number | null;
+}
+
+/** One run of a flight (GET /api/flights/{id}/runs); run 0 is the import's analysis. */
+export interface FlightRun {
+  id: number;
+  flight_id: number;
+  created: number;
+  settings: Record<string, unknown> | null;
+  metrics: Record<string, unknown> | null;
+  seconds: number | null;
+  state: string;
+  message: string | null;
+}
+
+/** GET /api/flights/{id}/compare: one row per run (backend/flights/library.py comparison_row). */
+export interface Comparison {
+  flight_id: number;
+  runs: Array<Record<string, unknown> & { run: number; state: string }>;
+}
+
+/** One bad setting of a 422 (its path, e.g. "attitude.kp", and what is wrong). */
+export interface FieldProblem {
+  field: string;
+  message: string;
+}

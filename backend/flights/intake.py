@@ -208,8 +208,8 @@ class LibraryIntake:
             if job.source == "recorded":
                 try:
                     path.with_name(path.name + REFUSED_SUFFIX).write_text(f"{message}\n")
-                except OSError:
-                    pass
+                except OSError as err:  # it is tried (and refused) again at the next start
+                    log.warning("cannot mark %s as refused: %s", path, err)
         except Exception as exc:  # the station's fault (a full disk, a bug): a recording is tried again next start
             log.exception("%s could not be added to the flight library", path)
             self._finish(job, "failed", message=f"{job.name}: not imported: {type(exc).__name__}: {exc}")

@@ -370,7 +370,7 @@ class FlightLibrary:
                 try:
                     if path.lstat().st_mtime < cutoff:
                         _remove(path)
-                except FileNotFoundError:
+                except FileNotFoundError:  # removed meanwhile by the process that made it
                     pass
 
     # ------------------------------------------------------------------ reading

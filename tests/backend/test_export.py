@@ -31,7 +31,7 @@ from backend.link.log_process import read_log_isolated  # noqa: E402
 from backend.link.logs import ReadLimits  # noqa: E402
 from estimators.geodesy import lla_to_ned  # noqa: E402
 from tests.backend.test_library import write_sim_tlog  # noqa: E402
-from tests.chromium import CHROMIUM, CHROMIUM_ARGS, chromium_skip_reason  # noqa: E402
+from tests.chromium import chromium_skip_reason, launched_chromium  # noqa: E402
 from tests.conftest import REPO_ROOT  # noqa: E402
 
 KML_NS = {"k": "http://www.opengis.net/kml/2.2", "gx": "http://www.google.com/kml/ext/2.2"}
@@ -211,14 +211,8 @@ def browser():
     reason = chromium_skip_reason()
     if reason is not None:
         pytest.skip(reason)
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
-        try:
-            yield b
-        finally:
-            b.close()
+    with launched_chromium() as b:
+        yield b
 
 
 def test_html_report_opens_offline_in_chromium(case, library, browser, tmp_path):

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.chromium import CHROMIUM, CHROMIUM_ARGS, chromium_skip_reason
+from tests.chromium import chromium_skip_reason, launched_chromium
 from tests.servers import ARTIFACTS, REPO_ROOT, DemoServer, ServeServer, free_tcp_port, free_udp_port
 
 __all__ = ["ARTIFACTS", "DemoServer", "ServeServer", "free_tcp_port", "free_udp_port"]
@@ -49,15 +49,21 @@ def demo_server() -> Iterator[DemoServer]:
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[object]:
-    from playwright.sync_api import sync_playwright
+def server(tmp_path_factory) -> Iterator[ServeServer]:
+    """``wingbeat serve`` with a flight library of its own (WINGBEAT_DATA_DIR), for the Flights view's tests."""
+    data = tmp_path_factory.mktemp("data")
+    server = ServeServer(free_tcp_port(), tmp_path_factory.mktemp("logs"), {"WINGBEAT_DATA_DIR": str(data)})
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
 
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
-        try:
-            yield b
-        finally:
-            b.close()
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    with launched_chromium() as b:
+        yield b
 
 
 SCENE_STUB = "<!doctype html><title>scene left out</title><p>the 3D scene is left out of this test</p>"

@@ -11,13 +11,12 @@ from __future__ import annotations
 import json
 import urllib.parse
 import urllib.request
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from tests.backend.test_library import write_sim_tlog
-from tests.browser.conftest import ServeServer, free_tcp_port
+from tests.browser.conftest import ServeServer
 
 UI_TIMEOUT_MS = 60_000  # the 2-core machine is loaded: imports and first plots take a while
 PLOTS = ("review-plot-attitude", "review-plot-attitude-error", "review-plot-altitude", "review-plot-velocity")
@@ -27,17 +26,6 @@ NOTE = "gusty; left wing flutter at 40 s"
 @pytest.fixture(scope="module")
 def sim_tlog(tmp_path_factory) -> Path:
     return write_sim_tlog(tmp_path_factory.mktemp("sim") / "circuit.tlog")
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory) -> Iterator[ServeServer]:
-    data = tmp_path_factory.mktemp("data")
-    server = ServeServer(free_tcp_port(), tmp_path_factory.mktemp("logs"), {"WINGBEAT_DATA_DIR": str(data)})
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 def api_flights(server: ServeServer) -> list[dict]:

@@ -10,27 +10,13 @@ import json
 import urllib.error
 import urllib.parse
 import urllib.request
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
-
-from tests.browser.conftest import ServeServer, free_tcp_port
+from tests.browser.conftest import ServeServer
 from tests.browser.test_flights_ui import dataset, import_file, sim_tlog, wait_js  # noqa: F401 (fixture)
 
 KP = "#reestimate-fields input[data-path='attitude.kp']"
 KP_ERROR = "#reestimate-fields .field-error[data-field='attitude.kp']"
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory) -> Iterator[ServeServer]:
-    data = tmp_path_factory.mktemp("data")
-    server = ServeServer(free_tcp_port(), tmp_path_factory.mktemp("logs"), {"WINGBEAT_DATA_DIR": str(data)})
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 def api(server: ServeServer, method: str, path: str, body: dict | None = None) -> tuple[int, object]:

@@ -295,7 +295,8 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
         gps_ned[:, 2] += wingbeat.height_correction(gps_t)
         gps_vel[:, 2] += wingbeat.velocity_correction(gps_t)
         extras = {"wingbeat_freq": wingbeat.freq_hz, "wingbeat_amplitude": wingbeat.amplitude_m,
-                  "wingbeat_locked": wingbeat.locked}
+                  "wingbeat_locked": wingbeat.locked, "wingbeat_phase": wingbeat.phase_rad,
+                  "wingbeat_height": wingbeat.height_correction(t)}
     track = run_position(t, a_ned, gps_t, gps_ned, gps_vel, gps_acc[use_gps], baro_t, baro_height,
                          settings.position)
     return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin, extras,

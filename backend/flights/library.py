@@ -16,11 +16,12 @@ Layout under ``data_dir``:
 * ``series/flight_id=<id>/states.parquet`` - the states table of :func:`backend.analysis.analyze_log` (ours
   and the onboard estimate at our times: the columns of ``wingbeat analyze``'s states.csv) and
   ``metrics.json`` beside it. The hive layout lets DuckDB, Spark or any Arrow engine read the whole archive
-  with ``flight_id`` as a column. This is the import's analysis: run 0 of the flight.
-* ``series/flight_id=<id>/run=<run_id>/states.parquet`` and ``metrics.json`` - a re-estimation of the flight
-  with other settings (:meth:`FlightLibrary.add_run`), one row of the ``runs`` table each (id, flight_id,
-  created UTC, settings: the overrides as given, metrics, seconds, state "done" | "failed", message). Run ids
-  are unique across flights and never reused; 0 is the import's analysis.
+  with ``flight_id`` as a column. This is the import's analysis: run 0 of the flight. Beside it the derived
+  tables of :mod:`backend.flights.derived` (``gps``, ``baro``, ``innovations``, ``wingbeat``, ``truth``).
+* ``series/flight_id=<id>/run=<run_id>/states.parquet``, its derived tables and ``metrics.json`` - a
+  re-estimation of the flight with other settings (:meth:`FlightLibrary.add_run`), one row of the ``runs``
+  table each (id, flight_id, created UTC, settings: the overrides as given, metrics, seconds, state "done" |
+  "failed", message). Run ids are unique across flights and never reused; 0 is the import's analysis.
 
 An import is all or nothing. The log is read by ``reader`` (by default in a killable child process under
 memory and decompression limits: :func:`backend.link.log_process.read_log_isolated`), analysed, its series
@@ -52,8 +53,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from backend.analysis import analyze_log, settings_for
+from backend.analysis import Analysis, analyze_log, settings_for
 from backend.config import MIB, Settings
+from backend.flights.derived import write_derived
 from backend.flights.settings_schema import settings_from
 from backend.flights.summary import summarize
 from backend.link.log_process import LogReader, read_log_isolated
@@ -480,6 +482,7 @@ class FlightLibrary:
         try:
             series_tmp.mkdir()
             write_parquet(series_tmp / "states.parquet", analysis.columns)
+            write_derived(series_tmp, analysis)
             write_json(series_tmp / "metrics.json", metrics)
             run = self._insert_run(flight_id, overrides, metrics, time.perf_counter() - started, "done", None,
                                    series_tmp)
@@ -604,13 +607,13 @@ class FlightLibrary:
         if progress is not None:
             progress(0.9)
         flight = self._commit(path, name or path.name, source, sha256, size, analysis.columns, analysis.metrics,
-                              summary)
+                              summary, analysis)
         if progress is not None:
             progress(1.0)
         return flight
 
     def _commit(self, path: Path, original_name: str, source: Source, sha256: str, size: int, columns: dict,
-                metrics: dict, summary: Any) -> ImportResult:
+                metrics: dict, summary: Any, analysis: Analysis | None = None) -> ImportResult:
         """Write the series and the copy under temporary names, then insert the row and rename them into place
         in one write transaction; on any failure remove everything written."""
         token = uuid.uuid4().hex
@@ -620,6 +623,8 @@ class FlightLibrary:
         try:
             series_tmp.mkdir()
             write_parquet(series_tmp / "states.parquet", columns)
+            if analysis is not None:
+                write_derived(series_tmp, analysis)
             write_json(series_tmp / "metrics.json", metrics)
             if source == "imported":
                 kept = self.imports_dir / f"{sha256[:16]}_{original_name}"

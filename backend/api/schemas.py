@@ -23,37 +23,640 @@ runs, series), and any new module's own section (review, review scene, ...).
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic_core.core_schema import SerializerFunctionWrapHandler
+
+from backend.flights.intake import JobKind, JobState
+from backend.flights.library import RunState, Source
+from backend.flights.recorder import RecordingState
+from backend.link.commands import CommandKind, CommandState
+from backend.link.live import LinkState, StreamRequest, StreamState
+from backend.link.params import ListState, SetState
+from backend.link.replay import ReplayState
 
 
 class Wire(BaseModel):
-    """Base of every answer model: fields by name, no extra fields accepted when parsing one (tests)."""
+    """Base of every answer model: every field always sent (required; ``X | None`` where it may be null); a
+    field the model does not declare is an error (a 500 in the tests that read the route), not dropped."""
 
     model_config = ConfigDict(extra="forbid")
 
 
+class Sparse(Wire):
+    """An answer model whose fields with a default are sent only when the handler set them (a kind-dependent
+    field such as an event's ``text``): the JSON has exactly the keys the handler gave."""
+
+    @model_serializer(mode="wrap")
+    def _only_set(self, handler: SerializerFunctionWrapHandler):  # unannotated: the schema stays the model's
+        data = handler(self)
+        return {k: v for k, v in data.items() if k in self.model_fields_set or k not in type(self).model_fields}
+
+
+Num = float | None
+"""A number that is null when it is not finite or not known yet (JSON has no NaN)."""
+Vec3 = tuple[Num, Num, Num]
+"""A 3-vector (NED m or m/s, Euler rad roll/pitch/yaw, body rad/s); a component null when not finite."""
+
+
 # --- common ---------------------------------------------------------------------------------------------
+class Recording(Wire):
+    """A live session's recording (backend/flights/recorder.py RecordingStatus): "stopped" says why in
+    ``reason`` (the live view goes on); packets / bytes written; lost: packets not recorded."""
+
+    state: RecordingState
+    file: str
+    started: float = Field(description="Unix s")
+    packets: int
+    bytes: int
+    lost: int
+    reason: str | None
+
+
+class StreamStatus(Wire):
+    """One message stream of a vehicle (backend/link/live.py StreamStatus): rates in Hz."""
+
+    name: str
+    wanted_hz: float
+    asked_hz: float
+    granted_hz: float | None
+    state: StreamState
+    rate_hz: float
+
+
+class ForeignSender(Wire):
+    """A sender the link ignores (backend/link/peers.py ForeignSender)."""
+
+    address: str
+    datagrams: int
+    claimed_sysid: int | None
+
+
+class LiveLinkHealth(Wire):
+    """A live link's health (backend/link/live.py LinkHealth, its docstring says each field)."""
+
+    connected: bool
+    state: LinkState
+    vehicle: tuple[int, int] | None = Field(description="(sysid, compid) of the first vehicle heard")
+    vehicles: list[int]
+    messages_per_s: float
+    received: int
+    lost: int
+    loss_fraction: float
+    crc_errors: int
+    last_heartbeat_age_s: float | None
+    stream_request: StreamRequest
+    acks: int
+    callback_errors: int
+    streams: dict[str, list[StreamStatus]] = Field(description="per vehicle (sysid as text)")
+    reopens: int
+    link_error: str | None
+    dropped_sends: int
+    locked: dict[str, str] = Field(description="UDP: the address each vehicle (sysid as text) speaks from")
+    foreign: list[ForeignSender]
+    foreign_other: int
+    not_allowed: int
+    failures: int
+    signing: bool
+    signature_rejects: int
+    recording: Recording | None
+
+
+class ReplayProgress(Wire):
+    """A log replay's own status (backend/link/replay.py ReplayStatus): times s of log time, speed x log time
+    (null: as fast as possible)."""
+
+    state: ReplayState
+    t: float
+    t_start: float
+    t_end: float
+    speed: float | None
+    emitted: int
+    total: int
+    callback_errors: int
+    error: str | None
+
+
+class ReplayStatus(ReplayProgress):
+    """GET /api/replay, and ``link.replay`` of a log source: the replay's status with the log's file name."""
+
+    name: str
+
+
+class OtherSourceHealth(BaseModel):
+    """The own health of a source that is neither a live link nor a replay (a source factory's own)."""
+
+    model_config = ConfigDict(extra="allow")
+    state: str | None = None
+
+
+class Ingest(Wire):
+    """The ingest's counters: records handed to the pipeline, rejected, errors."""
+
+    records: int
+    rejected: int
+    errors: int
+
+
+class Link(Sparse):
+    """The source's health (backend/ingest.py Sources.health): kind "link" | "log", target (URL or log path),
+    ``source`` its own health, the ingest counters; ``replay`` for a log."""
+
+    kind: Literal["link", "log"]
+    target: str
+    source: LiveLinkHealth | ReplayProgress | OtherSourceHealth | None
+    ingest: Ingest | None
+    replay: ReplayStatus | None = None
 
 
 # --- telemetry (backend/api/telemetry.py) --------------------------------------------------------------
+class Health(Wire):
+    """GET /api/health."""
+
+    status: Literal["ok"]
+    time: float = Field(description="server Unix s")
+    link: Link | None
+    vehicles: list[int] = Field(description="known system ids, the default first")
+    ws_rate_hz: float
+
+
+class VehicleSummary(Wire):
+    """One known vehicle (GET /api/vehicles, ``vehicles`` of every frame); null fields until its heartbeat."""
+
+    sysid: int
+    mav_type: int | None
+    custom_mode: int | None
+    armed: bool | None
+    t: float | None = Field(description="s, vehicle clock")
+
+
+class Ours(Wire):
+    """Our estimate (estimators.pipeline.VehicleState): Euler rad (ZYX), NED m and m/s about our origin."""
+
+    t: Num
+    aligned: bool
+    q: list[Num] | None = Field(description="w, x, y, z")
+    euler: Vec3 | None = Field(description="roll, pitch, yaw rad (ZYX)")
+    gyro_bias: Vec3 | None = Field(description="rad/s, body: the bias our attitude filter subtracts")
+    gyro_bias_sigma: Vec3 | None = Field(description="rad/s, its 1-sigma per axis")
+    bias_converged: bool | None = Field(description="every 1-sigma below the filter's convergence bound")
+    pos_ned: Vec3 | None
+    vel_ned: Vec3 | None
+    height_source: str | None
+    origin_lla: Vec3 | None = Field(description="deg, deg, m AMSL")
+    wingbeat_freq: Num = Field(description="Hz")
+
+
+class OnboardAttitude(Wire):
+    t: float
+    q: list[Num] | None
+    euler: Vec3 | None
+    source: str
+
+
+class OnboardPosition(Wire):
+    t: float
+    lat: float
+    lon: float
+    alt: float
+    vel_ned: Vec3 | None
+    source: str
+
+
+class Onboard(Wire):
+    """The vehicle's own estimate, latest of each."""
+
+    attitude: OnboardAttitude | None
+    position: OnboardPosition | None
+
+
+class Measured(Wire):
+    """The altitude each sensor gives alone: the latest GPS fix (m AMSL) and the barometer (pressure alt, m)."""
+
+    gps_alt: Num
+    baro_alt: Num
+
+
+class Declination(Wire):
+    rad: Num = Field(description="east positive")
+    source: str
+
+
+class Truth(Wire):
+    """The simulator's truth (a simulated vehicle only)."""
+
+    t: float
+    q: list[Num] | None
+    pos_ned: Vec3 | None
+    lat: float
+    lon: float
+    alt: float
+
+
+class Heartbeat(Wire):
+    t: float
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    mode: str = Field(description='the mode as the server names it: "AUTO (10)", or "mode 10"')
+    armed: bool
+    initialising: bool = Field(description="still booting (ArduPlane's INITIALISING): mode commands wait")
+    streaming: bool
+
+
+class StatusText(Wire):
+    t: float
+    severity: int
+    text: str
+
+
+class Vehicle(Wire):
+    """One vehicle's latest (backend/store.py StateStore.snapshot): ours and onboard side by side."""
+
+    sysid: int
+    ours: Ours | None
+    onboard: Onboard
+    crosscheck_deg: Num
+    height_source: str | None
+    innovations: dict[str, Num] = Field(description="latest test ratio (NIS / gate^2; null: a check only) "
+                                                    "per measurement component")
+    measured: Measured
+    declination: Declination | None
+    truth: Truth | None
+    heartbeat: Heartbeat | None
+    warnings: list[str] = Field(description="what in the estimators' inputs limits our estimate now")
+    status: list[StatusText]
+    trajectory_points: int
+
+
+class MagCalCompass(Wire):
+    """One compass's calibration report."""
+
+    status: str
+    autosaved: bool | int
+    fitness_mgauss: float
+    offsets_mgauss: list[float]
+    diag: list[float]
+    offdiag: list[float]
+    scale_factor: float
+
+
+class MagCalReport(Wire):
+    compasses: dict[str, MagCalCompass]
+    progress: dict[str, float] = Field(description="% per compass id")
+    saved: bool | None
+
+
+class CommandParams(Sparse):
+    """What was asked: {mode, custom_mode} / {sensor} / {arm, force} / {}."""
+
+    mode: str = ""
+    custom_mode: int = 0
+    sensor: str = ""
+    arm: bool = False
+    force: bool = False
+
+
+class CommandRecord(Wire):
+    """A command to the vehicle and its result (backend/link/commands.py CommandRecord); times Unix s."""
+
+    id: int
+    kind: CommandKind
+    params: CommandParams
+    sysid: int
+    compid: int
+    command: int
+    command_name: str
+    state: CommandState
+    progress: float | None = Field(description="%")
+    attempts: int
+    created: float
+    sent: float | None
+    updated: float
+    finished: float | None
+    result: str | None = Field(description="MAV_RESULT name of the last ACK")
+    text: str
+    vehicle_text: list[str]
+    report: MagCalReport | None
+    confirmed: bool | None
+
+
+class State(Wire):
+    """GET /api/state: server time (Unix s), link health, one vehicle's snapshot, the newest commands."""
+
+    time: float
+    link: Link | None
+    vehicle: Vehicle | None
+    commands: list[CommandRecord] = Field(description="the newest commands (of every vehicle), newest first")
+
+
+class History(Wire):
+    """GET /api/history: decimated columns (t s, Euler rad, altitudes m up, velocity m/s NED)."""
+
+    sysid: int
+    columns: dict[str, list[Num]]
+    height_sources: list[str]
+
+
+class TrajectoryPoints(Wire):
+    t: list[float]
+    ned: list[list[float]] = Field(description="[n, e, d] m about our origin")
+
+
+class Trajectory(Wire):
+    """GET /api/trajectory: points of each kind (ours, onboard, gps) from ``cursor`` on."""
+
+    sysid: int
+    cursor: int
+    next_cursor: int
+    total: int
+    points: dict[str, TrajectoryPoints]
+
+
+class TelemetryFrame(State):
+    """One frame of the /ws/telemetry WebSocket: the state body, the vehicle list and new trajectory points."""
+
+    type: Literal["telemetry"]
+    seq: int
+    dropped: int = Field(description="frames this client skipped (it was slow)")
+    trajectory: Trajectory | None
+    vehicles: list[VehicleSummary]
 
 
 # --- links (backend/api/links.py) ----------------------------------------------------------------------
+class LinkAnswer(Wire):
+    """GET / POST /api/links: the current source's health, or null."""
+
+    link: Link | None
+
+
+class Disconnected(Wire):
+    disconnected: bool = Field(description="false when there was no source")
 
 
 # --- commands (backend/api/commands.py) ----------------------------------------------------------------
+class ModeEntry(Wire):
+    number: int
+    name: str
+
+
+class ModeTable(Wire):
+    """GET /api/modes: the flight modes a vehicle offers (family null: set modes by number)."""
+
+    sysid: int
+    autopilot: int | None
+    mav_type: int | None
+    family: str | None
+    modes: list[ModeEntry]
+    current: int | None
 
 
 # --- params (backend/api/params.py) --------------------------------------------------------------------
+class ParamEntry(Wire):
+    """One parameter as the vehicle reported it."""
+
+    name: str
+    value: float
+    param_type: int
+    index: int | None
+    type: str = Field(description='"REAL32", "INT8", ...')
+
+
+class ParamListStatus(Wire):
+    """Reading a vehicle's parameter list (backend/link/params.py ParamListStatus)."""
+
+    sysid: int
+    state: ListState
+    received: int
+    total: int | None
+    missing: list[int]
+    missing_count: int
+    requests: int
+    reads: int
+    started: float | None
+    finished: float | None
+    text: str
+
+
+class ParamListing(Wire):
+    """GET /api/params: the list's progress and the parameters matching the search."""
+
+    status: ParamListStatus
+    matches: int
+    params: list[ParamEntry]
+
+
+class ParamSetRecord(Wire):
+    """A parameter set and its answer (backend/link/params.py ParamSetRecord)."""
+
+    id: int
+    sysid: int
+    name: str
+    value: float
+    previous: float | None
+    stored: float | None
+    param_type: int | None
+    state: SetState
+    attempts: int
+    batch: int | None
+    created: float
+    finished: float | None
+    text: str
+    vehicle_text: list[str]
 
 
 # --- replay and logs (backend/api/replay.py) -----------------------------------------------------------
+class LogFile(Wire):
+    """A replayable file of the server's log directory: size bytes, modified Unix s."""
+
+    name: str
+    size: int
+    modified: float
 
 
 # --- flights (backend/api/flights.py) ------------------------------------------------------------------
+class FlightVehicle(Wire):
+    sysid: int | None
+    mav_type: int | None
+    autopilot: int | None
+    firmware: str | None
+
+
+class FlightMode(Wire):
+    """One stretch of a flight in one mode (backend/flights/summary.py): times in s of the log's clock."""
+
+    mode: str
+    custom_mode: int
+    start: float
+    end: float
+    duration_s: float
+
+
+class FlightEvent(Sparse):
+    """A flight's event (backend/flights/summary.py): t s of the log's time; kind "text" (a STATUSTEXT of
+    warning severity or worse: ``severity``, ``text``), "reboot", "height_source" (``to``: the new source),
+    "armed", "disarmed", ..."""
+
+    t: float
+    kind: str
+    severity: int = 0
+    text: str = ""
+    to: str = ""
+
+
+class Flight(Wire):
+    """One flight of the library (backend/flights/library.py Flight.to_json): duration_s s, distance_m m
+    horizontal over the GPS fixes, max_alt_m m above the first fix, start_utc ISO 8601 or null."""
+
+    id: int
+    sha256: str
+    source: Source
+    file: str
+    original_name: str
+    size_bytes: int
+    format: str
+    compressed: bool
+    sysid: int | None
+    mav_type: int | None
+    autopilot: int | None
+    firmware: str | None
+    vehicle: FlightVehicle
+    start_utc: str | None
+    duration_s: float
+    distance_m: float | None
+    max_alt_m: float | None
+    max_alt_amsl_m: float | None
+    gps_fixes: int
+    modes: list[FlightMode] | None
+    events: list[FlightEvent]
+    calibration: dict[str, Num]
+    note: str | None
+    notes: str
+    tags: list[str]
+    imported_at: str
+
+
+class ImportJob(Wire):
+    """An import job or a re-estimation (``kind`` "run"; GET /api/flights/imports/{id}, backend/flights/intake.py
+    ImportJob): progress 0..1; flight_id: the flight added, or the one a duplicate duplicates; times Unix s."""
+
+    id: int
+    name: str
+    source: Source | None
+    state: JobState
+    progress: float
+    flight_id: int | None
+    message: str | None
+    created: float
+    finished: float | None
+    kind: JobKind
+    run_id: int | None
+
+
+class FlightRun(Wire):
+    """One run of a flight (GET /api/flights/{id}/runs); run 0 is the import's analysis; created UTC ISO 8601."""
+
+    id: int
+    flight_id: int
+    created: str
+    settings: dict[str, Any] = Field(description="the overrides of the vehicle's estimator settings")
+    metrics: dict[str, Any] | None
+    seconds: float | None
+    state: RunState
+    message: str | None
+
+
+class ComparisonRow(Wire):
+    """A run's line of the comparison table (backend/flights/library.py comparison_row)."""
+
+    run: int
+    state: RunState
+    created: str
+    settings: dict[str, Any]
+    seconds: float | None
+    periodic_correction: Any
+    vs_onboard: dict[str, Any] | None
+    vs_truth: dict[str, Any] | None
+    nis: dict[str, Any] | None
+    height_source_switches: int | None
+
+
+class Comparison(Wire):
+    """GET /api/flights/{id}/compare: one row per run."""
+
+    flight_id: int
+    runs: list[ComparisonRow]
+
+
+class SeriesColumn(Wire):
+    min: list[Num]
+    max: list[Num]
+
+
+class SeriesWindow(Wire):
+    """GET /api/flights/{id}/series: min/max buckets over [t0, t1] (s, log time); t: each bucket's first sample
+    time; null where a bucket holds no finite sample (backend/flights/series.py)."""
+
+    t0: float
+    t1: float
+    t: list[float]
+    columns: dict[str, SeriesColumn]
+
+
+class SettingValue(Sparse):
+    """One setting of the estimator settings form (backend/flights/settings_schema.py): a value."""
+
+    kind: Literal["value"]
+    type: Literal["number", "integer", "boolean", "enum", "vector"]
+    default: Any
+    unit: str | None
+    help: str | None
+    choices: list[Any] = []
+    length: int = 0
+
+
+class SettingGroup(Wire):
+    """A nested group of settings; an optional one is switched off with null."""
+
+    kind: Literal["group"]
+    optional: bool
+    default_enabled: bool
+    help: str | None
+    fields: dict[str, SettingSpec]
+
+
+class SettingCalibration(Wire):
+    """A calibration result, kept from the flight (not editable)."""
+
+    kind: Literal["calibration"]
+    editable: Literal[False]
+    optional: bool
+    help: str | None
+
+
+SettingSpec = Annotated[SettingValue | SettingGroup | SettingCalibration, Field(discriminator="kind")]
+
+
+class SettingsSchema(Wire):
+    """GET /api/estimator-settings: the form of the estimator settings."""
+
+    title: str
+    help: str | None
+    infinity: str = Field(description='how a number spells infinity ("inf")')
+    fields: dict[str, SettingSpec]
+
+
+SettingGroup.model_rebuild()
+SettingsSchema.model_rebuild()
 
 
 # --- review (backend/api/review.py) --------------------------------------------------------------------
 
 
 # --- review scene (backend/api/review_scene.py) --------------------------------------------------------
+
+
+EXTRA_SCHEMAS: tuple[type[BaseModel], ...] = (TelemetryFrame,)
+"""Models of answers that are not a route's (the WebSocket's frames): added to the document's schemas."""

@@ -23,11 +23,15 @@ HEARTBEAT            1      custom_mode from :data:`MODES`; base_mode CUSTOM_MOD
                             | SAFETY_ARMED when armed | STABILIZE (not MANUAL) | GUIDED+AUTO (AUTO,
                             RTL, LOITER); system_status STANDBY / ACTIVE (armed) / CALIBRATING
 SYS_STATUS           1      gyro, accel, mag, baro, GPS, AHRS present/enabled; GPS unhealthy without fix
-HIGHRES_IMU          200    raw sensors, float SI: specific force m/s^2 and rate rad/s body FRD (a
+HIGHRES_IMU          200    sensors, float SI: specific force m/s^2 and rate rad/s body FRD (a
                             level vehicle at rest reads zacc = -9.8), field in gauss, abs_pressure hPa,
                             pressure_alt m (ISA), temperature degC; ``fields_updated`` bits 0-5 every
                             message, 6-8 only when a new magnetometer sample (100 Hz) came in, 9, 11,
-                            12 only with a new barometer sample (50 Hz)
+                            12 only with a new barometer sample (50 Hz). As ArduPilot's, the field
+                            and the specific force are corrected by the vehicle's calibration
+                            parameters (COMPASS_OFS/DIA/ODI, INS_ACCOFFS/ACCSCAL:
+                            backend.calibration.ardupilot_params; identity by default), so an uploaded
+                            fit removes the simulated hard and soft iron
 SCALED_PRESSURE      50     press_abs hPa, temperature cdegC (int16), press_diff 0
 GPS_RAW_INT          5      one per fix as it ARRIVES (latency ~0.1 s); time_usec = the fix's
                             validity time; lat/lon degE7, alt mm MSL, vel cm/s ground speed, cog
@@ -101,7 +105,10 @@ REQUEST_MESSAGE (512)           the message once, ACCEPTED; unknown message -> F
 PARAM_REQUEST_LIST / _READ,     the parameters of backend.sim.vehicle_params (calibration ones and a few
 PARAM_SET messages              others): the list streamed ``param_burst`` per loop pass, a read by index
                                 or name, a set echoed (index 65535) as stored (float32, integers
-                                truncated), "Param write denied" for the read-only SYSID_SW_TYPE
+                                truncated), "Param write denied" for the read-only SYSID_SW_TYPE; the
+                                calibration ones take effect at once (HIGHRES_IMU above), and a saved
+                                compass calibration (DO_START_MAG_CAL autosave, DO_ACCEPT_MAG_CAL) writes
+                                its COMPASS_* parameters, as ArduPilot's does
 REQUEST_DATA_STREAM message     no ack (as ArduPilot); RAW_SENSORS: HIGHRES_IMU, SCALED_PRESSURE;
                                 EXTENDED_STATUS: SYS_STATUS, GPS_RAW_INT; POSITION: GLOBAL_POSITION_INT;
                                 EXTRA1: ATTITUDE, SIMSTATE; ALL: every stream but HEARTBEAT
@@ -139,6 +146,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
+from backend.calibration.ardupilot_params import compass_parameters
 from backend.link.signing import sign_link
 from backend.link.spec import LinkSpec, bound_port, mavlink, open_link, parse_link
 from backend.sim.simulate import SimResult, simulate
@@ -655,6 +663,7 @@ class SimVehicle:
             if b != self._reported_baro:
                 updated |= (1 << 9) | (1 << 11) | (1 << 12)
         self._reported_mag, self._reported_baro = m, b
+        a, mag = self.params.corrected_accel(a), self.params.corrected_field(mag)
         self.conn.mav.highres_imu_send(int(round(t * 1e6)), a[0], a[1], a[2], g[0], g[1], g[2],
                                        mag[0], mag[1], mag[2], pressure, 0.0, altitude, temperature, updated)
 
@@ -794,7 +803,7 @@ class SimVehicle:
         if cmd == mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL:
             if self._mag_report_pending is None:
                 return mavlink.MAV_RESULT_FAILED
-            self.calibrations["mag"] = {**self._mag_report_pending, "saved": True}
+            self._save_mag_calibration({**self._mag_report_pending, "saved": True})
             self._mag_report_pending = None
             return mavlink.MAV_RESULT_ACCEPTED
         if cmd == mavlink.MAV_CMD_DO_CANCEL_MAG_CAL:
@@ -944,6 +953,12 @@ class SimVehicle:
         self._mag_report_pending = None
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def _save_mag_calibration(self, report: dict) -> None:
+        """A compass fit saved, as ArduPilot saves one: its COMPASS_* parameters are in force from now on."""
+        self.calibrations["mag"] = report
+        for name, value in report["params"].items():
+            self.params.set(name, value)
+
     def _mag_cal_tick(self, i: int, t: float) -> None:
         cal = self._mag_cal
         assert cal is not None
@@ -978,12 +993,14 @@ class SimVehicle:
             return
         self._mag_cal = None
         status = mavlink.MAG_CAL_SUCCESS if fit.accepted else mavlink.MAG_CAL_FAILED
-        ofs = -1000.0 * fit.offset  # mG, ArduPilot's sign: calibrated = W (raw + ofs)
         w = fit.matrix
+        params = compass_parameters(1000.0 * fit.offset, w)  # ArduPilot's sign: calibrated = W (raw + ofs)
+        ofs = np.array([params[f"COMPASS_OFS_{a}"] for a in "XYZ"])  # mG
         report = {"offset_mgauss": ofs.tolist(), "matrix": w.tolist(), "fitness_mgauss": 1000.0 * fit.fitness,
-                  "accepted": fit.accepted, "reason": fit.reason, "saved": cal.autosave and fit.accepted}
+                  "accepted": fit.accepted, "reason": fit.reason, "saved": cal.autosave and fit.accepted,
+                  "params": params}
         if fit.accepted and cal.autosave:
-            self.calibrations["mag"] = report
+            self._save_mag_calibration(report)
         elif fit.accepted:
             self._mag_report_pending = report
         self.conn.mav.mag_cal_report_send(0, 1, status, int(report["saved"]), 1000.0 * fit.fitness,

@@ -5,6 +5,7 @@
     for msg in table.due(burst=20): send(msg)  # the list streams, ``burst`` PARAM_VALUEs per call
     table.read(index=3) / table.read(name="COMPASS_OFS_X")   # PARAM_REQUEST_READ: one PARAM_VALUE (None: unknown)
     value, text = table.set("COMPASS_OFS_X", 12.3)           # PARAM_SET: the answer and a STATUSTEXT or None
+    table.corrected_field(raw_gauss), table.corrected_accel(raw)  # what the sensors report under the parameters
 
 The table (:data:`DEFAULTS`): the calibration parameters a ground station uploads (COMPASS_OFS_* mG,
 COMPASS_DIA_* / COMPASS_ODI_* the soft-iron matrix, INS_ACCOFFS_* m/s^2, INS_ACCSCAL_*, INS_GYROFFS_* rad/s) and
@@ -13,8 +14,10 @@ bitmask), COMPASS_USE (INT8), LOG_BITMASK (INT32), SYSID_SW_TYPE (INT8, read-onl
 (GCS_Param.cpp, AP_Param::set_float): values are stored as their type (floats as float32, integers from a
 float + 0.01 truncated and clamped: :func:`backend.link.params.stored_value`); a set is echoed as a
 PARAM_VALUE with index 65535 (-1); a read-only parameter answers "Param write denied (NAME)" and its old
-value; an unknown name or a non-finite value is ignored (no answer). The values are bookkeeping: the sensor
-model does not use them yet.
+value; an unknown name or a non-finite value is ignored (no answer). The compass and accelerometer parameters
+correct what the vehicle reports, as ArduPilot's do (the conversion: :mod:`backend.calibration.ardupilot_params`):
+``corrected_field`` and ``corrected_accel`` apply our model ``matrix @ (raw - offset)`` of the parameters in force
+(identity by default). The gyro offsets are bookkeeping.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
+
+from backend.calibration.ardupilot_params import accel_model, accel_names, compass_model, compass_names
 from backend.link.params import NO_INDEX, stored_value
 from backend.link.spec import mavlink
 
@@ -42,6 +48,7 @@ DEFAULTS: Mapping[str, tuple[float, int]] = MappingProxyType({
 """name -> (default value, MAV_PARAM_TYPE); SYSID_THISMAV takes the vehicle's system id."""
 
 READ_ONLY = frozenset({"SYSID_SW_TYPE"})
+SENSOR_PARAMS = frozenset(compass_names() + accel_names())  # the parameters that change what the sensors report
 
 
 class VehicleParams:
@@ -53,6 +60,8 @@ class VehicleParams:
         self.types: dict[str, int] = {name: t for name, (_, t) in DEFAULTS.items()}
         self.names: list[str] = sorted(self.values)  # index -> name
         self._queue: deque[int] = deque()
+        self._compass = self._accel = (np.zeros(3), np.eye(3))  # (offset, matrix) of our model, in force
+        self._refresh_corrections()
 
     def request_list(self) -> None:
         """PARAM_REQUEST_LIST: stream every parameter from index 0 (a running stream starts again)."""
@@ -81,7 +90,22 @@ class VehicleParams:
         if name in READ_ONLY:
             return self._value(name, NO_INDEX), f"Param write denied ({name})"
         self.values[name] = stored_value(value, self.types[name])
+        if name in SENSOR_PARAMS:
+            self._refresh_corrections()
         return self._value(name, NO_INDEX), None
+
+    def corrected_field(self, raw_gauss: np.ndarray) -> np.ndarray:
+        """The field (G, body) the vehicle reports for the ``raw`` one under its COMPASS_* parameters."""
+        offset_mgauss, matrix = self._compass
+        return matrix @ (np.asarray(raw_gauss, dtype=float) - offset_mgauss / 1000.0)
+
+    def corrected_accel(self, raw: np.ndarray) -> np.ndarray:
+        """The specific force (m/s^2, body) the vehicle reports for ``raw`` under its INS_ACC* parameters."""
+        offset, matrix = self._accel
+        return matrix @ (np.asarray(raw, dtype=float) - offset)
+
+    def _refresh_corrections(self) -> None:
+        self._compass, self._accel = compass_model(self.values), accel_model(self.values)
 
     def _value(self, name: str, index: int) -> Any:
         return mavlink.MAVLink_param_value_message(name.encode("ascii"), self.values[name], self.types[name],

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from backend.calibration.ardupilot_params import compass_parameters
 from backend.link.spec import LinkOpenError, LinkSpec, LinkSpecError, bound_port, open_link, parse_link
 from backend.sim import ORIGIN_LLA, simulate
 from backend.sim.vehicle import (
@@ -422,3 +423,42 @@ def test_settings_are_validated():
         VehicleSettings(rates={"RAW_IMU": 10.0})
     with pytest.raises(ValueError, match="probability"):
         LinkFaults(loss=1.5)
+
+
+def _field_norms(messages: list, spikes: np.ndarray) -> np.ndarray:
+    """|field| (G) of the HIGHRES_IMU messages that carry a new magnetometer sample, but for the samples the
+    simulator hit with a pulse (``spikes``: their times, s)."""
+    imu = [m for m in messages if m.get_type() == "HIGHRES_IMU" and m.fields_updated & (0b111 << 6)]
+    clean = [m for m in imu if np.abs(spikes - m.time_usec * 1e-6).min() > 1e-4]
+    return np.array([np.linalg.norm([m.xmag, m.ymag, m.zmag]) for m in clean])
+
+
+def test_calibration_parameters_set_over_the_link_correct_the_reported_field(calibration, gcs):
+    """PARAM_SET of the injected hard and soft iron (as ArduPilot's COMPASS_* of our model) makes the field
+    the simulator reports a constant norm over its turns; before, the injected error shows."""
+    truth = compass_parameters(1000.0 * calibration.truth.mag_hard_iron, calibration.truth.mag_soft_iron)
+    with flying(calibration, gcs, start_at=65.0, speed=10.0) as vehicle:
+        before = _field_norms(collect(gcs, 2.0), calibration.truth.mag_spike_t)
+        for name, value in truth.items():
+            gcs.mav.param_set_send(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+        last = list(truth)[-1]
+        wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == last)
+        after = _field_norms(collect(gcs, 2.0), calibration.truth.mag_spike_t)
+        stored = dict(vehicle.params.values)
+    assert {k: stored[k] for k in truth} == pytest.approx(truth, rel=1e-6, abs=1e-6)
+    # the variation over the turns, not the sensor's 3 mG white noise: |field| averaged over 20 samples (0.2 s)
+    smooth_before, smooth_after = (np.convolve(x, np.ones(20) / 20, mode="valid") for x in (before, after))
+    assert np.ptp(smooth_before) / smooth_before.mean() > 0.1
+    assert np.ptp(smooth_after) / smooth_after.mean() < 0.01, (np.ptp(smooth_after), smooth_after.mean())
+
+
+def test_a_saved_compass_calibration_writes_its_parameters(calibration, gcs):
+    with flying(calibration, gcs, start_at=65.0, speed=25.0) as vehicle:
+        command(gcs, mavlink.MAV_CMD_DO_START_MAG_CAL, 0, 0, 1)
+        report = wait_for(gcs, "MAG_CAL_REPORT", timeout=10.0)
+        gcs.mav.param_request_read_send(1, 1, b"COMPASS_OFS_X", -1)
+        ofs_x = wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "COMPASS_OFS_X")
+        dia_y = vehicle.params.values["COMPASS_DIA_Y"]
+    assert report.autosaved == 1
+    assert ofs_x.param_value == pytest.approx(report.ofs_x, rel=1e-6)
+    assert dia_y == pytest.approx(report.diag_y, rel=1e-6)

@@ -41,9 +41,9 @@ MIN_COVERAGE_SAMPLES = 10  # fewer kept samples have no coverage
 class MagSessionSettings:
     """target_coverage: fraction of the 80 bins at which a fit is tried; separation_mgauss: mG a field must move
     from the last kept sample to be kept; max_samples: most samples kept (further ones are counted, not kept);
-    refit_samples: kept samples between two tries after a refused fit; outlier_sigmas: a sample whose radial residual
-    after the first fit is beyond this many robust (MAD) sigmas is left out of the final fit; point_cloud: most points a snapshot
-    gives for the scene; fit: the acceptance limits."""
+    refit_samples: kept samples between two tries after a refused fit; outlier_sigmas: a sample whose radial
+    residual after the first fit is beyond this many robust (MAD) sigmas is left out of the final fit;
+    point_cloud: most points a snapshot gives for the scene; fit: the acceptance limits."""
 
     target_coverage: float = 0.7
     separation_mgauss: float = 30.0
@@ -126,9 +126,10 @@ class MagSession:
             return self._fit
 
     def snapshot(self) -> dict[str, Any]:
-        """JSON-ready: state, samples seen/kept/dropped, the outliers left out of the fit, coverage (0-1) and target, the kept raw points (mG,
-        at most ``point_cloud``, evenly thinned), the fit (offset mG, matrix, fitness mG and its limit, accepted,
-        reason) with its COMPASS_* parameters, and the parameters it replaces."""
+        """JSON-ready: state, samples seen/kept/dropped, the outliers left out of the fit, coverage (0-1) and
+        target, the kept raw points (mG, at most ``point_cloud``, evenly thinned), the fit (offset mG, matrix,
+        fitness mG and its limit, accepted, reason) with its COMPASS_* parameters, and the parameters it
+        replaces."""
         with self._lock:
             points = np.asarray(self._kept).reshape(-1, 3)
             step = max(1, -(-points.shape[0] // self.settings.point_cloud))

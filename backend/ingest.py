@@ -17,7 +17,8 @@ with a non-finite number is counted in ``rejected``, an exception in ``errors`` 
 :class:`~backend.link.commands.CommandService` in ``Ingest.commands`` (a live link's), the vehicle's answers
 (``CommandAck``, ``MagCalProgress``, ``MagCalReport``) and its heartbeats and status texts are fed to it too;
 likewise its ``Parameter`` values and status texts to a :class:`~backend.link.params.ParamService` in
-``Ingest.params``.
+``Ingest.params``, and its magnetometer samples to the station-side calibrations
+(:class:`~backend.calibration.service.StationCalibrations`) in ``Ingest.calibrations``.
 
 :class:`Sources` owns the one running source of the server, its Ingest and, for a live link, its command
 service: connect a link URL, open a log (read in full by its replay's reader - a child process that is
@@ -43,6 +44,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
+from backend.calibration.service import StationCalibrations
 from backend.flights.recorder import RecorderSettings, TlogRecorder
 from backend.geomag import WMM_SOURCE, declination_at_fix
 from backend.input_check import LiveInputMonitor
@@ -133,6 +135,7 @@ class Ingest:
         self._declinations: dict[int, Declination] = {}  # the vehicle's own, by sysid (kept across reset)
         self.commands: CommandService | None = None  # fed the vehicle's answers (set once, by Sources)
         self.params: ParamService | None = None  # fed its PARAM_VALUEs and status texts (likewise)
+        self.calibrations: StationCalibrations | None = None  # fed its magnetometer samples (likewise)
         # written by the source thread only; other threads read momentary values
         self.records = 0
         self.by_type: Counter[str] = Counter()
@@ -234,6 +237,8 @@ class Ingest:
             self.commands.on_mag_report(self._sysid, record)
 
     def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
+        if isinstance(sample, MagSample) and self.calibrations is not None:
+            self.calibrations.on_mag(self._sysid, sample)
         track = self._track()
         pipeline = track.pipeline
         if track.inputs.observe(sample):
@@ -418,6 +423,7 @@ class Sources:
         self.commands: CommandService | None = None  # the current source's, if it takes commands
         self.param_factory = param_factory  # likewise its parameter service (the server: live_param_factory)
         self.params: ParamService | None = None
+        self.calibrations: StationCalibrations | None = None  # its station-side calibrations (with params)
         self._rates = (history_rate_hz, trajectory_rate_hz)
         self._lock = threading.RLock()  # (open_log replaces the source while it holds it)
         self._reading: ReplaySource | None = None  # the replay whose log is being read, not yet the source
@@ -482,8 +488,11 @@ class Sources:
                 ingest.commands = self.command_factory(source, self.store.set_commands)
             if self.param_factory is not None:
                 ingest.params = self.param_factory(source)
+            if ingest.params is not None:
+                ingest.calibrations = StationCalibrations(ingest.params)
             self.source, self.ingest, self.kind, self.target = source, ingest, kind, target
             self.commands, self.params = ingest.commands, ingest.params
+            self.calibrations = ingest.calibrations
         self.publish_health()
         return source
 
@@ -515,6 +524,7 @@ class Sources:
     def _stop_current(self) -> None:  # with the lock held
         source, kind, commands, params = self.source, self.kind, self.commands, self.params
         self.source, self.ingest, self.kind, self.target, self.commands, self.params = (None,) * 6
+        self.calibrations = None
         if source is not None:
             try:
                 source.stop()

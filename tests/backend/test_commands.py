@@ -135,6 +135,7 @@ class Rig:
     store: StateStore
     relay: LossyRelay
     params: ParamService
+    ingest: Ingest
 
     def wait(self, record: CommandRecord, condition: Callable[[CommandRecord], bool] = lambda r: r.state in
              ("accepted", "denied", "unsupported", "temporarily_rejected", "failed", "cancelled", "timed_out"),
@@ -170,7 +171,7 @@ def rig(flight, commands: CommandSettings = FAST, start_at: float = 0.0, speed: 
                 assert wait_until(lambda: link.health.state == "up" and any(
                     v["custom_mode"] is not None for v in store.vehicles())
                     and store.snapshot()["heartbeat"]["streaming"]), link.health  # booted: it streams
-                yield Rig(link, service, vehicle, store, relay, param_service)
+                yield Rig(link, service, vehicle, store, relay, param_service, ingest)
 
 
 def random_loss(fraction: float, seed: int) -> Callable:

@@ -1,0 +1,92 @@
+"""The station-side magnetometer calibration against the simulated autopilot over real UDP on 127.0.0.1: the
+vehicle turned through the calibration run, its field collected through its own (stale) correction, the fit
+recovering the injected hard and soft iron, uploaded as COMPASS_* and read back, the simulator's field then of
+constant norm, and the old values restored."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.calibration.ardupilot_params import compass_corrected, compass_names
+from backend.calibration.service import CalibrationRefused, StationCalibrations
+from backend.link.params import float32
+from backend.sim import simulate
+from backend.sim.params import MagParams
+from backend.sim.sensors import earth_field_ned
+from tests.backend.test_commands import rig
+from tests.backend.test_params import CALIBRATION as STALE_PARAMS
+from tests.waiting import wait_until
+
+NOISE_MGAUSS = 1000.0 * MagParams().noise
+STRENGTH_MGAUSS = 1000.0 * float(np.linalg.norm(earth_field_ned(MagParams())))
+STALE = {name: STALE_PARAMS[name] for name in compass_names()}  # a calibration of another day, in force
+TUMBLE_START_S = 62.0  # s into the calibration run: the slow tumble (full turns about six axes) follows
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate("calibration", seed=3)
+
+
+def smooth_norm(field: np.ndarray) -> np.ndarray:
+    """|field| averaged over 100 samples (1 s of the 100 Hz magnetometer)."""
+    return np.convolve(np.linalg.norm(field, axis=1), np.ones(100) / 100, mode="valid")
+
+
+def corrected_by(params: dict[str, float], raw_gauss: np.ndarray) -> np.ndarray:
+    """The field (G) a vehicle with these COMPASS_* reports for ``raw_gauss``."""
+    return compass_corrected(1000.0 * raw_gauss, params) / 1000.0
+
+
+def confirmed(r, records) -> dict[str, float]:
+    """Wait for every set of ``records`` to end; the values the vehicle confirmed, by name."""
+    ids = [x.id for x in records]
+    assert wait_until(lambda: all(r.params.get(i).state not in ("queued", "sent") for i in ids)), \
+        [r.params.get(i) for i in ids]
+    done = [r.params.get(i) for i in ids]
+    assert all(x.state == "confirmed" for x in done), done
+    return {x.name: x.stored for x in done}
+
+
+def test_fit_upload_and_restore_over_udp(run):
+    with rig(run, start_at=0.0, speed=10.0) as r:
+        r.vehicle.step_until(0.0)
+        for name, value in STALE.items():
+            r.vehicle.params.set(name, value)  # the vehicle flies with an old calibration
+        calibrations = StationCalibrations(r.params, expected_strength=lambda sysid: STRENGTH_MGAUSS)
+        r.ingest.calibrations = calibrations
+        with pytest.raises(CalibrationRefused, match="read its parameter list first"):
+            calibrations.start_mag()
+        r.params.request_list()
+        assert wait_until(lambda: r.params.status().state == "complete"), r.params.status()
+        sysid, session = calibrations.start_mag()
+        assert sysid == 1 and session.previous == pytest.approx({k: float32(v) for k, v in STALE.items()})
+        assert wait_until(lambda: session.snapshot()["state"] == "fitted", timeout=120.0), session.snapshot()
+        snap = session.snapshot()
+        fit = snap["fit"]
+        hard = 1000.0 * run.truth.mag_hard_iron
+        assert np.abs(np.array(fit["offset_mgauss"]) - hard).max() < 2.0, (fit["offset_mgauss"], hard)
+        soft = run.truth.mag_soft_iron
+        assert np.abs(np.array(fit["matrix"]) - soft).max() / np.abs(soft).max() < 0.01
+        assert fit["fitness_mgauss"] == pytest.approx(NOISE_MGAUSS, rel=0.2)
+
+        uploaded = confirmed(r, calibrations.upload_mag())
+        assert uploaded == pytest.approx({k: float32(v) for k, v in fit["params"].items()}, rel=1e-6)
+        assert session.snapshot()["state"] == "accepted"
+        assert {k: r.vehicle.params.values[k] for k in uploaded} == uploaded  # read back equal
+
+        # the norm of the field the simulator reports now, over the six full turns; averaged over 1 s (100
+        # samples, 45 deg of turn) so that the 3 mG white noise of each sample does not count as variation
+        clean = ~np.isin(run.sensors.mag_t, run.truth.mag_spike_t) & (run.sensors.mag_t >= TUMBLE_START_S)
+        after = np.array([r.vehicle.params.corrected_field(m) for m in run.sensors.mag[clean]])
+        before = np.array([corrected_by(STALE, m) for m in run.sensors.mag[clean]])
+        variation = {k: np.ptp(v) / v.mean() for k, v in (("before", smooth_norm(before)),
+                                                            ("after", smooth_norm(after)))}
+        assert variation["before"] > 0.1 and variation["after"] < 0.01, variation
+
+        restored = confirmed(r, calibrations.restore_mag())
+        assert restored == pytest.approx({k: float32(v) for k, v in STALE.items()})
+        assert calibrations.cancel_mag() == 1
+        with pytest.raises(CalibrationRefused, match="no magnetometer calibration"):
+            calibrations.mag()

@@ -65,6 +65,9 @@ class Settings(BaseSettings):
     sysids: Annotated[tuple[Annotated[int, Field(ge=1, le=255)], ...], NoDecode] = ()
     # MAVLink 2 signing of the live link: a passphrase (its SHA-256 is the key, as MAVProxy's) or 64 hex digits
     signing_key: SecretStr | None = Field(None, min_length=8)
+    # the review map's tiles ({z}/{x}/{y} as Leaflet fills them in; "" for none: the track on a plain background)
+    map_tiles_url: str = Field("https://tile.openstreetmap.org/{z}/{x}/{y}.png", max_length=2000)
+    map_tiles_attribution: str = Field("&copy; OpenStreetMap contributors", max_length=500)  # shown on the map
 
     @field_validator("allowed_hosts", "sysids", mode="before")
     @classmethod

@@ -21,6 +21,8 @@ from estimators import quaternion  # noqa: E402
 FloatArray = np.ndarray
 STYLES = {"ours": ("#1f77b4", "-"), "onboard": ("#ff7f0e", "--"), "truth": ("#2ca02c", ":")}
 DPI = 110
+BUCKETS = 2000  # a time series drawn as the lowest and highest sample of each of at most this many stretches
+TRACK_POINTS = 20_000  # a horizontal track (or the GPS fixes) drawn with at most about this many points
 
 
 def _euler_deg(q: FloatArray) -> FloatArray:
@@ -42,6 +44,40 @@ def _error_deg(q: FloatArray, ref: FloatArray) -> FloatArray:
     return out
 
 
+def _envelope(t: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(t, y) thinned for a line of a panel a few hundred pixels wide: per stretch of consecutive samples (at
+    most ``BUCKETS`` of them), its lowest sample and its highest, and where it has NaN, its first and last NaN
+    and one between the two picks if there is one, in time order: no line is drawn across a gap (no data, a
+    yaw wrap). A series that short is drawn whole. One hour at 200 Hz: 720,000 samples drawn as 10,000
+    points, the same picture (peaks kept) in a fraction of the time."""
+    n = y.size
+    size = -(-n // BUCKETS)
+    if size <= 5:
+        return t, y
+    k = -(-n // size)
+    padded = np.full(k * size, np.nan)
+    padded[:n] = y
+    rows = padded.reshape(k, size)
+    missing = np.isnan(rows)
+    low = np.where(missing, np.inf, rows).argmin(axis=1)
+    high = np.where(missing, -np.inf, rows).argmax(axis=1)
+    first, last = np.minimum(low, high), np.maximum(low, high)
+    gaps = missing.any(axis=1)
+    between = missing & (np.arange(size) > first[:, None])
+    picked = np.sort(np.column_stack([  # (a repeat of ``last`` where there is no such NaN)
+        low, high, np.where(gaps, missing.argmax(axis=1), last),  # the first NaN,
+        np.where(between.any(axis=1), between.argmax(axis=1), last),  # the first after the lower pick,
+        np.where(gaps, size - 1 - missing[:, ::-1].argmax(axis=1), last)]), axis=1)  # the last: in time order
+    values = np.take_along_axis(rows, picked, axis=1)
+    index = np.minimum(picked + (np.arange(k) * size)[:, None], n - 1)
+    return t[index].ravel(), values.ravel()
+
+
+def _every(x: FloatArray, points: int = TRACK_POINTS) -> FloatArray:
+    """Every k-th row of ``x`` so that about ``points`` are left (the track panel: a path, not a series)."""
+    return x[::max(1, -(-x.shape[0] // points))]
+
+
 def write_report(path: Path, title: str, t: FloatArray, estimates: dict[str, tuple[FloatArray, FloatArray]],
                  gps_ned: FloatArray) -> None:
     """Draw ``estimates`` - name ("ours", "onboard", "truth") -> (q (N, 4) body -> NED, pos (N, 3) NED m
@@ -54,7 +90,7 @@ def write_report(path: Path, title: str, t: FloatArray, estimates: dict[str, tup
         ax = axes[row, 0]
         for name, e in eulers.items():
             color, line = STYLES[name]
-            ax.plot(t, e[:, axis], line, color=color, lw=0.9, label=name)
+            ax.plot(*_envelope(t, e[:, axis]), line, color=color, lw=0.9, label=name)
         ax.set_ylabel(f"{label} (deg)")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right")
@@ -65,7 +101,7 @@ def write_report(path: Path, title: str, t: FloatArray, estimates: dict[str, tup
     for name, (q, _) in estimates.items():
         if name != "ours":
             color, line = STYLES[name]
-            ax.plot(t, _error_deg(ours_q, q), line, color=color, lw=0.9, label=f"ours vs {name}")
+            ax.plot(*_envelope(t, _error_deg(ours_q, q)), line, color=color, lw=0.9, label=f"ours vs {name}")
     ax.set_ylabel("attitude error (deg)")
     ax.grid(alpha=0.3)
     if len(estimates) > 1:
@@ -74,17 +110,19 @@ def write_report(path: Path, title: str, t: FloatArray, estimates: dict[str, tup
     ax = axes[1, 1]
     for name, (_, pos) in estimates.items():
         color, line = STYLES[name]
-        ax.plot(t, -pos[:, 2], line, color=color, lw=0.9, label=name)
+        ax.plot(*_envelope(t, -pos[:, 2]), line, color=color, lw=0.9, label=name)
     ax.set_ylabel("height above our origin (m)")
     ax.set_xlabel("t (s)")
     ax.grid(alpha=0.3)
 
     ax = axes[2, 1]
     if gps_ned.size:
-        ax.plot(gps_ned[:, 1], gps_ned[:, 0], ".", color="#999999", ms=2, label="GPS fixes")
+        fixes = _every(gps_ned)
+        ax.plot(fixes[:, 1], fixes[:, 0], ".", color="#999999", ms=2, label="GPS fixes")
     for name, (_, pos) in estimates.items():
         color, line = STYLES[name]
-        ax.plot(pos[:, 1], pos[:, 0], line, color=color, lw=0.9, label=name)
+        track = _every(pos)
+        ax.plot(track[:, 1], track[:, 0], line, color=color, lw=0.9, label=name)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal", adjustable="datalim")

@@ -7,7 +7,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
@@ -102,49 +102,91 @@ def atomic_write(path: Path) -> Iterator[TextIO]:
         yield handle
 
 
-def write_csv(path: Path, columns: dict[str, np.ndarray], fmt: str = "%.9g", chunk: int = 50_000) -> None:
-    """Write equal-length 1-D columns as a CSV with a header, atomically.
+def write_csv(path: Path, columns: dict[str, np.ndarray], chunk: int = 50_000) -> None:
+    """Write equal-length 1-D columns as a CSV with a header, atomically (pyarrow's columnar CSV writer).
 
-    Numeric columns use ``fmt`` and leave NaN cells empty (a value that is absent); text columns
-    (numpy string arrays) are written as they are. Rows are formatted in chunks to bound memory.
+    Numbers are written as the shortest text that reads back as the same value of their own type (float64:
+    Python's ``repr``, e.g. ``0.1``, ``1``, ``1e-07``; integers as they are; booleans as 0 and 1), so
+    ``float(cell)`` gives back the very float written; NaN cells are left empty (a value that is absent).
+    Text columns (numpy string arrays) are written as they are, unquoted unless a cell holds a comma, quote
+    or line break (then every text cell is quoted). Rows go out in chunks of ``chunk`` to bound memory.
     """
+    import pyarrow as pa  # (imported here: pyarrow is heavy and only the writers need it)
+    import pyarrow.csv as pa_csv
+
     names = list(columns)
     arrays = [np.asarray(columns[n]) for n in names]
     rows = {a.shape[0] for a in arrays}
     if len(rows) != 1:
         raise ValueError(f"columns differ in length: {dict(zip(names, (a.shape[0] for a in arrays), strict=True))}")
     (n,) = rows
-    with atomic_write(path) as handle:
-        handle.write(",".join(names) + "\n")
+    arrays = [a.astype(str) if a.dtype.kind == "S" else a for a in arrays]
+    quoting = "needed" if any(_needs_quotes(a) for a in arrays if a.dtype.kind == "U") else "none"
+    options = pa_csv.WriteOptions(include_header=False, quoting_style=quoting)
+    with atomic_path(path) as tmp, tmp.open("wb") as handle:
+        handle.write((",".join(names) + "\n").encode("utf-8"))
+        writer = None
         for start in range(0, n, chunk):
-            cells = [_cells(a[start:start + chunk], fmt) for a in arrays]
-            handle.writelines(",".join(row) + "\n" for row in zip(*cells, strict=True))
+            batch = pa.record_batch([_cells(a[start:start + chunk]) for a in arrays], names=names)
+            if writer is None:
+                writer = pa_csv.CSVWriter(handle, batch.schema, write_options=options)
+            writer.write_batch(batch)
+        if writer is not None:
+            writer.close()
 
 
-def _cells(values: np.ndarray, fmt: str) -> list[str]:
-    if values.dtype.kind in "US":
-        return values.astype(str).tolist()
-    text = np.char.mod(fmt, values.astype(np.float64))
-    return np.where(np.isnan(values.astype(np.float64)), "", text).tolist()
+def _needs_quotes(text: np.ndarray) -> bool:
+    """Whether any cell of a text column holds a character that CSV must quote."""
+    return bool(any(np.char.find(text, c).max(initial=-1) >= 0 for c in (",", '"', "\n", "\r")))
 
 
-def write_parquet(path: Path, columns: dict[str, np.ndarray]) -> None:
+def _cells(values: np.ndarray) -> Any:
+    """One chunk of a column as the pyarrow array the CSV writer formats (:func:`write_csv`)."""
+    import pyarrow as pa
+
+    kind = values.dtype.kind
+    if kind == "U":
+        return pa.array(values, type=pa.string())
+    if kind == "b":
+        return pa.array(values.astype(np.uint8))
+    if kind in "iu":
+        return pa.array(values)
+    if kind != "f" or values.dtype.itemsize < 4:
+        values = values.astype(np.float64)
+    values = np.ascontiguousarray(values)
+    return pa.array(values, mask=np.isnan(values))
+
+
+def write_parquet(path: Path, columns: dict[str, np.ndarray], chunk: int = 131_072) -> None:
     """Write equal-length 1-D columns as a Parquet table (pyarrow, zstd), atomically: the columnar twin of
-    :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are dictionary-encoded strings)."""
+    :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are dictionary-encoded strings).
+    Written a row group of ``chunk`` rows at a time, so that only one chunk of the table is ever copied."""
     import pyarrow as pa  # (imported here: only analyze writes Parquet)
     import pyarrow.parquet as pq
 
-    arrays = {}
-    for name, values in columns.items():
-        values = np.asarray(values)
+    names = list(columns)
+    arrays = [np.asarray(columns[n]) for n in names]
+    rows = {a.shape[0] for a in arrays}
+    if len(rows) > 1:
+        raise ValueError(f"columns differ in length: {dict(zip(names, (a.shape[0] for a in arrays), strict=True))}")
+    n = rows.pop() if rows else 0
+    parts: list[Callable[[int, int], Any]] = []
+    for values in arrays:
         if values.dtype.kind in "US":  # text: dictionary-encoded (a few distinct values, e.g. height_source)
-            names, codes = np.unique(values.astype(str), return_inverse=True)
-            arrays[name] = pa.DictionaryArray.from_arrays(codes.astype(np.int32), pa.array(names.tolist()))
+            words, codes = np.unique(values.astype(str), return_inverse=True)
+            dictionary, codes = pa.array(words.tolist(), type=pa.string()), codes.astype(np.int32).reshape(-1)
+            parts.append(lambda lo, hi, c=codes, d=dictionary: pa.DictionaryArray.from_arrays(c[lo:hi], d))
         else:
-            arrays[name] = pa.array(values)
-    table = pa.table(arrays)
+            parts.append(lambda lo, hi, v=values: pa.array(v[lo:hi]))
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        writer = None
+        for start in range(0, max(n, 1), chunk):
+            batch = pa.record_batch([part(start, start + chunk) for part in parts], names=names)
+            if writer is None:
+                writer = pq.ParquetWriter(tmp, batch.schema, compression="zstd")
+            writer.write_batch(batch, row_group_size=chunk)
+        if writer is not None:
+            writer.close()
 
 
 def write_json(path: Path, payload: Any) -> None:

@@ -603,6 +603,8 @@ class SeriesWindow(Wire):
     t1: float
     t: list[float]
     columns: dict[str, SeriesColumn]
+    absent: dict[str, str] = Field(default_factory=dict, description="names asked for that this flight (run) "
+                                   "has no table for, each with why (left out of columns; not an error)")
 
 
 class SettingValue(Sparse):
@@ -653,6 +655,68 @@ SettingsSchema.model_rebuild()
 
 
 # --- review (backend/api/review.py) --------------------------------------------------------------------
+class MapConfig(Wire):
+    """GET /api/review/map: where the review map's tiles come from (settings.map_tiles_url)."""
+
+    tiles_url: str | None = Field(description="a Leaflet tile URL template ({z}/{x}/{y}); null: no tiles, the "
+                                  "track on a plain background")
+    attribution: str
+
+
+class MapTrack(Wire):
+    """One track of the map: t (s, log time), lat / lon (deg), thinned to at most the points asked for."""
+
+    t: list[float]
+    lat: list[float]
+    lon: list[float]
+
+
+class FlightMapTracks(Wire):
+    """GET /api/flights/{id}/track: the ours, onboard and GPS tracks of a run for the 2D map (empty without a GPS
+    origin: ``note`` says so)."""
+
+    flight_id: int
+    run: int
+    origin_lla: list[float] | None = Field(description="lat deg, lon deg, alt m AMSL: the first GPS fix")
+    tracks: dict[str, MapTrack] = Field(description='"ours", "onboard", "gps" (a track with no point is empty)')
+    note: str | None
+
+
+class PhaseBins(Wire):
+    """One quantity binned by flap phase: per bin its mean and standard deviation (m; null for an empty bin)
+    and the sample count."""
+
+    mean: list[Num]
+    std: list[Num]
+    count: list[int]
+
+
+class PhaseView(Wire):
+    """GET /api/flights/{id}/phase: heights binned by flap phase over [t0, t1] (backend/flights/phase.py)."""
+
+    flight_id: int
+    run: int
+    t0: float
+    t1: float
+    bins: int
+    phase_deg: list[float] = Field(description="each bin's centre")
+    source: Literal["baro", "gps"] | None = Field(description="the measured height binned as the fuselage's")
+    freq_hz: float | None = Field(description="median wingbeat frequency while locked")
+    amplitude_m: float | None = Field(description="median modelled heave amplitude while locked")
+    samples: int = Field(description="measured heights binned")
+    estimate_samples: int = Field(description="states binned")
+    fuselage: PhaseBins
+    estimate: PhaseBins
+    residual: PhaseBins
+    note: str | None = Field(description="why the view is empty or partial")
+
+
+class SeriesCatalog(Wire):
+    """GET /api/flights/{id}/series/names: the series a run has, and those it has not with why."""
+
+    names: list[str]
+    absent: dict[str, str]
+
 
 
 # --- review scene (backend/api/review_scene.py) --------------------------------------------------------

@@ -10,10 +10,30 @@ Names (units; frames as in ``wingbeat analyze``'s states: NED metres about the f
 m/s, each also prefixed ``onboard_`` for the vehicle's estimate, and ``attitude_error`` degrees (the angle
 of the rotation between ours and onboard). NaN where a value is absent.
 
+From the derived tables (:mod:`backend.flights.derived`), each on its own time base:
+
+* at the states' times: ``truth_roll``, ``truth_pitch``, ``truth_yaw`` (deg, yaw unwrapped), ``truth_alt``,
+  ``truth_pos_n``, ``truth_pos_e`` (m) and ``truth_attitude_error`` (deg, ours vs truth) when the log has
+  truth; ``wingbeat_hz`` (Hz, NaN while not locked), ``wingbeat_amplitude`` and ``wingbeat_height`` (m: the
+  periodic height modelled, the fuselage's heave) and ``wingbeat_phase`` (deg, [0, 360): the flap phase) when
+  the run has the periodic correction;
+* GPS fixes (~5 Hz): ``alt_gps`` (m, up, about the origin), ``gps_pos_n``, ``gps_pos_e`` (m);
+* barometer samples: ``alt_baro`` (m: its height above the origin, ``baro.parquet``'s ``height_m``);
+* each fusion attempt of a measurement component C (gps_n, gps_e, gps_d, gps_vd, baro): ``innov_C`` (m, or
+  m/s for gps_vd), ``innov_rate_C`` (m/s: the velocity part of gps_n/e/d), ``nis_C`` and ``test_ratio_C``
+  (accepted when <= 1; NaN for a check-only row).
+
+A name whose table the flight (or run) lacks is *absent*: ``window`` leaves it out of ``columns`` and says
+why in ``absent`` (a flight imported before the derived tables existed, a run without the periodic correction,
+a log without truth) - not an error.
+
 Decimation (min/max per pixel column, as plotting tools do for long signals): the window [t0, t1] is cut into
 ``width`` equal buckets; each bucket gives the minimum and the maximum of each column's finite samples in it
 (None where it holds none), so that a one-hour 200 Hz flight draws the same envelope as the raw signal with
-``width`` points per line. Windows holding at most ``width`` samples are sent raw (min = max).
+``width`` points per line. Windows holding at most ``width`` samples are sent raw (min = max). Names of
+several time bases in one request share one ``t``: raw, the union of their sample times when they hold at most
+``width`` samples together, else one entry per bucket that any of them has samples in (its earliest sample's
+time), each column null where it has none (a 5 Hz GPS line among 200 Hz states is mostly nulls between fixes).
 """
 
 from __future__ import annotations
@@ -21,13 +41,15 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from backend.flights.derived import TABLES
 from backend.flights.library import FlightLibrary, RunNotFound
+from estimators.position import SOURCE_NAMES
 from estimators.quaternion import angle_between, to_euler
 
 MAX_WIDTH = 10_000  # buckets of one request
@@ -62,6 +84,72 @@ def derive(states: dict[str, FloatArray]) -> dict[str, FloatArray]:
     return out
 
 
+STATES_BASE = "states"
+TRUTH_NAMES = ("truth_roll", "truth_pitch", "truth_yaw", "truth_alt", "truth_pos_n", "truth_pos_e",
+               "truth_attitude_error")
+WINGBEAT_NAMES = ("wingbeat_hz", "wingbeat_amplitude", "wingbeat_height", "wingbeat_phase")
+GPS_NAMES = ("alt_gps", "gps_pos_n", "gps_pos_e")
+BARO_NAMES = ("alt_baro",)
+INNOVATION_NAMES = tuple(f"{kind}_{c}" for c in SOURCE_NAMES for kind in ("innov", "innov_rate", "nis", "test_ratio"))
+#: every name a derived table gives, by table
+DERIVED_NAMES: dict[str, tuple[str, ...]] = {"truth": TRUTH_NAMES, "wingbeat": WINGBEAT_NAMES, "gps": GPS_NAMES,
+                                             "baro": BARO_NAMES, "innovations": INNOVATION_NAMES}
+Base = tuple[FloatArray, dict[str, FloatArray]]
+
+
+def derive_truth(truth: dict[str, FloatArray], states: dict[str, FloatArray]) -> dict[str, FloatArray]:
+    """The ``truth_*`` plot columns of ``truth.parquet`` (at the states' times)."""
+    q = np.column_stack([np.asarray(truth[f"q{c}"], dtype=float) for c in "wxyz"])
+    out = {f"truth_{k}": v for k, v in _attitude(q).items()}
+    out["truth_alt"] = -np.asarray(truth["pos_d"], dtype=float)
+    out["truth_pos_n"] = np.asarray(truth["pos_n"], dtype=float)
+    out["truth_pos_e"] = np.asarray(truth["pos_e"], dtype=float)
+    ours = np.column_stack([np.asarray(states[f"q{c}"], dtype=float) for c in "wxyz"])
+    out["truth_attitude_error"] = np.degrees(angle_between(ours, q))
+    return out
+
+
+def derive_innovations(table: dict[str, FloatArray]) -> dict[str, Base]:
+    """One time base per measurement component of ``innovations.parquet``: ``innovations:C`` -> (t, columns)."""
+    component = np.asarray(table["component"]).astype(str)
+    out: dict[str, Base] = {}
+    for c in SOURCE_NAMES:
+        rows = component == c
+        order = np.argsort(np.asarray(table["t"], dtype=float)[rows], kind="stable")
+        pick = {k: np.asarray(table[k], dtype=float)[rows][order]
+                for k in ("t", "innovation", "innovation_rate", "nis", "test_ratio")}
+        out[f"innovations:{c}"] = (pick["t"], {
+            f"innov_{c}": pick["innovation"], f"innov_rate_{c}": pick["innovation_rate"], f"nis_{c}": pick["nis"],
+            f"test_ratio_{c}": pick["test_ratio"]})
+    return out
+
+
+def _read(path: Path) -> dict[str, FloatArray]:
+    import pyarrow.parquet as pq  # (imported here: only the review reads Parquet)
+
+    table = pq.read_table(path)
+    return {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+
+
+def _absent_reasons(present: set[str]) -> dict[str, str]:
+    """Why each derived name a folder's tables do not give is absent."""
+    out: dict[str, str] = {}
+    for table, names in DERIVED_NAMES.items():
+        if table in present:
+            continue
+        if "gps" not in present:  # (every derived folder has gps.parquet)
+            why = ("not derived for this flight: it was imported before the derived tables existed (re-run it "
+                   "to derive them)")
+        elif table == "truth":
+            why = "the log has no truth"
+        elif table == "wingbeat":
+            why = "this run has no periodic correction (no wingbeat estimate)"
+        else:
+            why = f"no {table} table"
+        out.update({n: why for n in names})
+    return out
+
+
 def _listed(x: FloatArray) -> list[float | None]:
     return [None if not np.isfinite(v) else float(v) for v in x.tolist()]
 
@@ -72,26 +160,74 @@ class FlightSeries:
 
     t: FloatArray
     columns: dict[str, FloatArray]
+    #: the series on other time bases: base name -> (t, columns); a name is in one base only
+    bases: dict[str, Base] = field(default_factory=dict)
+    #: names known but absent from this flight's (run's) tables -> why
+    absent: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def load(cls, states_parquet: Path) -> FlightSeries:
-        """Read a flight's ``states.parquet`` and derive its plot columns."""
-        import pyarrow.parquet as pq  # (imported here: only the review reads Parquet)
+        """Read a flight's ``states.parquet`` and the derived tables beside it; derive their plot columns."""
+        folder = Path(states_parquet).parent
+        states = {k: v for k, v in _read(states_parquet).items() if k != "height_source"}
+        t = np.asarray(states["t"], dtype=float)
+        columns = derive(states)
+        present = {name for name in TABLES if (folder / f"{name}.parquet").is_file()}
+        bases: dict[str, Base] = {}
 
-        table = pq.read_table(states_parquet)
-        states = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names
-                  if name != "height_source"}
-        return cls(np.asarray(states["t"], dtype=float), derive(states))
+        def on_states(name: str, table: dict[str, FloatArray], cols: dict[str, FloatArray]) -> None:
+            """Columns of a table at the states' times: in the states' base when it is the same time vector."""
+            tt = np.asarray(table["t"], dtype=float)
+            if tt.shape == t.shape and np.array_equal(tt, t):
+                columns.update(cols)
+            else:
+                bases[name] = (tt, cols)
+
+        if "truth" in present:
+            truth = _read(folder / "truth.parquet")
+            nearest = np.clip(np.searchsorted(t, np.asarray(truth["t"], dtype=float)), 0, t.size - 1)
+            ours_q = {f"q{c}": np.asarray(states[f"q{c}"])[nearest] for c in "wxyz"}
+            on_states("truth", truth, derive_truth(truth, ours_q))
+        if "wingbeat" in present:
+            beat = _read(folder / "wingbeat.parquet")
+            on_states("wingbeat", beat, {"wingbeat_hz": np.asarray(beat["wingbeat_hz"], dtype=float),
+                                         "wingbeat_amplitude": np.asarray(beat["amplitude_m"], dtype=float),
+                                         "wingbeat_height": np.asarray(beat["height_m"], dtype=float),
+                                         "wingbeat_phase": np.degrees(np.mod(np.asarray(beat["phase_rad"],
+                                                                                        dtype=float), 2 * np.pi))})
+        if "gps" in present:
+            gps = _read(folder / "gps.parquet")
+            bases["gps"] = (np.asarray(gps["t"], dtype=float),
+                            {"alt_gps": -np.asarray(gps["pos_d"], dtype=float),
+                             "gps_pos_n": np.asarray(gps["pos_n"], dtype=float),
+                             "gps_pos_e": np.asarray(gps["pos_e"], dtype=float)})
+        if "baro" in present:
+            baro = _read(folder / "baro.parquet")
+            bases["baro"] = (np.asarray(baro["t"], dtype=float),
+                             {"alt_baro": np.asarray(baro["height_m"], dtype=float)})
+        if "innovations" in present:
+            bases.update(derive_innovations(_read(folder / "innovations.parquet")))
+        return cls(t, columns, bases, _absent_reasons(present))
 
     @property
     def names(self) -> tuple[str, ...]:
-        return tuple(self.columns)
+        """Every series this flight has (absent ones not included)."""
+        return tuple(self.columns) + tuple(n for _, cols in self.bases.values() for n in cols)
+
+    def base_of(self, name: str) -> str | None:
+        """The time base a series is on (``STATES_BASE`` or a derived table's), None if unknown or absent."""
+        if name in self.columns:
+            return STATES_BASE
+        return next((b for b, (_, cols) in self.bases.items() if name in cols), None)
+
+    def _base(self, base: str) -> Base:
+        return (self.t, self.columns) if base == STATES_BASE else self.bases[base]
 
     def window(self, names: Sequence[str], t0: float | None = None, t1: float | None = None,
                width: int = 1000) -> dict[str, Any]:
         """``names`` over [t0, t1] (s; default the whole flight) decimated to ``width`` buckets (module
         docstring), JSON-ready. Raises ValueError naming an unknown column or a bad window."""
-        unknown = [n for n in names if n not in self.columns]
+        unknown = [n for n in names if self.base_of(n) is None and n not in self.absent]
         if unknown:
             raise ValueError(f"unknown series {', '.join(unknown)}; known: {', '.join(self.names)}")
         if not 1 <= width <= MAX_WIDTH:
@@ -100,18 +236,68 @@ class FlightSeries:
         hi = float(self.t[-1]) if t1 is None else float(t1)
         if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
             raise ValueError(f"the window must have t1 > t0, got t0={lo:g}, t1={hi:g}")
-        a, b = int(np.searchsorted(self.t, lo, side="left")), int(np.searchsorted(self.t, hi, side="right"))
-        t = self.t[a:b]
-        if t.size <= width:
-            cols = {n: {"min": _listed(self.columns[n][a:b]), "max": _listed(self.columns[n][a:b])} for n in names}
-            return {"t0": lo, "t1": hi, "t": t.tolist(), "columns": cols}
-        bucket = np.minimum(((t - lo) / (hi - lo) * width).astype(np.int64), width - 1)
-        starts = np.flatnonzero(np.r_[True, bucket[1:] != bucket[:-1]])  # the first sample of each bucket
-        cols = {}
+        absent = {n: self.absent[n] for n in names if n in self.absent}
+        groups: dict[str, list[str]] = {}
         for n in names:
-            y = self.columns[n][a:b]
-            cols[n] = {"min": _listed(np.fmin.reduceat(y, starts)), "max": _listed(np.fmax.reduceat(y, starts))}
-        return {"t0": lo, "t1": hi, "t": t[starts].tolist(), "columns": cols}
+            if (base := self.base_of(n)) is not None:
+                groups.setdefault(base, []).append(n)
+        if len(groups) <= 1:
+            base_t, cols_of = self._base(next(iter(groups), STATES_BASE))
+            a, b = int(np.searchsorted(base_t, lo, side="left")), int(np.searchsorted(base_t, hi, side="right"))
+            t = base_t[a:b]
+            chosen = groups.get(next(iter(groups), STATES_BASE), [])
+            if t.size <= width:
+                cols = {n: {"min": _listed(cols_of[n][a:b]), "max": _listed(cols_of[n][a:b])} for n in chosen}
+                return {"t0": lo, "t1": hi, "t": t.tolist(), "columns": cols, "absent": absent}
+            bucket = np.minimum(((t - lo) / (hi - lo) * width).astype(np.int64), width - 1)
+            starts = np.flatnonzero(np.r_[True, bucket[1:] != bucket[:-1]])  # the first sample of each bucket
+            cols = {}
+            for n in chosen:
+                y = cols_of[n][a:b]
+                cols[n] = {"min": _listed(np.fmin.reduceat(y, starts)), "max": _listed(np.fmax.reduceat(y, starts))}
+            return {"t0": lo, "t1": hi, "t": t[starts].tolist(), "columns": cols, "absent": absent}
+        return {"t0": lo, "t1": hi, **self._mixed(groups, lo, hi, width), "absent": absent}
+
+    def _mixed(self, groups: dict[str, list[str]], lo: float, hi: float, width: int) -> dict[str, Any]:
+        """Names of several time bases on one ``t`` (module docstring)."""
+        spans = {}
+        for base in groups:
+            base_t, _ = self._base(base)
+            spans[base] = (int(np.searchsorted(base_t, lo, side="left")),
+                           int(np.searchsorted(base_t, hi, side="right")))
+        if sum(b - a for a, b in spans.values()) <= width:  # raw: the union of their sample times
+            t = np.unique(np.concatenate([self._base(base)[0][a:b] for base, (a, b) in spans.items()]))
+            cols: dict[str, dict[str, list[float | None]]] = {}
+            for base, (a, b) in spans.items():
+                base_t, cols_of = self._base(base)
+                at = np.searchsorted(t, base_t[a:b])
+                for n in groups[base]:
+                    y = np.full(t.size, np.nan)
+                    y[at] = cols_of[n][a:b]
+                    cols[n] = {"min": _listed(y), "max": _listed(y)}
+            return {"t": t.tolist(), "columns": cols}
+        first = np.full(width, np.inf)  # each bucket's earliest sample time, over every base
+        lows: dict[str, FloatArray] = {}
+        highs: dict[str, FloatArray] = {}
+        for base, (a, b) in spans.items():
+            base_t, cols_of = self._base(base)
+            t = base_t[a:b]
+            if t.size == 0:
+                for n in groups[base]:
+                    lows[n] = highs[n] = np.full(width, np.nan)
+                continue
+            bucket = np.minimum(((t - lo) / (hi - lo) * width).astype(np.int64), width - 1)
+            starts = np.flatnonzero(np.r_[True, bucket[1:] != bucket[:-1]])
+            where = bucket[starts]
+            np.minimum.at(first, where, t[starts])
+            for n in groups[base]:
+                y = cols_of[n][a:b]
+                lows[n], highs[n] = np.full(width, np.nan), np.full(width, np.nan)
+                lows[n][where] = np.fmin.reduceat(y, starts)
+                highs[n][where] = np.fmax.reduceat(y, starts)
+        used = np.isfinite(first)
+        return {"t": first[used].tolist(),
+                "columns": {n: {"min": _listed(lows[n][used]), "max": _listed(highs[n][used])} for n in lows}}
 
 
 class SeriesCache:
@@ -144,4 +330,5 @@ class SeriesCache:
         return series
 
 
-__all__ = ["MAX_WIDTH", "FlightSeries", "SeriesCache", "derive"]
+__all__ = ["DERIVED_NAMES", "MAX_WIDTH", "STATES_BASE", "FlightSeries", "SeriesCache", "derive", "derive_innovations",
+           "derive_truth"]

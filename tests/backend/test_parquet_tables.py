@@ -37,3 +37,21 @@ def test_analyze_writes_states_parquet_equal_to_the_csv(shared_data: Path, tmp_p
             continue
         csv_values = np.array([float(r[i]) if r[i] else np.nan for r in rows[1:]])
         np.testing.assert_allclose(np.array(column, dtype=float), csv_values, rtol=1e-8, equal_nan=True)
+
+
+def test_write_parquet_in_row_groups_is_the_whole_table(tmp_path: Path) -> None:
+    """Written a chunk at a time (strided columns too, as analyze's are): one table, the same values."""
+    rng = np.random.default_rng(5)
+    stacked = rng.normal(size=(1000, 3))
+    stacked[::9, 1] = np.nan
+    source = np.where(rng.random(1000) < 0.3, "gps", "baro")
+    path = tmp_path / "g.parquet"
+    write_parquet(path, {"a": stacked[:, 0], "b": stacked[:, 1], "n": np.arange(1000), "source": source}, chunk=128)
+    file = pq.ParquetFile(path)
+    assert file.metadata.num_row_groups == 8 and file.metadata.num_rows == 1000
+    table = file.read()
+    assert np.array_equal(table.column("a").to_numpy(), stacked[:, 0])
+    assert np.array_equal(table.column("b").to_numpy(), stacked[:, 1], equal_nan=True)
+    assert table.column("n").to_pylist() == list(range(1000))
+    assert table.column("source").to_pylist() == source.tolist()
+    assert [p.name for p in tmp_path.iterdir()] == ["g.parquet"]

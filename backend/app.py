@@ -38,7 +38,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import commands, flights, links, params, replay, review, telemetry, viser_bridge
+from backend.api import calibration, commands, flights, links, params, replay, review, telemetry, viser_bridge
 from backend.api.auth import PrivateViewGate
 from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
@@ -167,6 +167,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     app.include_router(links.router)
     app.include_router(commands.router)
     app.include_router(params.router)
+    app.include_router(calibration.router)
     app.include_router(replay.router)
     app.include_router(flights.router)
     app.include_router(review.router)

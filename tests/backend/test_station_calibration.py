@@ -7,14 +7,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 
 from backend.calibration.ardupilot_params import compass_corrected, compass_names
+from backend.app import create_app
 from backend.calibration.service import CalibrationRefused, StationCalibrations
+from backend.config import Settings
 from backend.link.params import float32
 from backend.sim import simulate
 from backend.sim.params import MagParams
 from backend.sim.sensors import earth_field_ned
-from tests.backend.test_commands import rig
+from backend.sim.vehicle import SimVehicle, VehicleSettings
+from tests.backend.test_commands import AUTH, TOKEN, free_udp_port, rig
 from tests.backend.test_params import CALIBRATION as STALE_PARAMS
 from tests.waiting import wait_until
 
@@ -26,7 +30,8 @@ TUMBLE_START_S = 62.0  # s into the calibration run: the slow tumble (full turns
 
 @pytest.fixture(scope="module")
 def run():
-    return simulate("calibration", seed=3)
+    return simulate("calibration", seed=3, duration=400.0)  # held still after the ~120 s choreography: the link
+    # stays up (at 5x) while the fit is uploaded and restored
 
 
 def smooth_norm(field: np.ndarray) -> np.ndarray:
@@ -50,8 +55,7 @@ def confirmed(r, records) -> dict[str, float]:
 
 
 def test_fit_upload_and_restore_over_udp(run):
-    with rig(run, start_at=0.0, speed=10.0) as r:
-        r.vehicle.step_until(0.0)
+    with rig(run, start_at=0.0, speed=5.0) as r:
         for name, value in STALE.items():
             r.vehicle.params.set(name, value)  # the vehicle flies with an old calibration
         calibrations = StationCalibrations(r.params, expected_strength=lambda sysid: STRENGTH_MGAUSS)
@@ -59,7 +63,7 @@ def test_fit_upload_and_restore_over_udp(run):
         with pytest.raises(CalibrationRefused, match="read its parameter list first"):
             calibrations.start_mag()
         r.params.request_list()
-        assert wait_until(lambda: r.params.status().state == "complete"), r.params.status()
+        assert wait_until(lambda: r.params.status().state == "complete", timeout=60.0), r.params.status()
         sysid, session = calibrations.start_mag()
         assert sysid == 1 and session.previous == pytest.approx({k: float32(v) for k, v in STALE.items()})
         assert wait_until(lambda: session.snapshot()["state"] == "fitted", timeout=120.0), session.snapshot()
@@ -90,3 +94,49 @@ def test_fit_upload_and_restore_over_udp(run):
         assert calibrations.cancel_mag() == 1
         with pytest.raises(CalibrationRefused, match="no magnetometer calibration"):
             calibrations.mag()
+
+
+def test_rest_routes_token_confirmation_and_refusals():
+    """The wire (the science is above): a still vehicle at 1x over real UDP through the app."""
+    static = simulate("static", seed=1, duration=300.0)
+    port = free_udp_port()
+    settings = Settings(link=f"udpin:127.0.0.1:{port}", token=TOKEN, ws_rate_hz=20.0, health_interval_s=0.1)
+    with TestClient(create_app(settings)) as c, \
+            SimVehicle(static, f"udpout:127.0.0.1:{port}", VehicleSettings(speed=1.0)) as vehicle:
+        vehicle.start()
+        assert wait_until(lambda: c.get("/api/params").status_code == 200), c.get("/api/params").json()
+        assert c.get("/api/calibration/mag").status_code == 409  # none running
+        assert c.post("/api/calibration/mag").status_code == 401  # a change needs the token
+        early = c.post("/api/calibration/mag", headers=AUTH)
+        assert early.status_code == 409 and "read its parameter list first" in early.json()["detail"], early.json()
+        assert c.post("/api/params/refresh", headers=AUTH).status_code == 202
+        assert wait_until(lambda: c.get("/api/params").json()["status"]["state"] == "complete")
+
+        started = c.post("/api/calibration/mag", json={"sysid": 1}, headers=AUTH)
+        assert started.status_code == 201, started.json()
+        body = started.json()
+        assert body["sysid"] == 1 and body["state"] == "collecting" and body["fit"] is None
+        assert body["previous_params"]["COMPASS_DIA_X"] == 1.0
+        assert wait_until(lambda: c.get("/api/calibration/mag").json()["samples_seen"] > 20)
+        still = c.get("/api/calibration/mag").json()
+        assert still["samples_kept"] < 20 and still["coverage"] < 0.1  # a still vehicle fills no bins
+
+        unconfirmed = c.post("/api/calibration/mag/upload", json={}, headers=AUTH)
+        assert unconfirmed.status_code == 428 and "confirm" in unconfirmed.json()["detail"]
+        no_fit = c.post("/api/calibration/mag/upload", json={"confirm": True}, headers=AUTH)
+        assert no_fit.status_code == 409 and "no fit yet" in no_fit.json()["detail"], no_fit.json()
+        refused = c.post("/api/calibration/mag/fit", headers=AUTH).json()
+        assert refused["state"] == "refused" and not refused["fit"]["accepted"] and refused["fit"]["reason"]
+        assert c.post("/api/calibration/mag/upload", json={"confirm": True}, headers=AUTH).status_code == 409
+
+        vehicle.params.set("COMPASS_OFS_X", 55.0)  # changed behind the session's back: restore sets it back
+        restored = c.post("/api/calibration/mag/restore", json={"confirm": True}, headers=AUTH)
+        assert restored.status_code == 201 and len(restored.json()["sets"]) == 9, restored.json()
+        ids = [s["id"] for s in restored.json()["sets"]]
+        assert wait_until(lambda: all(c.get(f"/api/params/sets/{i}").json()["state"] == "confirmed" for i in ids))
+        assert vehicle.params.values["COMPASS_OFS_X"] == 0.0
+
+        bad = c.post("/api/calibration/mag", json={"sysid": 0}, headers=AUTH)
+        assert bad.status_code == 422
+        assert c.delete("/api/calibration/mag", headers=AUTH).status_code == 204
+        assert c.get("/api/calibration/mag").status_code == 409

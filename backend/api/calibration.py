@@ -1,0 +1,152 @@
+"""Station-side calibration of the live vehicle (issue 12): the magnetometer fitted by the station while the
+operator turns the vehicle, uploaded as the vehicle's parameters, restorable.
+
+    POST   /api/calibration/mag {"sysid"}                 start (token); 201 with the session's state
+    GET    /api/calibration/mag?sysid=                    the state: coverage, points (mG), fit and verdict
+    POST   /api/calibration/mag/fit {"sysid"}             fit what is collected now, whatever the coverage (token)
+    POST   /api/calibration/mag/upload {"confirm": true}  accept the fit and set its COMPASS_* (token); 201, the sets
+    POST   /api/calibration/mag/restore {"confirm": true} set back the values in force at the start (token); 201
+    DELETE /api/calibration/mag?sysid=                    end the session, nothing uploaded (token); 204
+
+Only a live link has station-side calibrations (409 otherwise). A session needs the vehicle's compass parameters
+in force (409 until its parameter list is read: POST /api/params/refresh). Uploading or restoring changes how
+the vehicle flies: ``"confirm": true`` is required (428 without). Each set is then confirmed by the vehicle on
+its own: follow them in GET /api/params/sets/{id}.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from backend.api import schemas
+from backend.api.deps import SourcesDep, TokenDep
+from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.calibration.mag_session import MagSession
+from backend.calibration.service import StationCalibrations
+from backend.ingest import Sources
+from backend.link.commands import CommandInvalid, CommandRefused
+
+router = APIRouter(prefix="/api/calibration", tags=["calibration"], responses=PROBLEM_RESPONSES)
+_REFUSALS = {409: {"model": Problem, "description": "no live link, no session, the vehicle's compass parameters "
+                                                    "are not known yet, or the fit is not accepted"}}
+_UNCONFIRMED = {428: {"model": Problem, "description": "an upload or restore without \"confirm\": true"}}
+SysidQuery = Annotated[int | None, Query(ge=1, le=255, description="the vehicle; needed when several are calibrated")]
+
+
+class Target(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    sysid: int | None = Field(None, ge=1, le=255, description="target vehicle; needed when several are on the link")
+
+
+class Confirmed(Target):
+    confirm: bool = Field(False, description="the user confirmed changing the vehicle's parameters")
+
+
+class MagFit(BaseModel):
+    """A fit of the magnetometer: ``calibrated = matrix @ (raw - offset)``; its COMPASS_* parameters."""
+
+    offset_mgauss: list[float]
+    matrix: list[list[float]]
+    fitness_mgauss: float
+    max_fitness_mgauss: float
+    accepted: bool
+    reason: str | None
+    params: dict[str, float]
+
+
+class MagCalibration(BaseModel):
+    """A station-side magnetometer calibration (backend/calibration/mag_session.py ``snapshot``)."""
+
+    sysid: int
+    state: str = Field(description="collecting, fitted, refused (the last fit failed; collecting goes on), accepted")
+    samples_seen: int
+    samples_kept: int
+    samples_dropped: int
+    outliers: int
+    coverage: float = Field(description="fraction of the 80 equal-area direction bins filled")
+    target_coverage: float
+    points_mgauss: list[list[float]] = Field(description="the kept raw field samples (mG, body), thinned")
+    fit: MagFit | None
+    previous_params: dict[str, float] | None
+
+
+class ParamSets(BaseModel):
+    """The parameter sets an upload or a restore queued, each confirmed on its own."""
+
+    sets: list[schemas.ParamSetRecord]
+
+
+def get_calibrations(sources: Sources) -> StationCalibrations:
+    """The live link's station-side calibrations; 409 when the source has none."""
+    calibrations = sources.calibrations
+    if calibrations is None:
+        what = "there is no source" if sources.kind is None else f"the source is a {sources.kind}: {sources.target}"
+        raise HTTPException(409, f"station-side calibration needs a live link to a vehicle ({what})")
+    return calibrations
+
+
+def _refusing(call: Any, *args: Any) -> Any:
+    try:
+        return call(*args)
+    except CommandRefused as exc:
+        raise HTTPException(409, str(exc)) from exc
+    except CommandInvalid as exc:
+        raise HTTPException(422, str(exc)) from exc
+
+
+def _state(sysid: int, session: MagSession) -> dict[str, Any]:
+    return {"sysid": sysid, **session.snapshot()}
+
+
+def _sets(records: list) -> dict[str, Any]:
+    return {"sets": [r.as_dict() for r in records]}
+
+
+def _confirmed(body: Confirmed, what: str) -> None:
+    if not body.confirm:
+        raise HTTPException(428, f"{what} changes the vehicle's compass parameters: send \"confirm\": true")
+
+
+@router.post("/mag", status_code=201, responses=_REFUSALS)
+def start_mag(sources: SourcesDep, _: TokenDep, body: Target | None = None) -> MagCalibration:
+    """Start collecting the vehicle's field (a running session of that vehicle starts again); 201, the state."""
+    return MagCalibration(**_state(*_refusing(get_calibrations(sources).start_mag, body.sysid if body else None)))
+
+
+@router.get("/mag", responses=_REFUSALS)
+def mag_state(sources: SourcesDep, sysid: SysidQuery = None) -> MagCalibration:
+    """The session's state: coverage so far, the kept points, the fit and its verdict once fitted."""
+    return MagCalibration(**_state(*_refusing(get_calibrations(sources).mag, sysid)))
+
+
+@router.post("/mag/fit", responses=_REFUSALS)
+def fit_mag(sources: SourcesDep, _: TokenDep, body: Target | None = None) -> MagCalibration:
+    """Fit the samples collected so far, whatever the coverage; the state with the fit's verdict."""
+    sysid, session = _refusing(get_calibrations(sources).mag, body.sysid if body else None)
+    session.fit_now()
+    return MagCalibration(**_state(sysid, session))
+
+
+@router.post("/mag/upload", status_code=201, responses={**_REFUSALS, **_UNCONFIRMED})
+def upload_mag(sources: SourcesDep, _: TokenDep, body: Confirmed) -> ParamSets:
+    """Accept the fit and set its COMPASS_* on the vehicle; 201, the sets (each confirmed on its own)."""
+    _confirmed(body, "uploading the fit")
+    return ParamSets(**_sets(_refusing(get_calibrations(sources).upload_mag, body.sysid)))
+
+
+@router.post("/mag/restore", status_code=201, responses={**_REFUSALS, **_UNCONFIRMED})
+def restore_mag(sources: SourcesDep, _: TokenDep, body: Confirmed) -> ParamSets:
+    """Set back the COMPASS_* values in force when the session started; 201, the sets."""
+    _confirmed(body, "restoring the previous calibration")
+    return ParamSets(**_sets(_refusing(get_calibrations(sources).restore_mag, body.sysid)))
+
+
+@router.delete("/mag", status_code=204, responses=_REFUSALS)
+def cancel_mag(sources: SourcesDep, _: TokenDep, sysid: SysidQuery = None) -> Response:
+    """End the session; nothing is uploaded."""
+    _refusing(get_calibrations(sources).cancel_mag, sysid)
+    return Response(status_code=204)

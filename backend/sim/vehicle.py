@@ -81,11 +81,14 @@ PREFLIGHT_CALIBRATION (241)     armed or another calibration running -> TEMPORAR
                                 gyro (param1=1): collects ``gyro_cal_time`` s, then ACCEPTED, or
                                 FAILED if the vehicle moved (estimators.calibration.calibrate_gyro);
                                 baro (param3=1): IN_PROGRESS at once and every ``progress_interval``,
-                                ACCEPTED after ``baro_cal_time``; accel (param5 = 1, 2 or 4, all run
-                                the one-orientation "simple" calibration: offsets from a still, level
+                                ACCEPTED after ``baro_cal_time``; accel (param5 = 2 or 4: the
+                                one-orientation "simple" calibration: offsets from a still, level
                                 hold): IN_PROGRESS ..., ACCEPTED, or FAILED if moving / not level.
-                                Several at once run together, one final ack. Anything else (mag
-                                param2, radio trim param4, ...) alone -> UNSUPPORTED
+                                Several at once run together, one final ack. param5 = 1 alone: the
+                                6-position dialogue (backend.sim.accel_dialogue: ACCEPTED, then the
+                                vehicle asks each pose with ACCELCAL_VEHICLE_POS and follows the GCS's
+                                answers; the fit's INS_ACCOFFS/ACCSCAL written on success). Anything
+                                else (mag param2, radio trim param4, ...) alone -> UNSUPPORTED
 DO_START_MAG_CAL (42424)        ACCEPTED (restarts a running one); armed -> FAILED; a mask without
                                 compass 0 -> FAILED. MAG_CAL_PROGRESS at 10 Hz (completion_pct =
                                 sphere coverage of the samples about their mean / ``mag_cal_coverage``,
@@ -149,6 +152,8 @@ from scipy.signal import lfilter
 from backend.calibration.ardupilot_params import compass_parameters
 from backend.link.signing import sign_link
 from backend.link.spec import LinkSpec, bound_port, mavlink, open_link, parse_link
+from backend.sim.accel_dialogue import SUCCESS as ACCEL_SUCCESS
+from backend.sim.accel_dialogue import AccelDialogue
 from backend.sim.simulate import SimResult, simulate
 from backend.sim.vehicle_params import VehicleParams
 from backend.vehicle_types import MAV_TYPE_FLAPPING_WING
@@ -415,6 +420,7 @@ class SimVehicle:
         self._handled: dict[tuple, _Handled] = {}
         self._job: _PreflightJob | None = None
         self._mag_cal: _MagCal | None = None
+        self._accel_cal: AccelDialogue | None = None
         self._mag_report_pending: dict | None = None
         self.params = VehicleParams(settings.system_id)
         self.calibrations: dict[str, dict] = {}
@@ -587,6 +593,8 @@ class SimVehicle:
                 self._preflight_tick(i, t)
             if self._mag_cal is not None:
                 self._mag_cal_tick(i, t)
+            if self._accel_cal is not None:
+                self._accel_cal_tick(t)
             for stream in self._streams.values():
                 if self._fresh(stream.name, i, t) and stream.due(t):
                     stream.last_sent = t
@@ -800,6 +808,9 @@ class SimVehicle:
             return self._start_preflight(requester, record, p)
         if cmd == mavlink.MAV_CMD_DO_START_MAG_CAL:
             return self._start_mag_cal(requester, p)
+        if cmd == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS:  # the GCS placed the vehicle as asked
+            placed = self._accel_cal is not None and self._accel_cal.answer(int(p[0]), self._t)
+            return mavlink.MAV_RESULT_ACCEPTED if placed else mavlink.MAV_RESULT_FAILED
         if cmd == mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL:
             if self._mag_report_pending is None:
                 return mavlink.MAV_RESULT_FAILED
@@ -857,6 +868,8 @@ class SimVehicle:
         failures = []
         if self._mag_cal is not None:
             failures.append("Compass calibration running")
+        if self._accel_cal is not None:
+            failures.append("Accel calibration running")
         if self._job is not None:
             failures.append(f"{'/'.join(self._job.parts).capitalize()} calibration running")
         if not self._gps_fix:
@@ -885,12 +898,20 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ preflight calibration
     def _start_preflight(self, requester: _Requester, record: int, p: tuple) -> int | None:
+        six_positions = p[4] == 1.0 and not (p[0] == 1.0 or p[2] == 1.0)
         parts = tuple(name for name, on in (("gyro", p[0] == 1.0), ("baro", p[2] == 1.0),
-                                            ("accel", p[4] in (1.0, 2.0, 4.0))) if on)
-        if not parts:
+                                            ("accel", p[4] in (2.0, 4.0) or (p[4] == 1.0 and not six_positions)))
+                      if on)
+        if not parts and not six_positions:
             return mavlink.MAV_RESULT_UNSUPPORTED
-        if self.armed or self._job is not None or self._mag_cal is not None:
+        if self.armed or self._job is not None or self._mag_cal is not None or self._accel_cal is not None:
             return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        if six_positions:
+            truth = self.flight.truth
+            rng = np.random.default_rng(np.random.SeedSequence([self.flight.seed, 0xACC6, self._index]))
+            self._accel_cal = AccelDialogue(truth.accel_offset, truth.accel_matrix, self._t, rng)
+            self._finish(record, mavlink.MAV_RESULT_ACCEPTED)
+            return mavlink.MAV_RESULT_ACCEPTED
         s = self.settings
         length = max({"gyro": s.gyro_cal_time, "baro": s.baro_cal_time, "accel": s.accel_cal_time}[x]
                      for x in parts)
@@ -939,6 +960,22 @@ class SimVehicle:
         result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED
         self._finish(job.record, result)
         self._ack(job.requester, result)
+
+    # ------------------------------------------------------------------ accelerometer 6-position calibration
+    def _accel_cal_tick(self, t: float) -> None:
+        dialogue = self._accel_cal
+        assert dialogue is not None
+        for send in dialogue.tick(t):
+            if send.position == ACCEL_SUCCESS and dialogue.params is not None and "accel" not in self.calibrations:
+                for name, value in dialogue.params.items():
+                    self.params.set(name, value)
+                self.calibrations["accel"] = {"six_positions": True, "params": dialogue.params}
+            if send.text is not None:
+                self._text(send.severity, send.text)
+            self.conn.mav.command_long_send(0, 0, mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS, 0, float(send.position),
+                                            0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        if dialogue.done:
+            self._accel_cal = None
 
     # ------------------------------------------------------------------ compass calibration
     def _start_mag_cal(self, requester: _Requester, p: tuple) -> int:

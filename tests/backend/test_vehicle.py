@@ -3,6 +3,7 @@ and the link URL parser it opens its link with."""
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -26,6 +27,7 @@ from backend.sim.vehicle import (
     run_vehicle,
 )
 from estimators import quaternion as quat
+from tests.waiting import wait_until
 
 ACCEPTED, FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
 IN_PROGRESS, UNSUPPORTED = mavlink.MAV_RESULT_IN_PROGRESS, mavlink.MAV_RESULT_UNSUPPORTED
@@ -462,3 +464,68 @@ def test_a_saved_compass_calibration_writes_its_parameters(calibration, gcs):
     assert report.autosaved == 1
     assert ofs_x.param_value == pytest.approx(report.ofs_x, rel=1e-6)
     assert dia_y == pytest.approx(report.diag_y, rel=1e-6)
+
+
+def _accel_dialogue(gcs, answer: Callable[[int], int | None], timeout: float = 20.0) -> tuple[list, list[int]]:
+    """Start the 6-position calibration and answer each pose the vehicle asks with ``answer(pose)`` (None: no
+    answer); everything seen, and the ACK results of the answers, until the vehicle's result."""
+    command(gcs, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 1)
+    seen: list = []
+    assert ack_for(gcs, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, seen=seen).result == ACCEPTED
+    acks = []
+    while True:
+        ask = wait_for(gcs, "COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS,
+                       timeout, seen)
+        pose = int(ask.param1)
+        if pose in (16777215, 16777216):
+            return seen, acks
+        reply = answer(pose)
+        if reply is not None:
+            command(gcs, mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS, reply)
+            acks.append(ack_for(gcs, mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS, seen=seen).result)
+
+
+def test_accel_six_position_dialogue_as_arduplane_runs_it(static, gcs):
+    """The protocol of the recorded ArduPlane SITL sequence (tests/data/arduplane_accelcal_6pos.json), through
+    to the end SITL cannot reach: the six poses asked in ArduPilot's order and words, each answer acked, success,
+    and the fit's INS_ACC* parameters in force (what the vehicle reports is then calibrated)."""
+    recorded = json.loads((Path(__file__).parents[1] / "data" / "arduplane_accelcal_6pos.json").read_text())["events"]
+    sitl_asks = [int(e["param1"]) for e in recorded if e["kind"] == "COMMAND_LONG" and e["param1"] < 16777215]
+    with flying(static, gcs, start_at=5.0, speed=5.0) as vehicle:
+        seen, acks = _accel_dialogue(gcs, lambda pose: pose)
+        asks = [int(m.param1) for m in seen if m.get_type() == "COMMAND_LONG"
+                and m.command == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS]
+        assert wait_until(lambda: "accel" in vehicle.calibrations)
+        reported = [m for m in collect(gcs, 1.0) if m.get_type() == "HIGHRES_IMU"]
+    distinct = [a for k, a in enumerate(asks) if k == 0 or a != asks[k - 1]]
+    assert distinct[:2] == sitl_asks  # LEVEL then LEFT: as ArduPlane asked them
+    assert distinct == [1, 2, 3, 4, 5, 6, 16777215]
+    assert acks == [ACCEPTED] * 6
+    prompts = [t for t in texts(seen) if t.startswith("Place vehicle")]
+    assert prompts[0] == "Place vehicle level and press any key."  # ArduPilot's words (the recording's)
+    assert "Place vehicle on its LEFT side and press any key." in prompts and "Calibration successful" in texts(seen)
+    params = vehicle.calibrations["accel"]["params"]
+    truth = static.truth
+    assert np.allclose([params[f"INS_ACCOFFS_{a}"] for a in "XYZ"], truth.accel_offset, atol=0.01)
+    assert np.allclose([params[f"INS_ACCSCAL_{a}"] for a in "XYZ"], np.diag(truth.accel_matrix), atol=0.002)
+    assert all(vehicle.params.values[name] == pytest.approx(value, rel=1e-6) for name, value in params.items())
+    # level and calibrated it reads g down; the sensor's cross-axis terms remain (ArduPilot's INS_ACCSCAL holds
+    # scales only), tilting the reading by a few hundredths of m/s^2 - its norm and z are right
+    level = np.mean([[m.xacc, m.yacc, m.zacc] for m in reported], axis=0)
+    assert abs(np.linalg.norm(level) - 9.80665) < 0.02 and abs(level[2] + 9.80665) < 0.02, level
+
+
+def test_accel_dialogue_refuses_a_wrong_pose_and_arming_meanwhile(static, gcs):
+    with flying(static, gcs, start_at=5.0, speed=5.0) as vehicle:
+        command(gcs, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 1)
+        assert ack_for(gcs, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION).result == ACCEPTED
+        wait_for(gcs, "COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS and m.param1 == 1)
+        command(gcs, mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS, 3)  # not the pose asked
+        assert ack_for(gcs, mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS).result == FAILED
+        seen: list = []
+        command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack_for(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, seen=seen).result == FAILED
+        assert "PreArm: Accel calibration running" in texts(seen + collect(gcs, 0.3))
+        again = wait_for(gcs, "COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS)
+        assert again.param1 == 1  # the question stands
+        assert not vehicle.armed

@@ -15,7 +15,8 @@ without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix 
 date). The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
 with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged). With a
 :class:`~backend.link.commands.CommandService` in ``Ingest.commands`` (a live link's), the vehicle's answers
-(``CommandAck``, ``MagCalProgress``, ``MagCalReport``) and its heartbeats and status texts are fed to it too;
+(``CommandAck``, ``MagCalProgress``, ``MagCalReport``, ``AccelCalPose``) and its heartbeats and status texts are
+fed to it too;
 likewise its ``Parameter`` values and status texts to a :class:`~backend.link.params.ParamService` in
 ``Ingest.params``, and its magnetometer samples to the station-side calibrations
 (:class:`~backend.calibration.service.StationCalibrations`) in ``Ingest.calibrations``.
@@ -50,6 +51,7 @@ from backend.geomag import WMM_SOURCE, declination_at_fix
 from backend.input_check import LiveInputMonitor
 from backend.link.commands import CommandService
 from backend.link.decode import (
+    AccelCalPose,
     CommandAck,
     Declination,
     Heartbeat,
@@ -235,6 +237,8 @@ class Ingest:
             self.commands.on_mag_progress(self._sysid, record)
         elif isinstance(record, MagCalReport):
             self.commands.on_mag_report(self._sysid, record)
+        elif isinstance(record, AccelCalPose):
+            self.commands.on_accel_pose(record)
 
     def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
         if isinstance(sample, MagSample) and self.calibrations is not None:

@@ -4,6 +4,8 @@ commands and their results; the modes a vehicle offers.
     POST /api/commands {"kind": "mode", "mode": "LOITER", "confirm": true}      (token required)
     POST /api/commands {"kind": "calibrate", "sensor": "gyro", "confirm": true}   (gyro, accel, baro, mag)
     POST /api/commands {"kind": "accept_mag_cal"}      (save the compass fit the operator has seen)
+    POST /api/commands {"kind": "accel_pose", "position": 2}  (the vehicle is placed as its 6-position
+                                                               accelerometer calibration asks: "accel6")
     POST /api/commands {"kind": "cancel_mag_cal"}
     POST /api/commands {"kind": "arm", "arm": true, "confirm": true[, "force": true, "confirm_force": true]}
     GET  /api/commands, GET /api/commands/{id}, GET /api/modes?sysid=
@@ -77,6 +79,13 @@ class AcceptMagCalRequest(_Request):
     kind: Literal["accept_mag_cal"]
 
 
+class AccelPoseRequest(_Request):
+    """The vehicle is in the pose its 6-position accelerometer calibration asks for (the record's ``pose``)."""
+
+    kind: Literal["accel_pose"]
+    position: int = Field(ge=1, le=6, description="1 LEVEL, 2 LEFT, 3 RIGHT, 4 NOSEDOWN, 5 NOSEUP, 6 BACK")
+
+
 class ArmRequest(_Request):
     """Arm (``arm`` true) or disarm; needs ``confirm``, and ``force`` needs ``confirm_force`` too."""
 
@@ -86,11 +95,11 @@ class ArmRequest(_Request):
     confirm_force: bool = Field(False, description="the user confirmed forcing, a second time")
 
 
-AnyRequest = ModeRequest | CalibrateRequest | CancelMagCalRequest | AcceptMagCalRequest | ArmRequest
+AnyRequest = ModeRequest | CalibrateRequest | CancelMagCalRequest | AcceptMagCalRequest | AccelPoseRequest | ArmRequest
 CommandRequest = Annotated[AnyRequest, Field(discriminator="kind")]
 
 SENSOR_WORDS: dict[Sensor, str] = {"gyro": "gyroscopes", "accel": "accelerometers", "baro": "barometer",
-                                   "mag": "compass"}
+                                   "accel6": "accelerometers (6 positions)", "mag": "compass"}
 
 
 def get_commands(sources: Sources) -> CommandService:
@@ -135,6 +144,8 @@ def submit(body: CommandRequest, sources: SourcesDep, _: TokenDep) -> dict[str, 
             record = service.submit_calibration(body.sensor, body.sysid)
         elif isinstance(body, ArmRequest):
             record = service.submit_arm(body.arm, body.force, body.sysid)
+        elif isinstance(body, AccelPoseRequest):
+            record = service.confirm_accel_pose(body.position, body.sysid)
         elif isinstance(body, AcceptMagCalRequest):
             record = service.accept_mag_cal(body.sysid)
         else:

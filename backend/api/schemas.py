@@ -309,6 +309,16 @@ class MagCalReport(Wire):
     saved: bool | None
 
 
+class AccelPose(Wire):
+    """The pose a 6-position accelerometer calibration asks for now (None: none, or the vehicle is collecting),
+    in ArduPilot's names and words ("Place vehicle <words>"), and the poses done."""
+
+    asked: int | None
+    name: str | None
+    words: str | None
+    done: list[int]
+
+
 class CommandParams(Sparse):
     """What was asked: {mode, custom_mode} / {sensor} / {arm, force} / {}."""
 
@@ -341,6 +351,7 @@ class CommandRecord(Wire):
     vehicle_text: list[str]
     report: MagCalReport | None
     confirmed: bool | None
+    pose: AccelPose | None = Field(description="the 6-position accelerometer calibration's pose (\"accel6\")")
 
 
 class State(Wire):

@@ -43,13 +43,20 @@ HEARTBEAT shows it ("confirmed by HEARTBEAT").
 
 Calibrations (MAV_CMD_PREFLIGHT_CALIBRATION): gyro param1 = 1; barometer param3 = 1; accelerometer
 param5 = 4, ArduPilot's "simple" one-position calibration (offsets from a still, level vehicle) -
-param5 = 1 starts the 6-position dialogue (ACCELCAL_VEHICLE_POS messages, the GCS prompting each pose),
-which this dashboard does not drive, and 2 is board-level trim only. ArduPilot runs gyro and accel
-calibrations inside the command handler and acks only when done (a few s).
+"accel6" (param5 = 1) ArduPilot's 6-position dialogue (below), and 2 is board-level trim only. ArduPilot runs
+gyro and accel calibrations inside the command handler and acks only when done (a few s).
 A calibration is refused here (:class:`CommandRefused`) while the HEARTBEAT says the vehicle is armed (ArduPilot
 would answer FAILED and explain "Disarm to allow calibration" only after its ACK). The vehicle's STATUSTEXTs
 of the ``text_window`` s after a final ACK are still attached to the result: where the vehicle gives its
 reason, the result says it instead of this station's guess.
+
+Accelerometer 6-position dialogue ("accel6", as ArduPlane SITL answers it: tests/data/arduplane_accelcal_6pos.json):
+the vehicle acks the PREFLIGHT_CALIBRATION (``in_progress``), then asks for each pose with its own COMMAND_LONG
+MAV_CMD_ACCELCAL_VEHICLE_POS (an :class:`~backend.link.decode.AccelCalPose`: the record's ``pose`` says which,
+with ArduPilot's words, and its deadline waits for the operator); the operator places the vehicle and
+:meth:`CommandService.confirm_accel_pose` answers with the same position (resent until acked; the ACK puts the
+command back ``in_progress`` while the vehicle collects); the vehicle's SUCCESS ends it ``accepted`` (it saved
+INS_ACCOFFS / INS_ACCSCAL), its FAILED ends it ``failed`` with its reasons.
 
 Compass (MAV_CMD_DO_START_MAG_CAL: all compasses, retry on failure, no autosave): ``in_progress`` with the
 lowest completion % of the compasses in MAG_CAL_PROGRESS (ArduPilot SITL stays at 0 % if the vehicle is not
@@ -87,7 +94,10 @@ from types import MappingProxyType
 from typing import Any, Literal, Protocol
 
 from backend.link.decode import (
+    ACCELCAL_FAILED,
+    ACCELCAL_SUCCESS,
     BOOT_SETTLE_S,
+    AccelCalPose,
     CommandAck,
     Heartbeat,
     MagCalProgress,
@@ -101,12 +111,15 @@ from backend.link.decode import (
 log = logging.getLogger(__name__)
 
 CommandKind = Literal["mode", "calibrate", "cancel_mag_cal", "arm"]
-Sensor = Literal["gyro", "accel", "baro", "mag"]
+Sensor = Literal["gyro", "accel", "accel6", "baro", "mag"]
 CommandState = Literal["queued", "sent", "in_progress", "fitted", "accepted", "denied", "unsupported",
                        "temporarily_rejected", "failed", "cancelled", "timed_out"]
 FINAL_STATES: frozenset[str] = frozenset({"accepted", "denied", "unsupported", "temporarily_rejected", "failed",
                                           "cancelled", "timed_out"})
-SENSORS: tuple[Sensor, ...] = ("gyro", "accel", "baro", "mag")
+SENSORS: tuple[Sensor, ...] = ("gyro", "accel", "accel6", "baro", "mag")
+ACCEL_POSES: dict[int, tuple[str, str]] = {  # ACCELCAL_VEHICLE_POS -> (name, ArduPilot's words: "Place vehicle ...")
+    1: ("LEVEL", "level"), 2: ("LEFT", "on its LEFT side"), 3: ("RIGHT", "on its RIGHT side"),
+    4: ("NOSEDOWN", "nose DOWN"), 5: ("NOSEUP", "nose UP"), 6: ("BACK", "on its BACK")}
 
 UNSETTABLE_MODES = frozenset({"INITIALISING", "AVOID_ADSB"})
 """Modes a vehicle enters by itself (booting, ADS-B avoidance): shown, never asked for."""
@@ -251,6 +264,7 @@ class CommandRecord:
     vehicle_text: tuple[str, ...]
     report: Mapping[str, Any] | None
     confirmed: bool | None
+    pose: Mapping[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -314,6 +328,8 @@ class _Command:
     reports: dict[int, dict[str, Any]] = field(default_factory=dict)  # mag: compass id -> its report
     saved: bool | None = None  # mag: the result is stored on the vehicle
     summary: str = ""  # mag: the reports in words
+    pose: int | None = None  # accel6: the pose the vehicle asks for now (None: none asked, or collecting)
+    poses_done: list[int] = field(default_factory=list)  # accel6: the poses confirmed and acked
 
     @property
     def done(self) -> bool:
@@ -337,7 +353,14 @@ class _Command:
         return CommandRecord(self.id, self.kind, dict(self.params), self.target[0], self.target[1], self.command,
                              command_name(self.command), self.state, self.progress, self.attempts, self.created,
                              self.sent, self.updated, self.finished, self.result, self.text,
-                             tuple(self.vehicle_text), report, self.confirmed)
+                             tuple(self.vehicle_text), report, self.confirmed, self._pose())
+
+    def _pose(self) -> dict[str, Any] | None:
+        """accel6: the pose asked (position, ArduPilot's words) and those done; None for other commands."""
+        if self.params.get("sensor") != "accel6":
+            return None
+        return {"asked": self.pose, "name": None if self.pose is None else ACCEL_POSES[self.pose][0],
+                "words": None if self.pose is None else ACCEL_POSES[self.pose][1], "done": list(self.poses_done)}
 
 
 class CommandService:
@@ -407,9 +430,12 @@ class CommandService:
                               frozenset({mavlink.MAV_CMD_DO_START_MAG_CAL, mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL}), timeout)
             else:
                 p = {"gyro": (1.0, 0.0, 0.0, 0.0, 0.0), "baro": (0.0, 0.0, 1.0, 0.0, 0.0),
-                     "accel": (0.0, 0.0, 0.0, 0.0, 4.0)}[sensor]
+                     "accel": (0.0, 0.0, 0.0, 0.0, 4.0), "accel6": (0.0, 0.0, 0.0, 0.0, 1.0)}[sensor]
+                uses = {mavlink.MAV_CMD_PREFLIGHT_CALIBRATION}
+                if sensor == "accel6":
+                    uses.add(mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS)
                 c = self._add("calibrate", {"sensor": sensor}, target, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, p,
-                              frozenset({mavlink.MAV_CMD_PREFLIGHT_CALIBRATION}), timeout)
+                              frozenset(uses), timeout)
             c.resend = False
             return self._changed(c)
 
@@ -428,6 +454,48 @@ class CommandService:
             c.text = f"accepted by the operator, saving: {c.summary}"
             self._send(c, now)
             return self._changed(c)
+
+    def confirm_accel_pose(self, position: int, sysid: int | None = None) -> CommandRecord:
+        """The operator placed the vehicle in ``position``, the pose its 6-position calibration asks for: answer
+        with MAV_CMD_ACCELCAL_VEHICLE_POS (resent until the vehicle acks it)."""
+        now = self.clock()
+        with self._lock:
+            target = self._target(sysid)
+            c = self._accel6(target[0])
+            if c is None or c.pose is None:
+                raise CommandRefused(f"vehicle {target[0]} asks for no accelerometer calibration pose now"
+                                     + ("" if c is None else f" ({c.text})"))
+            if position != c.pose:
+                raise CommandRefused(f"the vehicle asks for {ACCEL_POSES[c.pose][0]} ({c.pose}), not {position}: "
+                                     f"place it {ACCEL_POSES[c.pose][1]}")
+            c.command, c.mav_params = mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS, (float(position),)
+            c.tries, c.result = 0, None
+            c.state, c.retry_interval, c.resend = "sent", self.settings.retry_interval, True
+            c.text = f"placed {ACCEL_POSES[position][1]}: telling the vehicle"
+            self._send(c, now)
+            return self._changed(c)
+
+    def on_accel_pose(self, pose: AccelCalPose) -> None:
+        """The vehicle asks for a pose of its 6-position calibration, or gives its result."""
+        with self._lock:
+            c = self._accel6(pose.sysid)
+            if c is None:
+                return
+            c.updated = time.time()
+            if pose.position == ACCELCAL_SUCCESS:
+                c.pose, c.progress = None, 100.0
+                self._finish(c, "accepted", "calibrated: the six poses fitted and saved by the vehicle "
+                                            "(INS_ACCOFFS, INS_ACCSCAL)")
+            elif pose.position == ACCELCAL_FAILED:
+                c.pose = None
+                self._finish(c, "failed", "the vehicle's accelerometer calibration failed")
+            elif pose.position in ACCEL_POSES and pose.position not in c.poses_done and c.state != "sent":
+                c.pose, c.state, c.deadline = pose.position, "in_progress", math.inf  # the operator's time
+                c.progress = 100.0 * len(c.poses_done) / len(ACCEL_POSES)
+                c.text = f"place the vehicle {ACCEL_POSES[pose.position][1]}, then confirm"
+            else:
+                return  # a repeat of a pose being answered or done
+            self._publish()
 
     def submit_cancel_mag_cal(self, sysid: int | None = None) -> CommandRecord:
         """Cancel the vehicle's compass calibration (MAV_CMD_DO_CANCEL_MAG_CAL, every compass)."""
@@ -620,6 +688,10 @@ class CommandService:
     def _find(self, command_id: int) -> _Command | None:
         return next((c for c in self._commands if c.id == command_id), None)
 
+    def _accel6(self, sysid: int) -> _Command | None:
+        return next((c for c in self._commands if not c.done and c.target[0] == sysid and c.kind == "calibrate"
+                     and c.params.get("sensor") == "accel6"), None)
+
     def _mag_cal(self, sysid: int) -> _Command | None:
         return next((c for c in self._commands if not c.done and c.target[0] == sysid and c.kind == "calibrate"
                      and c.params.get("sensor") == "mag"), None)
@@ -704,7 +776,16 @@ class CommandService:
             c.text = f"no answer yet: sent again (attempt {c.tries})"
 
     def _accepted(self, c: _Command, now: float) -> None:
-        if c.command == mavlink.MAV_CMD_DO_START_MAG_CAL:
+        if c.params.get("sensor") == "accel6":
+            if c.command == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS and c.pose is not None:
+                c.poses_done.append(c.pose)
+                c.text = f"{ACCEL_POSES[c.pose][0]} done: the vehicle is collecting"
+                c.pose = None
+            else:
+                c.text = "started: the vehicle asks for each pose"
+            c.state, c.tries, c.deadline = "in_progress", 0, now + self.settings.progress_timeout
+            c.progress = 100.0 * len(c.poses_done) / len(ACCEL_POSES)
+        elif c.command == mavlink.MAV_CMD_DO_START_MAG_CAL:
             c.state, c.tries, c.deadline = "in_progress", 0, now + self.settings.progress_timeout
             c.progress = c.progress or 0.0
             c.text = "started: turn the vehicle through every orientation"
@@ -820,7 +901,7 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dic
             "modes": [{"number": n, "name": name} for n, name in names.items()], "current": current}
 
 
-__all__ = ["ARM_SHOW_S", "CommandError", "CommandInvalid", "CommandKind", "CommandLink", "CommandRecord",
+__all__ = ["ACCEL_POSES", "ARM_SHOW_S", "CommandError", "CommandInvalid", "CommandKind", "CommandLink", "CommandRecord",
            "CommandRefused", "CommandService", "CommandSettings", "CommandState", "FINAL_STATES", "FORCE_ARM_DISARM",
            "SENSORS", "Sensor", "command_name", "link_target", "mode_label", "mode_names", "mode_table_body",
            "result_name", "settable_modes"]

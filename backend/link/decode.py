@@ -270,6 +270,20 @@ class MagCalReport:
     scale_factor: float
 
 
+ACCELCAL_SUCCESS, ACCELCAL_FAILED = 16777215, 16777216  # ACCELCAL_VEHICLE_POS_SUCCESS / _FAILED
+
+
+@dataclass(frozen=True, slots=True)
+class AccelCalPose:
+    """The vehicle asks for a pose in its accelerometer 6-position calibration (its COMMAND_LONG
+    MAV_CMD_ACCELCAL_VEHICLE_POS to the GCS, ArduPilot's dialogue): ``position`` 1 LEVEL, 2 LEFT, 3 RIGHT,
+    4 NOSEDOWN, 5 NOSEUP, 6 BACK, or its result ``ACCELCAL_SUCCESS`` / ``ACCELCAL_FAILED``."""
+
+    t: float
+    sysid: int
+    position: int
+
+
 @dataclass(frozen=True, slots=True)
 class ModeChange:
     """The vehicle entered its autopilot's mode number ``custom_mode`` at ``t`` s (DataFlash MODE; a MAVLink
@@ -300,7 +314,8 @@ class VehicleTag:
 
 
 Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
-          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport | VehicleTag | Reboot | ModeChange
+          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport
+          | AccelCalPose | VehicleTag | Reboot | ModeChange
           | ArmingChange)
 
 
@@ -600,6 +615,7 @@ class MavlinkDecoder:
             "COMMAND_ACK": self._command_ack,
             "MAG_CAL_PROGRESS": self._mag_cal_progress,
             "MAG_CAL_REPORT": self._mag_cal_report,
+            "COMMAND_LONG": self._command_long,
         }
 
     @property
@@ -826,6 +842,12 @@ class MavlinkDecoder:
     def _mag_cal_progress(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         self._gate.admit(out, "mag_cal", MagCalProgress(t, int(msg.compass_id), int(msg.cal_status), int(msg.attempt),
                                                         int(msg.completion_pct)), ordered=False)
+
+    def _command_long(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        """A vehicle's own COMMAND_LONG to the GCS: only its accelerometer calibration's pose requests are read."""
+        if int(msg.command) == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS:
+            sysid = self.vehicle[0] if self.vehicle else msg.get_srcSystem()
+            self._gate.admit(out, "accel_cal", AccelCalPose(t, sysid, int(msg.param1)), ordered=False)
 
     def _mag_cal_report(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         self._gate.admit(out, "mag_cal", MagCalReport(
@@ -1229,7 +1251,8 @@ def ulog_firmware(ulog: Any) -> str:
     return text
 
 
-__all__ = ["AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "ArmingChange", "CommandAck",
+__all__ = ["ACCELCAL_FAILED", "ACCELCAL_SUCCESS", "AccelCalPose",
+           "AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "ArmingChange", "CommandAck",
            "DataflashDecoder", "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE",
            "MagCalProgress", "MagCalReport", "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter",
            "ModeChange", "OnboardAttitude", "OnboardLocal", "OnboardPosition", "Parameter", "Reboot", "Record",

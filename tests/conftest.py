@@ -11,6 +11,9 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("WINGBEAT_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
+# The review map's tiles from a loopback port that refuses (no test reaches for a tile server beyond this machine:
+# the map shows its offline note); a test that wants another sets its own
+os.environ.setdefault("WINGBEAT_MAP_TILES_URL", "http://127.0.0.1:9/tiles/{z}/{x}/{y}.png")
 # The servers the tests start (in process or not) record their live sessions here, not in the clone's data/
 if "WINGBEAT_DATA_DIR" not in os.environ:
     _TEST_DATA = os.environ["WINGBEAT_DATA_DIR"] = tempfile.mkdtemp(prefix="wingbeat-test-data-")

@@ -5,9 +5,14 @@
 // window of every chart and feeds each the data of that window (./reviewplots.ts); a resize tells it
 // (``onResize``) so that it can ask again at the new width. A legend click shows / hides a series' band.
 //
+// A sparse series (``sparse``: GPS fixes, baro samples, innovations among IMU-rate states on one t) is drawn
+// across the buckets where it has no sample.
+//
 // Read from the page (tests/browser), on the chart's element: ``data-rows`` (buckets shown), ``data-t0`` /
 // ``data-t1`` (the window the data was requested for, s), ``data-x-min`` / ``data-x-max`` (the x scale shown,
-// s), ``data-width`` (buckets requested) and ``data-cursor-t`` (the cursor's time, s).
+// s), ``data-width`` (buckets requested), ``data-cursor-t`` (the cursor's time, s), ``data-series`` (the names
+// plotted, comma-separated), ``data-filled`` (those with a value in the window) and ``data-absent`` (those the
+// flight has no table for).
 
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
@@ -17,6 +22,8 @@ import type { SeriesWindow } from "./types";
 /** A plotted series: ``name`` as the series endpoint names it. */
 export interface BandSeries extends SeriesSpec {
   name: string;
+  /** Drawn across buckets without a sample (a series on a slower time base than others of its chart). */
+  sparse?: boolean;
 }
 
 export interface ChartHandlers {
@@ -36,7 +43,7 @@ export class BandChart {
   constructor(private readonly el: HTMLElement, title: string, yLabel: string, readonly series: BandSeries[],
     handlers: ChartHandlers) {
     const lines: uPlot.Series[] = series.flatMap((s) => {
-      const line = { stroke: s.color, dash: s.dash, width: 1.25, spanGaps: false, points: { show: false } };
+      const line = { stroke: s.color, dash: s.dash, width: 1.25, spanGaps: s.sparse ?? false, points: { show: false } };
       return [{ ...line, label: s.label }, { ...line, label: `${s.label} (min)`, class: "band-low" }];
     });
     const opts: uPlot.Options = {
@@ -59,14 +66,25 @@ export class BandChart {
       },
     };
     this.plot = new uPlot(opts, [[], ...lines.map(() => [])] as uPlot.AlignedData, el);
+    el.dataset.series = series.map((s) => s.name).join(",");
     this.cursor.className = "review-cursor";
     this.cursor.hidden = true;
     this.plot.over.append(this.cursor);
-    new ResizeObserver(() => {
+    this.resize = new ResizeObserver(() => {
       this.plot.setSize({ width: this.cssWidth(), height: HEIGHT_PX });
       this.placeCursor();
       handlers.onResize();
-    }).observe(el);
+    });
+    this.resize.observe(el);
+  }
+
+  private readonly resize: ResizeObserver;
+
+  /** Remove the chart from the page (its element stays, empty). */
+  destroy(): void {
+    this.resize.disconnect();
+    this.plot.destroy();
+    for (const k of ["rows", "t0", "t1", "width", "series", "filled", "absent", "xMin", "xMax", "cursorT"]) delete this.el.dataset[k];
   }
 
   /** The plotting area's width in CSS px: the buckets to ask for. */
@@ -77,10 +95,16 @@ export class BandChart {
   /** The data of a series window; the x scale shows the window. */
   setWindow(w: SeriesWindow, width: number): void {
     const data: (number | null)[][] = [w.t];
+    const filled: string[] = [];
     for (const s of this.series) {
       const c = w.columns[s.name];
       data.push(c?.max ?? w.t.map(() => null), c?.min ?? w.t.map(() => null));
+      if (c?.max.some((v) => v != null)) filled.push(s.name);
     }
+    const absent = Object.keys((w as { absent?: Record<string, string> }).absent ?? {});
+    this.el.dataset.filled = filled.join(",");
+    this.el.dataset.absent = absent.join(",");
+    this.el.title = absent.length ? `not in this flight: ${absent.join(", ")}` : "";
     this.plot.batch(() => {
       this.plot.setData(data as uPlot.AlignedData, true);
       this.plot.setScale("x", { min: w.t0, max: w.t1 });
@@ -91,7 +115,7 @@ export class BandChart {
   /** No data (a flight being opened). */
   clear(): void {
     this.plot.setData([[], ...this.series.flatMap(() => [[], []])] as uPlot.AlignedData, true);
-    for (const k of ["rows", "t0", "t1", "width"]) delete this.el.dataset[k];
+    for (const k of ["rows", "t0", "t1", "width", "filled", "absent"]) delete this.el.dataset[k];
   }
 
   /** Whether the data held was asked for at the chart's present width. */

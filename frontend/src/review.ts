@@ -7,6 +7,7 @@ import { markEvents, markModes } from "./eventmarks";
 import { flightFields, tagsText } from "./flightformat";
 import { fixed } from "./format";
 import { Reestimate } from "./reestimate";
+import { ReviewMap } from "./reviewmap";
 import { ReviewPlots } from "./reviewplots";
 import { Timeline } from "./timeline";
 import type { Flight } from "./types";
@@ -17,7 +18,11 @@ export class FlightReview {
   private readonly summary = byId("review-summary");
   private readonly error = byId("review-error");
   private readonly plots = new ReviewPlots((text) => this.showError(text));
-  private readonly timeline = new Timeline((t) => this.plots.setCursor(t));
+  private readonly map = new ReviewMap(byId("review-map"), byId("review-map-note"));
+  private readonly timeline = new Timeline((t) => {
+    this.plots.setCursor(t);
+    this.map.setCursor(t);
+  });
   private readonly reestimate: Reestimate;
   private opened = 0; // the latest open(); an older one's answers are dropped
 
@@ -37,12 +42,14 @@ export class FlightReview {
     byId("review-events").replaceChildren();
     byId("review-modes").replaceChildren();
     this.plots.clear();
+    this.map.close();
     this.timeline.setRange(0, 0); // (stops playing)
     try {
       const flight = await fetchFlight(id);
       if (opened !== this.opened) return;
       this.renderSummary(flight);
       void this.reestimate.open(id);
+      void this.map.open(id);
       const span = await this.plots.load(id);
       if (opened !== this.opened) return;
       if (span == null) throw new Error(`flight ${id} has no series to plot`);

@@ -1,4 +1,5 @@
-# Wingbeat: every target sets up what it needs (.venv with the package and its extras).
+# Wingbeat: every target sets up what it needs (.venv with the package and its extras; cluster: Ray, so that
+# make test runs the fleet re-analysis on a local Ray instance).
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -9,7 +10,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev,bench]'
+	$(PY) -m pip install -q -e '.[dev,bench,cluster]'
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -303,6 +303,50 @@ def cmd_flights_export(args: argparse.Namespace) -> None:
     print(f"wrote flight {args.id} as {args.format} to {path}")
 
 
+def cmd_flights_reanalyze(args: argparse.Namespace) -> None:
+    """``wingbeat flights reanalyze [--where SQL] [--settings P.json] [--workers N] [--ray ADDRESS] [--json]``:
+    re-estimate the selected flights in parallel (:mod:`backend.flights.reanalyze`), a progress bar, then a
+    summary table; exit status 2 when any flight failed (the others' runs are stored)."""
+    from tqdm import tqdm
+
+    from backend.config import Settings
+    from backend.flights import reanalyze as fleet
+    from backend.flights.library import log_reader_for
+    from backend.flights.settings_schema import SettingsError
+
+    library = _library()
+    try:
+        overrides = fleet.load_settings(args.settings)
+        ids = fleet.select_flights(library, args.where)
+        fleet.check_settings(library, ids, overrides)
+    except SettingsError as exc:
+        raise CliError(f"{args.settings}: invalid settings: {exc}") from exc
+    except fleet.ReanalyzeError as exc:
+        raise CliError(str(exc)) from exc
+    if not ids:
+        print("no flight selected" + (f" by --where {args.where!r}" if args.where else " (the library is empty)"),
+              file=sys.stderr)
+    with tqdm(total=len(ids), unit="flight", desc="re-estimating", disable=not ids) as bar:
+        def done(result: object) -> None:
+            bar.update(1)
+
+        try:
+            results = fleet.reanalyze(library.data_dir, ids, overrides, workers=args.workers, ray_address=args.ray,
+                                      reader=log_reader_for(Settings()), on_result=done)
+        except fleet.ReanalyzeError as exc:
+            raise CliError(str(exc)) from exc
+    if args.json:
+        print(json.dumps({"settings": overrides, "backend": "ray" if args.ray else "processes",
+                          "results": [r.to_json() for r in results]}, indent=2))
+    elif results:
+        _print_table(fleet.SUMMARY_COLUMNS, [fleet.summary_row(r) for r in results])
+    failed = [r for r in results if not r.ok]
+    if failed:
+        raise CliError(f"{len(failed)} of {len(results)} flights failed ("
+                       + ", ".join(f"flight {r.flight_id}" for r in failed)
+                       + "); the others' runs are stored")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``wingbeat`` command."""
     parser = argparse.ArgumentParser(prog="wingbeat", description=__doc__.splitlines()[0])
@@ -355,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("files", type=Path, nargs="+", help=".tlog, .bin or .ulg (optionally .gz)")
     imp.set_defaults(func=cmd_import)
 
-    fl = sub.add_parser("flights", help="the flight library: list, query, export")
+    fl = sub.add_parser("flights", help="the flight library: list, query, export, reanalyze")
     fl_sub = fl.add_subparsers(dest="what", required=True)
     fl_list = fl_sub.add_parser("list", help="every flight in the library")
     fl_list.add_argument("--json", action="store_true", help="a JSON list of objects instead of a table")
@@ -369,6 +413,19 @@ def build_parser() -> argparse.ArgumentParser:
     fl_export.add_argument("--format", required=True, help="csv | kml | gpx | html | log")
     fl_export.add_argument("-o", "--output", type=Path, required=True, help="the file to write")
     fl_export.set_defaults(func=cmd_flights_export)
+
+    fl_re = fl_sub.add_parser("reanalyze", help="re-estimate many flights with one set of settings, in parallel")
+    fl_re.add_argument("--where", help="an SQL condition over the flights table, e.g. \"format = 'tlog'\" "
+                                       "(default: every flight)")
+    fl_re.add_argument("--settings", type=Path, help="JSON object of setting overrides, as the review page's "
+                                                     "form (default: the vehicle's own)")
+    fl_re.add_argument("--workers", type=int, help="flights at once (default: the CPU count; with --ray local "
+                                                   "its CPUs)")
+    fl_re.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster (ADDRESS, e.g. auto or "
+                                                        "HOST:6379; 'local': a local instance); needs the cluster "
+                                                        "extra")
+    fl_re.add_argument("--json", action="store_true", help="the results as JSON instead of a table")
+    fl_re.set_defaults(func=cmd_flights_reanalyze)
 
     ev = sub.add_parser("evaluate", help="fly a simulated scenario through the estimators, print accuracy")
     ev.add_argument("--scenario", default="circuit")

@@ -125,11 +125,12 @@ def compare(track: StateTrack, ref: Reference) -> dict:
 def declination_for(log: FlightLog) -> dict | None:
     """The declination a recorded vehicle is flown with, as the server's snapshot gives it: {"rad" (east
     positive), "source"}: the log's own ("log"), else the World Magnetic Model at the first GPS fix (our
-    origin; dated now, as the log's date is not read), else None (no fix: declination 0)."""
+    origin; dated by the log's UTC at that fix, ``FlightLog.utc``, else now), else None (no fix: declination 0)."""
     if log.declination is not None:
         return {"rad": log.declination, "source": DECLINATION_SOURCE}
     if log.sensors.gps_t.size:
-        return {"rad": declination_at_fix(log.sensors.gps_lla[0]), "source": WMM_SOURCE}
+        when = log.utc(float(log.sensors.gps_t[0]))
+        return {"rad": declination_at_fix(log.sensors.gps_lla[0], when), "source": WMM_SOURCE}
     return None
 
 

@@ -12,8 +12,10 @@ Accuracy: WMM2025's declination error is about 0.3-0.5 deg at mid latitudes (mor
 poles, where the horizontal field is weak); pygeomag matches NOAA's published test values to 0.01 deg.
 
 The server's rule (backend.ingest and backend.analysis): the vehicle's own declination when its link or
-log has one, else this model at the first GPS fix (our NED origin, :func:`declination_at_fix`), dated now:
-samples and logs carry no date here (a years-old log is off by ~0.1 deg per year). ``WMM_SOURCE`` names the
+log has one, else this model at the first GPS fix (our NED origin, :func:`declination_at_fix`), dated by the
+log's UTC at that fix when the log carries one (``FlightLog.utc``; a replay's ``UtcTime`` records), else now
+(a live link, a log without GPS time): a re-run or an import of an old log gets the same declination
+whatever day it runs. ``WMM_SOURCE`` names the
 model as a declination's source next to the vehicle's own source names (COMPASS_DEC, SENSOR_OFFSETS,
 EKF2_MAG_DECL).
 """
@@ -74,10 +76,11 @@ def declination_rad(lat_deg: float, lon_deg: float, alt_m: float, when: datetime
     return math.radians(result.d)
 
 
-__all__ = ["WMM_SOURCE", "decimal_year", "declination_rad", "model_epoch"]
+__all__ = ["WMM_SOURCE", "decimal_year", "declination_at_fix", "declination_rad", "model_epoch"]
 
 
-def declination_at_fix(lla: tuple[float, float, float] | list[float]) -> float:
-    """The model's declination (rad, east positive) at a GPS fix (lat deg, lon deg, alt m), dated now."""
+def declination_at_fix(lla: tuple[float, float, float] | list[float], when: datetime | None = None) -> float:
+    """The model's declination (rad, east positive) at a GPS fix (lat deg, lon deg, alt m) on date ``when``
+    (the fix's UTC; None: now)."""
     lat, lon, alt = lla
-    return declination_rad(float(lat), float(lon), float(alt), datetime.now(UTC))
+    return declination_rad(float(lat), float(lon), float(alt), datetime.now(UTC) if when is None else when)

@@ -18,10 +18,11 @@ Formats (:data:`FORMATS`):
   log gives it (GPS: above mean sea level; ours: the origin fix's altitude minus pos_d). A flight without a
   GPS fix has no geographic position: its tracks are empty.
 
-  Time: when the library knows the flight's start (``start_utc``: a .tlog's first arrival time) each point
-  carries UTC ISO 8601 = start_utc + (t - the first IMU sample's t), good to the first IMU sample's delay after
-  the first packet (about a message period). Every point also carries ``t_boot_s``, s on the log's boot clock,
-  which is all a DataFlash or ULog flight has (its start is not read). KML (2.2, with the gx extension): a
+  Time: when the library knows the flight's start (``start_utc``: a .tlog's first arrival time, else the
+  vehicle's UTC at the first IMU sample, :func:`backend.flights.summary.start_utc`) each point carries UTC
+  ISO 8601 = start_utc + (t - the first IMU sample's t), good to the first IMU sample's delay after the first
+  packet (about a message period). Every point also carries ``t_boot_s``, s on the log's boot clock, which is
+  all a flight without GPS time has. KML (2.2, with the gx extension): a
   Document with one Placemark per track - a ``gx:Track`` (``when`` + ``gx:coord`` per point, ``t_boot_s`` as
   its ``gx:SimpleArrayData``) when the start is known, else a ``LineString`` with ``t_boot_s`` as a
   space-separated ExtendedData value. GPX 1.1: one ``<trk>`` per track, one ``<trkseg>``, ``<trkpt>`` with

@@ -9,12 +9,17 @@ into a :class:`FlightSummary`; it reads only what the log carries and invents no
   frame about the first (:func:`estimators.geodesy.lla_to_ned`). None without a fix.
 * max_alt_m - highest GPS altitude above the first 3D fix, m (max_alt_amsl_m: the same fix's altitude
   above mean sea level). None without a fix.
-* start_utc - ISO 8601 UTC of the first packet of a .tlog (the 8-byte big-endian microseconds of arrival
-  that lead every .tlog packet); None for DataFlash and ULog (the reader keeps no GPS date).
-* modes - the modes flown (``FlightLog.modes``: a MAVLink log's HEARTBEATs, a DataFlash log's MODE records):
-  one dict per stretch in one mode, ``{"mode": name, "custom_mode", "start", "end", "duration_s"}`` (s, the
-  log's boot clock; a stretch ends where the next begins, the last at the log's last IMU sample; names from
-  pymavlink's ArduPilot tables, else "mode N"). None when the log shows no mode (ULog: not read yet).
+* start_utc - ISO 8601 UTC of the log's start: for a .tlog the arrival time of its first packet (the 8-byte
+  big-endian microseconds of arrival that lead every .tlog packet) when that is a plausible clock; else the
+  vehicle's own UTC at the first IMU sample (``FlightLog.utc``: SYSTEM_TIME, GPS week and ms, ULog
+  time_utc_usec). None when neither is known (a log without GPS time, e.g. the ArduSub dive).
+* modes - the modes flown (``FlightLog.modes``: a MAVLink log's HEARTBEATs, a DataFlash log's MODE records, a
+  ULog's vehicle_status nav_state): one dict per stretch in one mode, ``{"mode": name, "custom_mode", "start",
+  "end", "duration_s"}`` (s, the log's boot clock; a stretch ends where the next begins, the last at the log's
+  last IMU sample; ``custom_mode`` is the log's number: a ULog's nav_state). Names
+  (:func:`backend.link.decode.mode_name`): PX4's NAVIGATION_STATE_* names for a ULog, pymavlink's
+  ``interpret_px4_mode`` for a PX4 HEARTBEAT's main / sub mode, pymavlink's ArduPilot tables, else "mode N".
+  None when the log shows no mode.
 * events - time-ordered dicts with ``t`` (s, the log's boot clock) and ``kind``: "text" (a STATUSTEXT /
   logged message of severity WARNING or worse: ``severity`` MAV_SEVERITY, ``text``), "reboot" (the last
   message before a reboot), "height_source" (our estimate switched its height source ``to``), "armed" /
@@ -35,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.analysis import Analysis
-from backend.link.decode import mode_table
+from backend.link.decode import mode_name
 from backend.link.logs import FlightLog
 from estimators.geodesy import lla_to_ned
 
@@ -92,16 +97,26 @@ def tlog_start_utc(path: Path, compressed: bool) -> str | None:
     return dt.datetime.fromtimestamp(us / 1e6, dt.UTC).isoformat().replace("+00:00", "Z")
 
 
+def start_utc(log: FlightLog) -> str | None:
+    """The log's start as ISO 8601 UTC (module docstring): a .tlog's first arrival time, else the vehicle's UTC
+    at the first IMU sample, else None."""
+    if log.format == "tlog" and (arrival := tlog_start_utc(log.source, log.compressed)) is not None:
+        return arrival
+    if not log.sensors.imu_t.size or (when := log.utc(float(log.sensors.imu_t[0]))) is None:
+        return None
+    return when.isoformat().replace("+00:00", "Z")
+
+
 def flight_modes(log: FlightLog) -> list[dict] | None:
     """The modes flown (module docstring), None when the log shows none."""
     if not log.modes:
         return None
-    names = mode_table(log.vehicle.autopilot, log.vehicle.mav_type)
+    autopilot, mav_type, nav_state = log.vehicle.autopilot, log.vehicle.mav_type, log.format == "ulog"
     end = float(log.sensors.imu_t[-1]) if log.sensors.imu_t.size else log.modes[-1].t
     spans = []
     for k, change in enumerate(log.modes):
         stop = log.modes[k + 1].t if k + 1 < len(log.modes) else max(end, change.t)
-        spans.append({"mode": names.get(change.custom_mode, f"mode {change.custom_mode}"),
+        spans.append({"mode": mode_name(autopilot, mav_type, change.custom_mode, nav_state),
                       "custom_mode": change.custom_mode, "start": change.t, "end": stop,
                       "duration_s": stop - change.t})
     return spans
@@ -127,11 +142,10 @@ def summarize(log: FlightLog, analysis: Analysis) -> FlightSummary:
     """The :class:`FlightSummary` of a log read and analysed (``analysis`` = ``analyze_log(log)``)."""
     lla = log.sensors.gps_lla.reshape(-1, 3)
     has_fix = lla.shape[0] > 0
-    start = tlog_start_utc(log.source, log.compressed) if log.format == "tlog" else None
     return FlightSummary(
         format=FORMAT_NAMES[log.format], compressed=log.compressed, sysid=log.vehicle.sysid,
         mav_type=log.vehicle.mav_type, autopilot=log.vehicle.autopilot, firmware=log.vehicle.firmware,
-        start_utc=start, duration_s=log.duration, distance_m=path_length_m(lla),
+        start_utc=start_utc(log), duration_s=log.duration, distance_m=path_length_m(lla),
         max_alt_m=float(lla[:, 2].max() - lla[0, 2]) if has_fix else None,
         max_alt_amsl_m=float(lla[:, 2].max()) if has_fix else None, gps_fixes=int(lla.shape[0]),
         modes=flight_modes(log),
@@ -140,5 +154,5 @@ def summarize(log: FlightLog, analysis: Analysis) -> FlightSummary:
         note=log.note)
 
 
-__all__ = ["FlightSummary", "arming_events", "flight_events", "flight_modes", "path_length_m", "summarize",
-           "tlog_start_utc"]
+__all__ = ["FlightSummary", "arming_events", "flight_events", "flight_modes", "path_length_m", "start_utc",
+           "summarize", "tlog_start_utc"]

@@ -37,6 +37,7 @@ the decompressed stream for a .gz) and a ``note``, unless nothing usable was rea
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import io
 import re
 import shutil
@@ -56,6 +57,7 @@ from backend.link.columnar import Block, ColumnarDataflashDecoder, ColumnarMavli
 from backend.link.decode import (
     AUTOPILOT_ARDUPILOT,
     AUTOPILOT_PX4,
+    GCS_CLOCK,
     ArmingChange,
     CommandAck,
     DataflashDecoder,
@@ -74,6 +76,7 @@ from backend.link.decode import (
     StatusText,
     TruthState,
     UlogDecoder,
+    UtcTime,
     mavlink,
     ulog_firmware,
 )
@@ -110,6 +113,9 @@ TLOG_PROBE_BYTES = 1 << 20  # a .tlog without one valid MAVLink message in these
 MIB = 1 << 20
 GIB = 1 << 30
 ULOG_READ_FACTOR = 4  # pyulog reads a ULog about once (twice with appended data): more is a loop on damage
+# UtcTime sources in order of preference: the vehicle's system clock, its GPS receiver's time, then (a .tlog
+# without either) the GCS's arrival times
+UTC_PREFERENCE = ("SYSTEM_TIME", "GPS_RAW_INT", "GPS", "vehicle_gps_position", GCS_CLOCK)
 
 
 class LogError(ValueError):
@@ -176,8 +182,19 @@ class FlightLog:
     message type (DataFlash: every type in the file; ULog: the topics read); rejected: records dropped by
     the decoders, by "stream:reason"; reboots: times (s) of the last message before each reboot;
     modes: the vehicle's mode changes in time order (the first is the mode it started in: a MAVLink log's from
-    its HEARTBEATs' custom_mode, a DataFlash log's MODE records; none from ULog yet); arming: its arming
-    changes (HEARTBEAT armed flag; DataFlash EV / ARM), a repeat of the same state left out.
+    its HEARTBEATs' custom_mode, a DataFlash log's MODE records, a ULog's vehicle_status nav_state); arming: its
+    arming changes (HEARTBEAT armed flag; DataFlash EV / ARM; ULog arming_state), a repeat of the same state
+    left out.
+
+    utc_offset: s, Unix time (UTC) minus the log's time base, so that log time t was UTC ``t + utc_offset``
+    (:meth:`utc`); None when the log carries no UTC. It is the median over the :class:`UtcTime` readings of
+    the first present source of ``UTC_PREFERENCE`` (``utc_source``): the vehicle's SYSTEM_TIME, a Unix
+    GPS_RAW_INT time_usec, DataFlash GPS week and ms of week, ULog vehicle_gps_position time_utc_usec; for a
+    .tlog without any of them, "GCS": its HEARTBEATs' arrival times (the recording GCS's clock). Good to the
+    reporting delay, ~0.1-0.3 s, where the boot clock keeps time: one that runs at another rate is mapped
+    to within its drift (the Erle PXF plane's runs 7.7 % slow: +-32 s over its 768 s), and readings before a
+    reboot to within the reboot's unlogged time (the SITL flight tlog's: 1.8 s). A simulator's UTC is its
+    simulated clock (ArduPilot SITL: the host's date at its start, then running at SIM_SPEEDUP).
     """
 
     source: Path
@@ -198,12 +215,20 @@ class FlightLog:
     note: str | None = None
     modes: list[ModeChange] = field(default_factory=list)
     arming: list[ArmingChange] = field(default_factory=list)
+    utc_offset: float | None = None
+    utc_source: str | None = None
 
     @property
     def duration(self) -> float:
         """s spanned by the IMU stream."""
         t = self.sensors.imu_t
         return float(t[-1] - t[0]) if t.size else 0.0
+
+    def utc(self, t: float) -> dt.datetime | None:
+        """The UTC date and time (aware) of log time ``t`` s, None when the log carries no UTC."""
+        if self.utc_offset is None:
+            return None
+        return dt.datetime.fromtimestamp(float(t) + self.utc_offset, dt.UTC)
 
 
 class _Progress:
@@ -248,6 +273,7 @@ class _Assembler:
         self.heartbeats: list[Heartbeat] = []
         self.modes: list[ModeChange] = []
         self.arming: list[ArmingChange] = []
+        self.utc: list[UtcTime] = []
         self.blocks: dict[str, Block] = {}
         self._add: dict[type, Callable[[Any], None]] = {
             ImuSample: self.imu.append, MagSample: self.mag.append, BaroSample: self.baro.append,
@@ -259,7 +285,7 @@ class _Assembler:
             Reboot: lambda r: None,  # the decoder keeps one time base across it; the batch pipeline re-anchors
             # answers to a GCS's commands (a tlog keeps them): not part of the flight's data
             CommandAck: lambda r: None, MagCalProgress: lambda r: None, MagCalReport: lambda r: None,
-            ModeChange: self.modes.append, ArmingChange: self.arming.append,
+            ModeChange: self.modes.append, ArmingChange: self.arming.append, UtcTime: self.utc.append,
         }
 
     def add(self, records: Iterable[Record]) -> None:
@@ -392,6 +418,16 @@ class _Assembler:
 
     def firmware(self) -> str | None:
         return next((s.text for s in self.status if FIRMWARE_PATTERN.match(s.text)), None)
+
+    def utc_offset(self) -> tuple[float | None, str | None]:
+        """FlightLog ``utc_offset`` and ``utc_source``: the median of ``unix - t`` over the readings of the
+        preferred source present ((None, None) without a reading)."""
+        sources = {r.source for r in self.utc}
+        source = next((s for s in UTC_PREFERENCE if s in sources), None)
+        if source is None:
+            return None, None
+        offsets = np.array([r.unix - r.t for r in self.utc if r.source == source], dtype=np.float64)
+        return float(np.median(offsets)), source
 
 
 @dataclass(slots=True)
@@ -723,12 +759,13 @@ def read_log(path: str | Path, progress: Progress | None = None, reference: bool
     if progress is not None:
         progress(1.0)
     modes, arming = asm.mode_history(read.vehicle.sysid)
+    utc_offset, utc_source = asm.utc_offset()
     return FlightLog(
         source=path, format=kind, compressed=compressed, sensors=asm.sensors(), onboard=asm.onboard(),
         truth=asm.truth_columns(), declination=asm.declination(), params=asm.params, sysids=read.sysids,
         vehicle=read.vehicle, messages=read.messages, rejected=read.rejected, status=asm.status,
         reboots=read.reboots, truncated_at=truncated_at, note="; ".join(notes) or None,
-        modes=modes, arming=arming)
+        modes=modes, arming=arming, utc_offset=utc_offset, utc_source=utc_source)
 
 
 __all__ = ["ATTITUDE_PREFERENCE", "FlightLog", "LogError", "ReadLimits", "StateColumns", "VehicleInfo", "read_log"]

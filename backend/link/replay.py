@@ -15,7 +15,9 @@ ordered by ``t`` (s, the log's boot clock). At equal ``t`` the order is fixed (a
 1. a synthetic :class:`~backend.link.decode.Heartbeat` (one per second of log time from the first record,
    from the log's :class:`~backend.link.logs.VehicleInfo`, so a dashboard sees the vehicle); after the
    first one, the log's declination (``FlightLog.declination``) once, as a
-   :class:`~backend.link.decode.Declination` with source ``DECLINATION_SOURCE``, when the log has one;
+   :class:`~backend.link.decode.Declination` with source ``DECLINATION_SOURCE``, when the log has one, then
+   its UTC (``FlightLog.utc_offset``) once, as a :class:`~backend.link.decode.UtcTime` of its ``utc_source``,
+   when the log carries one (the ingest dates the magnetic model by it);
 2. the sensor samples, in :meth:`SensorLog.samples` order (ties: IMU, mag, GPS, baro, throttle);
 3. the onboard estimate rebuilt from its :class:`~backend.link.logs.StateColumns`: OnboardAttitude,
    OnboardPosition, OnboardLocal;
@@ -61,6 +63,7 @@ from backend.link.decode import (
     OnboardPosition,
     Record,
     TruthState,
+    UtcTime,
 )
 from backend.link.log_process import LogReader, LogReadStopped, read_log_isolated
 from backend.link.logs import FlightLog, LogError, Progress, StateColumns, VehicleInfo
@@ -174,6 +177,9 @@ def replay_records(flight: FlightLog) -> list[Record]:
         ranked += [(RANK_HEARTBEAT, r) for r in _heartbeats(flight.vehicle, min(times), max(times))]
         if flight.declination is not None:  # after the first heartbeat (stable sort), before the sensors
             ranked.append((RANK_HEARTBEAT, Declination(min(times), flight.declination, DECLINATION_SOURCE)))
+        if flight.utc_offset is not None:  # likewise: the log's date before the first fix
+            ranked.append((RANK_HEARTBEAT, UtcTime(min(times), min(times) + flight.utc_offset,
+                                                   flight.utc_source or "log")))
     ranked.sort(key=lambda item: (item[1].t, item[0]))  # stable: each group keeps its own order
     return [r for _, r in ranked]
 

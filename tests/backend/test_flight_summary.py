@@ -1,13 +1,15 @@
-"""Modes flown and arming, from a MAVLink log's HEARTBEATs and a DataFlash log's MODE / EV / ARM records,
-checked against pymavlink reading the same logs."""
+"""Modes flown and arming, from a MAVLink log's HEARTBEATs, a DataFlash log's MODE / EV / ARM records and a
+ULog's vehicle_status, checked against pymavlink reading the same logs (and PX4's nav_state names)."""
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import pytest
 
 from backend.flights.summary import arming_events, flight_modes
+from backend.link.decode import AUTOPILOT_PX4, PX4_NAVIGATION_STATES, mode_name
 from backend.link.logs import read_log
 from backend.link.spec import mavlink, mavutil
 
@@ -75,6 +77,40 @@ def test_modes_and_arming_follow_the_dataflash_records(shared_data, name):
     assert [e["kind"] == "armed" for e in arming_events(log)] == changes([False, *arming_ref])[1:]
 
 
-def test_a_ulog_has_no_modes_yet(shared_data):
+def test_a_ulogs_modes_and_arming_are_its_vehicle_status_nav_states(shared_data):
     log = read_log(shared_data / "logs" / "px4-quad-realflight-cubeorange-hop.ulg")
-    assert flight_modes(log) is None and arming_events(log) == []
+    modes = flight_modes(log)
+    assert [(m["mode"], m["custom_mode"], round(m["start"], 2)) for m in modes] == [
+        ("AUTO_TAKEOFF", 17, 1093.39), ("AUTO_LOITER", 4, 1104.71), ("AUTO_LAND", 18, 1110.16),
+        ("AUTO_LOITER", 4, 1125.73)]
+    check_spans(log, modes)
+    assert [(e["kind"], round(e["t"], 2)) for e in arming_events(log)] == [("armed", 1093.39), ("disarmed", 1125.73)]
+
+
+def test_px4_nav_state_names_are_those_of_vehicle_status_msg():
+    assert [PX4_NAVIGATION_STATES[k] for k in (0, 1, 2, 3, 4, 5, 10, 12, 13, 14, 15, 17, 18, 19, 20, 21, 22)] == [
+        "MANUAL", "ALTCTL", "POSCTL", "AUTO_MISSION", "AUTO_LOITER", "AUTO_RTL", "ACRO", "DESCEND", "TERMINATION",
+        "OFFBOARD", "STAB", "AUTO_TAKEOFF", "AUTO_LAND", "AUTO_FOLLOW_TARGET", "AUTO_PRECLAND", "ORBIT",
+        "AUTO_VTOL_TAKEOFF"]
+    assert mode_name(AUTOPILOT_PX4, 2, 11, nav_state=True) == "mode 11"  # a free slot
+
+
+def test_a_px4_tlogs_heartbeat_modes_are_named_by_pymavlink(tmp_path):
+    """A PX4 HEARTBEAT's custom_mode is main mode << 16 | sub mode << 24: every mode of pymavlink's px4_map is
+    named as pymavlink names it, in a tlog's modes as in mode_name."""
+    custom = {name: main << 16 | sub << 24 for name, (_base, main, sub) in mavutil.px4_map.items()}
+    assert all(mode_name(AUTOPILOT_PX4, 2, c) == name for name, c in custom.items())
+    assert mode_name(AUTOPILOT_PX4, 2, 99 << 16) == f"mode {99 << 16}"
+    flown = ["POSCTL", "TAKEOFF", "LOITER", "MISSION", "RTL", "LAND"]
+    messages = []
+    for k, name in enumerate(flown):
+        messages.append(mavlink.MAVLink_heartbeat_message(2, AUTOPILOT_PX4, 29, custom[name], 4, 3))
+        messages += [mavlink.MAVLink_highres_imu_message(1_000_000 * k + 10_000 * i, 0, 0, -9.8, 0, 0, 0, 0.2, 0,
+                                                         -0.4, 1013, 0, 0, 25, 0b111111111) for i in range(3)]
+    path = tmp_path / "px4.tlog"
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    with path.open("wb") as f:
+        for i, msg in enumerate(messages):
+            f.write(struct.pack(">Q", 1_700_000_000_000_000 + i * 100_000) + msg.pack(mav))
+    modes = flight_modes(read_log(path))
+    assert [m["mode"] for m in modes] == flown

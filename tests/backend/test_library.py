@@ -205,7 +205,8 @@ def test_every_shared_log_imports_with_its_duration_and_distance(shared_library,
     assert flight.format == {".tlog": "tlog", ".bin": "bin", ".ulg": "ulg"}[suffix]
     assert flight.compressed == name.endswith(".gz")
     assert flight.firmware is None or flight.firmware.split()[0] in {"APM:Copter", "ArduPlane", "ArduSub", "PX4"}
-    assert (flight.start_utc is not None) == (flight.format == "tlog")  # a tlog's arrival times are UTC
+    # a tlog's arrival times are UTC, a .bin's / .ulg's GPS time (the ArduSub dive has no GPS)
+    assert (flight.start_utc is not None) == ("ardusub" not in name)
     if flight.distance_m is not None:
         assert flight.gps_fixes > 0 and flight.max_alt_m >= 0.0
     states = pq.read_table(lib.series_dir(flight.id) / "states.parquet")

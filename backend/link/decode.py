@@ -5,7 +5,8 @@ Three decoders, one record vocabulary (``Record``): the sensor samples of :mod:`
 ``GpsSample`` deg, m AMSL, NED m/s, 1-sigma m and m/s; ``ThrottleSample`` 0..1) plus the records below
 for the vehicle's own estimate (``OnboardAttitude``, ``OnboardPosition``, ``OnboardLocal``), simulator
 truth (``TruthState``), housekeeping (``Heartbeat``, ``StatusText``, ``Parameter``, ``Declination``,
-``VehicleTag``) and the vehicle's answers to commands (``CommandAck``, ``MagCalProgress``, ``MagCalReport``).
+``VehicleTag``, ``ModeChange``, ``ArmingChange``, ``UtcTime``: the vehicle's clock against UTC) and the
+vehicle's answers to commands (``CommandAck``, ``MagCalProgress``, ``MagCalReport``).
 
 * :class:`MavlinkDecoder` - pymavlink message objects, one at a time (a live link and a .tlog take the
   same path). Stateful per vehicle: which system is the vehicle, its boot clock across reboots, which
@@ -60,7 +61,10 @@ rebooted: the decoder keeps one monotonic base by offsetting the new boot clock 
 from the last time seen plus the receive-time gap (pymavlink's ``_timestamp``, the GCS clock) between
 the last message before and the first after the reboot; ``decoder.reboots`` lists the times. GPS_RAW_INT
 time_usec is the fix time; it is used when it is a boot time within ``gps_max_lag`` s behind (or 1 s
-ahead of) the clock, else the clock reading is (0 before a fix, or Unix time on some autopilots).
+ahead of) the clock, else the clock reading is (0 before a fix, or Unix time on some autopilots: then it
+gives a ``UtcTime``). SYSTEM_TIME gives a ``UtcTime`` (time_unix_usec at its time_boot_ms) once the vehicle's
+clock is set; each HEARTBEAT of the streaming vehicle one of source ``GCS_CLOCK``, its arrival time (the
+GCS's clock: a live link's now, a .tlog's recorded arrival).
 """
 
 from __future__ import annotations
@@ -287,7 +291,7 @@ class AccelCalPose:
 @dataclass(frozen=True, slots=True)
 class ModeChange:
     """The vehicle entered its autopilot's mode number ``custom_mode`` at ``t`` s (DataFlash MODE; a MAVLink
-    log's modes come from its HEARTBEATs)."""
+    log's modes come from its HEARTBEATs; a ULog's is the vehicle_status nav_state)."""
 
     t: float
     custom_mode: int
@@ -295,10 +299,23 @@ class ModeChange:
 
 @dataclass(frozen=True, slots=True)
 class ArmingChange:
-    """The vehicle armed (``armed`` True) or disarmed at ``t`` s (DataFlash EV 10 / 11 or ARM)."""
+    """The vehicle armed (``armed`` True) or disarmed at ``t`` s (DataFlash EV 10 / 11 or ARM, ULog
+    vehicle_status arming_state)."""
 
     t: float
     armed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class UtcTime:
+    """At log time ``t`` s the vehicle's clock read ``unix`` s, UTC (Unix time, leap seconds applied): one
+    reading of the log's time base against UTC. source: the message it came from (SYSTEM_TIME, GPS_RAW_INT
+    with a Unix time_usec, a DataFlash GPS record's week and ms of week, ULog vehicle_gps_position
+    time_utc_usec). Readings lag the vehicle's clock by up to its reporting delay (~0.1-0.3 s)."""
+
+    t: float
+    unix: float
+    source: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -316,7 +333,47 @@ class VehicleTag:
 Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
           | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport
           | AccelCalPose | VehicleTag | Reboot | ModeChange
-          | ArmingChange)
+          | ArmingChange | UtcTime)
+
+
+# --------------------------------------------------------------------------- UTC
+UNIX_TIME_RANGE_S = (946_684_800.0, 4_102_444_800.0)  # 2000-01-01 .. 2100-01-01 UTC: a clock that was set
+GPS_EPOCH_UNIX_S = 315_964_800  # 1980-01-06T00:00:00Z, the start of GPS week 0
+GPS_WEEK_S = 604_800
+# GPS - UTC, s (leap seconds since the GPS epoch), from the Unix time it holds (IERS Bulletin C): none has
+# been announced since 2017-01-01. Times before 1999 are no time these autopilots log (refused as implausible).
+GPS_LEAP_SECONDS = ((915_148_800, 13), (1_136_073_600, 14), (1_230_768_000, 15), (1_341_100_800, 16),
+                    (1_435_708_800, 17), (1_483_228_800, 18))
+
+
+GCS_CLOCK = "GCS"  # the UtcTime source of a message's arrival time (pymavlink's _timestamp; a .tlog's record)
+
+
+def gps_leap_seconds(unix_s: float) -> int:
+    """GPS - UTC in s at Unix time ``unix_s`` (``GPS_LEAP_SECONDS``; 13 before 2006, the table's first)."""
+    leap = GPS_LEAP_SECONDS[0][1]
+    for since, value in GPS_LEAP_SECONDS:
+        if unix_s >= since:
+            leap = value
+    return leap
+
+
+def gps_week_to_unix(week: float, ms_of_week: float) -> float | None:
+    """Unix time s (UTC) of a GPS week and ms of week, None when they are no time (week 0: the receiver
+    has no time yet; ms out of the week)."""
+    if not (week > 0 and 0 <= ms_of_week < GPS_WEEK_S * 1000):
+        return None
+    gps = GPS_EPOCH_UNIX_S + float(week) * GPS_WEEK_S + float(ms_of_week) * 1e-3  # on the GPS scale
+    leap = GPS_LEAP_SECONDS[0][1]
+    for since, value in GPS_LEAP_SECONDS:  # a leap at Unix time T is at T + its new value on the GPS scale
+        if gps >= since + value:
+            leap = value
+    return gps - leap
+
+
+def is_unix_time(s: float) -> bool:
+    """A plausible Unix time in s (``UNIX_TIME_RANGE_S``), not a boot clock or an unset 0."""
+    return UNIX_TIME_RANGE_S[0] <= s < UNIX_TIME_RANGE_S[1]
 
 
 # --------------------------------------------------------------------------- modes
@@ -349,6 +406,31 @@ def firmware_family(autopilot: int | None, mav_type: int | None) -> str | None:
     "AntennaTracker", "Blimp"), None when unknown."""
     table = _ardupilot_table(autopilot, mav_type)
     return None if table is None else _FIRMWARE_OF_TABLE.get(id(table))
+
+
+# PX4 vehicle_status.nav_state (msg/vehicle_status.msg NAVIGATION_STATE_*, PX4 v1.15; the slots it marks FREE
+# by the names they had in older releases, the only logs that carry them)
+PX4_NAVIGATION_STATES = {
+    0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO_MISSION", 4: "AUTO_LOITER", 5: "AUTO_RTL", 6: "POSITION_SLOW",
+    7: "AUTO_RTGS", 8: "AUTO_LANDENGFAIL", 9: "AUTO_LANDGPSFAIL", 10: "ACRO", 12: "DESCEND", 13: "TERMINATION",
+    14: "OFFBOARD", 15: "STAB", 16: "RATTITUDE", 17: "AUTO_TAKEOFF", 18: "AUTO_LAND", 19: "AUTO_FOLLOW_TARGET",
+    20: "AUTO_PRECLAND", 21: "ORBIT", 22: "AUTO_VTOL_TAKEOFF",
+    **{22 + k: f"EXTERNAL{k}" for k in range(1, 9)}}
+PX4_ARMING_STATE_ARMED = 2  # vehicle_status.arming_state ARMING_STATE_ARMED
+
+
+def mode_name(autopilot: int | None, mav_type: int | None, number: int, nav_state: bool = False) -> str:
+    """The name of a vehicle's mode number: a PX4 ULog's nav_state (``nav_state`` True) by
+    ``PX4_NAVIGATION_STATES``; a PX4 HEARTBEAT custom_mode (main mode << 16 | sub mode << 24) by pymavlink's
+    ``interpret_px4_mode``; an ArduPilot custom_mode by :func:`mode_table`; else "mode N"."""
+    if nav_state:
+        name = PX4_NAVIGATION_STATES.get(number)
+    elif autopilot == AUTOPILOT_PX4:
+        name = mavutil.interpret_px4_mode(0, number)
+        name = None if name == "UNKNOWN" else name
+    else:
+        name = mode_table(autopilot, mav_type).get(number)
+    return name or f"mode {number}"
 
 
 BOOT_SETTLE_S = 3.0  # s after INITIALISING a vehicle that streams nothing yet is taken as still booting
@@ -385,7 +467,13 @@ def is_finite_record(record: Record) -> bool:
 
 
 class _Gate:
-    """The exit of a decoder: rejects (and counts) non-finite records and time going back on a stream."""
+    """The exit of a decoder: rejects (and counts) non-finite records and time going back on a stream.
+
+    A measurement arriving after a later one is dropped ("time_not_increasing"), not put back in its place:
+    the live estimator cannot take a measurement from its past, and a log reads as its link gave it (the
+    replay is the live path). Among the shared logs only the UAVLogViewer VTOL tlog has one: a GPS_RAW_INT
+    whose fix (boot 610.46 s) arrived 0.3 s after the next fix's, 1 of its 799 fixes; the "gps:repeat"
+    drops (SITL tlogs) are the same fix streamed again, identical in every field."""
 
     def __init__(self) -> None:
         self.rejected: Counter[str] = Counter()
@@ -406,6 +494,17 @@ class _Gate:
                 return
             self._last_t[stream] = record.t
         out.append(record)
+
+
+def _admit_utc(gate: _Gate, out: list[Record], t: float, unix: float | None, source: str) -> None:
+    """A :class:`UtcTime` reading (unordered: it only dates the log); an unset clock (0, None) is no reading,
+    one outside ``UNIX_TIME_RANGE_S`` is rejected ("utc:implausible")."""
+    if unix is None or unix == 0:
+        return
+    if not is_unix_time(unix):
+        gate.reject("utc", "implausible")
+        return
+    gate.admit(out, "utc", UtcTime(t, float(unix), source), ordered=False)
 
 
 def _vec(x: float, y: float, z: float, scale: float = 1.0) -> FloatArray:
@@ -616,6 +715,7 @@ class MavlinkDecoder:
             "MAG_CAL_PROGRESS": self._mag_cal_progress,
             "MAG_CAL_REPORT": self._mag_cal_report,
             "COMMAND_LONG": self._command_long,
+            "SYSTEM_TIME": self._system_time,
         }
 
     @property
@@ -761,6 +861,8 @@ class MavlinkDecoder:
             self._gate.reject("gps", "no_velocity")
             return
         fix_boot = msg.time_usec * 1e-6
+        if fix_boot >= MAX_BOOT_S:  # a Unix time (some autopilots; ArduPilot and PX4 send a boot time)
+            _admit_utc(self._gate, out, t, fix_boot, mtype)
         if 0.0 < fix_boot < MAX_BOOT_S and self.now is not None:
             fix_t = fix_boot + self._clock.offset
             if self.now - self.settings.gps_max_lag <= fix_t <= self.now + 1.0:
@@ -812,6 +914,9 @@ class MavlinkDecoder:
         self._gate.admit(out, "heartbeat", Heartbeat(t, sysid, compid, msg.type, msg.autopilot, msg.base_mode,
                                                      msg.custom_mode, bool(msg.base_mode & ARMED_FLAG),
                                                      msg.system_status, streaming), ordered=False)
+        wall = getattr(msg, "_timestamp", None)  # its arrival (a .tlog's recorded one): the GCS's clock
+        if streaming and wall is not None and is_unix_time(wall):
+            self._gate.admit(out, "utc", UtcTime(t, float(wall), GCS_CLOCK), ordered=False)
 
     def _statustext(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
@@ -830,6 +935,10 @@ class MavlinkDecoder:
 
     def _vfr_hud(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         self._gate.admit(out, "throttle", ThrottleSample(t, msg.throttle * 0.01))
+
+    def _system_time(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        """The vehicle's UTC (time_unix_usec; 0 until its clock is set, from GPS or a GCS) at its time_boot_ms."""
+        _admit_utc(self._gate, out, t, msg.time_unix_usec * 1e-6, mtype)
 
     # ----------------------------------------------------------------- command answers (events: unordered)
     def _command_ack(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
@@ -981,7 +1090,9 @@ class DataflashDecoder:
     The onboard local estimate is the EKF named by AHRS_EKF_TYPE when that parameter precedes it, else
     the first of EKF_SOURCES seen. A GPS record waits for its GPA record (same TimeUS, HAcc/VAcc/SAcc in
     m, m, m/s) once the log has shown it writes them; call :meth:`finish` at the end of the log. MODE gives
-    :class:`ModeChange` (its ModeNum, else Mode), EV 10 / 11 and ARM give :class:`ArmingChange`.
+    :class:`ModeChange` (its ModeNum, else Mode), EV 10 / 11 and ARM give :class:`ArmingChange`. A GPS record
+    with a fix gives a :class:`UtcTime` from its GPS week and ms of week (GWk / GMS; an old log's Week and
+    TimeMS), less the leap seconds of that date (``GPS_LEAP_SECONDS``).
     MagX/Y/Z are the corrected field (module docstring): the logged OfsX/Y/Z are not applied again.
     """
 
@@ -1054,6 +1165,11 @@ class DataflashDecoder:
         self._gate.admit(out, "baro", BaroSample(t, float(msg.Press), float(msg.Temp)))
 
     def _gps(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        if msg.Status >= 2:  # a fix: its GPS time is solved
+            if hasattr(msg, "GWk"):
+                _admit_utc(self._gate, out, t, gps_week_to_unix(msg.GWk, msg.GMS), mtype)
+            elif hasattr(msg, "Week"):  # an old log: its GPS TimeMS is the time of week
+                _admit_utc(self._gate, out, t, gps_week_to_unix(msg.Week, msg.TimeMS), mtype)
         if self._held_gps is not None:
             self._emit_gps(out, *self._held_gps, None)
             self._held_gps = None
@@ -1161,11 +1277,15 @@ class UlogDecoder:
     vehicle_attitude (q [w x y z] body FRD -> NED), vehicle_local_position (x y z m, vx vy vz m/s NED).
     Parameters become ``Parameter`` records (EKF2_MAG_DECL deg -> a ``Declination`` in rad), logged
     messages ``StatusText``. The accelerometer of a sensor_combined row is taken at the row's gyro time
-    (its relative timestamp is a fraction of a sample period).
+    (its relative timestamp is a fraction of a sample period). vehicle_status gives the changes of nav_state
+    (:class:`ModeChange`, ``custom_mode`` = the nav_state: ``PX4_NAVIGATION_STATES`` names them) and of
+    arming (:class:`ArmingChange`, armed = arming_state ARMING_STATE_ARMED) at the row's timestamp, the first
+    row's mode included; vehicle_gps_position time_utc_usec (UTC, 0 until the receiver has the time) gives
+    :class:`UtcTime` readings.
     """
 
     TOPICS = ("sensor_combined", "vehicle_magnetometer", "vehicle_air_data", "vehicle_gps_position",
-              "vehicle_attitude", "vehicle_local_position")
+              "vehicle_attitude", "vehicle_local_position", "vehicle_status")
     ACCEL_INVALID = 2147483647  # sensor_combined accelerometer_timestamp_relative: no accelerometer data
 
     def __init__(self) -> None:
@@ -1217,7 +1337,10 @@ class UlogDecoder:
         vel = _ulog_columns(d, ["vel_n_m_s", "vel_e_m_s", "vel_d_m_s"])
         acc = _ulog_columns(d, ["eph", "epv", "s_variance_m_s"])
         sats = d.get("satellites_used", np.zeros_like(d["fix_type"]))
+        utc = d.get("time_utc_usec")
         for i, t in enumerate(_ulog_time(d)):
+            if utc is not None:
+                _admit_utc(self._gate, out, float(t), int(utc[i]) * 1e-6, "vehicle_gps_position")
             if d["fix_type"][i] < 2:
                 self._gate.reject("gps", "no_fix")
                 continue
@@ -1238,6 +1361,17 @@ class UlogDecoder:
             self._gate.admit(out, "local", OnboardLocal(float(t), pos[i], vel[i], "vehicle_local_position"))
 
 
+    def _vehicle_status(self, d: dict[str, FloatArray], out: list[Record]) -> None:
+        t = d["timestamp"] * 1e-6
+        nav, arming = d.get("nav_state"), d.get("arming_state")
+        for i in range(t.shape[0]):
+            if nav is not None and (i == 0 or nav[i] != nav[i - 1]):
+                self._gate.admit(out, "mode", ModeChange(float(t[i]), int(nav[i])), ordered=False)
+            if arming is not None and (i == 0 or arming[i] != arming[i - 1]):
+                self._gate.admit(out, "arming", ArmingChange(float(t[i]), int(arming[i]) == PX4_ARMING_STATE_ARMED),
+                                 ordered=False)
+
+
 def ulog_firmware(ulog: Any) -> str:
     """A firmware description of a ULog: system name, release (from ver_sw_release 0xAABBCCTT) and board."""
     info = ulog.msg_info_dict
@@ -1253,8 +1387,9 @@ def ulog_firmware(ulog: Any) -> str:
 
 __all__ = ["ACCELCAL_FAILED", "ACCELCAL_SUCCESS", "AccelCalPose",
            "AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "ArmingChange", "CommandAck",
-           "DataflashDecoder", "DataflashDecoderSettings", "Declination", "Heartbeat", "IMU_PREFERENCE",
-           "MagCalProgress", "MagCalReport", "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter",
-           "ModeChange", "OnboardAttitude", "OnboardLocal", "OnboardPosition", "Parameter", "Reboot", "Record",
-           "StatusText", "TruthState", "UlogDecoder", "VehicleTag", "firmware_family", "imu_instance",
-           "is_initialising", "mavlink", "mode_table", "ulog_firmware"]
+           "DataflashDecoder", "DataflashDecoderSettings", "Declination", "GCS_CLOCK", "Heartbeat", "IMU_PREFERENCE",
+           "MagCalProgress", "MagCalReport", "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter", "ModeChange",
+           "OnboardAttitude", "OnboardLocal", "OnboardPosition", "PX4_NAVIGATION_STATES", "Parameter", "Reboot",
+           "Record", "StatusText", "TruthState", "UlogDecoder", "UtcTime", "VehicleTag", "firmware_family",
+           "gps_week_to_unix", "imu_instance", "is_initialising", "is_unix_time", "mavlink", "mode_name", "mode_table",
+           "ulog_firmware"]

@@ -234,14 +234,17 @@ def write_seconds(out: Path) -> tuple[float, float]:
 
 
 def warm_up(tlog: Path, dataflash: Path) -> None:
-    """Compile (and cache) the numba kernels on a short copy of each file, read as the readers read files
-    (a read-only memory map: numba compiles that signature apart), outside the timings."""
-    from backend.link.logs import read_log
-
+    """Compile (and cache) the numba kernels outside the timings: ``wingbeat analyze`` of a short copy of each
+    file, read as the readers read files (a read-only memory map: numba compiles that signature apart), which
+    compiles the readers' kernels and the estimators' (stale in the cache after any edit of their source
+    file; compiling them is some 20 s of a loaded 2-core machine, once per install or edit, not per log)."""
     for path in (tlog, dataflash):
         head = BENCH_DIR / f"head{path.suffix}"
         head.write_bytes(path.read_bytes()[:2_000_000])
-        read_log(head)
+        out = BENCH_DIR / f"head-{path.suffix[1:]}"
+        _, _, status = child([str(Path(sys.executable).with_name("wingbeat")), "analyze", str(head), "-o", str(out)])
+        if status != 0:
+            raise RuntimeError(f"wingbeat analyze {head} failed with status {status}")
         head.unlink()
 
 

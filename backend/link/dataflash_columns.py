@@ -240,7 +240,7 @@ def index_dataflash(data: np.ndarray) -> DataflashColumns:
     types = np.empty(cap, dtype=np.uint8)
     offsets = np.empty(cap, dtype=np.int64)
     count, skipped, stopped = _index(data, lengths, types, offsets)
-    types, offsets = types[:count], offsets[:count]
+    types, offsets = types[:count].copy(), offsets[:count].copy()  # (frees the reservation: 3x the file)
     formats = {FMT_TYPE: Format.parse(FMT_STRUCT.pack(FMT_TYPE, FMT_LENGTH, *FMT_OWN))}  # DFReader's preset
     name_to_id: dict[str, int] = {}
     bad: dict[int, str] = {}

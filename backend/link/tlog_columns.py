@@ -47,6 +47,7 @@ KIND_MESSAGE, KIND_BAD, KIND_UNKNOWN = 0, 1, 2
 MARKER_V1, MARKER_V2 = 0xFE, 0xFD
 HEADER_V1, HEADER_V2 = 6, 10  # bytes, start byte included
 SIGNATURE_LEN = 13  # MAVLink 2 signature block, bytes
+MAX_PACKET = HEADER_V2 + 255 + 2 + SIGNATURE_LEN  # bytes: the longest MAVLink packet
 IFLAG_SIGNED = 0x01
 TIMESTAMP_LEN = 8
 MAX_TIMESTAMP_JUMP = 3 * 24 * 60 * 60  # s: pymavlink's plausible step after bad data
@@ -371,8 +372,12 @@ def frame_tlog(data: np.ndarray) -> TlogColumns:
     end = np.empty(cap, dtype=np.int64)
     pool = np.empty(n + 1024, dtype=np.uint8)  # pages are only committed where a packet is copied
     count, _, leftover = _frame(data, _crc_table(), kind, msgid, sysid, compid, seq, mlen, stamp, packet, end, pool)
-    return TlogColumns(data, kind[:count], msgid[:count], sysid[:count], compid[:count], seq[:count], mlen[:count],
-                       stamp[:count], packet[:count], end[:count], pool, n, leftover)
+    # Kept at their size (copies): the reservations above - some 4.7x the file of address space, which a
+    # reader child's memory limit counts - are freed here. The pool is cut after its last packet.
+    pooled = packet[:count][(packet[:count] < 0) & (kind[:count] != KIND_BAD)]  # (BAD_DATA rows: no packet)
+    pool_end = min(pool.size, int(-1 - pooled.min()) + MAX_PACKET) if pooled.size else 0
+    rows = [a[:count].copy() for a in (kind, msgid, sysid, compid, seq, mlen, stamp, packet, end)]
+    return TlogColumns(data, *rows, pool[:pool_end].copy(), n, leftover)
 
 
 def read_tlog(path: str | Path) -> TlogColumns:

@@ -237,3 +237,22 @@ def test_dataflash_text_scaling_and_a_cut_record(tmp_path):
     assert cols["Lat"][0] == -353632620 / (1 / 1e-7) and cols["Temp"][0] == -12.34 and cols["Name"][0] == "AB"
     assert cols["N"][0] == 7 and cols["TimeUS"][0] == 1_500_000
     assert_dataflash_equal(path)
+
+
+def test_framing_and_indexing_keep_their_arrays_at_their_size(shared_data, tmp_path):
+    """The framing reserves a row per 9 bytes of file (the index one per 3) and a pool the file's size: what
+    is kept is cut to what was found (own copies), so the reservation - address space a reader child's
+    memory limit counts - is freed; pooled packets (damage: not contiguous in the file) still read back."""
+    path = tmp_path / "damaged.tlog"
+    path.write_bytes(corrupt((shared_data / TLOGS[1]).read_bytes()[:300_000], 9))  # (seed 9: two pooled packets)
+    frames = tlog_columns.read_tlog(path)
+    n = frames.kind.size
+    for a in (frames.kind, frames.msgid, frames.sysid, frames.compid, frames.seq, frames.mlen, frames.timestamp,
+              frames.packet, frames.end, frames.pool):
+        assert a.base is None
+    assert {a.size for a in (frames.msgid, frames.timestamp, frames.packet, frames.end)} == {n}
+    pooled = frames.packet[(frames.packet < 0) & (frames.kind != tlog_columns.KIND_BAD)]
+    assert pooled.size and frames.pool.size <= int(-1 - pooled.min()) + tlog_columns.MAX_PACKET < path.stat().st_size
+    assert_tlog_equal(path)  # (pooled packets included)
+    index = dataflash_columns.read_dataflash(plain(shared_data, BINS[2], tmp_path))
+    assert index.types.base is None and index.offsets.base is None and index.offsets.size == index.types.size

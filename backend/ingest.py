@@ -11,9 +11,8 @@ the warnings are in its snapshot. A ``Reboot`` starts the vehicle's pipeline aga
 (DESIGN: the vehicle's own, else the World
 Magnetic Model at the first fix): a ``Declination`` record (a link's COMPASS_DEC / SENSOR_OFFSETS, a
 replayed log's) is applied to the vehicle's pipeline at once and kept for it across ``reset``; a vehicle
-without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix, dated by the vehicle's latest
-``UtcTime`` (a replayed log's UTC, a live vehicle's SYSTEM_TIME or the link's arrival clock) at the fix's time,
-else now. The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
+without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix (dated now: samples carry no
+date). The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
 with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged). With a
 :class:`~backend.link.commands.CommandService` in ``Ingest.commands`` (a live link's), the vehicle's answers
 (``CommandAck``, ``MagCalProgress``, ``MagCalReport``, ``AccelCalPose``) and its heartbeats and status texts are
@@ -35,7 +34,6 @@ Vehicles are told apart by system id: records carry none, so they belong to the 
 from __future__ import annotations
 
 import dataclasses
-import datetime as dt
 import logging
 import math
 import threading
@@ -66,7 +64,6 @@ from backend.link.decode import (
     Record,
     StatusText,
     TruthState,
-    UtcTime,
     VehicleTag,
     is_finite_record,
 )
@@ -78,6 +75,7 @@ from backend.link.spec import parse_link
 from backend.store import StateStore
 from backend.vehicle_types import pipeline_settings_for
 from estimators import quaternion
+from estimators.calibration import CalibrationResult
 from estimators.geodesy import lla_to_ned, pressure_altitude
 from estimators.pipeline import HEIGHT_SOURCES, Pipeline, PipelineSettings, VehicleState
 from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample
@@ -138,10 +136,11 @@ class Ingest:
         self._sysid = default_sysid
         self._tracks: dict[int, _Track] = {}
         self._declinations: dict[int, Declination] = {}  # the vehicle's own, by sysid (kept across reset)
-        self._utc_offsets: dict[int, float] = {}  # s, UTC - vehicle time of its latest UtcTime, by sysid (likewise)
         self.commands: CommandService | None = None  # fed the vehicle's answers (set once, by Sources)
         self.params: ParamService | None = None  # fed its PARAM_VALUEs and status texts (likewise)
         self.calibrations: StationCalibrations | None = None  # fed its magnetometer samples (likewise)
+        self._mag_calibrations: dict[int, CalibrationResult] = {}  # the station's own, by sysid (any thread sets)
+        self._restart: set[int] = set()  # vehicles whose estimator starts again at their next record (any thread)
         # written by the source thread only; other threads read momentary values
         self.records = 0
         self.by_type: Counter[str] = Counter()
@@ -173,10 +172,25 @@ class Ingest:
             self.errors += 1
             log.exception("ingest failed on %s", type(record).__name__)
 
+    def apply_mag_calibration(self, sysid: int, calibration: CalibrationResult | None) -> None:
+        """Estimate vehicle ``sysid`` with ``calibration`` of the field it reports (gauss; None: as reported): its
+        estimator starts again at its next sample with it (any thread; the station-side calibration's "apply")."""
+        if calibration is None:
+            self._mag_calibrations.pop(sysid, None)
+        else:
+            self._mag_calibrations[sysid] = calibration
+        self._restart.add(sysid)
+
     def _track(self) -> _Track:
+        if self._sysid in self._restart:
+            self._restart.discard(self._sysid)
+            self._tracks.pop(self._sysid, None)
         track = self._tracks.get(self._sysid)
         if track is None:
             settings = self.pipeline_settings or pipeline_settings_for(self._mav_types.get(self._sysid))
+            station_mag = self._mag_calibrations.get(self._sysid)
+            if station_mag is not None:
+                settings = dataclasses.replace(settings, mag_calibration=station_mag)
             track = self._tracks[self._sysid] = _Track(Pipeline(settings), LiveInputMonitor(settings.attitude),
                                                        np.full(3, np.nan))
             own = self._declinations.get(self._sysid)
@@ -233,8 +247,6 @@ class Ingest:
                 self.params.on_param(self._sysid, record)
         elif isinstance(record, Declination):
             self._declination(record)
-        elif isinstance(record, UtcTime):
-            self._utc_offsets[self._sysid] = record.unix - record.t
         elif self.commands is None:
             return  # a command answer without a command service (a replayed log's): nothing asked it
         elif isinstance(record, CommandAck):
@@ -256,9 +268,7 @@ class Ingest:
         first_fix = isinstance(sample, GpsSample) and pipeline.origin_lla is None
         state = pipeline.step(sample)
         if first_fix and pipeline.origin_lla is not None and track.declination_source is None:
-            offset = self._utc_offsets.get(self._sysid)
-            when = None if offset is None else dt.datetime.fromtimestamp(sample.t + offset, dt.UTC)
-            self._set_declination(track, declination_at_fix(pipeline.origin_lla, when), WMM_SOURCE)  # at this fix
+            self._set_declination(track, declination_at_fix(pipeline.origin_lla), WMM_SOURCE)  # at this fix
             state = pipeline.state
         self.store.set_state(self._sysid, state)
         if isinstance(sample, GpsSample):
@@ -501,7 +511,7 @@ class Sources:
             if self.param_factory is not None:
                 ingest.params = self.param_factory(source)
             if ingest.params is not None:
-                ingest.calibrations = StationCalibrations(ingest.params)
+                ingest.calibrations = StationCalibrations(ingest.params, apply=ingest.apply_mag_calibration)
             self.source, self.ingest, self.kind, self.target = source, ingest, kind, target
             self.commands, self.params = ingest.commands, ingest.params
             self.calibrations = ingest.calibrations

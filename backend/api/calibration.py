@@ -6,6 +6,7 @@ operator turns the vehicle, uploaded as the vehicle's parameters, restorable.
     POST   /api/calibration/mag/fit {"sysid"}             fit what is collected now, whatever the coverage (token)
     POST   /api/calibration/mag/upload {"confirm": true}  accept the fit and set its COMPASS_* (token); 201, the sets
     POST   /api/calibration/mag/restore {"confirm": true} set back the values in force at the start (token); 201
+    POST   /api/calibration/mag/apply {"apply": true}     the station's estimators use the fit (token); the state
     DELETE /api/calibration/mag?sysid=                    end the session, nothing uploaded (token); 204
 
 Only a live link has station-side calibrations (409 otherwise). A session needs the vehicle's compass parameters
@@ -46,6 +47,10 @@ class Confirmed(Target):
     confirm: bool = Field(False, description="the user confirmed changing the vehicle's parameters")
 
 
+class Apply(Target):
+    apply: bool = Field(True, description="false: the station's estimators go back to the field as reported")
+
+
 class MagFit(BaseModel):
     """A fit of the magnetometer: ``calibrated = matrix @ (raw - offset)``; its COMPASS_* parameters."""
 
@@ -72,6 +77,8 @@ class MagCalibration(BaseModel):
     points_mgauss: list[list[float]] = Field(description="the kept raw field samples (mG, body), thinned")
     fit: MagFit | None
     previous_params: dict[str, float] | None
+    applied: bool = Field(description="the station's estimators of the vehicle use the fit")
+    uploaded: bool = Field(description="the fit's parameters were sent to the vehicle")
 
 
 class ParamSets(BaseModel):
@@ -143,6 +150,13 @@ def restore_mag(sources: SourcesDep, _: TokenDep, body: Confirmed) -> ParamSets:
     """Set back the COMPASS_* values in force when the session started; 201, the sets."""
     _confirmed(body, "restoring the previous calibration")
     return ParamSets(**_sets(_refusing(get_calibrations(sources).restore_mag, body.sysid)))
+
+
+@router.post("/mag/apply", responses=_REFUSALS)
+def apply_mag(sources: SourcesDep, _: TokenDep, body: Apply) -> MagCalibration:
+    """The station's estimators of the vehicle use the accepted fit on the field it reports (its estimator
+    starts again); the vehicle's parameters are not changed. ``"apply": false`` takes it off again."""
+    return MagCalibration(**_state(*_refusing(get_calibrations(sources).apply_mag, body.sysid, body.apply)))
 
 
 @router.delete("/mag", status_code=204, responses=_REFUSALS)

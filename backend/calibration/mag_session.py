@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.calibration.ardupilot_params import compass_names, compass_parameters, compass_raw
+from backend.calibration.ardupilot_params import compass_model, compass_names, compass_parameters, compass_raw
 from estimators.calibration import CalibrationResult, MagCalibrationSettings, calibrate_mag, sphere_coverage
 
 FloatArray = np.ndarray
@@ -81,6 +81,8 @@ class MagSession:
         self._fit: CalibrationResult | None = None
         self._next_fit_at = 0
         self._state = "collecting"
+        self.applied = False  # the fit is applied to the station's estimators (StationCalibrations.apply_mag)
+        self.uploaded = False  # its parameters were uploaded to the vehicle
 
     def add(self, t: float, field_gauss: FloatArray) -> None:
         """A field the vehicle reported at ``t`` s (gauss, body, corrected by ``vehicle_params``)."""
@@ -120,6 +122,19 @@ class MagSession:
             self._state = "accepted"
             return compass_parameters(self._fit.offset, self._fit.matrix)
 
+    def station_calibration(self) -> CalibrationResult:
+        """The accepted fit as a calibration of the field the vehicle REPORTS (gauss, corrected by the parameters in
+        force at the start), for the station's own estimators: with the vehicle's ``reported = A0 (raw - o0)`` and
+        the fit's ``M (raw - c)``, that is ``M A0^-1 (reported - A0 (c - o0))``. ValueError without an accepted fit."""
+        with self._lock:
+            fit = self._fit
+        if fit is None or not fit.accepted:
+            raise ValueError("no accepted fit to apply" + ("" if fit is None else f": {fit.reason}"))
+        o0, a0 = compass_model(self.previous) if self.previous is not None else (np.zeros(3), np.eye(3))
+        offset_gauss = a0 @ (fit.offset - o0) / 1000.0
+        return CalibrationResult("mag", offset_gauss, fit.matrix @ np.linalg.inv(a0), fit.fitness / 1000.0, "gauss",
+                                 True, None)
+
     @property
     def fit(self) -> CalibrationResult | None:
         with self._lock:
@@ -143,7 +158,8 @@ class MagSession:
             return {"state": self._state, "samples_seen": self._seen, "samples_kept": len(self._kept),
                     "samples_dropped": self._dropped, "outliers": self._outliers, "coverage": self._coverage,
                     "target_coverage": self.settings.target_coverage, "points_mgauss": points[::step].tolist(),
-                    "fit": fit, "previous_params": self.previous}
+                    "fit": fit, "previous_params": self.previous, "applied": self.applied,
+                    "uploaded": self.uploaded}
 
     def _run_fit(self) -> None:
         """(lock held) Fit what is kept, once more without the outliers of the first fit (pulses: samples whose

@@ -7,6 +7,7 @@ ingest, its fit uploaded as parameters (each set confirmed) and the previous val
     ... the operator turns the vehicle; session.snapshot() shows coverage and, once fitted, the verdict
     records = calibrations.upload_mag()                  # the accepted fit's COMPASS_* (ParamService batch)
     records = calibrations.restore_mag()                 # the values in force when the session started
+    calibrations.apply_mag()                             # or: the fit used by the station's estimators only
 
 A session needs the vehicle's compass parameters in force (the parameter list read, or at least its COMPASS_*
 known): the vehicle reports its field corrected by them, and the fit must be of the raw sensor
@@ -22,6 +23,7 @@ from backend.calibration.ardupilot_params import compass_names
 from backend.calibration.mag_session import MagSession, MagSessionSettings
 from backend.link.commands import CommandRefused
 from backend.link.params import ParamService, ParamSetRecord
+from estimators.calibration import CalibrationResult
 from estimators.samples import MagSample
 
 
@@ -33,10 +35,14 @@ class StationCalibrations:
     """The station-side calibration sessions of the vehicles of one live link (module docstring)."""
 
     def __init__(self, params: ParamService, settings: MagSessionSettings | None = None,
-                 expected_strength: Callable[[int], float | None] = lambda sysid: None) -> None:
+                 expected_strength: Callable[[int], float | None] = lambda sysid: None,
+                 apply: Callable[[int, CalibrationResult | None], None] | None = None) -> None:
         """expected_strength: sysid -> the local field strength in mG (World Magnetic Model at the vehicle's
-        position), None when unknown (the fit takes its own radius)."""
+        position), None when unknown (the fit takes its own radius); apply: (sysid, calibration or None) -> the
+        station's estimators of that vehicle use it on the field the vehicle reports
+        (:meth:`backend.ingest.Ingest.apply_mag_calibration`; None: the station cannot apply fits)."""
         self.params = params
+        self.apply = apply
         self.settings = settings or MagSessionSettings()
         self.expected_strength = expected_strength
         self._lock = threading.Lock()
@@ -89,7 +95,26 @@ class StationCalibrations:
             params = session.accept()
         except ValueError as exc:
             raise CalibrationRefused(str(exc)) from exc
-        return self.params.submit_batch(params, target)
+        records = self.params.submit_batch(params, target)
+        session.uploaded = True
+        if session.applied and self.apply is not None:  # the vehicle corrects its field itself from now on
+            self.apply(target, None)
+            session.applied = False
+        return records
+
+    def apply_mag(self, sysid: int | None = None, applied: bool = True) -> tuple[int, MagSession]:
+        """Estimate the vehicle with the accepted fit on the station (``applied`` False: without it again); its
+        estimator starts again. The vehicle's parameters are not changed."""
+        target, session = self.mag(sysid)
+        if self.apply is None:
+            raise CalibrationRefused("this station cannot apply a calibration to its estimators")
+        try:
+            calibration = session.station_calibration() if applied else None
+        except ValueError as exc:
+            raise CalibrationRefused(str(exc)) from exc
+        self.apply(target, calibration)
+        session.applied = applied
+        return target, session
 
     def restore_mag(self, sysid: int | None = None) -> list[ParamSetRecord]:
         """Set back the COMPASS_* values in force when the session started (the param records)."""

@@ -89,3 +89,17 @@ def test_bad_samples_are_ignored_and_settings_checked():
     assert session.snapshot()["samples_seen"] == 0
     with pytest.raises(ValueError, match="target_coverage"):
         MagSessionSettings(target_coverage=0.0)
+
+
+def test_the_station_calibration_of_the_reported_field_equals_the_raw_fit(run):
+    """Applied on the station, the fit corrects the field as the vehicle reports it (through its stale
+    parameters) exactly as the raw fit corrects the raw field."""
+    session = MagSession(vehicle_params=STALE, expected_strength_mgauss=STRENGTH_MGAUSS)
+    with pytest.raises(ValueError, match="no accepted fit"):
+        session.station_calibration()
+    feed(session, run, STALE)
+    station = session.station_calibration()
+    raw = run.sensors.mag[:500]
+    reported = compass_corrected(1000.0 * raw, STALE) / 1000.0
+    assert station.units == "gauss" and station.accepted
+    assert station.apply(reported) == pytest.approx(session.fit.apply(1000.0 * raw) / 1000.0, abs=1e-9)

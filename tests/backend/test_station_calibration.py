@@ -75,7 +75,15 @@ def test_fit_upload_and_restore_over_udp(run):
         assert np.abs(np.array(fit["matrix"]) - soft).max() / np.abs(soft).max() < 0.01
         assert fit["fitness_mgauss"] == pytest.approx(NOISE_MGAUSS, rel=0.2)
 
+        # applied on the station first: the vehicle's estimator starts again with the fit of its reported field
+        calibrations.apply_mag()
+        assert session.snapshot()["applied"]
+        assert wait_until(lambda: 1 in r.ingest._tracks
+                          and r.ingest._tracks[1].pipeline.settings.mag_calibration is not None)
         uploaded = confirmed(r, calibrations.upload_mag())
+        assert not session.snapshot()["applied"] and session.snapshot()["uploaded"]  # the vehicle corrects now
+        assert wait_until(lambda: 1 in r.ingest._tracks and r.ingest._tracks[1].pipeline.settings.mag_calibration
+                          is None)
         assert uploaded == pytest.approx({k: float32(v) for k, v in fit["params"].items()}, rel=1e-6)
         assert session.snapshot()["state"] == "accepted"
         assert {k: r.vehicle.params.values[k] for k in uploaded} == uploaded  # read back equal
@@ -128,6 +136,8 @@ def test_rest_routes_token_confirmation_and_refusals():
         refused = c.post("/api/calibration/mag/fit", headers=AUTH).json()
         assert refused["state"] == "refused" and not refused["fit"]["accepted"] and refused["fit"]["reason"]
         assert c.post("/api/calibration/mag/upload", json={"confirm": True}, headers=AUTH).status_code == 409
+        not_fitted = c.post("/api/calibration/mag/apply", json={}, headers=AUTH)
+        assert not_fitted.status_code == 409 and "no accepted fit" in not_fitted.json()["detail"], not_fitted.json()
 
         vehicle.params.set("COMPASS_OFS_X", 55.0)  # changed behind the session's back: restore sets it back
         restored = c.post("/api/calibration/mag/restore", json={"confirm": True}, headers=AUTH)

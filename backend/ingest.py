@@ -11,8 +11,9 @@ the warnings are in its snapshot. A ``Reboot`` starts the vehicle's pipeline aga
 (DESIGN: the vehicle's own, else the World
 Magnetic Model at the first fix): a ``Declination`` record (a link's COMPASS_DEC / SENSOR_OFFSETS, a
 replayed log's) is applied to the vehicle's pipeline at once and kept for it across ``reset``; a vehicle
-without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix (dated now: samples carry no
-date). The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
+without one gets :func:`backend.geomag.declination_at_fix` at its first GPS fix, dated by the vehicle's latest
+``UtcTime`` (a replayed log's UTC, a live vehicle's SYSTEM_TIME or the link's arrival clock) at the fix's time,
+else now. The store's snapshot says which is in use. It runs on the source's thread and never raises into it: a record
 with a non-finite number is counted in ``rejected``, an exception in ``errors`` (and logged). With a
 :class:`~backend.link.commands.CommandService` in ``Ingest.commands`` (a live link's), the vehicle's answers
 (``CommandAck``, ``MagCalProgress``, ``MagCalReport``, ``AccelCalPose``) and its heartbeats and status texts are
@@ -34,6 +35,7 @@ Vehicles are told apart by system id: records carry none, so they belong to the 
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import logging
 import math
 import threading
@@ -64,6 +66,7 @@ from backend.link.decode import (
     Record,
     StatusText,
     TruthState,
+    UtcTime,
     VehicleTag,
     is_finite_record,
 )
@@ -136,6 +139,7 @@ class Ingest:
         self._sysid = default_sysid
         self._tracks: dict[int, _Track] = {}
         self._declinations: dict[int, Declination] = {}  # the vehicle's own, by sysid (kept across reset)
+        self._utc_offsets: dict[int, float] = {}  # s, UTC - vehicle time of its latest UtcTime, by sysid (likewise)
         self.commands: CommandService | None = None  # fed the vehicle's answers (set once, by Sources)
         self.params: ParamService | None = None  # fed its PARAM_VALUEs and status texts (likewise)
         self.calibrations: StationCalibrations | None = None  # fed its magnetometer samples (likewise)
@@ -247,6 +251,8 @@ class Ingest:
                 self.params.on_param(self._sysid, record)
         elif isinstance(record, Declination):
             self._declination(record)
+        elif isinstance(record, UtcTime):
+            self._utc_offsets[self._sysid] = record.unix - record.t
         elif self.commands is None:
             return  # a command answer without a command service (a replayed log's): nothing asked it
         elif isinstance(record, CommandAck):
@@ -268,7 +274,9 @@ class Ingest:
         first_fix = isinstance(sample, GpsSample) and pipeline.origin_lla is None
         state = pipeline.step(sample)
         if first_fix and pipeline.origin_lla is not None and track.declination_source is None:
-            self._set_declination(track, declination_at_fix(pipeline.origin_lla), WMM_SOURCE)  # at this fix
+            offset = self._utc_offsets.get(self._sysid)
+            when = None if offset is None else dt.datetime.fromtimestamp(sample.t + offset, dt.UTC)
+            self._set_declination(track, declination_at_fix(pipeline.origin_lla, when), WMM_SOURCE)  # at this fix
             state = pipeline.state
         self.store.set_state(self._sysid, state)
         if isinstance(sample, GpsSample):

@@ -30,20 +30,26 @@ the log's boot clock) and positions NED metres about the states' origin (the fir
   the log has it: ``t``, ``qw``, ``qx``, ``qy``, ``qz`` (body -> NED), ``pos_n``, ``pos_e``, ``pos_d`` (NaN
   where absent).
 
-A flight imported before these tables existed has only ``states.parquet``: :func:`present_tables` tells
-which it holds, and the series (``backend.flights.series``) say which are absent.
+A flight imported before these tables existed has only ``states.parquet``: :func:`derive_missing` derives
+them from its log when the review first opens it (the log read again and the run's estimation re-run: seconds
+for a long flight, once); when that cannot be done (the log is gone) the series (``backend.flights.series``)
+say which are absent and why.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from backend.analysis import Analysis
+from backend.analysis import Analysis, analyze_log, settings_for
 from backend.tables import write_parquet
 from estimators.geodesy import pressure_altitude
 from estimators.position import SOURCE_NAMES
+
+if TYPE_CHECKING:
+    from backend.flights.library import FlightLibrary
 
 TABLES = ("gps", "baro", "innovations", "wingbeat", "truth")
 BARO_ANCHOR_S = 10.0  # s of our estimate's start over which the barometer's zero is taken
@@ -155,5 +161,26 @@ def present_tables(folder: Path) -> set[str]:
     return {name for name in TABLES if (Path(folder) / f"{name}.parquet").is_file()}
 
 
-__all__ = ["BARO_ANCHOR_S", "TABLES", "baro_table", "derived_tables", "gps_table", "innovations_table",
-           "present_tables", "truth_table", "wingbeat_table", "write_derived"]
+def derive_missing(library: FlightLibrary, flight_id: int, run_id: int = 0) -> str | None:
+    """Derive the tables of a flight's run kept before they existed (no ``gps.parquet`` beside its states):
+    its log read again and estimated with the run's settings (run 0: the vehicle's). None when the folder
+    has them (now), else why they could not be derived (the log is gone or unreadable...)."""
+    from backend.flights.settings_schema import settings_from  # (library imports this module)
+
+    folder = library.run_dir(flight_id, run_id)
+    if (folder / "gps.parquet").is_file():
+        return None
+    try:
+        log = library.read_log(flight_id)
+        settings = settings_for(log)
+        if run_id != 0:
+            settings = settings_from(library.get_run(flight_id, run_id).settings, settings)
+        write_derived(folder, analyze_log(log, settings))
+    except Exception as exc:  # (the review then says what is absent and this)
+        return f"not derived for this flight: it was kept before the derived tables, and its log could not be " \
+               f"estimated again ({type(exc).__name__}: {exc})"
+    return None
+
+
+__all__ = ["BARO_ANCHOR_S", "TABLES", "baro_table", "derive_missing", "derived_tables", "gps_table",
+           "innovations_table", "present_tables", "truth_table", "wingbeat_table", "write_derived"]

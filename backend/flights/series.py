@@ -24,8 +24,9 @@ From the derived tables (:mod:`backend.flights.derived`), each on its own time b
   (accepted when <= 1; NaN for a check-only row).
 
 A name whose table the flight (or run) lacks is *absent*: ``window`` leaves it out of ``columns`` and says
-why in ``absent`` (a flight imported before the derived tables existed, a run without the periodic correction,
-a log without truth) - not an error.
+why in ``absent`` (a run without the periodic correction, a log without truth, a flight kept before the
+derived tables whose log could not be estimated again: :class:`SeriesCache` derives the missing tables of
+such a flight when it is first opened) - not an error.
 
 Decimation (min/max per pixel column, as plotting tools do for long signals): the window [t0, t1] is cut into
 ``width`` equal buckets; each bucket gives the minimum and the maximum of each column's finite samples in it
@@ -38,6 +39,7 @@ time), each column null where it has none (a 5 Hz GPS line among 200 Hz states i
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -47,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.flights.derived import TABLES
+from backend.flights.derived import TABLES, derive_missing
 from backend.flights.library import FlightLibrary, RunNotFound
 from estimators.position import SOURCE_NAMES
 from estimators.quaternion import angle_between, to_euler
@@ -138,8 +140,7 @@ def _absent_reasons(present: set[str]) -> dict[str, str]:
         if table in present:
             continue
         if "gps" not in present:  # (every derived folder has gps.parquet)
-            why = ("not derived for this flight: it was imported before the derived tables existed (re-run it "
-                   "to derive them)")
+            why = "not derived for this flight: it was imported before the derived tables existed"
         elif table == "truth":
             why = "the log has no truth"
         elif table == "wingbeat":
@@ -310,6 +311,7 @@ class SeriesCache:
         self.keep = keep
         self._loaded: OrderedDict[tuple[int, str, int], FlightSeries] = OrderedDict()
         self._lock = threading.Lock()
+        self._derive_lock = threading.Lock()  # one derivation of missing tables at a time
 
     def get(self, flight_id: int, run: int = 0) -> FlightSeries:
         """The series of flight ``flight_id``'s run ``run`` (0: the import's analysis; FlightNotFound,
@@ -322,7 +324,14 @@ class SeriesCache:
             if key in self._loaded:
                 self._loaded.move_to_end(key)
                 return self._loaded[key]
-        series = FlightSeries.load(self.library.run_dir(flight_id, run) / "states.parquet")
+        folder = self.library.run_dir(flight_id, run)
+        why = None
+        if not (folder / "gps.parquet").is_file():  # kept before the derived tables: derive them now, once
+            with self._derive_lock:
+                why = derive_missing(self.library, flight_id, run)
+        series = FlightSeries.load(folder / "states.parquet")
+        if why is not None:
+            series = dataclasses.replace(series, absent={name: why for name in series.absent})
         with self._lock:
             self._loaded[key] = series
             while len(self._loaded) > self.keep:

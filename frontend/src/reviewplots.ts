@@ -120,6 +120,7 @@ export class ReviewPlots {
   private readonly phase = new PhasePlot(chartElement("review-plot-phase"));
   private readonly overlayBox = byId("review-overlay");
   private readonly overlayList = byId("review-overlay-runs");
+  private readonly absentNote = Object.assign(document.createElement("p"), { id: "review-plots-note", className: "review-plots-note" });
   private flight: number | null = null;
   private extent: Span | null = null;
   private window: Span | null = null; // the zoom shown; null: the whole flight
@@ -130,6 +131,7 @@ export class ReviewPlots {
   /** ``onError``: a failed series request's text. */
   constructor(private readonly onError: (text: string) => void) {
     this.build();
+    this.overlayBox.after(this.absentNote);
     this.overlayBox.addEventListener("toggle", () => {
       if ((this.overlayBox as HTMLDetailsElement).open) void this.refreshRuns();
     });
@@ -166,6 +168,7 @@ export class ReviewPlots {
     }
     for (const c of this.charts) c.clear();
     this.phase.clear();
+    this.absentNote.textContent = "";
     this.overlayList.replaceChildren();
     this.overlayBox.dataset.overlaid = "";
   }
@@ -240,6 +243,20 @@ export class ReviewPlots {
       : [Object.assign(document.createElement("span"), { textContent: "no re-estimation of this flight yet" })]));
   }
 
+  /** Under the controls: how many series this flight lacks, by reason (a flight imported before the derived
+   * tables, a log without truth, a run without the periodic correction). */
+  private sayAbsent(windows: RunSeriesWindow[]): void {
+    const byReason = new Map<string, Set<string>>();
+    for (const w of windows) {
+      for (const [name, why] of Object.entries(w.absent ?? {})) {
+        if (!byReason.has(why)) byReason.set(why, new Set());
+        byReason.get(why)!.add(name);
+      }
+    }
+    this.absentNote.textContent = [...byReason].map(([why, names]) =>
+      `${names.size} series not shown (${[...names].slice(0, 3).join(", ")}${names.size > 3 ? ", ..." : ""}): ${why}.`).join(" ");
+  }
+
   /** Ask again, at the new widths, once resizing settles (unless every plot holds data of its width). */
   private resized(): void {
     clearTimeout(this.resizeTimer);
@@ -280,6 +297,7 @@ export class ReviewPlots {
       }));
       if (seq !== this.seq) return null;
       windows.forEach(({ w, width }, i) => this.charts[i].setWindow(w, width));
+      this.sayAbsent(windows.map(({ w }) => w));
       return windows.map(({ w }) => w);
     } catch (e) {
       if (seq === this.seq) this.onError(problemText(e));

@@ -19,7 +19,7 @@ from backend.config import Settings
 from backend.flights.derived import present_tables
 from backend.flights.library import FlightLibrary
 from backend.flights.phase import bin_by_phase, phase_centres, phase_view
-from backend.flights.series import DERIVED_NAMES, FlightSeries
+from backend.flights.series import DERIVED_NAMES, FlightSeries, SeriesCache
 from backend.link.logs import read_log
 from estimators.geodesy import lla_to_ned, pressure_altitude
 from estimators.position import SOURCE_NAMES
@@ -294,3 +294,30 @@ def test_the_routes_give_the_map_tracks_phase_view_and_the_series_names(client, 
                         params={"names": "alt,onboard_alt,alt_gps,alt_baro,truth_alt", "width": 400}).json()
     assert set(window["columns"]) == {"alt", "onboard_alt", "alt_gps", "alt_baro", "truth_alt"}
     assert len(window["t"]) == 400 and window["absent"] == {}
+
+
+def test_a_flight_kept_before_the_derived_tables_gets_them_when_first_opened(imported):
+    library, flight_id, _ = imported
+    folder = library.series_dir(flight_id)
+    before = table(folder, "gps"), table(folder, "innovations")
+    for name in ("gps", "baro", "innovations", "wingbeat", "truth"):
+        (folder / f"{name}.parquet").unlink()
+    series = SeriesCache(library).get(flight_id)  # (the log read again and estimated: the tables derived)
+    assert present_tables(folder) == {"gps", "baro", "innovations", "wingbeat", "truth"} and series.absent == {}
+    gps, innovations = table(folder, "gps"), table(folder, "innovations")
+    assert all(np.array_equal(gps[k], before[0][k], equal_nan=True) for k in gps)
+    assert np.allclose(innovations["nis"], before[1]["nis"], rtol=1e-6, atol=1e-9, equal_nan=True)
+    assert {"alt_gps", "truth_roll", "wingbeat_hz"} <= set(series.names)
+
+
+def test_a_flight_whose_log_is_gone_says_so_in_what_is_absent(imported, tmp_path):
+    library = FlightLibrary(tmp_path / "data")
+    flight = library.import_file(imported[2]).flight  # (its copy in the library's imports/, removed below)
+    folder = library.series_dir(flight.id)
+    for name in ("gps", "baro", "innovations", "wingbeat", "truth"):
+        (folder / f"{name}.parquet").unlink()
+    flight.file.unlink()
+    series = SeriesCache(library).get(flight.id)
+    assert set(series.absent) == {n for names in DERIVED_NAMES.values() for n in names}
+    why = series.window(["alt", "alt_gps"])["absent"]["alt_gps"]
+    assert "kept before the derived tables" in why and "could not be estimated again" in why

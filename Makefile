@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench lint setup clean fuzz soak
+.PHONY: run test bench lint setup clean fuzz soak openapi
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,11 +18,17 @@ setup: $(STAMP)
 
 # The dashboard: npm ci when the lock changes, vite build when a source changes (dist/index.html is the stamp).
 FRONTEND_SRC := $(wildcard frontend/src/*.ts frontend/src/*.css) frontend/index.html frontend/vite.config.ts \
-	frontend/tsconfig.json frontend/package.json
+	frontend/tsconfig.json frontend/package.json frontend/openapi.json
 frontend/node_modules/.package-lock.json: frontend/package-lock.json
 	cd frontend && npm ci --no-audit --no-fund
 frontend/dist/index.html: frontend/node_modules/.package-lock.json $(FRONTEND_SRC)
 	cd frontend && npm run build
+
+# The API document the dashboard's types are generated from (npm run build: src/generated/api.ts), after a
+# change of a route or of backend/api/schemas.py; tests/backend/test_openapi_types.py fails until it is run.
+openapi: $(STAMP) frontend/node_modules/.package-lock.json
+	$(PY) -m backend.openapi -o frontend/openapi.json
+	cd frontend && npm run gen:api
 
 # The ground station with the built-in simulated flapping-wing vehicle (dashboard on 127.0.0.1:8000).
 run: $(STAMP) frontend/dist/index.html

@@ -62,6 +62,7 @@ from backend.link.log_process import start_reader_server
 from backend.link.logs import LogError
 from backend.link.scratch import remove_stale
 from backend.link.signing import signing_key
+from backend.openapi import install_openapi
 from backend.scene import SceneController
 from backend.store import StateStore
 from backend.warmup import warm_up
@@ -161,6 +162,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     app = FastAPI(title="Wingbeat", summary="Ground station for flapping-wing robots", lifespan=lifespan,
                   strict_content_type=True)  # a text/plain body (a form's, a no-cors fetch's) is not JSON
     install_problem_handlers(app)
+    install_openapi(app)  # errors as problems, the WebSocket frame's schema (backend/openapi.py)
     app.add_middleware(PrivateViewGate, settings=settings)
     app.add_middleware(HostOriginGuard, settings=settings)  # the outermost: added last
     app.include_router(telemetry.router)

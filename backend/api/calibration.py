@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from backend.api import schemas
 from backend.api.deps import SourcesDep, TokenDep
 from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.api.schemas import Sysid
 from backend.calibration.mag_session import MagSession
 from backend.calibration.service import StationCalibrations
 from backend.ingest import Sources
@@ -38,53 +39,26 @@ SysidQuery = Annotated[int | None, Query(ge=1, le=255, description="the vehicle;
 
 
 class Target(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # JSON's own types only, as the document says
 
-    sysid: int | None = Field(None, ge=1, le=255, description="target vehicle; needed when several are on the link")
+    sysid: Sysid | None = Field(None, description="target vehicle; needed when several are on the link")
+
+
+def _confirmed_schema(schema: dict[str, Any]) -> None:
+    """The document's schema of a change: ``confirm`` required and true (the handler answers 428 without it)."""
+    schema["properties"]["confirm"] = {**schema["properties"]["confirm"], "const": True}
+    schema["properties"]["confirm"].pop("default", None)
+    schema["required"] = [*schema.get("required", []), "confirm"]
 
 
 class Confirmed(Target):
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_confirmed_schema)
+
     confirm: bool = Field(False, description="the user confirmed changing the vehicle's parameters")
 
 
 class Apply(Target):
     apply: bool = Field(True, description="false: the station's estimators go back to the field as reported")
-
-
-class MagFit(BaseModel):
-    """A fit of the magnetometer: ``calibrated = matrix @ (raw - offset)``; its COMPASS_* parameters."""
-
-    offset_mgauss: list[float]
-    matrix: list[list[float]]
-    fitness_mgauss: float
-    max_fitness_mgauss: float
-    accepted: bool
-    reason: str | None
-    params: dict[str, float]
-
-
-class MagCalibration(BaseModel):
-    """A station-side magnetometer calibration (backend/calibration/mag_session.py ``snapshot``)."""
-
-    sysid: int
-    state: str = Field(description="collecting, fitted, refused (the last fit failed; collecting goes on), accepted")
-    samples_seen: int
-    samples_kept: int
-    samples_dropped: int
-    outliers: int
-    coverage: float = Field(description="fraction of the 80 equal-area direction bins filled")
-    target_coverage: float
-    points_mgauss: list[list[float]] = Field(description="the kept raw field samples (mG, body), thinned")
-    fit: MagFit | None
-    previous_params: dict[str, float] | None
-    applied: bool = Field(description="the station's estimators of the vehicle use the fit")
-    uploaded: bool = Field(description="the fit's parameters were sent to the vehicle")
-
-
-class ParamSets(BaseModel):
-    """The parameter sets an upload or a restore queued, each confirmed on its own."""
-
-    sets: list[schemas.ParamSetRecord]
 
 
 def get_calibrations(sources: Sources) -> StationCalibrations:
@@ -119,44 +93,45 @@ def _confirmed(body: Confirmed, what: str) -> None:
 
 
 @router.post("/mag", status_code=201, responses=_REFUSALS)
-def start_mag(sources: SourcesDep, _: TokenDep, body: Target | None = None) -> MagCalibration:
+def start_mag(sources: SourcesDep, _: TokenDep, body: Target | None = None) -> schemas.MagCalibration:
     """Start collecting the vehicle's field (a running session of that vehicle starts again); 201, the state."""
-    return MagCalibration(**_state(*_refusing(get_calibrations(sources).start_mag, body.sysid if body else None)))
+    started = _refusing(get_calibrations(sources).start_mag, body.sysid if body else None)
+    return schemas.MagCalibration(**_state(*started))
 
 
 @router.get("/mag", responses=_REFUSALS)
-def mag_state(sources: SourcesDep, sysid: SysidQuery = None) -> MagCalibration:
+def mag_state(sources: SourcesDep, sysid: SysidQuery = None) -> schemas.MagCalibration:
     """The session's state: coverage so far, the kept points, the fit and its verdict once fitted."""
-    return MagCalibration(**_state(*_refusing(get_calibrations(sources).mag, sysid)))
+    return schemas.MagCalibration(**_state(*_refusing(get_calibrations(sources).mag, sysid)))
 
 
 @router.post("/mag/fit", responses=_REFUSALS)
-def fit_mag(sources: SourcesDep, _: TokenDep, body: Target | None = None) -> MagCalibration:
+def fit_mag(sources: SourcesDep, _: TokenDep, body: Target | None = None) -> schemas.MagCalibration:
     """Fit the samples collected so far, whatever the coverage; the state with the fit's verdict."""
     sysid, session = _refusing(get_calibrations(sources).mag, body.sysid if body else None)
     session.fit_now()
-    return MagCalibration(**_state(sysid, session))
+    return schemas.MagCalibration(**_state(sysid, session))
 
 
 @router.post("/mag/upload", status_code=201, responses={**_REFUSALS, **_UNCONFIRMED})
-def upload_mag(sources: SourcesDep, _: TokenDep, body: Confirmed) -> ParamSets:
+def upload_mag(sources: SourcesDep, _: TokenDep, body: Confirmed) -> schemas.ParamSets:
     """Accept the fit and set its COMPASS_* on the vehicle; 201, the sets (each confirmed on its own)."""
     _confirmed(body, "uploading the fit")
-    return ParamSets(**_sets(_refusing(get_calibrations(sources).upload_mag, body.sysid)))
+    return schemas.ParamSets(**_sets(_refusing(get_calibrations(sources).upload_mag, body.sysid)))
 
 
 @router.post("/mag/restore", status_code=201, responses={**_REFUSALS, **_UNCONFIRMED})
-def restore_mag(sources: SourcesDep, _: TokenDep, body: Confirmed) -> ParamSets:
+def restore_mag(sources: SourcesDep, _: TokenDep, body: Confirmed) -> schemas.ParamSets:
     """Set back the COMPASS_* values in force when the session started; 201, the sets."""
     _confirmed(body, "restoring the previous calibration")
-    return ParamSets(**_sets(_refusing(get_calibrations(sources).restore_mag, body.sysid)))
+    return schemas.ParamSets(**_sets(_refusing(get_calibrations(sources).restore_mag, body.sysid)))
 
 
 @router.post("/mag/apply", responses=_REFUSALS)
-def apply_mag(sources: SourcesDep, _: TokenDep, body: Apply) -> MagCalibration:
+def apply_mag(sources: SourcesDep, _: TokenDep, body: Apply) -> schemas.MagCalibration:
     """The station's estimators of the vehicle use the accepted fit on the field it reports (its estimator
     starts again); the vehicle's parameters are not changed. ``"apply": false`` takes it off again."""
-    return MagCalibration(**_state(*_refusing(get_calibrations(sources).apply_mag, body.sysid, body.apply)))
+    return schemas.MagCalibration(**_state(*_refusing(get_calibrations(sources).apply_mag, body.sysid, body.apply)))
 
 
 @router.delete("/mag", status_code=204, responses=_REFUSALS)

@@ -17,7 +17,8 @@ follow in the telemetry frames (``commands``) and in ``GET /api/commands/{id}``.
 ``"confirm": true`` (428 otherwise): the vehicle must be still and disarmed; so do mode changes (the vehicle flies
 the new mode at once). Only a live link takes
 commands (409 for a log replay or without a source); 409 too while a command of the same MAV_CMD is in
-flight on that vehicle or when the vehicle is lost; 422 for an unknown mode. Arming and disarming need
+flight on that vehicle, when the vehicle is lost or does not offer that mode; 422 for a request that can
+never be right (the API document declares those: its schema of each request). Arming and disarming need
 ``confirm``; forcing it (param2 21196: arming without the vehicle's pre-arm checks, disarming in flight) needs
 a second, explicit ``confirm_force`` as well (428 otherwise).
 """
@@ -29,14 +30,17 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, HTTPException, Path, Query
 from pydantic import BaseModel, ConfigDict, Field
 
+from backend.api import schemas
 from backend.api.deps import SourcesDep, StoreDep, TokenDep
 from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.api.schemas import Sysid, json_int
 from backend.ingest import Sources
 from backend.link.commands import (
     CommandInvalid,
     CommandRefused,
     CommandService,
     CommandSettings,
+    NotOffered,
     Sensor,
     mode_table_body,
 )
@@ -44,25 +48,48 @@ from backend.link.commands import (
 router = APIRouter(prefix="/api", responses=PROBLEM_RESPONSES)
 
 COMMANDS_KEPT = CommandSettings().keep  # what GET /api/commands can list
+MODE_TEXT = 64  # characters of a mode name
+MAX_MODE = 0xFFFFFFFF  # custom_mode is a uint32
+
+
+def _needs(*confirmations: str, force: bool = False) -> Any:
+    """The request's JSON schema with ``confirmations`` required and true, and with ``force`` true only with
+    ``confirm_force`` true: what the document declares; the handler answers the others 428 (it says why)."""
+
+    def amend(schema: dict[str, Any]) -> None:
+        for name in confirmations:
+            schema["properties"][name] = {**schema["properties"][name], "const": True}
+            schema.pop("default", None)
+            schema["properties"][name].pop("default", None)
+        schema["required"] = [*schema.get("required", []), *confirmations]
+        if force:
+            schema["anyOf"] = [{"properties": {"force": {"const": False}}},
+                               {"properties": {"confirm_force": {"const": True}}, "required": ["confirm_force"]}]
+
+    return amend
 
 
 class _Request(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # JSON's own types only, as the document says
 
-    sysid: int | None = Field(None, ge=1, le=255, description="target vehicle; needed when several are on the link")
+    sysid: Sysid | None = Field(
+        None, description="target vehicle; needed when several are on the link")
     confirm: bool = Field(False, description="the user confirmed a dangerous command (calibrations need it)")
 
 
 class ModeRequest(_Request):
     """Set the flight mode: a name of the vehicle's table (GET /api/modes) or a custom_mode number."""
 
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_needs("confirm"))
     kind: Literal["mode"]
-    mode: str | int = Field(description="e.g. \"LOITER\", or 12")
+    mode: Annotated[str, Field(min_length=1, max_length=MODE_TEXT)] | json_int(0, MAX_MODE) = \
+        Field(description="e.g. \"LOITER\", or 12 (409 when the vehicle does not offer it)")
 
 
 class CalibrateRequest(_Request):
     """Calibrate a sensor; needs ``confirm``: the vehicle must be still and disarmed."""
 
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_needs("confirm"))
     kind: Literal["calibrate"]
     sensor: Sensor
 
@@ -83,12 +110,13 @@ class AccelPoseRequest(_Request):
     """The vehicle is in the pose its 6-position accelerometer calibration asks for (the record's ``pose``)."""
 
     kind: Literal["accel_pose"]
-    position: int = Field(ge=1, le=6, description="1 LEVEL, 2 LEFT, 3 RIGHT, 4 NOSEDOWN, 5 NOSEUP, 6 BACK")
+    position: json_int(1, 6) = Field(description="1 LEVEL, 2 LEFT, 3 RIGHT, 4 NOSEDOWN, 5 NOSEUP, 6 BACK")
 
 
 class ArmRequest(_Request):
     """Arm (``arm`` true) or disarm; needs ``confirm``, and ``force`` needs ``confirm_force`` too."""
 
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_needs("confirm", force=True))
     kind: Literal["arm"]
     arm: bool
     force: bool = Field(False, description="skip the vehicle's pre-arm checks (arm) / disarm in flight")
@@ -128,7 +156,7 @@ def _confirmed(body: AnyRequest) -> None:
             raise HTTPException(428, f"forcing {what} needs \"confirm_force\": true as well - {why}")
 
 
-@router.post("/commands", status_code=201, responses={
+@router.post("/commands", status_code=201, response_model=schemas.CommandRecord, responses={
     409: {"model": Problem, "description": "no live link, the vehicle is lost, or a command of that MAV_CMD is "
                                            "in flight"},
     428: {"model": Problem, "description": "a mode change, calibration or arming without \"confirm\": true, "
@@ -150,21 +178,21 @@ def submit(body: CommandRequest, sources: SourcesDep, _: TokenDep) -> dict[str, 
             record = service.accept_mag_cal(body.sysid)
         else:
             record = service.submit_cancel_mag_cal(body.sysid)
+    except (CommandRefused, NotOffered) as exc:
+        raise HTTPException(409, str(exc)) from exc
     except CommandInvalid as exc:
         raise HTTPException(422, str(exc)) from exc
-    except CommandRefused as exc:
-        raise HTTPException(409, str(exc)) from exc
     return record.as_dict()
 
 
-@router.get("/commands")
+@router.get("/commands", response_model=list[schemas.CommandRecord])
 def recent(store: StoreDep, limit: Annotated[int, Query(ge=1, le=COMMANDS_KEPT)] = COMMANDS_KEPT,
            ) -> list[dict[str, Any]]:
     """The latest commands of the current source, newest first (empty for a source without commands)."""
     return store.commands(limit)
 
 
-@router.get("/commands/{command_id}")
+@router.get("/commands/{command_id:int}", response_model=schemas.CommandRecord)
 def one(store: StoreDep, command_id: Annotated[int, Path(ge=1)]) -> dict[str, Any]:
     """One command's record; 404 when unknown (or forgotten: only the latest are kept)."""
     record = next((r for r in store.commands() if r["id"] == command_id), None)
@@ -173,7 +201,7 @@ def one(store: StoreDep, command_id: Annotated[int, Path(ge=1)]) -> dict[str, An
     return record
 
 
-@router.get("/modes")
+@router.get("/modes", response_model=schemas.ModeTable)
 def modes(store: StoreDep, sysid: Annotated[int | None, Query(ge=0, le=255)] = None) -> dict[str, Any]:
     """The flight modes the vehicle offers (by its HEARTBEAT's autopilot and type): ``family`` ("ArduPlane",
     "ArduCopter", or None: set modes by number), ``modes`` [{"number", "name"}], ``current`` custom_mode."""

@@ -3,7 +3,9 @@ Middleware refuses a request, HTTP or a WebSocket handshake, with :func:`refuse`
 
 from __future__ import annotations
 
+import functools
 import logging
+import re
 from collections.abc import Mapping
 from http import HTTPStatus
 
@@ -78,13 +80,50 @@ def _validation_detail(exc: RequestValidationError) -> str:
     return "; ".join(parts) or "invalid request"
 
 
+API_PREFIX = "/api/"
+_HTTP_METHODS = ("get", "put", "post", "delete", "options", "head", "patch", "trace")
+
+
+@functools.lru_cache(maxsize=256)
+def _template(path: str) -> re.Pattern[str]:
+    """The regex of an OpenAPI path template ("/api/flights/{flight_id}")."""
+    parts = re.split(r"(\{[^}]*\})", path)
+    return re.compile("".join(("[^/]+" if p.startswith("{") else re.escape(p)) for p in parts))
+
+
+def documented_methods(request: Request) -> list[str] | None:
+    """The methods the API document declares at the request's path (a path without parameters before the
+    templates it also matches: /api/params/batch is not /api/params/{name}), or None when it declares none."""
+    paths = request.app.openapi().get("paths", {})
+    found = [t for t in paths if _template(t).fullmatch(request.url.path)]
+    found = [t for t in found if "{" not in t] or found
+    if not found:
+        return None
+    return sorted({m.upper() for t in found for m in paths[t] if m in _HTTP_METHODS})
+
+
+def allowed_methods(request: Request) -> str:
+    """``Allow`` of a 405: the methods the API document declares at the request's path, else (the dashboard's
+    files, mounted at ``/``) "GET, HEAD". (Starlette names the methods of one route only, its static files
+    none.)"""
+    return ", ".join(documented_methods(request) or ("GET", "HEAD"))
+
+
 async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    headers = dict(exc.headers or {})
+    if exc.status_code == 405 and request.url.path.startswith(API_PREFIX) and documented_methods(request) is None:
+        return problem(404, f"no resource at {request.url.path}")  # (not the dashboard's files: their mount's 405)
+    if exc.status_code == 405:
+        headers["Allow"] = allowed_methods(request)
+        detail = exc.detail if exc.detail != HTTPStatus.METHOD_NOT_ALLOWED.phrase else (
+            f"{request.method} is not a method of {request.url.path}; it answers {headers['Allow']}")
+        return problem(405, detail, headers=headers)
     if _field_list(exc.detail):  # errors per field (HTTPException(422, [{"field", "message"}, ...]))
-        return problem(exc.status_code, exc.detail, headers=exc.headers)
+        return problem(exc.status_code, exc.detail, headers=headers)
     detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
     if exc.status_code == 404 and detail == HTTPStatus.NOT_FOUND.phrase:
         detail = f"no resource at {request.url.path}"
-    return problem(exc.status_code, detail, headers=exc.headers)
+    return problem(exc.status_code, detail, headers=headers)
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -105,4 +144,5 @@ def install_problem_handlers(app: FastAPI) -> None:
 
 PROBLEM_RESPONSES = {422: {"model": Problem, "description": "invalid request"},
                      404: {"model": Problem, "description": "not found"}}
-"""OpenAPI ``responses=`` of routes that answer with problems."""
+"""OpenAPI ``responses=`` of routes that answer with problems (each 4xx / 5xx is declared with the problem
+media type in the document: :mod:`backend.openapi`)."""

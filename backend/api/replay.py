@@ -36,13 +36,16 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
 
+from backend.api import schemas
 from backend.api.deps import ReplayDep, SettingsDep, SourcesDep, TokenDep
 from backend.api.problems import PROBLEM_RESPONSES, Problem
 from backend.api.uploads import (
+    LOG_NAME_SCHEMA,
     MAX_NAME,
     UPLOAD_BODY,
+    fitting_name,
     log_suffix,
     plain_log_name,
     receive_upload,
@@ -52,7 +55,7 @@ from backend.api.uploads import (
 from backend.ingest import ReplaySource, Sources, replay_body
 from backend.link.log_process import LogReadStopped
 from backend.link.logs import LogError
-from backend.link.replay import ReplayError, validate_speed
+from backend.link.replay import MAX_SPEED, MIN_SPEED, ReplayError, validate_speed
 from backend.link.scratch import scratch_path
 
 router = APIRouter(responses=PROBLEM_RESPONSES)
@@ -94,52 +97,58 @@ async def _open(sources: Sources, path: Path, speed: float, paused: bool) -> dic
     return replay_body(path, replay.status)
 
 
+Speed = Annotated[float, WithJsonSchema({"type": "number", "minimum": MIN_SPEED, "maximum": MAX_SPEED})] | None
+"""A replay speed as the document declares it (:func:`_speed` checks it, with validate_speed's message)."""
+
+
 class OpenRequest(BaseModel):
     """A log of the server's log directory to replay."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # JSON's own types only, as the document says
 
-    name: str = Field(min_length=1, max_length=MAX_NAME, description="file name in log_dir, as GET /api/logs")
-    speed: float | None = Field(1.0, description="x log time, 0.1..100; null: as fast as possible")
+    name: str = Field(min_length=1, max_length=MAX_NAME, description="file name in log_dir, as GET /api/logs",
+                      json_schema_extra=LOG_NAME_SCHEMA)
+    speed: Speed = Field(1.0, description="x log time, 0.1..100; null: as fast as possible")
     paused: bool = Field(False, description="wait at the start of the log")
 
 
 class ReplayChange(BaseModel):
     """Any of: pause or resume, a new speed, a seek (applied in the order speed, seek, pause/resume)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # JSON's own types only, as the document says
 
     paused: bool | None = Field(None, description="true: pause; false: resume")
-    speed: float | None = Field(None, description="x log time, 0.1..100; null: as fast as possible")
-    t: float | None = Field(None, description="seek: s of log time in [t_start, t_end]")
+    speed: Speed = Field(None, description="x log time, 0.1..100; null: as fast as possible")
+    t: float | None = Field(None, description="seek: s of log time in [t_start, t_end] (409 outside)")
 
 
-@router.get("/api/logs")
+@router.get("/api/logs", response_model=list[schemas.LogFile])
 def logs(settings: SettingsDep) -> list[dict[str, Any]]:
     """The replayable logs (.tlog .bin .ulg, and .gz of them) of the server's log directory, newest first:
     name, size (bytes), modified (Unix s)."""
     return list_logs(settings.log_dir)
 
 
-@router.post("/api/replay", status_code=201, responses=REPLACED)
+@router.post("/api/replay", status_code=201, response_model=schemas.ReplayStatus, responses=REPLACED)
 async def open_replay(body: OpenRequest, settings: SettingsDep, sources: SourcesDep, _: TokenDep) -> dict[str, Any]:
     """Replace the source by a replay of a log of log_dir; its status (422 when the log cannot be read)."""
     name = plain_log_name(body.name)
     if log_suffix(name) is None:
         raise HTTPException(422, suffix_problem(name))
     path = settings.log_dir / name
-    if not path.is_file():
+    if fitting_name(name, room=0) != name or not path.is_file():  # (a name no file can have is none of them)
         raise HTTPException(404, f"no log {name!r} in the log directory {settings.log_dir} (see GET /api/logs)")
     return await _open(sources, path, _speed(body.speed), body.paused)
 
 
-@router.post("/api/replay/upload", status_code=201, openapi_extra=UPLOAD_BODY,
+@router.post("/api/replay/upload", status_code=201, openapi_extra=UPLOAD_BODY, response_model=schemas.ReplayStatus,
              responses={**REPLACED, 413: {"model": Problem, "description": "over settings.max_upload_mb"},
                         415: {"model": Problem, "description": "not a replayable log name, or not sent as "
                                                                "application/octet-stream"}})
 async def upload_replay(request: Request, settings: SettingsDep, sources: SourcesDep, _: TokenDep,
                         name: Annotated[str, Query(min_length=1, max_length=MAX_NAME,
-                                                   description="file name to save as, e.g. flight.bin")]
+                                                   description="file name to save as, e.g. flight.bin",
+                                                   json_schema_extra=LOG_NAME_SCHEMA)]
                         ) -> dict[str, Any]:
     """Save the request body (the raw log file) into log_dir, then open it as ``POST /api/replay`` does;
     ``name`` of the status is the name it was saved as. 415 unless sent as application/octet-stream."""
@@ -152,7 +161,7 @@ async def upload_replay(request: Request, settings: SettingsDep, sources: Source
     part = scratch_path(log_dir, ".part", hidden=True)
     try:
         await receive_upload(request, part, settings.max_upload_mb)
-        path = _link_free_name(part, log_dir, name)
+        path = _link_free_name(part, log_dir, fitting_name(name, room=8))
     finally:
         part.unlink(missing_ok=True)
     try:
@@ -177,23 +186,23 @@ def _link_free_name(part: Path, log_dir: Path, name: str) -> Path:
             path = log_dir / f"{stem}-{k}{suffix}"
 
 
-@router.get("/api/replay", responses=CONFLICT)
+@router.get("/api/replay", response_model=schemas.ReplayStatus, responses=CONFLICT)
 def replay_status(replay: ReplayDep) -> dict[str, Any]:
     """The replay's status (module docstring); 409 when the source is not a log replay."""
     return replay_body(replay.path, replay.status)
 
 
-@router.patch("/api/replay", responses=CONFLICT)
+@router.patch("/api/replay", response_model=schemas.ReplayStatus, responses=CONFLICT)
 def change_replay(_: TokenDep, body: ReplayChange, replay: ReplayDep, sources: SourcesDep) -> dict[str, Any]:
     """Apply any of paused / speed / t (all checked before any is applied); the new status. 422 for a bad
-    speed or a t outside [t_start, t_end]; 409 for a seek while the log is loading or failed."""
+    speed; 409 for a t outside [t_start, t_end] or a seek while the log is loading or failed."""
     speed = _speed(body.speed) if "speed" in body.model_fields_set else None
     status = replay.status
     if body.t is not None:
         if status.state in ("loading", "failed"):
             raise HTTPException(409, f"the replay is {status.state}: it cannot seek")
-        if not status.t_start <= body.t <= status.t_end:
-            raise HTTPException(422, f"t = {body.t} s is outside the log: [{status.t_start}, {status.t_end}] s")
+        if not status.t_start <= body.t <= status.t_end:  # (the replay's state, not the request, is in the way)
+            raise HTTPException(409, f"t = {body.t} s is outside the log: [{status.t_start}, {status.t_end}] s")
     if speed is not None:
         replay.set_speed(speed)
     if body.t is not None:

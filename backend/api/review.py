@@ -23,14 +23,15 @@ from fastapi import APIRouter, HTTPException, Query, Request
 
 from backend.api import schemas
 from backend.api.deps import SettingsDep
-from backend.api.flights import NOT_FOUND, IntakeDep
-from backend.api.problems import PROBLEM_RESPONSES
+from backend.api.flights import NOT_FOUND, IntakeDep, check_window
+from backend.api.problems import PROBLEM_RESPONSES, Problem
 from backend.flights.library import FlightNotFound, RunNotFound
 from backend.flights.phase import DEFAULT_BINS, MAX_BINS, phase_view
 from backend.flights.series import FlightSeries, SeriesCache
 from estimators.geodesy import ned_to_lla
 
-router = APIRouter(responses=PROBLEM_RESPONSES)
+router = APIRouter(responses={**PROBLEM_RESPONSES, 503: {"model": Problem, "description": "the flight library could "
+                                                                                 "not be opened"}})
 
 MAX_TRACK_POINTS = 20_000
 RunQuery = Annotated[int, Query(ge=0, description="the run (0: the import's analysis)")]
@@ -63,7 +64,7 @@ def _thinned(t: np.ndarray, north: np.ndarray, east: np.ndarray, down: np.ndarra
     return {"t": t[keep].tolist(), "lat": lla[:, 0].tolist(), "lon": lla[:, 1].tolist()}
 
 
-@router.get("/api/flights/{flight_id}/track", response_model=schemas.FlightMapTracks, responses=NOT_FOUND)
+@router.get("/api/flights/{flight_id:int}/track", response_model=schemas.FlightMapTracks, responses=NOT_FOUND)
 def flight_track(flight_id: int, request: Request, intake: IntakeDep, run: RunQuery = 0,
                  points: Annotated[int, Query(ge=2, le=MAX_TRACK_POINTS)] = 2000) -> dict[str, Any]:
     """The ours, onboard and GPS tracks of a run (lat / lon, deg) for the map."""
@@ -88,13 +89,16 @@ def flight_track(flight_id: int, request: Request, intake: IntakeDep, run: RunQu
     return {"flight_id": flight_id, "run": run, "origin_lla": [float(v) for v in o], "tracks": tracks, "note": note}
 
 
-@router.get("/api/flights/{flight_id}/phase", response_model=schemas.PhaseView, responses=NOT_FOUND)
+@router.get("/api/flights/{flight_id:int}/phase", response_model=schemas.PhaseView,
+            responses={**NOT_FOUND, 409: {"model": Problem, "description": "the window is outside the flight"}})
 def flight_phase(flight_id: int, request: Request, _intake: IntakeDep, t0: float | None = None,
                  t1: float | None = None,
                  bins: Annotated[int, Query(ge=2, le=MAX_BINS)] = DEFAULT_BINS, run: RunQuery = 0) -> dict[str, Any]:
     """The phase-averaged view over [t0, t1] (s of the log's time; default the whole flight); 422 for a bad
-    window. An empty view (no wingbeat estimate or lock, no height measurement) says why in ``note``."""
+    window, 409 for one outside the flight (:func:`backend.api.flights.check_window`). An empty view (no
+    wingbeat estimate or lock, no height measurement) says why in ``note``."""
     series = _series(request, flight_id, run)
+    check_window(series, t0, t1)
     try:
         view = phase_view(series, t0, t1, bins)
     except ValueError as exc:
@@ -102,7 +106,7 @@ def flight_phase(flight_id: int, request: Request, _intake: IntakeDep, t0: float
     return {"flight_id": flight_id, "run": run, **view}
 
 
-@router.get("/api/flights/{flight_id}/series/names", response_model=schemas.SeriesCatalog, responses=NOT_FOUND)
+@router.get("/api/flights/{flight_id:int}/series/names", response_model=schemas.SeriesCatalog, responses=NOT_FOUND)
 def series_names(flight_id: int, request: Request, _intake: IntakeDep, run: RunQuery = 0) -> dict[str, Any]:
     """The series of a run (GET /api/flights/{id}/series names them), and those it lacks with why."""
     series = _series(request, flight_id, run)

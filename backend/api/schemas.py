@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_serializer
 from pydantic_core.core_schema import SerializerFunctionWrapHandler
 
 from backend.flights.intake import JobKind, JobState
@@ -58,6 +58,20 @@ Num = float | None
 """A number that is null when it is not finite or not known yet (JSON has no NaN)."""
 Vec3 = tuple[Num, Num, Num]
 """A 3-vector (NED m or m/s, Euler rad roll/pitch/yaw, body rad/s); a component null when not finite."""
+
+
+def _integral(value: Any) -> Any:
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+def json_int(ge: int, le: int) -> Any:
+    """An integer field of a strict request model in [ge, le], as JSON Schema counts integers (58.0 is 58;
+    "58" is not one)."""
+    return Annotated[int, Field(ge=ge, le=le), BeforeValidator(_integral)]
+
+
+Sysid = json_int(1, 255)
+"""A vehicle's MAVLink system id in a request."""
 
 
 # --- common ---------------------------------------------------------------------------------------------
@@ -138,13 +152,22 @@ class ReplayProgress(Wire):
     error: str | None
 
 
-class ReplayStatus(ReplayProgress):
+class ReplayStatus(Wire):
     """GET /api/replay, and ``link.replay`` of a log source: the replay's status with the log's file name."""
 
     name: str
+    state: ReplayState
+    t: float
+    t_start: float
+    t_end: float
+    speed: float | None
+    emitted: int
+    total: int
+    callback_errors: int
+    error: str | None
 
 
-class OtherSourceHealth(BaseModel):
+class OtherSourceHealth(Sparse):
     """The own health of a source that is neither a live link nor a replay (a source factory's own)."""
 
     model_config = ConfigDict(extra="allow")
@@ -152,11 +175,12 @@ class OtherSourceHealth(BaseModel):
 
 
 class Ingest(Wire):
-    """The ingest's counters: records handed to the pipeline, rejected, errors."""
+    """The ingest's counters: records routed, rejected (non-finite), errors (exceptions), by record type."""
 
     records: int
     rejected: int
     errors: int
+    by_type: dict[str, int] = Field(description="record class name -> count")
 
 
 class Link(Sparse):
@@ -249,9 +273,9 @@ class Truth(Wire):
     t: float
     q: list[Num] | None
     pos_ned: Vec3 | None
-    lat: float
-    lon: float
-    alt: float
+    lat: Num
+    lon: Num
+    alt: Num
 
 
 class Heartbeat(Wire):
@@ -663,6 +687,43 @@ class SettingsSchema(Wire):
 
 SettingGroup.model_rebuild()
 SettingsSchema.model_rebuild()
+
+
+# --- calibration (backend/api/calibration.py) ---------------------------------------------------------
+class MagFit(Wire):
+    """A fit of the magnetometer: ``calibrated = matrix @ (raw - offset)``; its COMPASS_* parameters."""
+
+    offset_mgauss: list[float]
+    matrix: list[list[float]]
+    fitness_mgauss: float
+    max_fitness_mgauss: float
+    accepted: bool
+    reason: str | None
+    params: dict[str, float]
+
+
+class MagCalibration(Wire):
+    """A station-side magnetometer calibration (backend/calibration/mag_session.py ``snapshot``)."""
+
+    sysid: int
+    state: str = Field(description="collecting, fitted, refused (the last fit failed; collecting goes on), accepted")
+    samples_seen: int
+    samples_kept: int
+    samples_dropped: int
+    outliers: int
+    coverage: float = Field(description="fraction of the 80 equal-area direction bins filled")
+    target_coverage: float
+    points_mgauss: list[list[float]] = Field(description="the kept raw field samples (mG, body), thinned")
+    fit: MagFit | None
+    previous_params: dict[str, float] | None
+    applied: bool = Field(description="the station's estimators of the vehicle use the fit")
+    uploaded: bool = Field(description="the fit's parameters were sent to the vehicle")
+
+
+class ParamSets(Wire):
+    """The parameter sets an upload or a restore queued, each confirmed on its own."""
+
+    sets: list[ParamSetRecord]
 
 
 # --- review (backend/api/review.py) --------------------------------------------------------------------

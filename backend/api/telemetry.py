@@ -25,6 +25,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect
 
+from backend.api import schemas
 from backend.api.deps import SettingsDep, SourcesDep, StoreDep
 from backend.api.problems import PROBLEM_RESPONSES
 from backend.ingest import Sources
@@ -111,26 +112,26 @@ def _not_found(what: str) -> HTTPException:
     return HTTPException(404, f"no {what} yet: no vehicle has sent data (or that sysid is unknown)")
 
 
-@router.get("/api/health")
+@router.get("/api/health", response_model=schemas.Health)
 def health(sources: SourcesDep, settings: SettingsDep, store: StoreDep) -> dict[str, Any]:
     """Server status and the source's live health (None without a source)."""
     return {"status": "ok", "time": time.time(), "link": sources.health(), "vehicles": store.sysids(),
             "ws_rate_hz": settings.ws_rate_hz}
 
 
-@router.get("/api/vehicles")
+@router.get("/api/vehicles", response_model=list[schemas.VehicleSummary])
 def vehicles(store: StoreDep) -> list[dict[str, Any]]:
     """Known vehicles: sysid, mav_type, custom_mode, armed, last time (s, vehicle clock)."""
     return store.vehicles()
 
 
-@router.get("/api/state")
+@router.get("/api/state", response_model=schemas.State)
 def state(store: StoreDep, sysid: SysidQuery = None) -> dict[str, Any]:
     """Latest state: ours and onboard side by side, crosscheck_deg, height source, heartbeat, link health."""
     return state_body(store, sysid)
 
 
-@router.get("/api/history")
+@router.get("/api/history", response_model=schemas.History)
 def history(store: StoreDep, settings: SettingsDep,
             seconds: Annotated[float, Query(gt=0.0, description="s of history before the newest row")] = 60.0,
             sysid: SysidQuery = None) -> dict[str, Any]:
@@ -141,7 +142,7 @@ def history(store: StoreDep, settings: SettingsDep,
     return out
 
 
-@router.get("/api/trajectory")
+@router.get("/api/trajectory", response_model=schemas.Trajectory)
 def trajectory(store: StoreDep, cursor: Annotated[int, Query(ge=0, description="points already received")] = 0,
                limit: Annotated[int, Query(ge=1, le=100_000)] = TRAJECTORY_LIMIT,
                sysid: SysidQuery = None) -> dict[str, Any]:

@@ -10,6 +10,7 @@ answer, not a reset connection) but not kept, and the answer is a 413 problem na
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from fastapi import HTTPException, Request
@@ -20,8 +21,21 @@ LOG_SUFFIXES = (".tlog", ".bin", ".ulg")
 GZIP_SUFFIX = ".gz"
 MAX_NAME = 255  # characters of a log name
 UPLOAD_MEDIA_TYPE = "application/octet-stream"  # the only media type of an upload (not a "simple" one)
-UPLOAD_BODY = {"requestBody": {"required": True, "description": "the raw log file",
-                               "content": {UPLOAD_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}}}}
+
+
+def _any_case(text: str) -> str:
+    """A regex (ECMA-262 and Python alike: no inline flags) of ``text`` in any case."""
+    return "".join(f"[{c.lower()}{c.upper()}]" if c.isalpha() else re.escape(c) for c in text)
+
+
+LOG_NAME_PATTERN = (r"^(?!\.)(?![\s\S]*\.\.)[^/\\\u0000]+\.(?:" + "|".join(_any_case(s[1:]) for s in LOG_SUFFIXES)
+                    + r")(?:" + _any_case(GZIP_SUFFIX) + r")?$")
+"""What :func:`plain_log_name` and :func:`log_suffix` accept, for the API document (the handlers check it
+themselves, with messages that say what is wrong)."""
+LOG_NAME_SCHEMA = {"pattern": LOG_NAME_PATTERN}
+UPLOAD_BODY = {"requestBody": {"required": True, "description": (
+    "the raw log file, sent as application/octet-stream; at most WINGBEAT_MAX_UPLOAD_MB MiB (a 413 above)"),
+    "content": {UPLOAD_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}}}}
 
 
 def log_suffix(name: str) -> str | None:
@@ -40,6 +54,21 @@ def plain_log_name(name: str) -> str:
         raise HTTPException(422, f"{name!r} is not a plain log file name (no path separators, no '..', "
                                  "not hidden)")
     return name
+
+
+MAX_FILE_BYTES = 255  # of a file name (ext4, XFS, APFS, NTFS in UTF-16 units)
+KEPT_ROOM = 40  # bytes left for what the station adds to a name (scratch prefixes, "-1", the library's hash)
+
+
+def fitting_name(name: str, room: int = KEPT_ROOM) -> str:
+    """``name`` (a log name), its stem shortened where its UTF-8 bytes and ``room`` more would not fit a file
+    name: a 255-character name of any script is kept as a file (its suffix kept)."""
+    suffix = log_suffix(name) or ""
+    stem = name[:len(name) - len(suffix)]
+    limit = MAX_FILE_BYTES - room - len(suffix.encode())
+    while len(stem.encode()) > limit:
+        stem = stem[:-1]
+    return stem + suffix
 
 
 def suffix_problem(name: str) -> str:
@@ -80,5 +109,6 @@ async def receive_upload(request: Request, part: Path, max_upload_mb: float) -> 
                                  f"({limit} bytes, WINGBEAT_MAX_UPLOAD_MB); it was not kept")
 
 
-__all__ = ["GZIP_SUFFIX", "LOG_SUFFIXES", "MAX_NAME", "UPLOAD_BODY", "UPLOAD_MEDIA_TYPE", "log_suffix",
-           "plain_log_name", "receive_upload", "require_octet_stream", "suffix_problem"]
+__all__ = ["GZIP_SUFFIX", "LOG_NAME_PATTERN", "LOG_NAME_SCHEMA", "LOG_SUFFIXES", "MAX_NAME", "UPLOAD_BODY",
+           "UPLOAD_MEDIA_TYPE", "fitting_name", "log_suffix", "plain_log_name", "receive_upload",
+           "require_octet_stream", "suffix_problem"]

@@ -203,7 +203,12 @@ class CommandRefused(CommandError):
 
 
 class CommandInvalid(CommandError, ValueError):
-    """A request that can never be right: an unknown mode name or sensor (HTTP 422)."""
+    """A request that can never be right: an unknown sensor, a mode number out of range (HTTP 422)."""
+
+
+class NotOffered(CommandInvalid):
+    """A well-formed request this vehicle cannot take: a mode it does not offer, a parameter it does not have
+    (HTTP 409: the vehicle, not the request, is in the way; another vehicle may take it)."""
 
 
 @dataclass(frozen=True)
@@ -876,10 +881,10 @@ def _resolve_mode(mode: str | int, names: Mapping[int, str], family: str | None)
         number = by_name.get(text.upper())
         if number is None:
             offer = f"one of {', '.join(names.values())}" if names else "a custom_mode number (its modes are unknown)"
-            raise CommandInvalid(f"unknown mode {text!r} for this vehicle{' (' + family + ')' if family else ''}: "
+            raise NotOffered(f"unknown mode {text!r} for this vehicle{' (' + family + ')' if family else ''}: "
                                  f"{offer}")
     elif names and number not in names:
-        raise CommandInvalid(f"mode number {number} is not a {family} mode: one of "
+        raise NotOffered(f"mode number {number} is not a {family} mode: one of "
                              f"{', '.join(f'{n} {name}' for n, name in names.items())}")
     if not 0 <= number <= 0xFFFFFFFF:
         raise CommandInvalid(f"mode number {number} is out of range")
@@ -903,5 +908,6 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dic
 
 __all__ = ["ACCEL_POSES", "ARM_SHOW_S", "CommandError", "CommandInvalid", "CommandKind", "CommandLink", "CommandRecord",
            "CommandRefused", "CommandService", "CommandSettings", "CommandState", "FINAL_STATES", "FORCE_ARM_DISARM",
+           "NotOffered",
            "SENSORS", "Sensor", "command_name", "link_target", "mode_label", "mode_names", "mode_table_body",
            "result_name", "settable_modes"]

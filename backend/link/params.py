@@ -53,7 +53,14 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from backend.link.commands import VEHICLE_TEXT_KEEP, CommandInvalid, CommandRefused, CommandSettings, link_target
+from backend.link.commands import (
+    VEHICLE_TEXT_KEEP,
+    CommandInvalid,
+    CommandRefused,
+    CommandSettings,
+    NotOffered,
+    link_target,
+)
 from backend.link.decode import Parameter, mavlink
 
 ListState = Literal["idle", "requesting", "complete", "incomplete", "failed"]
@@ -93,8 +100,11 @@ def type_name(param_type: int) -> str:
 
 
 class ParamInvalid(CommandInvalid):
-    """A set that can never be right: a bad name, a non-finite value, a name the vehicle does not have
-    (HTTP 422)."""
+    """A set that can never be right: a bad name, a non-finite value (HTTP 422)."""
+
+
+class ParamNotOffered(ParamInvalid, NotOffered):
+    """A set of a parameter the vehicle does not have (its list is complete): HTTP 409."""
 
 
 @dataclass(frozen=True)
@@ -446,8 +456,8 @@ class ParamService:
         if abs(value) > float(np.finfo(np.float32).max):
             raise ParamInvalid(f"{name}: {value!r} does not fit a MAVLink float")
         if table.state == "complete" and name not in table.entries:
-            raise ParamInvalid(f"vehicle {table.target[0]} has no parameter {name} (its list of {table.total} is "
-                               "complete)")
+            raise ParamNotOffered(f"vehicle {table.target[0]} has no parameter {name} (its list of {table.total} is "
+                                  "complete)")
         busy = next((s for s in self._sets if not s.done and s.target == table.target and s.name == name), None)
         if busy is not None:
             raise CommandRefused(f"set {busy.id} of {name} is still {busy.state} on vehicle {table.target[0]}: one "
@@ -556,5 +566,5 @@ def _shown(value: float) -> str:
 
 
 __all__ = ["ListState", "MISSING_SHOWN", "NO_INDEX", "ParamEntry", "ParamInvalid", "ParamLink", "ParamListStatus",
-           "ParamService", "ParamSetRecord", "ParamSettings", "SET_FINAL", "SetState", "float32", "stored_value",
-           "type_name"]
+           "ParamNotOffered", "ParamService", "ParamSetRecord", "ParamSettings", "SET_FINAL", "SetState", "float32",
+           "stored_value", "type_name"]

@@ -200,3 +200,22 @@ def bound_port(conn: Any) -> int | None:
     if sock is None and getattr(conn, "udp_server", False):
         sock = conn.port
     return None if sock is None else int(sock.getsockname()[1])
+
+
+def _any_case(text: str) -> str:
+    return "".join(f"[{c.lower()}{c.upper()}]" for c in text)
+
+
+_PORT_1 = r"0*(?:6553[0-5]|655[0-2]\d|65[0-4]\d\d|6[0-4]\d{3}|[1-5]\d{4}|[1-9]\d{0,3})"  # 1..65535
+_OCTET = r"0*(?:25[0-5]|2[0-4]\d|1\d\d|[1-9]?\d)"
+_IPV4 = rf"(?:{_OCTET}\.){{3}}{_OCTET}"
+_NAME = r"(?!\d+(?:\.\d+)*:)(?=[^:]{1,253}:)[A-Za-z0-9](?:[A-Za-z0-9.\-]*[A-Za-z0-9])?"
+_NET_HOST = rf"(?:{_IPV4}|{_NAME})"
+LINK_URL_PATTERN = (
+    r"^\s*(?:"
+    + rf"(?:{'|'.join(_any_case(k) for k in ('udpin', 'udp', 'tcpin'))}):{_NET_HOST}:(?:{_PORT_1}|0+)"
+    + rf"|(?:{'|'.join(_any_case(k) for k in ('udpout', 'tcp'))}):{_NET_HOST}:{_PORT_1}"
+    + rf"|(?:/dev/[^\s:,]+|{_any_case('com')}\d+)[:,]0*[1-9]\d*"
+    + r")\s*$")
+"""The URLs :func:`parse_link` accepts, as one regex (ECMA-262 and Python alike, for the API document; the
+parser says what is wrong with any other)."""

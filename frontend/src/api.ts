@@ -5,7 +5,7 @@
 
 import type {
   CommandRecord, CommandRequest, Comparison, FieldProblem, Flight, FlightRun, RunJob, SettingsSchema, FlightChange, History, ImportJob, LogFile, ModeTable, ParamListing,
-  ParamSetRecord, Problem, ReplayStatus, SeriesWindow,
+  ParamSetRecord, Problem, ReplayChange, ReplayStatus, SeriesWindow,
 } from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
@@ -59,11 +59,7 @@ export const openReplay = (name: string, speed: number | null, token: string) =>
   call<ReplayStatus>("POST", "/api/replay", token, { name, speed });
 
 /** Pause / resume, change the speed (null = max) or seek (``t``: log s) the current replay. */
-export interface ReplayControl {
-  paused?: boolean;
-  speed?: number | null;
-  t?: number;
-}
+export type ReplayControl = ReplayChange;
 export const controlReplay = (change: ReplayControl, token: string) =>
   call<ReplayStatus>("PATCH", "/api/replay", token, change);
 

@@ -299,7 +299,7 @@ export class Reestimate {
   private renderComparison(c: Comparison): void {
     const flat = c.runs.map((row) => {
       const m = new Map<string, unknown>();
-      for (const key of ["vs_onboard", "vs_truth", "nis"]) leaves(row[key], key, m);
+      for (const key of ["vs_onboard", "vs_truth", "nis"] as const) leaves(row[key], key, m);
       m.set("height_source_switches", row.height_source_switches ?? null);
       return m;
     });

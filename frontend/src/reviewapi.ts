@@ -2,58 +2,12 @@
 // and tracks, the phase-averaged view, the series of a run. GETs only (no token).
 
 import { ApiError } from "./api";
-import type { Problem, SeriesWindow } from "./types";
+import type { FlightMapTracks, MapConfig, PhaseView, Problem, SeriesWindow } from "./types";
 
-/** GET /api/review/map. */
-export interface MapConfig {
-  tiles_url: string | null;
-  attribution: string;
-}
+export type { FlightMapTracks, MapConfig, MapTrack, PhaseBins, PhaseView } from "./types";
 
-/** One track of GET /api/flights/{id}/track: t (s, log time) and lat / lon (deg). */
-export interface MapTrack {
-  t: number[];
-  lat: number[];
-  lon: number[];
-}
-
-/** GET /api/flights/{id}/track. */
-export interface FlightMapTracks {
-  flight_id: number;
-  run: number;
-  origin_lla: number[] | null;
-  tracks: Record<"ours" | "onboard" | "gps", MapTrack>;
-  note: string | null;
-}
-
-/** A quantity binned by flap phase. */
-export interface PhaseBins {
-  mean: (number | null)[];
-  std: (number | null)[];
-  count: number[];
-}
-
-/** GET /api/flights/{id}/phase (backend/flights/phase.py). */
-export interface PhaseView {
-  flight_id: number;
-  run: number;
-  t0: number;
-  t1: number;
-  bins: number;
-  phase_deg: number[];
-  source: "baro" | "gps" | null;
-  freq_hz: number | null;
-  amplitude_m: number | null;
-  samples: number;
-  estimate_samples: number;
-  fuselage: PhaseBins;
-  estimate: PhaseBins;
-  residual: PhaseBins;
-  note: string | null;
-}
-
-/** A series window with the names absent from the run's tables (each with why). */
-export type RunSeriesWindow = SeriesWindow & { absent?: Record<string, string> };
+/** A series window of a run, with the names absent from its tables (each with why). */
+export type RunSeriesWindow = SeriesWindow;
 
 async function get<T>(path: string): Promise<T> {
   const resp = await fetch(path, { headers: { Accept: "application/json" } });

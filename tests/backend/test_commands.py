@@ -396,7 +396,7 @@ def test_rest_commands_token_confirmation_results_and_frames(static):
         unconfirmed = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER"}, headers=AUTH)
         assert unconfirmed.status_code == 428 and "confirm" in unconfirmed.json()["detail"]
         unknown = c.post("/api/commands", json={"kind": "mode", "mode": "HOVER", "confirm": True}, headers=AUTH)
-        assert unknown.status_code == 422 and "LOITER" in unknown.json()["detail"]
+        assert unknown.status_code == 409 and "LOITER" in unknown.json()["detail"]  # not this vehicle's mode
 
         created = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER", "sysid": 1, "confirm": True},
                          headers=AUTH)

@@ -163,7 +163,7 @@ def test_rest_params_and_arming_token_confirmation_progress_search(static):
         assert unconfirmed.status_code == 428 and "confirm" in unconfirmed.json()["detail"]
         assert c.put("/api/params/INS_ACCSCAL_X", json={"value": 1.01, "confirm": True}).status_code == 401
         unknown = c.put("/api/params/NO_SUCH", json={"value": 1, "confirm": True}, headers=AUTH)
-        assert unknown.status_code == 422, unknown.json()
+        assert unknown.status_code == 409, unknown.json()  # the vehicle has no such parameter
         created = c.put("/api/params/INS_ACCSCAL_X", json={"value": 1.01, "confirm": True}, headers=AUTH)
         assert created.status_code == 201 and created.json()["state"] == "queued", created.json()
         url = f"/api/params/sets/{created.json()['id']}"

@@ -152,7 +152,7 @@ def test_open_pause_seek_speed_and_resume(client):
     bad = client.patch("/api/replay", json={"speed": 1000.0})
     assert bad.status_code == 422 and "replay speed must be in" in bad.json()["detail"]
     outside = client.patch("/api/replay", json={"t": T0 + LOG_SECONDS + 10, "paused": False})
-    assert outside.status_code == 422 and "outside the log" in outside.json()["detail"]
+    assert outside.status_code == 409 and "outside the log" in outside.json()["detail"]
     assert client.get("/api/replay").json()["state"] == "paused"  # nothing of a refused change applied
     assert client.patch("/api/replay", json={"tee": 1.0}).status_code == 422
 

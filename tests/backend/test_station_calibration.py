@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from backend.calibration.ardupilot_params import compass_corrected, compass_names
 from backend.app import create_app
+from backend.calibration.ardupilot_params import compass_corrected, compass_names
 from backend.calibration.service import CalibrationRefused, StationCalibrations
 from backend.config import Settings
 from backend.link.params import float32

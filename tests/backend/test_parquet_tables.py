@@ -36,7 +36,7 @@ def test_analyze_writes_states_parquet_equal_to_the_csv(shared_data: Path, tmp_p
             assert column == [r[i] for r in rows[1:]]
             continue
         csv_values = np.array([float(r[i]) if r[i] else np.nan for r in rows[1:]])
-        np.testing.assert_allclose(np.array(column, dtype=float), csv_values, rtol=1e-8, equal_nan=True)
+        assert np.array_equal(np.array(column, dtype=float), csv_values, equal_nan=True), name  # (exact: round trip)
 
 
 def test_write_parquet_in_row_groups_is_the_whole_table(tmp_path: Path) -> None:

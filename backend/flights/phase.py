@@ -99,12 +99,18 @@ def phase_view(series: FlightSeries, t0: float | None = None, t1: float | None =
     locked = np.isfinite(series.columns["wingbeat_hz"][a:b])
     if int(locked.sum()) < MIN_SAMPLES:
         return _empty(bins, lo, hi, "the wingbeat estimator is not locked on a wingbeat in this window")
-    phase_all = np.unwrap(np.radians(series.columns["wingbeat_phase"]))  # (NaN-free: the estimator always runs)
-    heave = series.columns["wingbeat_height"]
-    st = t[a:b][locked]
+    # the states around the window (the measurements' slow part reaches SLOW_S beyond it): phase unwrapped there
+    wa = int(np.searchsorted(t, lo - SLOW_S, side="left"))
+    wb = int(np.searchsorted(t, hi + SLOW_S, side="right"))
+    tw = t[wa:wb]
+    phase_w = np.unwrap(np.radians(series.columns["wingbeat_phase"][wa:wb]))  # (NaN-free: the estimator runs)
+    heave_w = series.columns["wingbeat_height"][wa:wb]
+    hz_w = series.columns["wingbeat_hz"][wa:wb]
+    inside = slice(a - wa, b - wa)
+    st = tw[inside][locked]
     out = _empty(bins, lo, hi, "")
     out["note"] = None
-    out["estimate"] = bin_by_phase(phase_all[a:b][locked], heave[a:b][locked], bins)
+    out["estimate"] = bin_by_phase(phase_w[inside][locked], heave_w[inside][locked], bins)
     out["estimate_samples"] = int(st.size)
     out["freq_hz"] = float(np.median(series.columns["wingbeat_hz"][a:b][locked]))
     if "wingbeat_amplitude" in series.columns:
@@ -120,14 +126,13 @@ def phase_view(series: FlightSeries, t0: float | None = None, t1: float | None =
     ma = int(np.searchsorted(mt, lo - SLOW_S, side="left"))
     mb = int(np.searchsorted(mt, hi + SLOW_S, side="right"))
     mt, h = mt[ma:mb], cols[name][ma:mb]
-    centroid = np.interp(mt, t, series.columns["alt"])
+    centroid = np.interp(mt, tw, series.columns["alt"][wa:wb])
     diff = h - centroid
     band = diff - running_mean(mt, diff, SLOW_S)
-    nearest = np.clip(np.searchsorted(t, mt), 0, t.size - 1)
-    use = ((mt >= lo) & (mt <= hi) & (mt >= t[0]) & (mt <= t[-1])
-           & np.isfinite(series.columns["wingbeat_hz"][nearest]))
-    phase = np.interp(mt[use], t, phase_all)
-    model = np.interp(mt[use], t, heave)
+    nearest = np.clip(np.searchsorted(tw, mt), 0, tw.size - 1)
+    use = (mt >= lo) & (mt <= hi) & (mt >= tw[0]) & (mt <= tw[-1]) & np.isfinite(hz_w[nearest])
+    phase = np.interp(mt[use], tw, phase_w)
+    model = np.interp(mt[use], tw, heave_w)
     out["fuselage"] = bin_by_phase(phase, band[use], bins)
     out["residual"] = bin_by_phase(phase, band[use] - model, bins)
     out["samples"] = int(np.isfinite(band[use]).sum())

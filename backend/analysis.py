@@ -17,7 +17,7 @@ offset removed.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,9 +31,11 @@ from backend.report import write_report
 from backend.tables import write_csv, write_json, write_parquet
 from backend.vehicle_types import pipeline_settings_for
 from estimators.geodesy import lla_to_ned
-from estimators.metrics import attitude_rmse, euler_rmse
+from estimators.metrics import attitude_metrics, track_errors
 from estimators.pipeline import PipelineSettings, StateTrack, run_pipeline
 from estimators.position import HEIGHT_SOURCES, SOURCE_NAMES
+from estimators.quaternion import to_euler
+from estimators.resample import hold, latest_index
 
 MAX_AGE = 1.0  # s: a reference sample older than this at one of our times counts as absent
 STATE_NAMES = ("qw", "qx", "qy", "qz", "pos_n", "pos_e", "pos_d", "vel_n", "vel_e", "vel_d")
@@ -45,23 +47,29 @@ BIAS_NAMES = ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z", "gyro_bias_sigma_x", 
 @dataclass(frozen=True, slots=True)
 class Reference:
     """A reference estimate (onboard or truth) sampled at our times: q (N, 4), pos and vel (N, 3)
-    in our NED frame; NaN rows where absent."""
+    in our NED frame; NaN rows where absent; euler (N, 3): ``to_euler(q)`` (None: not computed)."""
 
     q: np.ndarray
     pos: np.ndarray
     vel: np.ndarray
     sources: dict[str, str]
+    euler: np.ndarray | None = None
 
 
 def sample_at(src_t: np.ndarray, values: np.ndarray, t: np.ndarray, max_age: float = MAX_AGE) -> np.ndarray:
     """The latest ``values`` row at or before each of ``t`` (s), NaN where none is younger than ``max_age``."""
-    out = np.full((t.size, values.shape[1]), np.nan)
-    if src_t.size == 0:
-        return out
-    idx = np.searchsorted(src_t, t, side="right") - 1
-    ok = (idx >= 0) & (t - src_t[np.maximum(idx, 0)] <= max_age)
-    out[ok] = values[idx[ok]]
-    return out
+    return _gather(values, _latest_index(src_t, t, max_age))
+
+
+def _latest_index(src_t: np.ndarray, t: np.ndarray, max_age: float = MAX_AGE) -> np.ndarray:
+    """Per ``t``, the index of the latest ``src_t`` at or before it, -1 where none is younger than ``max_age``
+    (one search serves every column of a source: :func:`_gather`)."""
+    return latest_index(src_t, t, max_age)
+
+
+def _gather(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Rows ``idx`` of ``values`` (N, k), NaN rows where ``idx`` is -1."""
+    return hold(values, idx)
 
 
 def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | None,
@@ -72,16 +80,22 @@ def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | No
     (EKF1/NKF1/XKF1, LOCAL_POSITION_NED, ULog vehicle_local_position: NED about its own origin, which we do
     not know) is placed by the per-axis median of ``ours_pos - theirs`` (our (N, 3) NED positions at
     ``t``): its errors then show how the two tracks differ in shape, not where their origins lie."""
-    q = sample_at(state.att_t, state.q, t)
+    held_q = _latest_index(state.att_t, t)
+    q = _gather(state.q, held_q)
+    euler = _gather(to_euler(state.q).reshape(-1, 3), held_q)  # (per sample: the same as to_euler(q))
     pos = np.full((t.size, 3), np.nan)
     vel = np.full((t.size, 3), np.nan)
     sources = {"attitude": state.att_source}
     if state.global_t.size and origin_lla is not None:
-        lla = sample_at(state.global_t, state.lla, t)
-        pos = lla_to_ned(np.nan_to_num(lla, nan=origin_lla[2]), origin_lla)
-        pos[np.isnan(lla[:, 0])] = np.nan
-        pos[np.isnan(lla[:, 2]), 2] = np.nan
-        vel = sample_at(state.global_t, state.global_vel, t)
+        # Placed about our origin at the source's own rate, then held at our times (the same values as
+        # placing each held sample: the conversion is per sample).
+        lla = np.asarray(state.lla, dtype=float)
+        placed = lla_to_ned(np.nan_to_num(lla, nan=origin_lla[2]), origin_lla).reshape(-1, 3)
+        placed[np.isnan(lla[:, 0])] = np.nan
+        placed[np.isnan(lla[:, 2]), 2] = np.nan
+        held = _latest_index(state.global_t, t)
+        pos = _gather(placed, held)
+        vel = _gather(state.global_vel, held)
         sources["position"] = state.global_source
     elif state.local_t.size and ours_pos is not None:
         local = sample_at(state.local_t, state.pos_ned, t)
@@ -92,33 +106,20 @@ def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | No
     if state.local_t.size and np.all(np.isnan(vel)):
         vel = sample_at(state.local_t, state.vel_ned, t)
         sources["velocity"] = state.local_source
-    return Reference(q, pos, vel, sources)
+    return Reference(q, pos, vel, sources, euler)
 
 
-def _rms(x: np.ndarray) -> float | None:
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if x.size else None
-
-
-def compare(track: StateTrack, ref: Reference) -> dict:
-    """Ours against a reference: attitude (BROAD metric and Euler, deg), position and velocity (m, m/s)."""
+def compare(track: StateTrack, ref: Reference, ours_euler: np.ndarray | None = None) -> dict:
+    """Ours against a reference: attitude (BROAD metric and Euler, deg), position and velocity (m, m/s).
+    ours_euler: ``to_euler(track.q)`` when the caller has it."""
     finite_q = np.all(np.isfinite(ref.q), axis=1)
     out: dict = {"sources": ref.sources, "samples": int(track.t.size)}
     if finite_q.any():
-        out["attitude_deg"] = attitude_rmse(track.q, ref.q, finite_q)
-        out["euler_deg"] = euler_rmse(track.q, ref.q, finite_q)
+        # (attitude_rmse and euler_rmse in one pass)
+        out["attitude_deg"], out["euler_deg"], _ = attitude_metrics(track.q, ref.q, finite_q, ours_euler, ref.euler)
         out["attitude_samples"] = int(finite_q.sum())
-    d = track.pos_ned - ref.pos
-    horizontal = np.hypot(d[:, 0], d[:, 1])
-    vertical = d[:, 2]
-    offset = float(np.nanmedian(vertical)) if np.isfinite(vertical).any() else None
-    out["position_m"] = {
-        "horizontal_rms": _rms(horizontal),
-        "vertical_rms": _rms(vertical),
-        "vertical_median_offset": offset,
-        "vertical_rms_offset_removed": _rms(vertical - offset) if offset is not None else None,
-    }
-    out["velocity_rms_mps"] = _rms(np.linalg.norm(track.vel_ned - ref.vel, axis=1))
+    # horizontal_rms, vertical_rms (m), the vertical median offset, the vertical RMS with it removed; velocity_rms
+    out["position_m"], out["velocity_rms_mps"] = track_errors(track.pos_ned, ref.pos, track.vel_ned, ref.vel)
     return out
 
 
@@ -185,6 +186,15 @@ def innovation_summary(track: StateTrack) -> dict[str, dict]:
     return out
 
 
+def _named_columns(names: Sequence[str], *blocks: np.ndarray) -> dict[str, np.ndarray]:
+    """The columns of (N, k) float blocks side by side, named in order: views, not copies (a one-hour 200 Hz
+    states table is 200 MB; its writers copy a chunk at a time)."""
+    columns = [block[:, i] for block in blocks for i in range(block.shape[1])]
+    if len(columns) != len(names):
+        raise ValueError(f"{len(columns)} columns for {len(names)} names")
+    return dict(zip(names, columns, strict=True))
+
+
 def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Analysis:
     """Run the pipeline over a flight log already read, beside its onboard estimate (and truth); nothing is
     written (:func:`write_analysis` writes the result). settings: the pipeline's (a re-estimation's), by
@@ -192,17 +202,13 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Ana
     settings = settings_for(log) if settings is None else settings
     track = run_pipeline(log.sensors, settings)
     onboard = reference_at(log.onboard, track.t, track.origin_lla, track.pos_ned)
+    ours_euler = to_euler(track.q).reshape(-1, 3)  # (once, for every comparison)
     columns: dict[str, np.ndarray] = {"t": track.t}
-    ours = np.column_stack([track.q, track.pos_ned, track.vel_ned])
-    for i, name in enumerate(STATE_NAMES):
-        columns[name] = ours[:, i]
+    columns.update(_named_columns(STATE_NAMES, track.q, track.pos_ned, track.vel_ned))
     columns["height_source"] = np.asarray(HEIGHT_SOURCES)[track.height_source]
-    theirs = np.column_stack([onboard.q, onboard.pos, onboard.vel])
-    for i, name in enumerate(STATE_NAMES):
-        columns[f"onboard_{name}"] = theirs[:, i]
-    bias = np.column_stack([track.gyro_bias, track.gyro_bias_sigma, track.bias_converged])
-    for i, name in enumerate(BIAS_NAMES):
-        columns[name] = bias[:, i]
+    columns.update(_named_columns([f"onboard_{name}" for name in STATE_NAMES], onboard.q, onboard.pos, onboard.vel))
+    columns.update(_named_columns(BIAS_NAMES, track.gyro_bias, track.gyro_bias_sigma,
+                                  np.asarray(track.bias_converged, dtype=float)[:, None]))
     metrics = {
         "log": str(log.source), "format": log.format, "duration_s": log.duration,
         "vehicle": {"sysid": log.vehicle.sysid, "mav_type": log.vehicle.mav_type,
@@ -214,13 +220,13 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Ana
                                                    strict=True)],
         "rejected_samples": log.rejected, "truncated_at": log.truncated_at, "note": log.note,
         "warnings": data_warnings(log, settings),
-        "vs_onboard": compare(track, onboard),
+        "vs_onboard": compare(track, onboard, ours_euler),
         "nis": innovation_summary(track),
     }
     estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
     if log.truth is not None:
         truth = reference_at(log.truth, track.t, track.origin_lla, track.pos_ned)
-        metrics["vs_truth"] = compare(track, truth)
+        metrics["vs_truth"] = compare(track, truth, ours_euler)
         metrics["onboard_vs_truth_attitude_deg"] = _reference_attitude(onboard, truth)
         estimates["truth"] = (truth.q, truth.pos)
     gps_ned = (lla_to_ned(log.sensors.gps_lla, track.origin_lla).reshape(-1, 3) if track.origin_lla is not None
@@ -249,5 +255,6 @@ def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None 
 
 
 def _reference_attitude(a: Reference, b: Reference) -> dict | None:
-    both = np.all(np.isfinite(a.q), axis=1) & np.all(np.isfinite(b.q), axis=1)
-    return euler_rmse(a.q, b.q, both) if both.any() else None
+    # (euler_rmse over the rows where both are finite)
+    _, euler, scored = attitude_metrics(a.q, b.q, None, a.euler, b.euler, broad=False)
+    return euler if scored else None

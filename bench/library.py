@@ -6,10 +6,14 @@ Parquet, SQLite row; its peak resident memory from ``wait4``), then a ``wingbeat
 directory (a child process) answering, over HTTP on 127.0.0.1, the first series request of the flight
 ("open": its Parquet read and its plot columns derived) and then plot requests (four series at 1000
 pixel columns, the whole flight and a one-minute zoom; median of 20), two re-estimations of the flight with a
-gravity gain changed (``POST /api/flights/{id}/runs``, timed from the POST to its job done: the first reads the
-log again, the second finds it kept in memory; with the worker's own split: read, estimate, rest = the
-Parquet and SQLite writes), and that server's peak resident memory (VmHWM) at the end. Goals (issue 8): open
-< 1 s, re-estimate < 1 s, a plot request < 50 ms, peak < 1 GB. Run: ``.venv/bin/python -m bench library``.
+gravity gain changed (``POST /api/flights/{id}/runs``, timed from the POST to its job done; both map the decoded
+log stored at import, ``backend/flights/stored_log.py``; with the worker's own split: read = mapping the stored
+log, estimate, rest = the Parquet and SQLite writes), and that server's peak resident memory (VmHWM) then; last,
+a third re-estimation after the stored log is removed (a flight imported before the store existed: that run
+reads the log once, in the reader's child process, and stores it) and the peak after it. The load average is
+printed before and after (the machine is shared: compare the ratios to pymavlink's read of the same run).
+Goals (issue 8): open < 1 s, re-estimate < 1 s, a plot request < 50 ms, peak < 1 GB. Run:
+``.venv/bin/python -m bench library``.
 """
 
 from __future__ import annotations
@@ -92,6 +96,7 @@ def _serve(data_dir: Path) -> tuple[subprocess.Popen, str]:
 def run() -> dict:
     """Print the table; returns the figures."""
     tlog, _ = flight_files()
+    load_before = os.getloadavg()
     _, pymavlink_s = pymavlink_read(tlog)
     data_dir = BENCH_DIR / "library"
     shutil.rmtree(data_dir, ignore_errors=True)
@@ -115,20 +120,28 @@ def run() -> dict:
         whole = statistics.median(_get(series)[1] for _ in range(20))
         t0 = flight["duration_s"] / 2
         zoom = statistics.median(_get(f"{series}&t0={t0}&t1={t0 + 60.0}")[1] for _ in range(20))
+        open_peak_mb = _peak_mb(proc.pid)
         rerun_first_s, first = _rerun(url, flight["id"], 2.0)
         rerun_s, again = _rerun(url, flight["id"], 0.5)
         peak_mb = _peak_mb(proc.pid)
+        shutil.rmtree(data_dir / "series" / f"flight_id={flight['id']}" / "log")  # as if imported before the store
+        rerun_build_s, built = _rerun(url, flight["id"], 0.7)
+        build_peak_mb = _peak_mb(proc.pid)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
     figures = {"file_mb": tlog.stat().st_size / 1e6, "pymavlink_s": pymavlink_s, "import_s": import_s,
                "import_peak_mb": import_mb, "open_s": open_s, "plot_s": whole, "zoom_s": zoom,
                "rerun_first_s": rerun_first_s, "rerun_s": rerun_s, "rerun_timing_s": again["metrics"]["run_timing_s"],
-               "rerun_worker_s": again["seconds"], "server_peak_mb": peak_mb}
+               "rerun_worker_s": again["seconds"], "server_peak_mb": peak_mb, "open_peak_mb": open_peak_mb,
+               "rerun_build_s": rerun_build_s, "rerun_build_read_s": built["metrics"]["run_timing_s"]["read"],
+               "build_peak_mb": build_peak_mb, "load_before": load_before, "load_after": os.getloadavg()}
 
     def verdict(value: float, goal: float) -> str:
         return "goal" if value < goal else "MISSED"
 
+    print("load average (1, 5, 15 min) before: {:.1f} {:.1f} {:.1f}, after: {:.1f} {:.1f} {:.1f} (2 cores)".format(
+        *load_before, *figures["load_after"]))
     print(f"one-hour 200 Hz flight, {figures['file_mb']:.0f} MB .tlog; pymavlink reads it in {pymavlink_s:.1f} s")
     print(f"import (wingbeat import, first time): {import_s:.1f} s = {import_s / pymavlink_s:.2f}x pymavlink's read, "
           f"peak {import_mb:.0f} MB")
@@ -138,13 +151,17 @@ def run() -> dict:
           f"{verdict(whole, PLOT_GOAL_S)})")
     print(f"plot request, one-minute zoom:{zoom * 1e3:7.1f} ms  ({verdict(zoom, PLOT_GOAL_S)})")
     print(f"server peak memory:           {peak_mb:7.0f} MB  (goal < {PEAK_GOAL_MB:.0f}: "
-          f"{verdict(peak_mb, PEAK_GOAL_MB)})")
-    timing = again["metrics"]["run_timing_s"]
-    print(f"re-estimate (POST to done):   {rerun_s * 1e3:7.0f} ms  (goal < {RUN_GOAL_S * 1e3:.0f}: "
-          f"{verdict(rerun_s, RUN_GOAL_S)}; the log kept in memory; worker {again['seconds']:.2f} s = estimate "
-          f"{timing['estimate']:.2f} s + writes {again['seconds'] - timing['estimate'] - timing['read']:.2f} s)")
-    print(f"re-estimate, first of the flight (reads the log again): {rerun_first_s:.1f} s "
-          f"(read {first['metrics']['run_timing_s']['read']:.1f} s)")
+          f"{verdict(peak_mb, PEAK_GOAL_MB)}; {open_peak_mb:.0f} MB before the re-estimations)")
+    for label, elapsed, run in (("first", rerun_first_s, first), ("second", rerun_s, again)):
+        timing = run["metrics"]["run_timing_s"]
+        writes = run["seconds"] - timing["estimate"] - timing["read"]
+        print(f"re-estimate, {label} (POST to done): {elapsed * 1e3:5.0f} ms  (goal < {RUN_GOAL_S * 1e3:.0f}: "
+              f"{verdict(elapsed, RUN_GOAL_S)}; worker {run['seconds']:.2f} s = stored log {timing['read']:.2f} s "
+              f"+ estimate {timing['estimate']:.2f} s + writes {writes:.2f} s; {elapsed / pymavlink_s:.3f}x "
+              "pymavlink's read)")
+    print(f"re-estimate of a flight imported before the stored log (reads the log once, stores it): "
+          f"{rerun_build_s:.1f} s (read {figures['rerun_build_read_s']:.1f} s); server peak then "
+          f"{build_peak_mb:.0f} MB")
     return figures
 
 

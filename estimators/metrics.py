@@ -24,6 +24,7 @@ body(IMU axes) -> NED. Only the earth frame of the result needs :func:`ned_to_en
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from estimators.quaternion import conjugate, multiply, to_euler, wrap_angle
 
@@ -116,6 +117,141 @@ def euler_rmse(q_est: FloatArray, q_ref: FloatArray, mask: FloatArray | None = N
     diff = wrap_angle(to_euler(pair[0]).reshape(-1, 3) - to_euler(pair[1]).reshape(-1, 3))
     rms = np.degrees(np.sqrt(np.mean(diff * diff, axis=0)))
     return {"roll": float(rms[0]), "pitch": float(rms[1]), "yaw": float(rms[2])}
+
+
+@njit(cache=True, nogil=True)
+def _euler_into(q: FloatArray, out: FloatArray) -> None:
+    """``to_euler_one(q)`` written into ``out`` (3,) (the same formulas, no allocation)."""
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    out[0] = np.arctan2(2.0 * (q0 * q1 + q2 * q3), 1.0 - 2.0 * (q1 * q1 + q2 * q2))
+    s = 2.0 * (q0 * q2 - q1 * q3)
+    out[1] = np.arcsin(min(1.0, max(-1.0, s)))
+    out[2] = np.arctan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
+
+
+@njit(cache=True, nogil=True)
+def _attitude_sums(a: FloatArray, b: FloatArray, keep: FloatArray, ea: FloatArray, eb: FloatArray,
+                   broad: bool) -> FloatArray:
+    """One pass of :func:`attitude_rmse` (when ``broad``) and :func:`euler_rmse` over the rows kept (``keep``
+    true, both quaternions finite): [rows, sum total^2, heading^2, inclination^2, roll^2, pitch^2, yaw^2
+    (rad^2)]. ``ea``, ``eb``: the Euler angles of ``a`` and ``b`` per row, or (0, 3) to compute them here."""
+    out = np.zeros(7)
+    two_pi = 2.0 * np.pi
+    own_a, own_b = ea.shape[0] == 0, eb.shape[0] == 0
+    wa, wb = np.empty(3), np.empty(3)
+    for i in range(a.shape[0]):
+        if not keep[i]:
+            continue
+        finite = True
+        for k in range(4):
+            if not (np.isfinite(a[i, k]) and np.isfinite(b[i, k])):
+                finite = False
+        if not finite:
+            continue
+        out[0] += 1.0
+        if broad:
+            na = np.sqrt(a[i, 0] * a[i, 0] + a[i, 1] * a[i, 1] + a[i, 2] * a[i, 2] + a[i, 3] * a[i, 3])
+            nb = np.sqrt(b[i, 0] * b[i, 0] + b[i, 1] * b[i, 1] + b[i, 2] * b[i, 2] + b[i, 3] * b[i, 3])
+            a0, a1, a2, a3 = a[i, 0] / na, a[i, 1] / na, a[i, 2] / na, a[i, 3] / na
+            b0, b1, b2, b3 = b[i, 0] / nb, -(b[i, 1] / nb), -(b[i, 2] / nb), -(b[i, 3] / nb)  # conj(b)
+            dw = abs(a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3)
+            dz = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+            total = 2.0 * np.arccos(min(max(dw, 0.0), 1.0))
+            if dw != 0.0:
+                heading = 2.0 * np.arctan(abs(dz) / dw)
+            else:
+                heading = np.pi if dz != 0.0 else np.nan  # (atan(inf) = pi/2; 0/0 is NaN)
+            inclination = 2.0 * np.arccos(min(max(np.sqrt(dw * dw + dz * dz), 0.0), 1.0))
+            out[1] += total * total
+            out[2] += heading * heading
+            out[3] += inclination * inclination
+        if own_a:
+            _euler_into(a[i], wa)
+        else:
+            wa[0], wa[1], wa[2] = ea[i, 0], ea[i, 1], ea[i, 2]
+        if own_b:
+            _euler_into(b[i], wb)
+        else:
+            wb[0], wb[1], wb[2] = eb[i, 0], eb[i, 1], eb[i, 2]
+        for k in range(3):
+            d = ((wa[k] - wb[k]) + np.pi) % two_pi - np.pi
+            out[4 + k] += d * d
+    return out
+
+
+def attitude_metrics(q_est: FloatArray, q_ref: FloatArray, mask: FloatArray | None = None,
+                     euler_est: FloatArray | None = None, euler_ref: FloatArray | None = None,
+                     broad: bool = True) -> tuple[dict[str, float] | None, dict[str, float], int]:
+    """:func:`attitude_rmse` (None unless ``broad``) and :func:`euler_rmse` of the same rows in one pass without
+    temporaries - the same values to rounding (the sums are taken in another order) - and how many rows were
+    scored. ``euler_est``, ``euler_ref``: ``to_euler`` of ``q_est`` / ``q_ref`` when the caller has them (N, 3)."""
+    a = np.ascontiguousarray(_quats(q_est, "q_est"))
+    b = np.ascontiguousarray(_quats(q_ref, "q_ref"))
+    if a.shape != b.shape:
+        raise ValueError(f"q_est and q_ref shapes differ: {a.shape} vs {b.shape}")
+    keep = np.ones(a.shape[0], dtype=np.bool_) if mask is None else np.asarray(mask, dtype=np.bool_).reshape(-1)
+    if keep.shape[0] != a.shape[0]:
+        raise ValueError(f"mask length {keep.shape[0]} does not match {a.shape[0]} samples")
+    angles = []
+    for name, e in (("euler_est", euler_est), ("euler_ref", euler_ref)):
+        e = np.empty((0, 3)) if e is None else np.ascontiguousarray(e, dtype=np.float64)
+        if e.shape[0] and e.shape != (a.shape[0], 3):
+            raise ValueError(f"{name} must have shape ({a.shape[0]}, 3), got {e.shape}")
+        angles.append(e)
+    sums = _attitude_sums(a, b, keep, angles[0], angles[1], broad)
+    n = int(sums[0])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.degrees(np.sqrt(sums[1:] / n)) if n else np.full(6, np.nan)
+    attitude = {"total": float(rms[0]), "heading": float(rms[1]), "inclination": float(rms[2])} if broad else None
+    return attitude, {"roll": float(rms[3]), "pitch": float(rms[4]), "yaw": float(rms[5])}, n
+
+
+@njit(cache=True, nogil=True)
+def _track_error_sums(pe: FloatArray, pr: FloatArray, ve: FloatArray, vr: FloatArray
+                      ) -> tuple[FloatArray, FloatArray]:
+    """[horizontal rows, sum horizontal^2, velocity rows, sum |dv|^2] and the finite vertical errors in order."""
+    sums = np.zeros(4)
+    vertical = np.empty(pe.shape[0])
+    nv = 0
+    for i in range(pe.shape[0]):
+        dn, de, dd = pe[i, 0] - pr[i, 0], pe[i, 1] - pr[i, 1], pe[i, 2] - pr[i, 2]
+        h2 = dn * dn + de * de
+        if np.isfinite(h2):
+            sums[0] += 1.0
+            sums[1] += h2
+        if np.isfinite(dd):
+            vertical[nv] = dd
+            nv += 1
+        v0, v1, v2 = ve[i, 0] - vr[i, 0], ve[i, 1] - vr[i, 1], ve[i, 2] - vr[i, 2]
+        w2 = v0 * v0 + v1 * v1 + v2 * v2
+        if np.isfinite(w2):
+            sums[2] += 1.0
+            sums[3] += w2
+    return sums, vertical[:nv]
+
+
+def track_errors(pos_est: FloatArray, pos_ref: FloatArray, vel_est: FloatArray, vel_ref: FloatArray
+                 ) -> tuple[dict[str, float | None], float | None]:
+    """Position and velocity errors of an (N, 3) NED track against a reference, rows with a non-finite
+    component skipped per quantity: ({"horizontal_rms", "vertical_rms", "vertical_median_offset",
+    "vertical_rms_offset_removed"} m, the RMS of |velocity difference| m/s); None where no row is left."""
+    pe, pr, ve, vr = (np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(-1, 3))
+                      for x in (pos_est, pos_ref, vel_est, vel_ref))
+    if not pe.shape == pr.shape == ve.shape == vr.shape:
+        raise ValueError(f"the tracks' shapes differ: {pe.shape}, {pr.shape}, {ve.shape}, {vr.shape}")
+    sums, vertical = _track_error_sums(pe, pr, ve, vr)
+
+    def rms(total: float, n: float) -> float | None:
+        return float(np.sqrt(total / n)) if n else None
+
+    offset = float(np.median(vertical)) if vertical.size else None
+    removed = None if offset is None else vertical - offset
+    return ({"horizontal_rms": rms(sums[1], sums[0]),
+             "vertical_rms": rms(float(np.dot(vertical, vertical)), vertical.size),
+             "vertical_median_offset": offset,
+             "vertical_rms_offset_removed": None if removed is None else rms(float(np.dot(removed, removed)),
+                                                                               removed.size)},
+            rms(sums[3], sums[2]))
 
 
 def position_rmse(p_est: FloatArray, p_ref: FloatArray) -> dict[str, float]:

@@ -96,7 +96,8 @@ class VehicleState:
 class StateTrack:
     """Batch output at IMU rate from the first filtered sample on: t (N,) s, q (N, 4) body -> NED,
     pos/vel/accel_bias (N, 3) NED, height_source (N,) codes into ``HEIGHT_SOURCES``, the position
-    filter's track (innovations, height-source switches) and the NED origin (lat deg, lon deg, alt m);
+    filter's track (innovations, height-source switches; without its per-sample covariance ``p_diag``, which
+    is (0, 3, 3): ``run_position``'s own) and the NED origin (lat deg, lon deg, alt m);
     gyro_bias and gyro_bias_sigma (N, 3) rad/s body, bias_converged (N,) bool (as in VehicleState)."""
 
     t: FloatArray
@@ -298,7 +299,7 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
                   "wingbeat_locked": wingbeat.locked, "wingbeat_phase": wingbeat.phase_rad,
                   "wingbeat_height": wingbeat.height_correction(t)}
     track = run_position(t, a_ned, gps_t, gps_ned, gps_vel, gps_acc[use_gps], baro_t, baro_height,
-                         settings.position)
+                         settings.position, covariance=False)  # (p_diag: nothing downstream reads it)
     return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin, extras,
                       attitude.gyro_bias, attitude.gyro_bias_sigma, attitude.bias_converged)
 

@@ -320,6 +320,75 @@ def _fuse(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, axis: in
     return ok
 
 
+@njit(cache=True, inline="always")
+def _update_scalar3(x: FloatArray, p: FloatArray, z: float, h0: float, h1: float, h2: float, r: float,
+                    gate: float) -> tuple[float, float, float, float, bool]:
+    """``kalman.update`` of one axis (x (3,), P (3, 3)) with one scalar measurement, H = [h0 h1 h2], as
+    ``kalman._update_scalar`` computes it (the same operations in the same order: the same bits) but without
+    an array: (nu, S, nis, test_ratio, accepted). The IMU-rate filter's baro and vertical-velocity path."""
+    pht0 = p[0, 0] * h0 + p[0, 1] * h1 + p[0, 2] * h2  # P- h^T
+    pht1 = p[1, 0] * h0 + p[1, 1] * h1 + p[1, 2] * h2
+    pht2 = p[2, 0] * h0 + p[2, 1] * h1 + p[2, 2] * h2
+    nu = z - h0 * x[0] - h1 * x[1] - h2 * x[2]
+    s = r + h0 * pht0 + h1 * pht1 + h2 * pht2
+    if not s > 0.0:
+        return nu, s, np.inf, np.inf, False
+    nis = nu * nu / s
+    ratio = nis / (gate * gate) if gate > 0.0 else np.inf
+    if not ratio <= 1.0:
+        return nu, s, nis, ratio, False
+    g0, g1, g2 = pht0 / s, pht1 / s, pht2 / s  # K = P- h^T / S
+    x[0] += g0 * nu
+    x[1] += g1 * nu
+    x[2] += g2 * nu
+    # (I - K h) P-, row by row, then P = (I - K h) P- (I - K h)^T + K r K^T (Joseph form), symmetric
+    a00 = p[0, 0] - g0 * h0 * p[0, 0] - g0 * h1 * p[1, 0] - g0 * h2 * p[2, 0]
+    a01 = p[0, 1] - g0 * h0 * p[0, 1] - g0 * h1 * p[1, 1] - g0 * h2 * p[2, 1]
+    a02 = p[0, 2] - g0 * h0 * p[0, 2] - g0 * h1 * p[1, 2] - g0 * h2 * p[2, 2]
+    a10 = p[1, 0] - g1 * h0 * p[0, 0] - g1 * h1 * p[1, 0] - g1 * h2 * p[2, 0]
+    a11 = p[1, 1] - g1 * h0 * p[0, 1] - g1 * h1 * p[1, 1] - g1 * h2 * p[2, 1]
+    a12 = p[1, 2] - g1 * h0 * p[0, 2] - g1 * h1 * p[1, 2] - g1 * h2 * p[2, 2]
+    a20 = p[2, 0] - g2 * h0 * p[0, 0] - g2 * h1 * p[1, 0] - g2 * h2 * p[2, 0]
+    a21 = p[2, 1] - g2 * h0 * p[0, 1] - g2 * h1 * p[1, 1] - g2 * h2 * p[2, 1]
+    a22 = p[2, 2] - g2 * h0 * p[0, 2] - g2 * h1 * p[1, 2] - g2 * h2 * p[2, 2]
+    n00 = a00 + r * g0 * g0 - a00 * h0 * g0 - a01 * h1 * g0 - a02 * h2 * g0
+    n01 = a01 + r * g0 * g1 - a00 * h0 * g1 - a01 * h1 * g1 - a02 * h2 * g1
+    n02 = a02 + r * g0 * g2 - a00 * h0 * g2 - a01 * h1 * g2 - a02 * h2 * g2
+    n11 = a11 + r * g1 * g1 - a10 * h0 * g1 - a11 * h1 * g1 - a12 * h2 * g1
+    n12 = a12 + r * g1 * g2 - a10 * h0 * g2 - a11 * h1 * g2 - a12 * h2 * g2
+    n22 = a22 + r * g2 * g2 - a20 * h0 * g2 - a21 * h1 * g2 - a22 * h2 * g2
+    p[0, 0], p[0, 1], p[0, 2] = n00, n01, n02
+    p[1, 0], p[1, 1], p[1, 2] = n01, n11, n12
+    p[2, 0], p[2, 1], p[2, 2] = n02, n12, n22
+    return nu, s, nis, ratio, True
+
+
+@njit(cache=True)
+def _fuse_scalar(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, axis: int, t: float, z: float,
+                 h0: float, h1: float, h2: float, r: float, gate: float, source: int, rec: FloatArray) -> bool:
+    """:func:`_fuse` of a scalar measurement (H = [h0 h1 h2], R = r) without allocating: the same result."""
+    if prm[P_VARIANT] == 2.0:  # (the H-infinity update has no scalar form here: the general path)
+        h = np.empty((1, 3))
+        h[0, 0], h[0, 1], h[0, 2] = h0, h1, h2
+        return _fuse(x, p, s, prm, axis, t, np.full(1, z), h, np.full((1, 1), r), gate, source, rec)
+    tau = t - s[S_T]
+    if abs(tau) > prm[P_MAX_LAT]:
+        gate = 0.0
+    e0 = h0  # H F(tau)
+    e1 = h0 * tau + h1
+    e2 = -0.5 * tau * tau * h0 - tau * h1 + h2
+    acc = s[S_AX + axis]
+    z_eff = z - h0 * (0.5 * tau * tau * acc) - h1 * (tau * acc)  # z - H B(tau) a
+    nu, cov, nis, ratio, ok = _update_scalar3(x[axis], p[axis], z_eff, e0, e1, e2, r, gate)
+    rec[:] = 0.0
+    rec[R_T], rec[R_SRC], rec[R_DIM] = t, source, 1.0
+    rec[R_NU0], rec[R_S00] = nu, cov
+    rec[R_NIS], rec[R_RATIO] = nis, ratio
+    rec[R_ACC] = 1.0 if ok else 0.0
+    rec[R_BOUND] = 1.0
+    return ok
+
+
 @njit(cache=True)
 def _variance(acc: float, floor: float, fallback: float, use_rx: bool) -> float:
     if use_rx and acc > 0.0:
@@ -406,10 +475,7 @@ def gps_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: fl
         _watch_rejection(x, p, s, prm, 2, t, ok, pos[2], vel[2], True)
         return 3
     if prm[P_FUSE_VD] != 0.0:
-        h1 = np.zeros((1, 3))
-        h1[0, 1] = 1.0
-        ok = _fuse(x, p, s, prm, 2, t, np.array([vel[2]]), h1, np.array([[r_vel]]), prm[P_GPS_GATE],
-                   SRC_GPS_VD, recs[2])
+        ok = _fuse_scalar(x, p, s, prm, 2, t, vel[2], 0.0, 1.0, 0.0, r_vel, prm[P_GPS_GATE], SRC_GPS_VD, recs[2])
         _watch_rejection(x, p, s, prm, 2, t, ok, pos[2], vel[2], False)
         return 3
     return 2
@@ -432,15 +498,13 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
         rec[:] = 0.0
         rec[R_T], rec[R_SRC], rec[R_DIM] = t, SRC_BARO, 1.0
         return 0
-    h = np.zeros((1, 3))
-    h[0, 0] = 1.0
-    z = np.array([s[S_OFF] - height])
-    r = np.array([[prm[P_R_BARO]]])
+    z = s[S_OFF] - height  # H = [1 0 0], R = D(baro)
+    r = prm[P_R_BARO]
     if s[S_SOURCE] == HEIGHT_BARO:
         if s[S_RETURNING] != 0.0:  # glide the zero back: the estimate follows smoothly, no jump
             s[S_OFF] += (s[S_OFF_REF] - s[S_OFF]) * min(max(dt_baro, 0.0) / prm[P_RETURN_TAU], 1.0)
-            z[0] = s[S_OFF] - height
-        ok = _fuse(x, p, s, prm, 2, t, z, h, r, prm[P_BARO_GATE], SRC_BARO, rec)
+            z = s[S_OFF] - height
+        ok = _fuse_scalar(x, p, s, prm, 2, t, z, 1.0, 0.0, 0.0, r, prm[P_BARO_GATE], SRC_BARO, rec)
         s[S_FAILS] = 0.0 if ok else s[S_FAILS] + 1.0
         if ok:  # trend of the fused innovations (a gated spike is not a trend)
             alpha = min(max(dt_baro, 0.0) / prm[P_TREND_TAU], 1.0)
@@ -451,7 +515,7 @@ def baro_step(x: FloatArray, p: FloatArray, s: FloatArray, prm: FloatArray, t: f
             s[S_FAILS], s[S_TREND], s[S_REC_N], s[S_REC_SUM] = 0.0, 0.0, 0.0, 0.0
             return 1
         return 0
-    _fuse(x, p, s, prm, 2, t, z, h, r, 0.0, SRC_BARO, rec)  # record only
+    _fuse_scalar(x, p, s, prm, 2, t, z, 1.0, 0.0, 0.0, r, 0.0, SRC_BARO, rec)  # record only
     # Recovery: the baro is self-consistent again - every innovation of the window within the gate of
     # the window's mean (an offset against the GPS-held estimate is allowed: GPS height drifts).
     nu, sigma = rec[R_NU0], np.sqrt(rec[R_S00])
@@ -658,6 +722,7 @@ def _run_kernel(x, p, s, prm, imu_t, accel, gps_t, gps_pos, gps_vel, gps_acc, ba
                 out_pos, out_vel, out_bias, out_pdiag, out_src, recs, switch_t, switch_to):
     ig, ib, n_rec, n_sw = 0, 0, 0, 0
     n_gps, n_baro = gps_t.shape[0], baro_t.shape[0]
+    keep_p = out_pdiag.shape[0] > 0  # (an empty out_pdiag: the covariance diagonals are not kept)
     for i in range(imu_t.shape[0]):
         t_next = min(gps_t[ig] if ig < n_gps else np.inf, baro_t[ib] if ib < n_baro else np.inf)
         if t_next < imu_t[i]:  # (checked here: a call per IMU sample would cost more than the filter)
@@ -670,8 +735,9 @@ def _run_kernel(x, p, s, prm, imu_t, accel, gps_t, gps_pos, gps_vel, gps_acc, ba
                                          recs, switch_t, switch_to, imu_t[i], True, ig, ib, n_rec, n_sw)
         for a in range(3):
             out_pos[i, a], out_vel[i, a], out_bias[i, a] = x[a, 0], x[a, 1], x[a, 2]
-            for k in range(3):
-                out_pdiag[i, a, k] = p[a, k, k]
+            if keep_p:
+                for k in range(3):
+                    out_pdiag[i, a, k] = p[a, k, k]
         out_src[i] = s[S_SOURCE]
     ig, ib, n_rec, n_sw = _drain(x, p, s, prm, gps_t, gps_pos, gps_vel, gps_acc, baro_t, baro_h, recs,
                                  switch_t, switch_to, np.inf, True, ig, ib, n_rec, n_sw)
@@ -691,12 +757,14 @@ def _column(name: str, v: FloatArray, width: int | None, n: int | None = None) -
 
 def run_position(imu_t: FloatArray, accel_ned: FloatArray, gps_t: FloatArray, gps_pos_ned: FloatArray,
                  gps_vel_ned: FloatArray, gps_acc: FloatArray, baro_t: FloatArray, baro_height: FloatArray,
-                 settings: PositionSettings | None = None) -> PositionTrack:
+                 settings: PositionSettings | None = None, covariance: bool = True) -> PositionTrack:
     """Batch position filter over whole streams (same kernels as ``PositionFilter``).
 
     imu_t (N,) s and accel_ned (N, 3) m/s^2 inertial NED acceleration; gps_t (G,) validity times,
     gps_pos_ned (G, 3) m, gps_vel_ned (G, 3) m/s, gps_acc (G, 3) = (h_acc m, v_acc m, speed_acc m/s);
     baro_t (B,), baro_height (B,) m up. GPS and baro are processed in validity-time order (stable sort).
+    covariance: keep the covariance diagonals per sample (``p_diag``; else it is (0, 3, 3): 72 bytes a sample
+    not written, 50 MB for an hour at 200 Hz).
     """
     settings = settings or PositionSettings()
     imu_t = _column("imu_t", imu_t, None)
@@ -714,7 +782,7 @@ def run_position(imu_t: FloatArray, accel_ned: FloatArray, gps_t: FloatArray, gp
     prm = settings.as_array()
     x, p, s = init_state(prm)
     out_pos, out_vel, out_bias = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-    out_pdiag = np.empty((n, 3, 3))
+    out_pdiag = np.empty((n if covariance else 0, 3, 3))
     out_src = np.empty(n, dtype=np.int8)
     recs = np.zeros((3 * g + baro_t.shape[0], REC_WIDTH))
     switch_t = np.zeros(baro_t.shape[0] + g)

@@ -158,6 +158,7 @@ class LibraryIntake:
 
     # ------------------------------------------------------------------ the worker
     def _run(self) -> None:
+        warm_up()  # (before the first job: the estimators' kernels loaded once, not during a user's run)
         while (work := self._queue.get()) is not None:
             try:
                 if work.path is None:
@@ -227,4 +228,36 @@ class LibraryIntake:
                 job.progress = 1.0
 
 
-__all__ = ["REFUSED_SUFFIX", "ImportJob", "JobKind", "JobState", "LibraryIntake"]
+def warm_up() -> None:
+    """Run the analysis once over a few seconds of a still, level vehicle, so that the numba kernels of the
+    pipeline and of the comparisons (each loaded from numba's cache, or compiled, at its first call: ~0.5 s of
+    CPU in all) and pyarrow's Parquet module are ready before the first import or re-estimation. Never raises."""
+    try:
+        import numpy as np
+        import pyarrow.parquet  # noqa: F401  (the writers' module, imported once here)
+
+        from backend.analysis import analyze_log
+        from backend.flights.derived import derived_tables
+        from backend.link.logs import FlightLog, StateColumns, VehicleInfo
+        from estimators.samples import SensorLog
+
+        def rows(n: int, row: tuple[float, ...]) -> np.ndarray:
+            return np.tile(np.asarray(row, dtype=float), (n, 1))
+
+        imu_t, mag_t, baro_t, gps_t, att_t = (np.arange(0.0, 4.0, dt) for dt in (0.005, 0.01, 0.02, 0.2, 0.04))
+        lla = (47.0, 8.0, 400.0)
+        sensors = SensorLog(imu_t, rows(imu_t.size, (0.0, 0.0, 0.0)), rows(imu_t.size, (0.0, 0.0, -9.80665)), mag_t,
+                            rows(mag_t.size, (0.2, 0.0, 0.4)), baro_t, np.full(baro_t.size, 96_000.0),
+                            np.full(baro_t.size, 15.0), gps_t, rows(gps_t.size, lla), rows(gps_t.size, (0.0, 0.0, 0.0)),
+                            rows(gps_t.size, (1.0, 1.5, 0.3)))
+        state = StateColumns(att_t, rows(att_t.size, (1.0, 0.0, 0.0, 0.0)), "ATTITUDE", gps_t, rows(gps_t.size, lla),
+                             rows(gps_t.size, (0.0, 0.0, 0.0)), "GLOBAL_POSITION_INT")
+        flight = FlightLog(source=Path("warm-up"), format="tlog", compressed=False, sensors=sensors, onboard=state,
+                           truth=state, declination=None, params={}, sysids=[1], vehicle=VehicleInfo(1, 1),
+                           messages={}, rejected={}, status=[], reboots=[])
+        derived_tables(analyze_log(flight))
+    except Exception:  # (a warm-up only: the first job compiles what this did not)
+        log.exception("the estimators' warm-up failed")
+
+
+__all__ = ["REFUSED_SUFFIX", "ImportJob", "JobKind", "JobState", "LibraryIntake", "warm_up"]

@@ -18,6 +18,10 @@ Layout under ``data_dir``:
   ``metrics.json`` beside it. The hive layout lets DuckDB, Spark or any Arrow engine read the whole archive
   with ``flight_id`` as a column. This is the import's analysis: run 0 of the flight. Beside it the derived
   tables of :mod:`backend.flights.derived` (``gps``, ``baro``, ``innovations``, ``wingbeat``, ``truth``).
+* ``series/flight_id=<id>/log/`` - the flight's decoded log (sensor streams, onboard estimate, truth: ``.npy``
+  arrays, float32 where lossless, and ``log.json``; :mod:`backend.flights.stored_log`), written at import so
+  that a re-estimation maps it instead of reading the log again; built by the first run of a flight imported
+  before it existed.
 * ``series/flight_id=<id>/run=<run_id>/states.parquet``, its derived tables and ``metrics.json`` - a
   re-estimation of the flight with other settings (:meth:`FlightLibrary.add_run`), one row of the ``runs``
   table each (id, flight_id, created UTC, settings: the overrides as given, metrics, seconds, state "done" |
@@ -41,10 +45,10 @@ import datetime as dt
 import functools
 import hashlib
 import json
+import logging
 import os
 import shutil
 import sqlite3
-import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -55,8 +59,16 @@ from typing import Any, Literal
 
 from backend.analysis import Analysis, analyze_log, settings_for
 from backend.config import MIB, Settings
+from backend.flights.derived import TABLES as DERIVED_TABLES
 from backend.flights.derived import write_derived
 from backend.flights.settings_schema import settings_from
+from backend.flights.stored_log import (
+    STORED_LOG_DIR,
+    StoredLogError,
+    build_stored_log,
+    read_stored_log,
+    write_stored_log,
+)
 from backend.flights.summary import summarize
 from backend.link.log_process import LogReader, read_log_isolated
 from backend.link.logs import FlightLog, LogError, ReadLimits
@@ -64,6 +76,7 @@ from backend.tables import write_json, write_parquet
 from backend.vehicle_types import pipeline_settings_for
 from estimators.pipeline import PipelineSettings
 
+_log = logging.getLogger(__name__)
 Progress = Callable[[float], None]
 Source = Literal["recorded", "imported"]
 DB_NAME = "library.sqlite"
@@ -72,7 +85,7 @@ STALE_TEMP_S = 6 * 3600.0  # s: a temporary name older than this was left by a p
 HASH_CHUNK = 1 << 20  # bytes read at a time while hashing or copying
 BUSY_TIMEOUT_MS = 30_000  # another process's write transaction is waited for this long
 READ_SHARE = 0.6  # of an import's progress bar: reading the log; the rest is the analysis and the writes
-RUN_READ_SHARE = 0.5  # of a run's progress bar: reading the log again (when it is not the one kept in memory)
+RUN_READ_SHARE = 0.5  # of a run's progress bar: reading the log again (only when its stored log is missing)
 RUN_ESTIMATE_SHARE = 0.9  # ... up to the end of the estimation; the rest is the writes
 
 MIGRATIONS: tuple[str, ...] = (
@@ -276,6 +289,16 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
+def _store_log(folder: Path, log: FlightLog) -> None:
+    """Store an imported flight's decoded log for its runs; a log the store cannot keep is only logged (its runs
+    read it again). An OSError (a full disk) fails the import like any other write."""
+    try:
+        write_stored_log(folder, log)
+    except StoredLogError as exc:
+        _remove(folder)
+        _log.warning("%s: its log is not stored for its runs: %s", log.source, exc)
+
+
 def _scaled(progress: Progress | None, lo: float, hi: float) -> Progress | None:
     return None if progress is None else (lambda fraction: progress(lo + (hi - lo) * fraction))
 
@@ -292,10 +315,6 @@ class FlightLibrary:
         self.series_root = self.data_dir / "series"
         self._reader: LogReader = reader if reader is not None else read_log_isolated
         self.max_bytes = max_bytes
-        # The log of the flight last re-estimated, kept so that another run of it does not read it again (a
-        # one-hour log takes seconds to read and ~100 MB to hold); (flight id, sha256) -> FlightLog.
-        self._kept_log: tuple[tuple[int, str], FlightLog] | None = None
-        self._kept_lock = threading.Lock()  # guards _kept_log (runs of one library from several threads)
         for d in (self.data_dir, self.imports_dir, self.series_root):
             d.mkdir(parents=True, exist_ok=True)
         self._migrate()
@@ -442,25 +461,36 @@ class FlightLibrary:
         SettingsError (per field), FlightNotFound."""
         return settings_from(overrides, self.vehicle_settings(flight_id))
 
+    def stored_log_dir(self, flight_id: int) -> Path:
+        """The folder of a flight's decoded log, kept for its runs (:mod:`backend.flights.stored_log`)."""
+        return self.series_dir(flight_id) / STORED_LOG_DIR
+
     def _log_of(self, flight: Flight, progress: Progress | None) -> FlightLog:
-        """The flight's log: the one kept in memory if it is this flight's, else read again (and kept)."""
-        key = (flight.id, flight.sha256)
-        with self._kept_lock:
-            if self._kept_log is not None and self._kept_log[0] == key:
-                return self._kept_log[1]
-            self._kept_log = None  # (the previous flight's log is let go before the next one is read)
+        """The flight's decoded log as its runs use it: the one stored beside its series (memory-mapped), else
+        (a flight imported before the store, or a store older than the reader's classes) the log read again,
+        and stored for the next run. Nothing is kept in memory after the run."""
+        folder = self.stored_log_dir(flight.id)
+        log = read_stored_log(folder)
+        if log is not None:
+            log.source = flight.file  # (the file a read would name: the stored one names the file imported)
+            return log
         log = self._reader(flight.file, progress, None)
-        with self._kept_lock:
-            self._kept_log = (key, log)
+        if self.series_dir(flight.id).is_dir():  # (not for a flight deleted meanwhile)
+            try:
+                _remove(folder)  # (a stale store: a run reading it has it mapped, unaffected)
+                build_stored_log(folder, log, self.series_root, TEMP_PREFIX)  # (a stale temp name: removed)
+            except (OSError, StoredLogError) as exc:  # the next run reads the log again
+                _log.warning("flight %d: its log is not stored for the next runs: %s", flight.id, exc)
         return log
 
     def add_run(self, flight_id: int, overrides: dict[str, Any], progress: Progress | None = None) -> Run:
         """Re-estimate a flight with the vehicle's settings (:func:`~backend.analysis.settings_for`) changed by
         ``overrides`` (:func:`~backend.flights.settings_schema.settings_from`) and keep the run: its series
         and metrics under :meth:`run_dir` (written under a temporary name, renamed into place with the row's
-        insert) and its row. The log is read again unless it is the one of the last flight re-estimated (kept
-        in memory). progress: 0..1 as it goes. Raises SettingsError (nothing kept), FlightNotFound, LogError
-        (the kept file is gone or unreadable); a run the estimators fail on is kept as "failed" (message)."""
+        insert) and its row. The log is not read again: its decoded samples stored at import are (a flight
+        imported before they were is read once and stored: :meth:`_log_of`). progress: 0..1 as it goes.
+        Raises SettingsError (nothing kept), FlightNotFound, LogError (the log has to be read and its file is
+        gone or unreadable); a run the estimators fail on is kept as "failed" (message)."""
         started = time.perf_counter()
         flight = self.get(flight_id)
         log = self._log_of(flight, _scaled(progress, 0.0, RUN_READ_SHARE))
@@ -554,9 +584,6 @@ class FlightLibrary:
         with self._connect() as conn, conn:
             conn.execute("DELETE FROM runs WHERE flight_id = ?", (flight_id,))
             conn.execute("DELETE FROM flights WHERE id = ?", (flight_id,))
-        with self._kept_lock:
-            if self._kept_log is not None and self._kept_log[0][0] == flight_id:
-                self._kept_log = None
         _remove(self.series_dir(flight_id))
         if flight.source == "imported" and flight.file.parent.resolve() == self.imports_dir.resolve():
             flight.file.unlink(missing_ok=True)
@@ -625,6 +652,7 @@ class FlightLibrary:
             write_parquet(series_tmp / "states.parquet", columns)
             if analysis is not None:
                 write_derived(series_tmp, analysis)
+                _store_log(series_tmp / STORED_LOG_DIR, analysis.log)  # (for the runs: stored_log)
             write_json(series_tmp / "metrics.json", metrics)
             if source == "imported":
                 kept = self.imports_dir / f"{sha256[:16]}_{original_name}"
@@ -673,17 +701,20 @@ class FlightLibrary:
     def query(self, sql: str) -> Any:
         """Run ``sql`` in DuckDB over the view ``flights`` (the library's rows; JSON columns as text, ``file``
         absolute) and, once a flight has series, ``states`` (every ``series/flight_id=*/states.parquet``,
-        with the column ``flight_id``). Returns a pyarrow Table; raises ValueError for a bad query."""
+        with the column ``flight_id``) and each derived table some flight has (``gps``, ``baro``,
+        ``innovations``, ``wingbeat``, ``truth``: :mod:`backend.flights.derived`, the import's analysis of
+        each flight). Returns a pyarrow Table; raises ValueError for a bad query."""
         import duckdb  # (imported here: only queries need it)
         import pyarrow as pa
 
         con = duckdb.connect()
         try:
             con.register("flights", self._flights_table())
-            pattern = self.series_root / "flight_id=*" / "states.parquet"
-            if any(self.series_root.glob("flight_id=*/states.parquet")):
-                con.execute(f"CREATE VIEW states AS SELECT * FROM read_parquet('{_sql_text(pattern)}', "
-                            "hive_partitioning = true, union_by_name = true)")
+            for name in ("states", *DERIVED_TABLES):
+                pattern = self.series_root / "flight_id=*" / f"{name}.parquet"
+                if any(self.series_root.glob(f"flight_id=*/{name}.parquet")):
+                    con.execute(f"CREATE VIEW {name} AS SELECT * FROM read_parquet('{_sql_text(pattern)}', "
+                                "hive_partitioning = true, union_by_name = true)")
             try:
                 relation = con.sql(sql)  # (None for a statement without a result)
                 if relation is None:

@@ -40,9 +40,10 @@ time), each column null where it has none (a 5 Hz GPS line among 200 Hz states i
 from __future__ import annotations
 
 import dataclasses
+import functools
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -126,11 +127,68 @@ def derive_innovations(table: dict[str, FloatArray]) -> dict[str, Base]:
     return out
 
 
-def _read(path: Path) -> dict[str, FloatArray]:
+def _read(path: Path, columns: Sequence[str] | None = None) -> dict[str, FloatArray]:
+    """``columns`` of a Parquet table (all when None) as arrays."""
     import pyarrow.parquet as pq  # (imported here: only the review reads Parquet)
 
-    table = pq.read_table(path)
+    table = pq.read_table(path, columns=None if columns is None else list(columns))
     return {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+
+
+#: the plot columns of the states table by group, each derived from the states columns it names (derive's names)
+STATE_GROUPS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {}
+for _p in ("", "onboard_"):
+    STATE_GROUPS[f"{_p}attitude"] = ((f"{_p}roll", f"{_p}pitch", f"{_p}yaw"), tuple(f"{_p}q{c}" for c in "wxyz"))
+    for _name in ("alt", "pos_n", "pos_e", "vel_n", "vel_e", "vel_d"):
+        STATE_GROUPS[f"{_p}{_name}"] = ((f"{_p}{_name}",), (f"{_p}{'pos_d' if _name == 'alt' else _name}",))
+STATE_GROUPS["attitude_error"] = (("attitude_error",), tuple(f"{p}q{c}" for p in ("", "onboard_") for c in "wxyz"))
+
+
+def _derive_group(group: str, states: dict[str, FloatArray]) -> dict[str, FloatArray]:
+    """One group of :data:`STATE_GROUPS` from its states columns: the values :func:`derive` gives."""
+    if group.endswith("attitude"):
+        prefix = group[: -len("attitude")]
+        q = np.column_stack([np.asarray(states[f"{prefix}q{c}"], dtype=float) for c in "wxyz"])
+        return {f"{prefix}{k}": v for k, v in _attitude(q).items()}
+    if group == "attitude_error":
+        ours = np.column_stack([np.asarray(states[f"q{c}"], dtype=float) for c in "wxyz"])
+        onboard = np.column_stack([np.asarray(states[f"onboard_q{c}"], dtype=float) for c in "wxyz"])
+        return {"attitude_error": np.degrees(angle_between(ours, onboard))}
+    (name,), (source,) = STATE_GROUPS[group]
+    values = np.asarray(states[source], dtype=float)
+    return {name: -values if source.endswith("pos_d") else values}
+
+
+class _LazyColumns(Mapping):
+    """A series' columns on the states' time base, each group read and derived when first asked for and then
+    kept (a one-hour 200 Hz flight's ~35 columns are 200 MB; a plot asks for a few). Thread-safe."""
+
+    def __init__(self, names: Sequence[str], load: Callable[[str], dict[str, FloatArray]],
+                 group_of: dict[str, str]) -> None:
+        self._names = tuple(names)
+        self._known = set(self._names)
+        self._load, self._group_of = load, group_of
+        self._kept: dict[str, FloatArray] = {}
+        self._lock = threading.Lock()
+
+    def __getitem__(self, name: str) -> FloatArray:
+        if name not in self._known:
+            raise KeyError(name)
+        if (kept := self._kept.get(name)) is not None:
+            return kept
+        with self._lock:
+            if name not in self._kept:
+                self._kept.update(self._load(self._group_of[name]))
+            return self._kept[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._known
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
 
 
 def _absent_reasons(present: set[str]) -> dict[str, str]:
@@ -160,7 +218,8 @@ class FlightSeries:
     """A flight's plot columns over its time ``t`` (s, the log's own time base, increasing)."""
 
     t: FloatArray
-    columns: dict[str, FloatArray]
+    #: the series at ``t``, by name (``load``: a mapping that reads and derives each when first asked for)
+    columns: Mapping[str, FloatArray]
     #: the series on other time bases: base name -> (t, columns); a name is in one base only
     bases: dict[str, Base] = field(default_factory=dict)
     #: names known but absent from this flight's (run's) tables -> why
@@ -168,34 +227,56 @@ class FlightSeries:
 
     @classmethod
     def load(cls, states_parquet: Path) -> FlightSeries:
-        """Read a flight's ``states.parquet`` and the derived tables beside it; derive their plot columns."""
+        """Open a flight's ``states.parquet`` and the derived tables beside it: the columns at the states' times
+        are read and derived when first asked for (:class:`_LazyColumns`), the other time bases at once."""
         folder = Path(states_parquet).parent
-        states = {k: v for k, v in _read(states_parquet).items() if k != "height_source"}
-        t = np.asarray(states["t"], dtype=float)
-        columns = derive(states)
+        t = np.asarray(_read(states_parquet, ["t"])["t"], dtype=float)
         present = {name for name in TABLES if (folder / f"{name}.parquet").is_file()}
         bases: dict[str, Base] = {}
+        names = [n for _, (derived, _) in STATE_GROUPS.items() for n in derived]
+        group_of = {n: group for group, (derived, _) in STATE_GROUPS.items() for n in derived}
 
-        def on_states(name: str, table: dict[str, FloatArray], cols: dict[str, FloatArray]) -> None:
-            """Columns of a table at the states' times: in the states' base when it is the same time vector."""
-            tt = np.asarray(table["t"], dtype=float)
-            if tt.shape == t.shape and np.array_equal(tt, t):
-                columns.update(cols)
-            else:
-                bases[name] = (tt, cols)
+        def same_t(path: Path) -> tuple[bool, FloatArray]:
+            tt = np.asarray(_read(path, ["t"])["t"], dtype=float)
+            return tt.shape == t.shape and np.array_equal(tt, t), tt
 
-        if "truth" in present:
+        def truth_columns(tt: FloatArray) -> dict[str, FloatArray]:
             truth = _read(folder / "truth.parquet")
-            nearest = np.clip(np.searchsorted(t, np.asarray(truth["t"], dtype=float)), 0, t.size - 1)
-            ours_q = {f"q{c}": np.asarray(states[f"q{c}"])[nearest] for c in "wxyz"}
-            on_states("truth", truth, derive_truth(truth, ours_q))
+            nearest = np.clip(np.searchsorted(t, tt), 0, t.size - 1)
+            ours = _read(states_parquet, [f"q{c}" for c in "wxyz"])
+            return derive_truth(truth, {k: np.asarray(v)[nearest] for k, v in ours.items()})
+
+        def wingbeat_columns() -> dict[str, FloatArray]:
+            beat = _read(folder / "wingbeat.parquet", ["wingbeat_hz", "amplitude_m", "height_m", "phase_rad"])
+            return {"wingbeat_hz": np.asarray(beat["wingbeat_hz"], dtype=float),
+                    "wingbeat_amplitude": np.asarray(beat["amplitude_m"], dtype=float),
+                    "wingbeat_height": np.asarray(beat["height_m"], dtype=float),
+                    "wingbeat_phase": np.degrees(np.mod(np.asarray(beat["phase_rad"], dtype=float), 2 * np.pi))}
+
+        lazy: dict[str, Callable[[], dict[str, FloatArray]]] = {}  # groups of derived tables at the states' times
+        if "truth" in present:
+            on_t, tt = same_t(folder / "truth.parquet")
+            if on_t:
+                lazy["truth"] = functools.partial(truth_columns, tt)
+                names += TRUTH_NAMES
+            else:
+                bases["truth"] = (tt, truth_columns(tt))
         if "wingbeat" in present:
-            beat = _read(folder / "wingbeat.parquet")
-            on_states("wingbeat", beat, {"wingbeat_hz": np.asarray(beat["wingbeat_hz"], dtype=float),
-                                         "wingbeat_amplitude": np.asarray(beat["amplitude_m"], dtype=float),
-                                         "wingbeat_height": np.asarray(beat["height_m"], dtype=float),
-                                         "wingbeat_phase": np.degrees(np.mod(np.asarray(beat["phase_rad"],
-                                                                                        dtype=float), 2 * np.pi))})
+            on_t, tt = same_t(folder / "wingbeat.parquet")
+            if on_t:
+                lazy["wingbeat"] = wingbeat_columns
+                names += WINGBEAT_NAMES
+            else:
+                bases["wingbeat"] = (tt, wingbeat_columns())
+        group_of.update({n: "truth" for n in TRUTH_NAMES if "truth" in lazy})
+        group_of.update({n: "wingbeat" for n in WINGBEAT_NAMES if "wingbeat" in lazy})
+
+        def load_group(group: str) -> dict[str, FloatArray]:
+            if group in lazy:
+                return lazy[group]()
+            return _derive_group(group, _read(states_parquet, STATE_GROUPS[group][1]))
+
+        columns = _LazyColumns(names, load_group, group_of)
         if "gps" in present:
             gps = _read(folder / "gps.parquet")
             bases["gps"] = (np.asarray(gps["t"], dtype=float),

@@ -231,20 +231,22 @@ def test_a_run_is_deleted_and_the_runs_of_a_deleted_flight_are_404(client, runs,
         assert conn.execute("SELECT COUNT(*) FROM runs").fetchone()[0] == 0
 
 
-def test_a_library_re_run_keeps_the_log_in_memory(tmp_path):
-    """Timing of a re-run of the simulated flight, by the library itself (printed: run with -s)."""
+def test_a_library_re_run_maps_the_stored_log(tmp_path):
+    """Timing of a re-run of the simulated flight, by the library itself (printed: run with -s). Neither run
+    reads the log: both map the decoded samples stored at import (backend/flights/stored_log.py)."""
     library = FlightLibrary(tmp_path / "data")
     fid = library.import_file(write_sim_tlog(tmp_path / "circuit.tlog")).flight.id
     first = library.add_run(fid, {"attitude": {"kp": 2.0}})
     again = library.add_run(fid, {"attitude": {"kp": 2.0}})
-    assert first.state == again.state == "done" and again.metrics["run_timing_s"]["read"] < 0.05
+    assert first.state == again.state == "done"
+    assert max(first.metrics["run_timing_s"]["read"], again.metrics["run_timing_s"]["read"]) < 0.5
     # the same settings, the same run (to 1e-6: without a declination in the log, the World Magnetic Model's is
     # taken dated now, and it drifts by ~1e-10 rad between two runs seconds apart)
     assert again.metrics["vs_truth"]["attitude_deg"] == pytest.approx(first.metrics["vs_truth"]["attitude_deg"],
                                                                       rel=1e-6)
     print(f"\nlibrary re-run of a 90 s simulated flight: first {first.seconds:.2f} s (read "
           f"{first.metrics['run_timing_s']['read']:.2f} s, estimate {first.metrics['run_timing_s']['estimate']:.2f} "
-          f"s), again with the log kept {again.seconds:.2f} s (estimate "
+          f"s), again {again.seconds:.2f} s (estimate "
           f"{again.metrics['run_timing_s']['estimate']:.2f} s)")
     with pytest.raises(SettingsError):
         library.add_run(fid, {"attitude": {"kp": "fast"}})

@@ -42,8 +42,8 @@ def test_latest_index_and_hold_are_searchsorted_and_fancy_indexing(ordered):
     want[idx >= 0] = values[idx[idx >= 0]]
     np.testing.assert_array_equal(hold(values, idx), want)
     np.testing.assert_array_equal(hold(values[:, 0], idx)[:, 0], want[:, 0])
-    assert (latest_index(np.empty(0), t) == -1).all() and hold(np.empty((0, 3)), latest_index(np.empty(0), t)).shape == (
-        t.size, 3)
+    none = latest_index(np.empty(0), t)
+    assert (none == -1).all() and hold(np.empty((0, 3)), none).shape == (t.size, 3)
     with pytest.raises(ValueError, match="past"):
         hold(values[:10], idx)
 

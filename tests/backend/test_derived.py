@@ -321,3 +321,14 @@ def test_a_flight_whose_log_is_gone_says_so_in_what_is_absent(imported, tmp_path
     assert set(series.absent) == {n for names in DERIVED_NAMES.values() for n in names}
     why = series.window(["alt", "alt_gps"])["absent"]["alt_gps"]
     assert "kept before the derived tables" in why and "could not be estimated again" in why
+
+
+def test_duckdb_queries_the_derived_tables_of_the_archive(imported):
+    library, flight_id, _ = imported
+    gps = table(library.series_dir(flight_id), "gps")
+    rows = library.query("SELECT flight_id, count(*) AS fixes, min(t) AS t0 FROM gps GROUP BY flight_id").to_pylist()
+    assert rows == [{"flight_id": flight_id, "fixes": gps["t"].size, "t0": gps["t"][0]}]
+    ratio = library.query("SELECT component, max(test_ratio) AS worst FROM innovations GROUP BY component "
+                          "ORDER BY component").to_pylist()
+    assert [r["component"] for r in ratio] == sorted({"gps_n", "gps_e", "gps_d", "gps_vd", "baro"})
+    assert library.query("SELECT count(*) AS n FROM wingbeat WHERE locked = 1").to_pylist()[0]["n"] > 1000

@@ -15,7 +15,8 @@ recorded, :class:`~backend.flights.recorder.TlogRecorder`, unless ``settings.rec
 cannot be read), else none: connect one with
 ``POST /api/links`` or open a log of ``settings.log_dir`` with ``POST /api/replay``); run the
 :class:`~backend.api.telemetry.TelemetryHub` and the :class:`~backend.scene.SceneController` (viser on
-127.0.0.1, any free port, bridged at ``/viser/``); at shutdown stop them all.
+127.0.0.1, any free port, bridged at ``/viser/``) and the review's :class:`~backend.scene.review.ReviewScene`
+(bridged at ``/viser-review/``); at shutdown stop them all.
 ``/`` serves ``frontend/dist`` when it is built, else a page saying so (with a link to ``/docs``).
 Before any route, :class:`~backend.api.guard.HostOriginGuard` refuses foreign Hosts and cross-origin changes
 and WebSockets, then :class:`~backend.api.auth.PrivateViewGate` asks for the token when viewing is private;
@@ -38,7 +39,18 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-from backend.api import calibration, commands, flights, links, params, replay, review, telemetry, viser_bridge
+from backend.api import (
+    calibration,
+    commands,
+    flights,
+    links,
+    params,
+    replay,
+    review,
+    review_scene,
+    telemetry,
+    viser_bridge,
+)
 from backend.api.auth import PrivateViewGate
 from backend.api.guard import HostOriginGuard
 from backend.api.problems import install_problem_handlers
@@ -64,6 +76,7 @@ from backend.link.scratch import remove_stale
 from backend.link.signing import signing_key
 from backend.openapi import install_openapi
 from backend.scene import SceneController
+from backend.scene.review import ReviewScene
 from backend.store import StateStore
 from backend.warmup import warm_up
 from estimators.pipeline import PipelineSettings
@@ -147,11 +160,13 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
                 log.error("the log to replay cannot be read, no source: %s", exc)
         app.state.scene = scene = await run_in_threadpool(SceneController, store)
         scene.start()
+        app.state.review_scene = review_scene = await run_in_threadpool(ReviewScene)
         task = asyncio.create_task(hub.run(), name="telemetry-hub")
         try:
             yield
         finally:
             await run_in_threadpool(scene.stop)
+            await run_in_threadpool(review_scene.stop)
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
@@ -173,6 +188,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     app.include_router(replay.router)
     app.include_router(flights.router)
     app.include_router(review.router)
+    app.include_router(review_scene.router)
     app.include_router(viser_bridge.router)
     if (frontend_dist / "index.html").is_file():
         app.mount("/", StaticFiles(directory=frontend_dist, html=True), name="dashboard")

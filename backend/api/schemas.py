@@ -792,6 +792,76 @@ class SeriesCatalog(Wire):
 
 
 # --- review scene (backend/api/review_scene.py) --------------------------------------------------------
+ColorBy = Literal["mode", "error", "track"]
+"""What the review scene colours its tracks by: the flight mode, the cross-check error (attitude ours vs
+onboard, deg), or the track (ours, onboard, GPS: the live scene's colours)."""
+
+
+ReviewFlightId = Annotated[int, Field(ge=1), BeforeValidator(_integral)]
+ReviewRunId = Annotated[int, Field(ge=0), BeforeValidator(_integral)]
+"""Ids in a strict request model (58.0 is 58; "58" is not one), unbounded: an id no row can have is a 404."""
+
+
+class ReviewSceneRequest(BaseModel):
+    """PUT /api/review/scene: the flight run to show, the cursor time and the colouring."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)  # JSON's own types only, as the document says
+
+    flight_id: ReviewFlightId = Field(description="a flight of the library")
+    run: ReviewRunId = Field(0, description="its run (0: the import's analysis)")
+    t: float | None = Field(None, allow_inf_nan=False,
+                            description="s of log time in [t_start, t_end] (409 outside); null: the flight's start")
+    color_by: ColorBy = "mode"
+
+
+class ReviewLegendEntry(Wire):
+    label: str
+    color: str = Field(description='"#rrggbb"', pattern=r"^#[0-9a-f]{6}$")
+
+
+class ReviewTrackPoints(Wire):
+    """Points drawn per track (0: not drawn; each at most backend.scene.review.MAX_TRACK_POINTS)."""
+
+    ours: int
+    onboard: int
+    gps: int
+
+
+class ReviewScenePose(Wire):
+    """The pose drawn: the states sample at or before the time asked for (backend/scene/review.py)."""
+
+    t_requested: float = Field(description="s, log time, as asked")
+    t: float = Field(description="s, log time of the sample drawn")
+    index: int = Field(description="the sample's row in the run's states table")
+    q: list[float] | None = Field(description="our attitude, body FRD -> NED, w x y z; null before alignment "
+                                  "(the vehicle is hidden)")
+    q_onboard: list[float] | None = Field(description="the onboard attitude (the ghost), w x y z; null: none")
+    position_ned: list[float] | None = Field(description="our position, NED m about the first GPS fix; null: unknown")
+    position_enu: list[float] = Field(description="where the vehicle and the ghost are drawn, the scene's ENU m "
+                                      "(the origin while our position is unknown)")
+    position_known: bool
+    attitude_error_deg: float | None = Field(description="angle between ours and onboard, deg")
+    mode: str | None = Field(description="the flight mode at the sample; null: none known")
+
+
+class ReviewSceneState(Wire):
+    """GET / PUT /api/review/scene: what the review's 3D scene (/viser-review/) shows; flight_id null and pose
+    null until a flight is shown."""
+
+    flight_id: int | None
+    run: int | None
+    color_by: ColorBy
+    t_start: float | None = Field(description="s, log time of the run's first states sample")
+    t_end: float | None = Field(description="s, log time of its last")
+    has_gps: bool = Field(description="a GPS track is drawn")
+    gps_note: str | None = Field(description="why no GPS track is drawn (null when one is)")
+    tracks: ReviewTrackPoints
+    legend_title: str
+    legend: list[ReviewLegendEntry] = Field(description="the colours drawn, in order")
+    pose: ReviewScenePose | None
+    poses: int = Field(description="poses drawn since the server started (counts every PUT that drew)")
+    scene: str = Field(description="the scene's page, bridged by the station")
+
 
 
 EXTRA_SCHEMAS: tuple[type[BaseModel], ...] = (TelemetryFrame,)

@@ -1,13 +1,19 @@
-"""/viser/: the 3D scene through the server's own port, a byte bridge to viser's port on 127.0.0.1.
+"""The 3D scenes through the server's own port: a byte bridge to each viser server on 127.0.0.1.
 
-- ``GET /viser/{path}`` -> ``GET http://127.0.0.1:<viser port>/{path}`` (httpx, streamed, status,
-  content-type and content-encoding kept). ``GET /viser`` redirects to ``/viser/`` so the page's relative
-  URLs resolve under ``/viser/``.
-- WebSocket ``/viser/`` and ``/viser/{path}`` -> ``ws://127.0.0.1:<viser port>/{path}``: the client's
-  subprotocols (viser asks for ``viser-v<version>``) are passed on and the one viser picks is accepted;
-  messages are relayed both ways as they are (bytes or text); when either side closes, so does the other.
+Two scenes (``SCENES``: prefix -> the ``app.state`` attribute holding it), served by the same routes:
+``/viser/`` the live scene (:class:`~backend.scene.SceneController`, ``app.state.scene``) and
+``/viser-review/`` the flight review's (:class:`~backend.scene.review.ReviewScene`,
+``app.state.review_scene``). For each prefix P:
 
-The viser port is read from ``app.state.scene`` (a :class:`~backend.scene.SceneController`).
+- ``GET /P/{path}`` -> ``GET http://127.0.0.1:<that viser's port>/{path}`` (httpx, streamed, status,
+  content-type and content-encoding kept). ``GET /P`` redirects to ``/P/`` so the page's relative URLs
+  resolve under it.
+- WebSocket ``/P``, ``/P/`` and ``/P/{path}`` -> ``ws://127.0.0.1:<port>/{path}`` (viser's client opens the
+  page URL without its slash): the client's subprotocols (viser asks for ``viser-v<version>``) are passed on
+  and the one viser picks is accepted; messages are relayed both ways as they are (bytes or text); when
+  either side closes, so does the other.
+
+A scene that is not running answers 503 (HTTP) or closes the socket with 1011.
 """
 
 from __future__ import annotations
@@ -18,34 +24,29 @@ import logging
 
 import httpx
 import websockets
-from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import RedirectResponse, StreamingResponse
 from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketState
 
 log = logging.getLogger(__name__)
 
-router = APIRouter(include_in_schema=False)
+SCENES = {"/viser": "scene", "/viser-review": "review_scene"}
+"""URL prefix of each bridged scene -> the ``app.state`` attribute holding it (anything with a ``port``)."""
 
 FORWARDED_HEADERS = ("content-type", "content-encoding", "content-length", "cache-control")
 
 
-def _viser_port(app: object) -> int:
-    scene = getattr(app.state, "scene", None)  # type: ignore[attr-defined]
-    if scene is None:
-        raise RuntimeError("the 3D scene is not running")
-    return scene.port
+def _viser_port(app: object, attr: str) -> int | None:
+    scene = getattr(app.state, attr, None)  # type: ignore[attr-defined]
+    return None if scene is None else scene.port
 
 
-@router.get("/viser")
-async def viser_root() -> RedirectResponse:
-    return RedirectResponse("/viser/", status_code=307)
-
-
-@router.get("/viser/{path:path}")
-async def viser_http(path: str, request: Request) -> StreamingResponse:
+async def _relay_http(port: int | None, path: str, request: Request) -> StreamingResponse:
     """One GET to viser's HTTP server, streamed back with its status and content headers."""
-    url = f"http://127.0.0.1:{_viser_port(request.app)}/{path}"
+    if port is None:
+        raise HTTPException(503, "this 3D scene is not running")
+    url = f"http://127.0.0.1:{port}/{path}"
     client = httpx.AsyncClient()
     headers = {k: v for k, v in request.headers.items() if k.lower() in ("accept", "accept-encoding")}
     upstream = await client.send(client.build_request("GET", url, params=request.query_params, headers=headers),
@@ -60,12 +61,12 @@ async def viser_http(path: str, request: Request) -> StreamingResponse:
                              background=BackgroundTask(close))
 
 
-@router.websocket("/viser")  # viser's client opens ws://host:port/viser (the page URL without its slash)
-@router.websocket("/viser/")
-@router.websocket("/viser/{path:path}")
-async def viser_ws(websocket: WebSocket, path: str = "") -> None:
+async def _relay_ws(port: int | None, path: str, websocket: WebSocket) -> None:
     """Relay one WebSocket to viser's, both ways, until either side closes."""
-    url = f"ws://127.0.0.1:{_viser_port(websocket.app)}/{path}"
+    if port is None:
+        await websocket.close(code=1011, reason="this 3D scene is not running")
+        return
+    url = f"ws://127.0.0.1:{port}/{path}"
     offered = list(websocket.scope.get("subprotocols") or [])
     try:
         upstream = await websockets.connect(url, subprotocols=offered or None,  # type: ignore[arg-type]
@@ -105,3 +106,29 @@ async def viser_ws(websocket: WebSocket, path: str = "") -> None:
         if websocket.client_state is WebSocketState.CONNECTED:
             with contextlib.suppress(RuntimeError, WebSocketDisconnect):
                 await websocket.close()
+
+
+def scene_router(prefix: str, attr: str) -> APIRouter:
+    """The bridge's routes for the scene at ``app.state.<attr>`` under ``prefix`` (module docstring)."""
+    bridge = APIRouter(include_in_schema=False)
+
+    @bridge.get(prefix)
+    async def root() -> RedirectResponse:
+        return RedirectResponse(f"{prefix}/", status_code=307)
+
+    @bridge.get(f"{prefix}/{{path:path}}")
+    async def http(path: str, request: Request) -> StreamingResponse:
+        return await _relay_http(_viser_port(request.app, attr), path, request)
+
+    @bridge.websocket(prefix)
+    @bridge.websocket(f"{prefix}/")
+    @bridge.websocket(f"{prefix}/{{path:path}}")
+    async def ws(websocket: WebSocket, path: str = "") -> None:
+        await _relay_ws(_viser_port(websocket.app, attr), path, websocket)
+
+    return bridge
+
+
+router = APIRouter(include_in_schema=False)
+for _prefix, _attr in SCENES.items():
+    router.include_router(scene_router(_prefix, _attr))

@@ -1,15 +1,14 @@
 """SceneController: a viser server and a thread that draws the store into it at ``rate_hz``.
 
-What the scene shows (world ENU, z up, metres about our origin; see :mod:`backend.scene.frames`):
+What the scene shows (world ENU, z up, metres about our origin; see :mod:`backend.scene.frames`; the
+ground, the models and the tracks are drawn by :mod:`backend.scene.model`, shared with the flight review's
+scene, :mod:`backend.scene.review`):
 
-- ``/grid``: the ground plane (z = 0, 1 m cells, 10 m sections, unbounded, fading with distance from
-  the camera, so it is under the vehicle wherever it flies); ``/home``: a sphere and label at the
-  origin (our first GPS fix).
-- ``/vehicle``: our estimate - a body, a tail and two wings (boxes, drawn in body FRD) posed by our
-  attitude at our position. The wings (``/vehicle/wing_left``, ``/vehicle/wing_right``) beat about the
-  body x axis at the estimated wingbeat frequency when the store has one (amplitude
-  ``WING_AMPLITUDE_RAD``); without an estimate they stay level (no made-up animation). Hidden until our
-  attitude is aligned.
+- ``/grid``: the ground plane; ``/home``: a sphere and label at the origin (our first GPS fix).
+- ``/vehicle``: our estimate - the vehicle model posed by our attitude at our position. The wings
+  (``/vehicle/wing_left``, ``/vehicle/wing_right``) beat about the body x axis at the estimated wingbeat
+  frequency when the store has one (amplitude ``WING_AMPLITUDE_RAD``); without an estimate they stay level
+  (no made-up animation). Hidden until our attitude is aligned.
 - ``/ghost``: the vehicle's onboard attitude, a transparent copy of the model placed at OUR position so
   the two attitudes overlay (the cross-check at a glance). Hidden until an onboard attitude arrives.
 - ``/trajectory/{ours,onboard,gps}/{i}``: our and the onboard positions as polylines, raw GPS fixes as
@@ -17,11 +16,7 @@ What the scene shows (world ENU, z up, metres about our origin; see :mod:`backen
   ``CHUNK_POINTS``: full chunks are sent once and frozen; only the open (last) chunk is re-sent as it
   grows, so the whole path is never re-sent. A cleared store (new source) or a new vehicle resets them.
 - Camera follow (GUI checkbox "Follow vehicle", on by default): every client's camera looks at the
-  vehicle and moves with it. A client seen for the first time is placed ``CAMERA_OFFSET_ENU`` from the
-  vehicle; later ticks keep the viewing offset (camera position minus look-at point) the client last
-  reported, so a user's orbit or zoom stays. The camera is set absolutely each tick, never moved by a
-  delta: a client reports its camera late, and deltas added to a stale position would leave the camera
-  further and further behind a moving vehicle.
+  vehicle and moves with it, keeping the viewing offset a user chose (:class:`backend.scene.camera.CameraFollow`).
 
 Threading: viser's API may be called from any thread; this controller's state (cursor, chunks, phase)
 is touched only by its own thread, after ``start``.
@@ -39,7 +34,9 @@ from typing import Any
 import numpy as np
 import viser
 
-from backend.scene.frames import attitude_to_enu, ned_to_enu
+from backend.scene.camera import CameraFollow
+from backend.scene.frames import ned_to_enu
+from backend.scene.model import COLORS, VehicleModel, add_ghost, add_ground, add_track, add_vehicle
 from backend.store import TRAJECTORY_KINDS, StateStore
 
 log = logging.getLogger(__name__)
@@ -49,22 +46,6 @@ FloatArray = np.ndarray
 CHUNK_POINTS = 512  # trajectory points per scene node
 FETCH_LIMIT = 10_000  # trajectory rows read from the store per tick
 WING_AMPLITUDE_RAD = 0.6  # wing beat half-amplitude about the body x axis
-GRID_FADE_M = 150.0  # m from the camera where the (infinite) ground grid fades out
-WINGSPAN_M = 2.2  # the drawn model's span, wing tip to wing tip
-CAMERA_OFFSET_ENU = np.array([-4.5, -4.5, 3.0])  # m, a new client's camera from the vehicle (7.0 m away)
-
-COLORS: dict[str, tuple[int, int, int]] = {"ours": (230, 60, 40), "onboard": (40, 110, 230), "gps": (40, 180, 70)}
-BODY_COLOR, WING_COLOR = (90, 90, 100), (230, 140, 40)
-GHOST_COLOR, GHOST_OPACITY = COLORS["onboard"], 0.45  # the onboard attitude, in the onboard track's colour
-
-
-@dataclass
-class _Model:
-    """The handles of one drawn vehicle (our estimate or the onboard ghost)."""
-
-    root: viser.FrameHandle
-    wing_left: viser.FrameHandle
-    wing_right: viser.FrameHandle
 
 
 @dataclass
@@ -74,11 +55,6 @@ class _TrackNodes:
     frozen: list[Any] = field(default_factory=list)
     open_points: FloatArray = field(default_factory=lambda: np.empty((0, 3)))
     open_handle: Any = None
-
-
-def _wing_quaternion(angle: float) -> FloatArray:
-    """Rotation about body x by ``angle`` rad (scalar first)."""
-    return np.array([math.cos(angle / 2.0), math.sin(angle / 2.0), 0.0, 0.0])
 
 
 class SceneController:
@@ -91,16 +67,11 @@ class SceneController:
         self._store = store
         self._period = 1.0 / rate_hz
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        scene = self.server.scene
-        scene.set_up_direction("+z")
-        self.grid = scene.add_grid("/grid", plane="xy", cell_size=1.0, section_size=10.0, infinite_grid=True,
-                                   fade_distance=GRID_FADE_M)
-        self.home = scene.add_icosphere("/home", radius=0.15, color=(250, 200, 0))
-        scene.add_label("/home/label", "home", position=(0.0, 0.0, 0.3))
-        self.vehicle = self._add_model("/vehicle", BODY_COLOR, WING_COLOR, opacity=None)
-        self.ghost = self._add_model("/ghost", GHOST_COLOR, GHOST_COLOR, opacity=GHOST_OPACITY)
+        self.grid, self.home = add_ground(self.server)
+        self.vehicle: VehicleModel = add_vehicle(self.server)
+        self.ghost: VehicleModel = add_ghost(self.server)
         self.follow = self.server.gui.add_checkbox("Follow vehicle", initial_value=True)
-        self._placed: set[int] = set()  # client ids whose camera has been put behind the vehicle
+        self._cameras = CameraFollow(self.server)
         self._tracks = {kind: _TrackNodes() for kind in TRAJECTORY_KINDS}
         self._cursor = 0
         self._sysid: int | None = None
@@ -142,25 +113,6 @@ class SceneController:
         return self._tracks[kind].open_points.copy()
 
     # ------------------------------------------------------------------ drawing
-    def _add_model(self, name: str, body_color: tuple[int, int, int], wing_color: tuple[int, int, int],
-                   opacity: float | None) -> _Model:
-        """A flapping-wing vehicle in body FRD (m), ``WINGSPAN_M`` across: body along x, tail aft, wings hinged
-        at the body sides."""
-        scene = self.server.scene
-        root = scene.add_frame(name, show_axes=False, visible=False)
-        width = 0.14  # m, the body's square section
-        scene.add_box(f"{name}/body", body_color, (1.0, width, width), opacity=opacity)
-        scene.add_box(f"{name}/tail", body_color, (0.3, 0.6, 0.03), position=(-0.6, 0.0, 0.0), opacity=opacity)
-        wing_length = (WINGSPAN_M - width) / 2.0
-        wings = []
-        for side, sign in (("left", -1.0), ("right", 1.0)):
-            hinge = scene.add_frame(f"{name}/wing_{side}", show_axes=False,
-                                    position=(0.12, sign * width / 2.0, -0.05))
-            scene.add_box(f"{name}/wing_{side}/panel", wing_color, (0.4, wing_length, 0.02),
-                          position=(0.0, sign * wing_length / 2.0, 0.0), opacity=opacity)
-            wings.append(hinge)
-        return _Model(root, wings[0], wings[1])
-
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
@@ -180,7 +132,7 @@ class SceneController:
         self._pose(snap, dt)
         self._grow_trajectories()
         if self.follow.value and self.vehicle.root.visible:
-            self._follow(np.asarray(self.vehicle.root.position, dtype=np.float64))
+            self._cameras.follow(np.asarray(self.vehicle.root.position, dtype=np.float64))
 
     def _pose(self, snap: dict[str, Any], dt: float) -> None:
         ours = snap["ours"]
@@ -194,18 +146,10 @@ class SceneController:
         if ours is not None and ours["aligned"] and ours["q"] is not None and None not in ours["q"]:
             if ours["pos_ned"] is not None and None not in ours["pos_ned"]:
                 position = ned_to_enu(np.array(ours["pos_ned"]))
-            self._place(self.vehicle, np.array(ours["q"]), position, angle)
+            self.vehicle.place(np.array(ours["q"]), position, angle)
         att = snap["onboard"]["attitude"]
         if att is not None and None not in att["q"]:
-            self._place(self.ghost, np.array(att["q"]), position, angle)
-
-    def _place(self, model: _Model, q_ned_frd: FloatArray, position_enu: FloatArray, wing_angle: float) -> None:
-        with self.server.atomic():
-            model.root.wxyz = attitude_to_enu(q_ned_frd)
-            model.root.position = position_enu
-            model.wing_left.wxyz = _wing_quaternion(wing_angle)  # left wing (-y) up is -z: +angle
-            model.wing_right.wxyz = _wing_quaternion(-wing_angle)
-            model.root.visible = True
+            self.ghost.place(np.array(att["q"]), position, angle)
 
     def _grow_trajectories(self) -> None:
         traj = self._store.trajectory(self._cursor, FETCH_LIMIT)
@@ -239,28 +183,4 @@ class SceneController:
         track.open_handle = self._draw(kind, len(track.frozen), points)  # same name: replaces the node
 
     def _draw(self, kind: str, index: int, points: FloatArray) -> Any:
-        name = f"/trajectory/{kind}/{index}"
-        if kind == "gps":
-            return self.server.scene.add_point_cloud(name, points.astype(np.float32), COLORS[kind],
-                                                     point_size=0.15, precision="float32")
-        if points.shape[0] < 2:
-            segments = np.stack([points, points], axis=1)
-        else:
-            segments = np.stack([points[:-1], points[1:]], axis=1)
-        return self.server.scene.add_line_segments(name, segments.astype(np.float32), COLORS[kind],
-                                                   thickness=2.0, thickness_units="screen")
-
-    def _follow(self, target: FloatArray) -> None:
-        """Every client's camera looks at ``target`` (ENU m) from its viewing offset (module docstring)."""
-        clients = self.server.get_clients()
-        self._placed &= set(clients)  # forget clients that left
-        for client_id, client in clients.items():
-            camera = client.camera
-            if client_id in self._placed:
-                offset = np.asarray(camera.position) - np.asarray(camera.look_at)
-            else:
-                offset = CAMERA_OFFSET_ENU
-            with client.atomic():
-                camera.position = target + offset  # viser shifts look_at with the position ...
-                camera.look_at = target  # ... so the look-at point is set after it
-            self._placed.add(client_id)
+        return add_track(self.server, f"/trajectory/{kind}/{index}", kind, points, COLORS[kind])

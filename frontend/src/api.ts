@@ -5,7 +5,7 @@
 
 import type {
   CommandRecord, CommandRequest, Comparison, FieldProblem, Flight, FlightRun, RunJob, SettingsSchema, FlightChange, History, ImportJob, LogFile, ModeTable, ParamListing,
-  ParamSetRecord, Problem, ReplayChange, ReplayStatus, SeriesWindow,
+  ParamSetRecord, Problem, ReplayChange, ReplayStatus, ReviewSceneRequest, ReviewSceneState, SeriesWindow,
 } from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
@@ -172,3 +172,7 @@ export const listRuns = (id: number) => call<FlightRun[]>("GET", `/api/flights/$
 
 /** The metrics table of every run of flight ``id``. */
 export const compareRuns = (id: number) => call<Comparison>("GET", `/api/flights/${id}/compare`, "");
+
+/** Pose the review's 3D scene (PUT /api/review/scene, a change: the token): what it draws now. */
+export const poseReviewScene = (request: ReviewSceneRequest, token: string) =>
+  call<ReviewSceneState>("PUT", "/api/review/scene", token, request);

@@ -1,5 +1,6 @@
 // One flight's review (#/flights/<id>): its summary, the timeline with the flight's events marked and the
-// plots, the plots' cursors at the timeline's time; its re-estimation and the comparison of its runs.
+// plots, the plots' cursors and the 3D scene's pose at the timeline's time; its re-estimation and the
+// comparison of its runs.
 
 import { fetchFlight, problemText } from "./api";
 import { byId } from "./dom";
@@ -9,6 +10,7 @@ import { fixed } from "./format";
 import { Reestimate } from "./reestimate";
 import { ReviewMap } from "./reviewmap";
 import { ReviewPlots } from "./reviewplots";
+import { ReviewScene } from "./reviewscene";
 import { Timeline } from "./timeline";
 import type { Flight } from "./types";
 
@@ -19,15 +21,18 @@ export class FlightReview {
   private readonly error = byId("review-error");
   private readonly plots = new ReviewPlots((text) => this.showError(text));
   private readonly map = new ReviewMap(byId("review-map"), byId("review-map-note"));
+  private scene: ReviewScene | null = null; // (made in the constructor; the timeline calls back at once)
   private readonly timeline = new Timeline((t) => {
     this.plots.setCursor(t);
     this.map.setCursor(t);
+    this.scene?.setTime(t);
   });
   private readonly reestimate: Reestimate;
   private opened = 0; // the latest open(); an older one's answers are dropped
 
   constructor(token: () => string) {
     this.reestimate = new Reestimate(token);
+    this.scene = new ReviewScene(token);
     byId("review-zoom-reset").addEventListener("click", () => void this.plots.resetZoom());
   }
 
@@ -43,6 +48,7 @@ export class FlightReview {
     byId("review-modes").replaceChildren();
     this.plots.clear();
     this.map.close();
+    this.scene?.close();
     this.timeline.setRange(0, 0); // (stops playing)
     try {
       const flight = await fetchFlight(id);
@@ -53,7 +59,8 @@ export class FlightReview {
       const span = await this.plots.load(id);
       if (opened !== this.opened) return;
       if (span == null) throw new Error(`flight ${id} has no series to plot`);
-      this.timeline.setRange(span.t0, span.t1);
+      this.scene?.open(id);
+      this.timeline.setRange(span.t0, span.t1); // (the scene is posed at the start)
       markEvents(byId("review-events"), flight.events, span.t0, span.t1, (t) => this.timeline.seek(t));
       markModes(byId("review-modes"), flight.modes ?? [], span.t0, span.t1, (t) => this.timeline.seek(t));
       this.root.dataset.state = "ready";

@@ -106,3 +106,10 @@ export type SettingsSchema = Schemas["SettingsSchema"];
 export type FlightRun = Schemas["FlightRun"];
 /** GET /api/flights/{id}/compare: one row per run (backend/flights/library.py comparison_row). */
 export type Comparison = Schemas["Comparison"];
+
+/** PUT /api/review/scene: the flight run to show at ``t`` (s, log time), coloured by ``color_by``. */
+export type ReviewSceneRequest = Schemas["ReviewSceneRequest"];
+/** What the review's 3D scene colours its tracks by (backend/scene/review.py). */
+export type ReviewColorBy = NonNullable<ReviewSceneRequest["color_by"]>;
+/** GET / PUT /api/review/scene: what the review's 3D scene (/viser-review/) shows and the pose it drew. */
+export type ReviewSceneState = Schemas["ReviewSceneState"];

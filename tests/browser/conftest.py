@@ -67,18 +67,28 @@ def browser() -> Iterator[object]:
 
 
 SCENE_STUB = "<!doctype html><title>scene left out</title><p>the 3D scene is left out of this test</p>"
+SCENES = r"viser(-review)?"
+"""The scenes' URL prefixes (a regular expression): the live scene's ``viser``, the review's ``viser-review``."""
+
+
+def stub_scene(page: object, prefix: str) -> None:
+    """Answer the pages under ``/<prefix>/`` (a regular expression, e.g. ``viser``: the live scene only) with
+    ``SCENE_STUB``."""
+    page.route(re.compile(rf".*/{prefix}(/.*)?$"),  # type: ignore[attr-defined]
+               lambda route: route.fulfill(status=200, content_type="text/html", body=SCENE_STUB))
 
 
 @pytest.fixture
 def page(browser: object, request: pytest.FixtureRequest) -> Iterator[object]:
-    """A fresh page. Unless the test is marked ``scene``, /viser/ is answered by a stub: viser draws by
-    software WebGL here (SwiftShader), on the same renderer thread as the dashboard (same origin), and on a
-    loaded 2-core machine that starves the page of the tests of its panels for tens of seconds."""
+    """A fresh page. Unless the test is marked ``scene``, the 3D scenes (/viser/ the live one, /viser-review/
+    the flight review's) are answered by a stub: viser draws by software WebGL here (SwiftShader), on the
+    same renderer thread as the dashboard (same origin), and on a loaded 2-core machine that starves the page
+    of the tests of its panels for tens of seconds. A ``scene`` test may stub the one it does not need with
+    :func:`stub_scene`."""
     context = browser.new_context(viewport={"width": 1280, "height": 1400})  # type: ignore[attr-defined]
     pg = context.new_page()
     if request.node.get_closest_marker("scene") is None:
-        pg.route(re.compile(r".*/viser(/.*)?$"),
-                 lambda route: route.fulfill(status=200, content_type="text/html", body=SCENE_STUB))
+        stub_scene(pg, SCENES)
     try:
         yield pg
     finally:

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from backend.scene.controller import WING_COLOR
+from backend.scene.model import WING_COLOR
 from tests.browser.conftest import ARTIFACTS, DemoServer
 from tests.browser.test_dashboard import element_picture, pixels
 

@@ -802,6 +802,30 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/review/scene": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Review Scene State
+         * @description What the review scene shows now (flight_id and pose null until a flight is shown).
+         */
+        get: operations["review_scene_state_api_review_scene_get"];
+        /**
+         * Pose Review Scene
+         * @description Show flight ``flight_id``'s run ``run`` coloured by ``color_by``, posed at ``t``; what is drawn now.
+         */
+        put: operations["pose_review_scene_api_review_scene_put"];
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
 }
 export type webhooks = Record<string, never>;
 export interface components {
@@ -2269,6 +2293,164 @@ export interface components {
             callback_errors: number;
             /** Error */
             error: string | null;
+        };
+        /** ReviewLegendEntry */
+        ReviewLegendEntry: {
+            /** Label */
+            label: string;
+            /**
+             * Color
+             * @description "#rrggbb"
+             */
+            color: string;
+        };
+        /**
+         * ReviewScenePose
+         * @description The pose drawn: the states sample at or before the time asked for (backend/scene/review.py).
+         */
+        ReviewScenePose: {
+            /**
+             * T Requested
+             * @description s, log time, as asked
+             */
+            t_requested: number;
+            /**
+             * T
+             * @description s, log time of the sample drawn
+             */
+            t: number;
+            /**
+             * Index
+             * @description the sample's row in the run's states table
+             */
+            index: number;
+            /**
+             * Q
+             * @description our attitude, body FRD -> NED, w x y z; null before alignment (the vehicle is hidden)
+             */
+            q: number[] | null;
+            /**
+             * Q Onboard
+             * @description the onboard attitude (the ghost), w x y z; null: none
+             */
+            q_onboard: number[] | null;
+            /**
+             * Position Ned
+             * @description our position, NED m about the first GPS fix; null: unknown
+             */
+            position_ned: number[] | null;
+            /**
+             * Position Enu
+             * @description where the vehicle and the ghost are drawn, the scene's ENU m (the origin while our position is unknown)
+             */
+            position_enu: number[];
+            /** Position Known */
+            position_known: boolean;
+            /**
+             * Attitude Error Deg
+             * @description angle between ours and onboard, deg
+             */
+            attitude_error_deg: number | null;
+            /**
+             * Mode
+             * @description the flight mode at the sample; null: none known
+             */
+            mode: string | null;
+        };
+        /**
+         * ReviewSceneRequest
+         * @description PUT /api/review/scene: the flight run to show, the cursor time and the colouring.
+         */
+        ReviewSceneRequest: {
+            /**
+             * Flight Id
+             * @description a flight of the library
+             */
+            flight_id: number;
+            /**
+             * Run
+             * @description its run (0: the import's analysis)
+             * @default 0
+             */
+            run?: number;
+            /**
+             * T
+             * @description s of log time in [t_start, t_end] (409 outside); null: the flight's start
+             */
+            t?: number | null;
+            /**
+             * Color By
+             * @default mode
+             * @enum {string}
+             */
+            color_by?: "mode" | "error" | "track";
+        };
+        /**
+         * ReviewSceneState
+         * @description GET / PUT /api/review/scene: what the review's 3D scene (/viser-review/) shows; flight_id null and pose
+         *     null until a flight is shown.
+         */
+        ReviewSceneState: {
+            /** Flight Id */
+            flight_id: number | null;
+            /** Run */
+            run: number | null;
+            /**
+             * Color By
+             * @enum {string}
+             */
+            color_by: "mode" | "error" | "track";
+            /**
+             * T Start
+             * @description s, log time of the run's first states sample
+             */
+            t_start: number | null;
+            /**
+             * T End
+             * @description s, log time of its last
+             */
+            t_end: number | null;
+            /**
+             * Has Gps
+             * @description a GPS track is drawn
+             */
+            has_gps: boolean;
+            /**
+             * Gps Note
+             * @description why no GPS track is drawn (null when one is)
+             */
+            gps_note: string | null;
+            tracks: components["schemas"]["ReviewTrackPoints"];
+            /** Legend Title */
+            legend_title: string;
+            /**
+             * Legend
+             * @description the colours drawn, in order
+             */
+            legend: components["schemas"]["ReviewLegendEntry"][];
+            pose: components["schemas"]["ReviewScenePose"] | null;
+            /**
+             * Poses
+             * @description poses drawn since the server started (counts every PUT that drew)
+             */
+            poses: number;
+            /**
+             * Scene
+             * @description the scene's page, bridged by the station
+             */
+            scene: string;
+        };
+        /**
+         * ReviewTrackPoints
+         * @description Points drawn per track (0: not drawn; each at most backend.scene.review.MAX_TRACK_POINTS).
+         */
+        ReviewTrackPoints: {
+            /** Ours */
+            ours: number;
+            /** Onboard */
+            onboard: number;
+            /** Gps */
+            gps: number;
         };
         /**
          * RunRequest
@@ -5531,6 +5713,140 @@ export interface operations {
                 };
             };
             /** @description the flight library could not be opened */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    review_scene_state_api_review_scene_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReviewSceneState"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no flight library, or the review scene is not running */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    pose_review_scene_api_review_scene_put: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["ReviewSceneRequest"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReviewSceneState"];
+                };
+            };
+            /** @description a body that cannot be read (FastAPI: "There was an error parsing the body") */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no such flight or run (or the run failed) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description t is outside the flight run's states */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no flight library, or the review scene is not running */
             503: {
                 headers: {
                     [name: string]: unknown;

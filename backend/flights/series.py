@@ -163,13 +163,20 @@ class _LazyColumns(Mapping):
     """A series' columns on the states' time base, each group read and derived when first asked for and then
     kept (a one-hour 200 Hz flight's ~35 columns are 200 MB; a plot asks for a few). Thread-safe."""
 
-    def __init__(self, names: Sequence[str], load: Callable[[str], dict[str, FloatArray]],
+    def __init__(self, names: Sequence[str], load: Callable[[Sequence[str]], dict[str, FloatArray]],
                  group_of: dict[str, str]) -> None:
         self._names = tuple(names)
         self._known = set(self._names)
-        self._load, self._group_of = load, group_of
+        self._load, self._group_of = load, group_of  # load(groups) -> their columns, read together
         self._kept: dict[str, FloatArray] = {}
         self._lock = threading.Lock()
+
+    def prefetch(self, names: Sequence[str]) -> None:
+        """Read and derive the groups of ``names`` not yet kept, in one read of each table."""
+        with self._lock:
+            groups = list(dict.fromkeys(self._group_of[n] for n in names if n in self._known and n not in self._kept))
+            if groups:
+                self._kept.update(self._load(groups))
 
     def __getitem__(self, name: str) -> FloatArray:
         if name not in self._known:
@@ -178,7 +185,7 @@ class _LazyColumns(Mapping):
             return kept
         with self._lock:
             if name not in self._kept:
-                self._kept.update(self._load(self._group_of[name]))
+                self._kept.update(self._load([self._group_of[name]]))
             return self._kept[name]
 
     def __contains__(self, name: object) -> bool:
@@ -271,12 +278,19 @@ class FlightSeries:
         group_of.update({n: "truth" for n in TRUTH_NAMES if "truth" in lazy})
         group_of.update({n: "wingbeat" for n in WINGBEAT_NAMES if "wingbeat" in lazy})
 
-        def load_group(group: str) -> dict[str, FloatArray]:
-            if group in lazy:
-                return lazy[group]()
-            return _derive_group(group, _read(states_parquet, STATE_GROUPS[group][1]))
+        def load_groups(groups: Sequence[str]) -> dict[str, FloatArray]:
+            out: dict[str, FloatArray] = {}
+            for group in groups:
+                if group in lazy:
+                    out.update(lazy[group]())
+            states = [g for g in groups if g not in lazy]
+            if states:  # (one read of the states columns they need)
+                table = _read(states_parquet, list(dict.fromkeys(c for g in states for c in STATE_GROUPS[g][1])))
+                for group in states:
+                    out.update(_derive_group(group, table))
+            return out
 
-        columns = _LazyColumns(names, load_group, group_of)
+        columns = _LazyColumns(names, load_groups, group_of)
         if "gps" in present:
             gps = _read(folder / "gps.parquet")
             bases["gps"] = (np.asarray(gps["t"], dtype=float),
@@ -312,6 +326,8 @@ class FlightSeries:
         unknown = [n for n in names if self.base_of(n) is None and n not in self.absent]
         if unknown:
             raise ValueError(f"unknown series {', '.join(unknown)}; known: {', '.join(self.names)}")
+        if isinstance(self.columns, _LazyColumns):
+            self.columns.prefetch(names)
         if not 1 <= width <= MAX_WIDTH:
             raise ValueError(f"width must be 1..{MAX_WIDTH} buckets, got {width}")
         lo = float(self.t[0]) if t0 is None else float(t0)

@@ -3,13 +3,16 @@ response schemas, headers, schema-valid requests accepted and schema-violating o
 methods, authentication, use after free, stateful links) over ~1,500 generated requests (the coverage phase's
 boundary and mutation cases, then a few per operation fuzzed, then stateful chains) to a running demo
 (``wingbeat demo``: commands, parameter sets and uploads reach its simulated vehicle only), with the API
-token as ``Authorization: Bearer``. No failure may be found.
+token as ``Authorization: Bearer``. No failure may be found. A frame of its WebSocket, which no route answers,
+is checked against the document's ``TelemetryFrame`` first.
 
 ``POST /api/links`` is left out: a generated link URL names any host, and the station would send MAVLink to
 it (the document's pattern of link URLs is checked against the parser in test_link_spec_pattern below)."""
 
 from __future__ import annotations
 
+import asyncio
+import json
 import os
 import re
 import subprocess
@@ -20,10 +23,13 @@ from importlib.util import find_spec
 from pathlib import Path
 
 import pytest
+import websockets
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from backend.api.schemas import TelemetryFrame
 from backend.link.spec import LINK_URL_PATTERN, LinkSpecError, mavlink, parse_link
+from tests import servers
 from tests.backend.test_replay import write_tlog
 from tests.servers import ARTIFACTS, DemoServer, free_tcp_port
 
@@ -49,10 +55,22 @@ def small_log(path: Path) -> Path:
     return path
 
 
+async def first_frame_with_a_vehicle(url: str, timeout: float = 60.0) -> dict:
+    """The first /ws/telemetry frame of the demo that holds its vehicle (and so its link's whole health)."""
+    async with websockets.connect(f"ws{url.removeprefix('http')}/ws/telemetry", open_timeout=30) as ws:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            frame = json.loads(await asyncio.wait_for(ws.recv(), timeout))
+            if frame["vehicle"] is not None and frame["link"] is not None:
+                return frame
+    raise AssertionError(f"no frame with a vehicle within {timeout} s")
+
+
 @pytest.mark.skipif(find_spec("schemathesis") is None, reason="schemathesis is not installed (the dev extra)")
-def test_the_running_demo_conforms_to_its_api_document(tmp_path):
+def test_the_running_demo_conforms_to_its_api_document(tmp_path, monkeypatch):
     cli = Path(sys.executable).with_name("schemathesis")
     assert cli.exists(), f"no schemathesis command beside {sys.executable}"
+    monkeypatch.setattr(servers, "SERVER_START_TIMEOUT_S", 600.0)  # the first demo of a run compiles the estimators
     server = DemoServer(free_tcp_port())
     server.env = {"WINGBEAT_TOKEN": TOKEN, "WINGBEAT_DATA_DIR": str(tmp_path / "data"),
                   "WINGBEAT_LOG_DIR": str(tmp_path / "logs")}
@@ -69,6 +87,8 @@ def test_the_running_demo_conforms_to_its_api_document(tmp_path):
     try:
         with urllib.request.urlopen(f"{server.url}/openapi.json", timeout=120) as answer:  # made once, then kept
             assert answer.status == 200  # (schemathesis gives its first load 10 s; a loaded machine needs more)
+        frame = asyncio.run(first_frame_with_a_vehicle(server.url))
+        TelemetryFrame.model_validate(frame)  # the WebSocket's frames are the document's TelemetryFrame too
         done = subprocess.run(command, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, env=env,
                               cwd=tmp_path)
     finally:

@@ -39,6 +39,7 @@ from backend.link.spec import mavlink
 from backend.sim import simulate
 from backend.sim.vehicle import MODE_NUMBERS, SimVehicle, VehicleSettings
 from backend.store import StateStore
+from backend.warmup import warm_up
 from tests.backend.test_replay import write_tlog
 from tests.waiting import wait_until
 
@@ -155,6 +156,7 @@ def rig(flight, commands: CommandSettings = FAST, start_at: float = 0.0, speed: 
     """The simulated vehicle (fast-forwarded to ``start_at`` s) -> [a lossy relay] -> a LiveLink whose
     records go through the server's Ingest into a store, with a command and a parameter service fed by that
     ingest (``first_only`` False: the relay drops every packet its rules match)."""
+    warm_up()  # as the server does: a kernel compiled in the link's thread would stall it (a fresh clone's cache)
     store = StateStore(60.0, 10.0)
     ingest = Ingest(store, history_rate_hz=10.0, trajectory_rate_hz=2.0)
     link = LiveLink("udpin:127.0.0.1:0", ingest.on_record, LiveLinkSettings(rates=RATES, lost_after=lost_after))

@@ -17,6 +17,7 @@ from backend.app import create_app
 from backend.config import Settings
 from backend.flights.library import FlightLibrary, FlightNotFound, RunNotFound
 from backend.flights.settings_schema import SettingsError, settings_from, settings_schema
+from backend.link.log_process import read_log_isolated
 from estimators.pipeline import PipelineSettings
 from tests.backend.test_library import write_sim_tlog
 from tests.waiting import wait_until
@@ -232,14 +233,21 @@ def test_a_run_is_deleted_and_the_runs_of_a_deleted_flight_are_404(client, runs,
 
 
 def test_a_library_re_run_maps_the_stored_log(tmp_path):
-    """Timing of a re-run of the simulated flight, by the library itself (printed: run with -s). Neither run
-    reads the log: both map the decoded samples stored at import (backend/flights/stored_log.py)."""
-    library = FlightLibrary(tmp_path / "data")
+    """Neither re-run reads the log: both map the decoded samples stored at import
+    (backend/flights/stored_log.py); their timing is printed (run with -s; speed is make bench's)."""
+    reads: list[Path] = []
+
+    def counting_reader(path, progress, stop):
+        reads.append(Path(path))
+        return read_log_isolated(path, progress, stop)
+
+    library = FlightLibrary(tmp_path / "data", reader=counting_reader)
     fid = library.import_file(write_sim_tlog(tmp_path / "circuit.tlog")).flight.id
+    assert len(reads) == 1  # the import's
     first = library.add_run(fid, {"attitude": {"kp": 2.0}})
     again = library.add_run(fid, {"attitude": {"kp": 2.0}})
     assert first.state == again.state == "done"
-    assert max(first.metrics["run_timing_s"]["read"], again.metrics["run_timing_s"]["read"]) < 0.5
+    assert len(reads) == 1, f"a re-run read the log again: {reads}"
     # the same settings, the same run (to 1e-6: without a declination in the log, the World Magnetic Model's is
     # taken dated now, and it drifts by ~1e-10 rad between two runs seconds apart)
     assert again.metrics["vs_truth"]["attitude_deg"] == pytest.approx(first.metrics["vs_truth"]["attitude_deg"],

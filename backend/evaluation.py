@@ -10,7 +10,9 @@ and compare with the simulator's truth:
   the true body attitude, from ``SETTLE_TIME`` after the first estimate, or for a flight that starts
   in the air from ``IN_FLIGHT_SETTLE`` after the launch (the gyro bias has to be learned in flight);
 * gyro bias: the largest per-axis error of the calibrated-and-estimated bias against the truth (deg/s)
-  at ``BIAS_TIMES`` after the launch, and its maximum from ``BIAS_DEADLINE`` on;
+  at ``BIAS_TIMES`` after the launch (issue 9's bar: < 0.05 deg/s at ``BIAS_DEADLINE``), each body axis's
+  error there, and the largest from ``BIAS_DEADLINE`` on (the simulated gyro's bias random walk keeps that
+  one above 0.05 deg/s even for an ideal filter fed these references: README, "handlaunch");
 * position: horizontal and vertical RMS error (m) against the system centroid (what the estimator must
   estimate: ESTIMATORS.md section 3), in the truth's NED frame;
 * the periodic-equivalent correction: the vertical RMS of the same run with the correction off, and the
@@ -70,6 +72,7 @@ class Evaluation:
     scored_from: float  # s, the first time scored
     bias_error: tuple[tuple[float, float], ...]  # (s after the launch, largest per-axis error deg/s)
     bias_error_after_deadline: float  # deg/s, the largest per-axis error from BIAS_DEADLINE on
+    bias_axis_error: tuple[float, float, float] | None  # deg/s, body x, y, z error (estimate - truth) at BIAS_DEADLINE
     bias_converged_at: float | None  # s after the launch the bias was first reported converged
     horizontal_rms: float
     vertical_rms: float
@@ -189,8 +192,12 @@ def evaluate(flight: SimResult) -> Evaluation:
     _, plain_position, plain_velocity, _ = _errors(flight, plain)
 
     launch = flight.truth.launch_t if flight.truth.launch_t is not None else float(track.t[0])
-    worst = np.degrees(np.max(np.abs(bias_errors(flight, track, cal)), axis=1))
+    axes = np.degrees(bias_errors(flight, track, cal))
+    worst = np.max(np.abs(axes), axis=1)
     since = track.t - launch
+    at_deadline = None
+    if since[-1] >= BIAS_DEADLINE:
+        at_deadline = tuple(float(x) for x in axes[np.searchsorted(since, BIAS_DEADLINE)])
     bias_error = tuple((float(s), float(worst[np.searchsorted(since, s)])) for s in BIAS_TIMES
                        if s <= since[-1])
     late = since >= BIAS_DEADLINE
@@ -212,6 +219,7 @@ def evaluate(flight: SimResult) -> Evaluation:
         inclination_rms=_rms(np.degrees(broad["inclination"])), heading_rms=_rms(np.degrees(broad["heading"])),
         scored_from=_scored_from(flight, track), bias_error=bias_error,
         bias_error_after_deadline=float(np.max(worst[late])) if late.any() else float("nan"),
+        bias_axis_error=at_deadline,
         bias_converged_at=float(converged[0]) if converged.size else None,
         horizontal_rms=_rms(np.hypot(position[mask, 0], position[mask, 1])),
         vertical_rms=_rms(position[mask, 2]), vertical_rms_without_periodic=_rms(plain_position[mask, 2]),
@@ -246,9 +254,11 @@ def format_report(ev: Evaluation) -> str:
         rows.append(("baro fault -> GPS height after", f"{ev.switch_delay:.2f} s", "<= 1.0 s"))
         rows.append(("max vertical error during the fault", f"{ev.fault_vertical_max:.2f} m", "<= 1.5 m"))
     for after, error in ev.bias_error:
-        rows.append((f"gyro bias error {after:.0f} s after launch", f"{error:.3f} deg/s", ""))
-    rows.append((f"  largest from {BIAS_DEADLINE:.0f} s on", f"{ev.bias_error_after_deadline:.3f} deg/s",
-                 "< 0.05 deg/s"))
+        rows.append((f"gyro bias error {after:.0f} s after launch", f"{error:.3f} deg/s",
+                     "< 0.05 deg/s" if after == BIAS_DEADLINE else ""))
+        if after == BIAS_DEADLINE and ev.bias_axis_error is not None:
+            rows.append(("  body x / y / z, deg/s", " ".join(f"{e:+.3f}" for e in ev.bias_axis_error), ""))
+    rows.append((f"  largest from {BIAS_DEADLINE:.0f} s on", f"{ev.bias_error_after_deadline:.3f} deg/s", ""))
     at = ev.bias_converged_at
     rows.append(("  reported converged", "never" if at is None else
                  f"{abs(at):.0f} s {'after' if at >= 0.0 else 'before'} launch", ""))

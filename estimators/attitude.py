@@ -57,28 +57,48 @@ Robustness options, each a separate setting of :class:`AttitudeSettings` (all of
   flown through a GPS dropout would otherwise lean the estimate by the turn's bank.
 * ``motion_bias`` - the gyro bias b (body, rad/s) is learned in flight by a small Kalman filter (VQF's
   in-motion bias estimation, Laidig and Seel 2023) fed by the correction signal. With the bias error
-  beta = b_true - b applied to the gyro, the misalignment the corrections see is linear in it:
-  m = -e = L[R beta], where L is the loop itself - the drift R beta dt enters the true misalignment,
-  the NED reference takes it up by its low-pass steps (``accel_tau``, or once per GPS interval), and
-  the proportional correction removes Kp m dt (Kp_mag for the heading, which is measured directly).
-  The kernel runs a copy of that loop (state ``_S_LW``.. ``_S_LBD``) driven by R's columns and by R b,
-  step for step with the same gains and the same gating, so that y = m + L[R b] = L[R] b_true for a
-  constant bias whatever b did meanwhile: the measurement does not depend on the estimate and the
-  gain can be large while P is (no loop to destabilise, unlike a faster Mahony integral). Scalar
-  updates per used channel (north and east tilt when the gravity correction was applied, down when the
-  heading was): K = P h / (h P h + w), w = noise_density^2 / dt (``bias_tilt_noise``; for the heading
-  from ``bias_heading_noise_clean`` for a field like the learned reference to ``bias_heading_noise`` for
-  one at the rejection bounds, :func:`_heading_noise`); P grows by ``bias_walk^2 dt`` up to
-  ``bias_sigma_init^2``. The first ``bias_settle_time`` s after a start, a re-anchor or a transient are
-  not fed: an alignment error's own decay, or the gyro integrated across a gap, is not in the model. A
-  transient (:func:`_is_transient`) is a correction faster than ``bias_max_rate``, unless steady - an
-  unlearned bias is corrected steadily at its own rate - and then one faster than that plus
-  ``bias_transient_sigmas`` times the largest bias 1-sigma; or a sample interval above
-  ``bias_gap_ratio`` times the typical one (samples a link lost, :func:`_is_gap`). A re-anchor
-  restarts the loop copy, a yaw set from the GPS course its heading part. Roll and pitch
-  bias are observable from gravity, the heading axis from the compass or the GPS course; without one
-  the vertical bias keeps its uncertainty. The bias, its 1-sigma and ``bias_converged`` (every 1-sigma
-  below ``bias_converged_sigma``) are published (:attr:`AttitudeFilter.gyro_bias_sigma`,
+  beta = b_true - b applied to the gyro, a misalignment from the references is linear in it, m = L[R beta],
+  where L is a correction loop - the drift R beta dt enters the true misalignment, the NED reference takes
+  it up by its low-pass steps (``accel_tau``, or once per GPS interval), and a proportional correction
+  removes k m dt. The filter does not measure through our own loop (gains kp, kp_mag) but through a loop
+  of its own, gains ``bias_loop_gain`` (tilt) and ``bias_loop_gain_mag`` (heading): a second estimate that
+  differs from ours by the small NED angle d (state ``_S_VD``), which takes up our correction and its own,
+  d += (kp m - k_v (m + d)) dt, so that its misalignment is m_v = m + d. The kernel runs a model of that
+  loop (state ``_S_LW``.. ``_S_LBD``) driven by R's columns and by R b, step for step with the same gains
+  and gating, so that y = m_v + L[R b] = L[R] b_true for a constant bias whatever b did meanwhile: the
+  measurement does not depend on the estimate, nor on our gains. Why a loop of its own: a loop's
+  correction takes up the reference's noise below its gain, so the measured misalignment holds the noise
+  high-passed at that gain, and the filter, which takes its noise as white, is right about it only near
+  the loop's bandwidth. Our kp (1/s) is 10-100 times the bandwidth the bias needs (its random walk against
+  the references' slow errors: 0.01-0.1 Hz): through it the filter's own steady 1-sigma was 0.055 deg/s;
+  through a 0.2/s loop the hand launch's bias error at 120 s is 0.012-0.040 deg/s (was up to 0.064), close
+  to a linear filter fed ideal angle measurements with the same reference errors (README). Before the
+  filter feeds (a start, a re-anchor, a transient) its loop runs at kp, so it forgets the start as fast as
+  ours does; until the bias is converged its gains are raised in proportion to the largest bias 1-sigma
+  over ``bias_converged_sigma`` (up to kp), so that the loop stays near the reference while a large bias
+  is learned (a linear model of a loop 10 deg off mis-states its rows: 2.5 deg/s unlearned overshot by 0.7
+  deg/s through a 0.2/s loop). Scalar updates per used channel (north and east tilt when the gravity
+  correction was applied, down when the heading was): K = P h / (h P h + w), w = noise_density^2 / dt
+  (``bias_tilt_noise``; for the heading from ``bias_heading_noise_clean`` for a field like the learned
+  reference to ``bias_heading_noise`` for one at the rejection bounds, :func:`_heading_noise`); P grows by
+  ``bias_walk^2 dt`` up to ``bias_sigma_init^2``. Without any heading reference (no field, no course) the
+  tilt updates leave the body-z bias alone: the heading error then grows without bound, and with it the
+  error of a GPS-compensated tilt reference (heading error x acceleration / g), which the model does not
+  hold (in a compass-less circling test the vertical bias ran away, and the tilt with it). The first
+  ``bias_settle_time`` s after a start, a re-anchor, a tilt transient, a gap or a typical sample interval
+  above ``bias_max_dt`` are not fed: an alignment error's own decay, the gyro integrated across a gap, or
+  a rate sampled at 10 Hz or less (telemetry) and integrated, which misses the vehicle's own rate changes,
+  is not in the model (a 4 Hz QuadPlane tlog learned 2-8 deg/s of false bias, and both 10 Hz ArduPlane
+  SITL tlogs scored worse with the bias learned than without). A transient (:func:`_is_transient`) is a
+  correction faster than ``bias_max_rate``, unless steady - an unlearned bias is corrected steadily at its
+  own rate - and then one faster than that plus ``bias_transient_sigmas`` times the largest bias 1-sigma;
+  a heading transient (a field pulse that the norm and dip test let through: 30 deg of heading for a few
+  samples) stops only its own samples, which neither feed the filter nor correct its loop. A gap is a
+  sample interval above ``bias_gap_ratio`` times the typical one (samples a link lost, :func:`_is_gap`). A
+  re-anchor restarts the loop model, a yaw set from the GPS course its heading part. Roll and pitch bias
+  are observable from gravity, the heading axis from the compass or the GPS course; without one the
+  vertical bias keeps its uncertainty. The bias, its 1-sigma and ``bias_converged`` (every 1-sigma below
+  ``bias_converged_sigma``) are published (:attr:`AttitudeFilter.gyro_bias_sigma`,
   :func:`track_attitude`).
 
 Input convention: ``accel`` is specific force f = a - g in m/s^2 (it points up at rest: a level FRD
@@ -152,18 +172,23 @@ class AttitudeSettings:
     motion_bias: bool = True  # learn the gyro bias in motion: a Kalman filter fed by the correction signal
     bias_sigma_init: float = np.radians(1.0)  # initial 1-sigma of each bias component, rad/s
     bias_walk: float = np.radians(0.01)  # bias random walk, rad/s/sqrt(s) (VQF: 0.1 deg/s per 100 s)
-    bias_tilt_noise: float = 0.005  # noise density of the measured tilt error, rad sqrt(s)
+    bias_tilt_noise: float = 0.008  # noise density of the measured tilt error, rad sqrt(s)
     bias_heading_noise: float = 0.15  # noise density of the measured heading error, rad sqrt(s), from a field
     # at the rejection bounds (norm, dip), without field rejection, or from the GPS course
-    bias_heading_noise_clean: float = 0.005  # ... from a field just like the reference (in between: linear)
-    bias_settle_time: float = 5.0  # s after a start, re-anchor or transient before the correction feeds
-    # the bias
+    bias_heading_noise_clean: float = 0.008  # ... from a field just like the reference (in between: quadratic)
+    bias_settle_time: float = 5.0  # s after a start, re-anchor, tilt transient or gap before the correction
+    # feeds the bias
     bias_max_rate: float = np.radians(2.0)  # rad/s: a correction (gain x error) above this is a transient,
     # unless steady (its 1 s mean held half this for bias_settle_time); then only above this plus
     bias_transient_sigmas: float = 3.0  # this many of the largest bias 1-sigma (a steady correction within
     # that is a bias not yet learned: 2-3 deg/s after a hand launch must feed the filter, not block it)
     bias_gap_ratio: float = 3.0  # a sample interval above this many times the typical one (a lost stretch
     # of a link) is a transient too: the gyro integrated across it misses the wingbeat's rates
+    bias_loop_gain: float = 0.2  # 1/s, tilt gain of the loop the bias filter measures through (not ours: kp);
+    # raised in proportion to the largest bias 1-sigma over bias_converged_sigma, up to kp, until converged
+    bias_loop_gain_mag: float = 0.2  # 1/s, its heading gain (not ours: kp_mag), raised likewise
+    bias_max_dt: float = 0.05  # s: with the typical sample interval above this (telemetry, 10 Hz or less) nothing
+    # feeds the bias in motion: a rate sampled that seldom, integrated, misses the vehicle's own rate changes
     bias_converged_sigma: float = np.radians(0.1)  # every bias 1-sigma below this: converged, rad/s
 
     def __post_init__(self) -> None:
@@ -207,7 +232,8 @@ _P_REST, _P_RGYR, _P_RACC, _P_RMINT, _P_RTAU = 17, 18, 19, 20, 21
 _P_GPSV, _P_GPST, _P_RVEL, _P_GPSD, _P_GHDG, _P_GHDGV = 22, 23, 24, 25, 26, 27
 _P_RSIG, _P_MB, _P_BP0, _P_BWALK, _P_BNH, _P_BND, _P_BSET, _P_BCONV = 28, 29, 30, 31, 32, 33, 34, 35
 _P_GPSHOLD, _P_BMAXR, _P_ANCHORTOL, _P_ANCHORW, _P_BTRS, _P_BGAP, _P_BNDC = 36, 37, 38, 39, 40, 41, 42
-_N_PARAMS = _P_BNDC + 1
+_P_BKV, _P_BKVM, _P_BMAXDT = 43, 44, 45
+_N_PARAMS = _P_BMAXDT + 1
 
 # state vector indices
 _S_Q = 0  # 0..3 quaternion body -> NED
@@ -245,7 +271,8 @@ _S_BHI = 70  # time the mean correction has held half bias_max_rate without a br
 _S_DTLP = 71  # typical sample interval (mean over about 1 / _DT_WEIGHT samples), s; 0 until the first step
 _S_MDIST = 72  # the last accepted field's departure from the reference, fraction of the rejection bounds
 _S_CLP = 73  # 73..75 mean correction rate over _CORRECTION_TAU, NED (tilt n, e; heading d), rad/s
-_N_STATE = _S_CLP + 3
+_S_VD = 76  # 76..78 bias loop: its estimate's misalignment from ours, NED (tilt n, e; heading d), rad
+_N_STATE = _S_VD + 3
 
 _CORRECTION_TAU = 1.0  # s, time constant of the mean correction the transient guard tests
 _DT_WEIGHT = 0.01  # weight of each sample in the typical interval the bias filter's gap test compares with
@@ -272,6 +299,7 @@ def _params(s: AttitudeSettings) -> FloatArray:
     p[_P_BSET], p[_P_BCONV], p[_P_GPSHOLD] = s.bias_settle_time, s.bias_converged_sigma, s.gps_coast_time
     p[_P_BMAXR], p[_P_ANCHORTOL], p[_P_ANCHORW] = s.bias_max_rate, s.reanchor_accel_tolerance, s.reanchor_max_rate
     p[_P_BTRS], p[_P_BGAP], p[_P_BNDC] = s.bias_transient_sigmas, s.bias_gap_ratio, s.bias_heading_noise_clean
+    p[_P_BKV], p[_P_BKVM], p[_P_BMAXDT] = s.bias_loop_gain, s.bias_loop_gain_mag, s.bias_max_dt
     return p
 
 
@@ -384,8 +412,9 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
     ``mn, me`` the measured tilt misalignment (rad, NED, the reference's), ``md`` the measured
     heading misalignment (rad, about NED down), both minus the unweighted errors e of this step;
     ``kp``, ``kpm`` the gains their corrections were applied with this step (1/s; 0: not applied, and
-    then not measured); ``r..`` R(q) body -> NED at the step's start. The loop model L (the module
-    docstring) is advanced by this step's correction and drift after the update.
+    then not measured); ``r..`` R(q) body -> NED at the step's start. The filter's own loop (its
+    misalignment ``m + d``) and its model L (the module docstring) are advanced by this step's corrections
+    and drift after the update.
     """
     tilt_used, heading_used = kp > 0.0, kpm > 0.0
     walk = p[_P_BWALK] * p[_P_BWALK] * dt
@@ -393,35 +422,58 @@ def _bias_step(s: FloatArray, p: FloatArray, dt: float, kp: float, kpm: float,
         if s[_S_BP + j] < p[_P_BP0]:
             s[_S_BP + j] = min(p[_P_BP0], s[_S_BP + j] + walk)
     s[_S_BT] += dt
-    if _is_gap(s, p, dt) or _is_transient(s, p, dt, kp * mn, kp * me, kpm * md):
+    transient = _is_transient(s, p, dt, kp * mn, kp * me, kpm * md)
+    if _is_gap(s, p, dt) or (transient & 1) != 0 or s[_S_DTLP] > p[_P_BMAXDT]:
         s[_S_BT] = 0.0
-    if p[_P_MB] > 0.0 and s[_S_BT] >= p[_P_BSET]:
-        lim = p[_P_BLIM]
-        if tilt_used:
-            w = p[_P_BNH] * p[_P_BNH] / dt
-            for row in range(2):
-                j = _S_LU + 3 * row
-                h0, h1, h2 = s[j], s[j + 1], s[j + 2]
-                y = (mn if row == 0 else me) + s[_S_LBU + row]
-                _bias_measure(s, h0, h1, h2, y - (h0 * s[_S_B] + h1 * s[_S_B + 1] + h2 * s[_S_B + 2]), w, lim)
-        if heading_used:
-            h0, h1, h2 = s[_S_LD], s[_S_LD + 1], s[_S_LD + 2]
-            y = md + s[_S_LBD]
-            _bias_measure(s, h0, h1, h2, y - (h0 * s[_S_B] + h1 * s[_S_B + 1] + h2 * s[_S_B + 2]),
-                          _heading_noise(s, p) ** 2 / dt, lim)
-    # the loop model: this step's proportional correction, then the drift R b dt of the propagation
+    feeding = p[_P_MB] > 0.0 and s[_S_BT] >= p[_P_BSET]
+    lim = p[_P_BLIM]
+    # the bias loop's gains: kp before the filter feeds (it forgets the start quickly), then its own, raised
+    # while the bias is not converged by its largest 1-sigma over bias_converged_sigma (up to kp)
+    kv, kvm = p[_P_KP], p[_P_KP]
+    spread = max(s[_S_BP], s[_S_BP + 1], s[_S_BP + 2])
+    conv = p[_P_BCONV] * p[_P_BCONV]
+    if feeding and spread <= conv:
+        kv, kvm = p[_P_BKV], p[_P_BKVM]
+    elif feeding and conv > 0.0:
+        raise_by = np.sqrt(spread / conv)
+        kv, kvm = min(kv, p[_P_BKV] * raise_by), min(kvm, p[_P_BKVM] * raise_by)
+    vn, ve, vd = mn + s[_S_VD], me + s[_S_VD + 1], md + s[_S_VD + 2]
+    heading_loop = heading_used  # whether the bias loop corrects its heading this step
+    if tilt_used and feeding:
+        w = p[_P_BNH] * p[_P_BNH] / dt
+        for row in range(2):
+            j = _S_LU + 3 * row
+            h0, h1, h2 = s[j], s[j + 1], s[j + 2]
+            if s[_S_MAGSEEN] == 0.0 and s[_S_HDGOK] == 0.0:  # no heading reference: body z left alone
+                h2 = 0.0
+            y = (vn if row == 0 else ve) + s[_S_LBU + row]
+            _bias_measure(s, h0, h1, h2, y - (h0 * s[_S_B] + h1 * s[_S_B + 1] + h2 * s[_S_B + 2]), w, lim)
+    if heading_used and (transient & 2) != 0:  # a heading far off (a field pulse): not measured, not corrected
+        heading_loop = False
+    elif heading_used and feeding:
+        h0, h1, h2 = s[_S_LD], s[_S_LD + 1], s[_S_LD + 2]
+        y = vd + s[_S_LBD]
+        _bias_measure(s, h0, h1, h2, y - (h0 * s[_S_B] + h1 * s[_S_B + 1] + h2 * s[_S_B + 2]),
+                      _heading_noise(s, p) ** 2 / dt, lim)
+    # the loop model: this step's correction of the bias loop, then the drift R b dt of the propagation;
+    # its misalignment from ours takes our correction
     if tilt_used:
-        c = 1.0 - kp * dt
+        c = 1.0 - kv * dt
         for j in range(6):
             s[_S_LU + j] *= c
         s[_S_LBU] *= c
         s[_S_LBU + 1] *= c
+        s[_S_VD] += (kp * mn - kv * vn) * dt
+        s[_S_VD + 1] += (kp * me - kv * ve) * dt
     if heading_used:
-        c = 1.0 - kpm * dt
+        s[_S_VD + 2] += kpm * md * dt
+    if heading_loop:
+        c = 1.0 - kvm * dt
         s[_S_LD] *= c
         s[_S_LD + 1] *= c
         s[_S_LD + 2] *= c
         s[_S_LBD] *= c
+        s[_S_VD + 2] -= kvm * vd * dt
     b0, b1, b2 = s[_S_B], s[_S_B + 1], s[_S_B + 2]
     s[_S_LW] += r00 * dt
     s[_S_LW + 1] += r01 * dt
@@ -444,7 +496,7 @@ def _heading_noise(s: FloatArray, p: FloatArray) -> float:
     bounds (a field that departs from the Earth's is disturbed: indoors, near iron), the latter too for a
     heading from the GPS course (wind crab) or without field rejection (nothing to compare with)."""
     d = min(1.0, s[_S_MDIST]) if p[_P_MREJ] > 0.0 and s[_S_MAGSEEN] > 0.0 else 1.0
-    return p[_P_BNDC] + (p[_P_BND] - p[_P_BNDC]) * d
+    return p[_P_BNDC] + (p[_P_BND] - p[_P_BNDC]) * d * d
 
 
 @njit(cache=True)
@@ -458,7 +510,7 @@ def _is_gap(s: FloatArray, p: FloatArray, dt: float) -> bool:
 
 
 @njit(cache=True)
-def _is_transient(s: FloatArray, p: FloatArray, dt: float, cn: float, ce: float, cd: float) -> bool:
+def _is_transient(s: FloatArray, p: FloatArray, dt: float, cn: float, ce: float, cd: float) -> int:
     """Whether this step's correction, NED rates ``cn, ce`` (tilt) and ``cd`` (heading) in rad/s, is a
     transient (alignment, the reference catching up, an acceleration the compensation missed, a wingbeat
     the reference did not average out: not in the model).
@@ -467,7 +519,7 @@ def _is_transient(s: FloatArray, p: FloatArray, dt: float, cn: float, ce: float,
     (an oscillation averages out, a bias error does not) has held at least half ``bias_max_rate`` for
     ``bias_settle_time`` - an unlearned bias of 2-3 deg/s after a hand launch, which must feed the filter.
     A steady one is a transient only above ``bias_max_rate`` + ``bias_transient_sigmas`` x the largest bias
-    1-sigma: faster than the bias error can be.
+    1-sigma: faster than the bias error can be. Returns bit 1 for the tilt, bit 2 for the heading.
     """
     k = min(1.0, dt / _CORRECTION_TAU)
     s[_S_CLP] += k * (cn - s[_S_CLP])
@@ -478,11 +530,10 @@ def _is_transient(s: FloatArray, p: FloatArray, dt: float, cn: float, ce: float,
         s[_S_BHI] += dt
     else:
         s[_S_BHI] = 0.0
-    fast = max(cn * cn + ce * ce, cd * cd)
-    if s[_S_BHI] < p[_P_BSET]:
-        return fast > limit
-    bound = p[_P_BMAXR] + p[_P_BTRS] * np.sqrt(max(s[_S_BP], s[_S_BP + 1], s[_S_BP + 2], 0.0))
-    return fast > bound * bound
+    if s[_S_BHI] >= p[_P_BSET]:
+        bound = p[_P_BMAXR] + p[_P_BTRS] * np.sqrt(max(s[_S_BP], s[_S_BP + 1], s[_S_BP + 2], 0.0))
+        limit = bound * bound
+    return (1 if cn * cn + ce * ce > limit else 0) | (2 if cd * cd > limit else 0)
 
 
 @njit(cache=True)
@@ -497,6 +548,7 @@ def _restart_bias_model(s: FloatArray) -> None:
     """The attitude was set anew: the loop model starts again from no misalignment, the settle time anew."""
     s[_S_LW:_S_BHI + 1] = 0.0
     s[_S_CLP:_S_CLP + 3] = 0.0
+    s[_S_VD:_S_VD + 3] = 0.0
 
 
 @njit(cache=True)
@@ -752,6 +804,7 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
     if yaw_reset != 0.0:  # q <- rotation about NED down by yaw_reset (x) q; the heading loop restarts
         s[_S_LD:_S_LD + 3] = 0.0
         s[_S_LBD] = 0.0
+        s[_S_VD + 2] = 0.0
         c, z = np.cos(0.5 * yaw_reset), np.sin(0.5 * yaw_reset)
         q0, q1, q2, q3 = s[0], s[1], s[2], s[3]
         s[0], s[1], s[2], s[3] = c * q0 - z * q3, c * q1 - z * q2, c * q2 + z * q1, c * q3 + z * q0
@@ -900,7 +953,7 @@ class AttitudeFilter:
             c, z = np.cos(change), np.sin(change)  # the bias loop model's north and east rows turn too
             for n_row, e_row in ((_S_LW, _S_LW + 3), (_S_LW + 1, _S_LW + 4), (_S_LW + 2, _S_LW + 5),
                                  (_S_LU, _S_LU + 3), (_S_LU + 1, _S_LU + 4), (_S_LU + 2, _S_LU + 5),
-                                 (_S_LBW, _S_LBW + 1), (_S_LBU, _S_LBU + 1)):
+                                 (_S_LBW, _S_LBW + 1), (_S_LBU, _S_LBU + 1), (_S_VD, _S_VD + 1)):
                 north, east = self._s[n_row], self._s[e_row]
                 self._s[n_row], self._s[e_row] = c * north - z * east, z * north + c * east
         return self.q

@@ -83,8 +83,9 @@ def test_declination_is_the_logs_own_else_the_world_magnetic_model(shared_data: 
 
 
 @pytest.mark.parametrize(("name", "bounds"), [
-    ("sitl/arduplane_sitl_flight.tlog", (1.5, 1.5, 3.0)),  # measured 0.80 / 0.64 / 1.74 deg
-    ("sitl/arduplane_sitl_flight.BIN.gz", (1.0, 3.0, 3.0)),  # measured 0.50 / 2.38 / 2.23 (take-off pitch)
+    ("sitl/arduplane_sitl_flight.tlog", (1.5, 1.5, 3.0)),  # measured 0.74 / 0.64 / 1.62 deg (10 Hz: no bias learned)
+    # measured 0.42 / 2.31 / 1.52 (take-off pitch); the bounds: issue 9's, no worse than before its bias filter
+    ("sitl/arduplane_sitl_flight.BIN.gz", (0.50, 2.38, 2.23)),
 ])
 def test_ours_against_the_sitl_truth_on_a_fixed_wing_flight(shared_data: Path, tmp_path: Path, name: str,
                                                             bounds: tuple[float, float, float]) -> None:

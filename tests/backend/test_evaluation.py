@@ -54,17 +54,21 @@ def hand_launch(request):
 
 def test_hand_launch_learns_the_bias_in_flight(hand_launch) -> None:
     """Issue 9: recorded from the throw, the gyro bias up to 1 deg/s per axis off its calibration and
-    drifting; scored from 60 s after the launch. The bias is within 0.1 deg/s by 60 s and stays there
-    (the issue's 0.05 deg/s at 120 s is met by five seeds of eight, not by seeds 2, 6 and 7: 0.064, 0.050,
-    0.054; the largest from 120 s on is 0.061-0.089 - the simulated gyro's bias random walk, 1e-4 rad/s
-    per sqrt(s), moves it 0.08 deg/s in 180 s, more than the bar, and the filter follows it with a lag)."""
+    drifting; scored from 60 s after the launch. Inclination 0.25-0.33 deg and heading 0.28-0.51 deg RMS;
+    the bias error at 120 s is 0.012-0.040 deg/s (the issue's bar: < 0.05; seeds 2, 6 and 7 were 0.064,
+    0.050 and 0.054, all on the vertical axis), within 0.1 deg/s by 60 s and from 120 s on. The largest
+    error from 120 s on, 0.060-0.085 deg/s, is the simulated gyro's bias random walk (1e-4 rad/s per
+    sqrt(s)) tracked from these references: a linear Kalman filter fed ideal angle measurements with the
+    same reference errors reaches 0.057-0.079 (README, "handlaunch")."""
     ev = hand_launch
     assert ev.scored_from == pytest.approx(60.0)
     assert ev.inclination_rms <= 0.5
     assert ev.heading_rms <= 2.0
     errors = dict(ev.bias_error)
     assert errors[10.0] > 0.1  # at first the bias is not known ...
-    assert errors[60.0] < 0.1 and ev.bias_error_after_deadline < 0.1  # ... then it is, and is tracked
+    assert errors[120.0] < 0.05  # ... by 120 s it is within the issue's bar on every axis ...
+    assert max(abs(e) for e in ev.bias_axis_error) == pytest.approx(errors[120.0])
+    assert errors[60.0] < 0.1 and ev.bias_error_after_deadline < 0.1  # ... and it is tracked
     assert ev.bias_converged_at is not None and ev.bias_converged_at < 60.0
 
 
@@ -83,7 +87,7 @@ def test_hand_launch_learns_a_bias_beyond_the_transient_rate(seed: int) -> None:
 
 def test_report_names_the_bias_figures(hand_launch) -> None:
     report = format_report(hand_launch)
-    for label in ("inclination RMS", "heading RMS", "gyro bias error 120 s after launch", "largest from 120 s on",
-                  "reported converged", "scored from t = 60 s"):
+    for label in ("inclination RMS", "heading RMS", "gyro bias error 120 s after launch", "body x / y / z",
+                  "largest from 120 s on", "reported converged", "scored from t = 60 s"):
         assert label in report
     assert "baro fault" not in report  # the hand launch scripts none

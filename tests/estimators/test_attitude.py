@@ -332,6 +332,58 @@ def test_gyro_bias_is_learned_in_motion():
     assert np.degrees(angle_between(without.q[late], q_true[late])).max() > 5.0  # 0.9 deg/s of yaw drift
 
 
+def test_the_bias_filter_does_not_depend_on_the_attitude_gains():
+    """The bias filter measures through its own loop (gains ``bias_loop_gain``, ``bias_loop_gain_mag``), whose
+    misalignment from ours takes up our corrections: what it learns is (nearly) the same whatever kp_mag the
+    attitude flies with (0.05 .. 0.3 change it by < 0.002 deg/s), and the memory it averages the references
+    over is its own, not the attitude loop's."""
+    bias = np.radians([0.8, -0.6, 0.9])
+    t, g, f, m, q_true = tumbling_flight(bias, seconds=120.0)
+    late = t >= 30.0
+    tracks = [track_attitude(t, g, f, m, AttitudeSettings(kp_mag=k), q0=q_true[0]).gyro_bias for k in (0.05, 0.1, 0.3)]
+    for track in tracks:
+        assert np.degrees(np.abs(track[late] - bias)).max() < 0.05
+        assert np.degrees(np.abs(track[late] - tracks[1][late])).max() < 0.002
+
+
+def test_a_field_pulse_stops_only_its_own_samples():
+    """Six samples every 4 s whose field is turned 35 deg about the vertical (norm and dip unchanged, so the
+    field test passes them): a heading correction faster than ``bias_max_rate``, not a bias. Those samples
+    neither feed the bias filter nor correct its loop; the rest of the flight does (a transient that stopped
+    the filter for ``bias_settle_time`` left it unconverged, 1-sigma 0.19 deg/s, with a pulse every 4 s)."""
+    bias = np.radians([0.8, -0.6, 0.9])
+    t, g, f, m, q_true = tumbling_flight(bias, seconds=120.0)
+    hit = np.zeros(t.size, dtype=bool)
+    for start in range(600, t.size, 800):
+        hit[start:start + 6] = True
+    turn = np.tile(from_euler(0.0, 0.0, np.radians(35.0)), (int(hit.sum()), 1))
+    pulsed = m.copy()
+    pulsed[hit] = rotate(q_true[hit], rotate(turn, rotate(q_true[hit], m[hit])), inverse=True)
+    clean = track_attitude(t, g, f, m, AttitudeSettings(), q0=q_true[0])
+    track = track_attitude(t, g, f, pulsed, AttitudeSettings(), q0=q_true[0])
+    late = t >= 60.0
+    assert track.bias_converged[late].all()
+    assert np.degrees(np.abs(track.gyro_bias[late] - bias)).max() < 0.02
+    np.testing.assert_allclose(track.gyro_bias_sigma[-1], clean.gyro_bias_sigma[-1], rtol=0.01)
+
+
+def test_a_rate_sampled_at_10_hz_teaches_no_bias_in_motion():
+    """Telemetry's IMU (10 Hz or less, ``bias_max_dt``): the rate integrated between its samples misses the
+    vehicle's own rate changes, an attitude error the bias filter would take for a bias. Nothing is learned
+    in motion from it (from the same flight at 200 Hz the bias is). The rule costs the bias of a slow log
+    whose motion is as smooth as this one's, which fed would teach it; on the ArduPlane SITL tlogs (10 Hz)
+    and the QuadPlane tlog (4 Hz, 2-8 deg/s of false bias) learning it made the attitude worse."""
+    bias = np.radians([0.8, -0.6, 0.9])
+    t, g, f, m, q_true = tumbling_flight(bias, seconds=60.0)
+    fast = track_attitude(t, g, f, m, AttitudeSettings(), q0=q_true[0])
+    assert np.degrees(np.abs(fast.gyro_bias[-1] - bias)).max() < 0.05
+    slow = slice(None, None, 20)
+    track = track_attitude(t[slow], g[slow], f[slow], m[slow], AttitudeSettings(), q0=q_true[0])
+    assert np.array_equal(track.gyro_bias, np.zeros_like(track.gyro_bias))
+    fed = track_attitude(t[slow], g[slow], f[slow], m[slow], AttitudeSettings(bias_max_dt=np.inf), q0=q_true[0])
+    assert np.degrees(np.abs(fed.gyro_bias[-1] - bias)).max() < 0.05
+
+
 def test_a_bias_beyond_the_transient_rate_is_learned_in_motion():
     """2.5 deg/s per axis, above ``bias_max_rate`` (2 deg/s): the correction that holds it is steady, not a
     transient, while within ``bias_transient_sigmas`` of the bias's uncertainty, so it is learned without

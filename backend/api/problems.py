@@ -111,8 +111,18 @@ def allowed_methods(request: Request) -> str:
 
 async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     headers = dict(exc.headers or {})
-    if exc.status_code == 405 and request.url.path.startswith(API_PREFIX) and documented_methods(request) is None:
-        return problem(404, f"no resource at {request.url.path}")  # (not the dashboard's files: their mount's 405)
+    if exc.status_code in (404, 405) and request.url.path.startswith(API_PREFIX):
+        # With the dashboard built, its files are mounted at "/" and take every request no route takes fully:
+        # a method the path does not answer reaches them (their 404 or 405), and so does a path whose
+        # parameters convert to no route (/api/flights/abc). The API document says which it was.
+        methods = documented_methods(request)
+        answered = methods is None or request.method in methods or (request.method == "HEAD" and "GET" in methods)
+        if not answered:
+            headers["Allow"] = ", ".join(methods)
+            return problem(405, f"{request.method} is not a method of {request.url.path}; it answers "
+                                f"{headers['Allow']}", headers=headers)
+        if exc.status_code == 405:  # a method of the path whose parameters name nothing, or no such path
+            return problem(404, f"no resource at {request.url.path}")
     if exc.status_code == 405:
         headers["Allow"] = allowed_methods(request)
         detail = exc.detail if exc.detail != HTTPStatus.METHOD_NOT_ALLOWED.phrase else (

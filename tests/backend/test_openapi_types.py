@@ -108,3 +108,22 @@ def test_a_405_says_which_methods_are_allowed(tmp_path, built):
     if built:
         r = client.post("/index.html")
         assert r.status_code == 405 and r.headers["allow"] == "GET, HEAD"
+
+
+def test_wrong_methods_and_bad_ids_with_the_dashboard_built(tmp_path):
+    """With the dashboard's files mounted at "/", a method an API path does not answer is still a 405 with its
+    Allow, and an id that converts to no route (/api/flights/abc) a 404 - not the mount's 404 / 405."""
+    dist = tmp_path / "dist"
+    dist.mkdir()
+    (dist / "index.html").write_text("<!doctype html><title>dashboard</title>")
+    app = create_app(Settings(data_dir=tmp_path / "data", token="test-token-1"), frontend_dist=dist)
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        wrong = c.get("/api/calibration/mag/apply")
+        assert wrong.status_code == 405 and wrong.headers["allow"] == "POST", wrong.text
+        assert c.put("/api/params/batch").headers["allow"] == "POST"
+        for method, path in (("DELETE", "/api/flights/abc"), ("PATCH", "/api/flights/null,null"),
+                             ("POST", "/api/flights/abc/runs"), ("GET", "/api/nothing")):
+            answer = c.request(method, path)
+            assert answer.status_code == 404 and "no resource" in answer.json()["detail"], (method, path, answer.text)
+        assert c.delete("/index.html").headers["allow"] == "GET, HEAD"
+        assert c.get("/").status_code == 200

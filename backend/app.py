@@ -148,6 +148,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
                           log_factory or log_replay_factory, settings.history_rate_hz, settings.trajectory_rate_hz,
                           command_factory=live_command_factory, param_factory=live_param_factory,
                           log_reader=log_reader_for(settings))
+        sources.calibration_history = None if intake is None else intake.library  # every calibration kept there
         hub = TelemetryHub(store, sources, settings.ws_rate_hz, settings.health_interval_s)
         app.state.settings, app.state.store, app.state.sources, app.state.hub = settings, store, sources, hub
         await run_in_threadpool(warm_up)  # compile the estimators before a link delivers (backend.warmup)

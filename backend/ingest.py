@@ -19,7 +19,7 @@ with a non-finite number is counted in ``rejected``, an exception in ``errors`` 
 (``CommandAck``, ``MagCalProgress``, ``MagCalReport``, ``AccelCalPose``) and its heartbeats and status texts are
 fed to it too;
 likewise its ``Parameter`` values and status texts to a :class:`~backend.link.params.ParamService` in
-``Ingest.params``, and its magnetometer samples to the station-side calibrations
+``Ingest.params``, and its magnetometer and IMU samples and MAG_CAL_REPORTs to the station-side calibrations
 (:class:`~backend.calibration.service.StationCalibrations`) in ``Ingest.calibrations``.
 
 :class:`Sources` owns the one running source of the server, its Ingest and, for a live link, its command
@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
-from backend.calibration.service import StationCalibrations
+from backend.calibration.service import CalibrationHistory, StationCalibrations
 from backend.flights.recorder import RecorderSettings, TlogRecorder
 from backend.geomag import WMM_SOURCE, declination_at_fix
 from backend.input_check import LiveInputMonitor
@@ -142,8 +142,9 @@ class Ingest:
         self._utc_offsets: dict[int, float] = {}  # s, UTC - vehicle time of its latest UtcTime, by sysid (likewise)
         self.commands: CommandService | None = None  # fed the vehicle's answers (set once, by Sources)
         self.params: ParamService | None = None  # fed its PARAM_VALUEs and status texts (likewise)
-        self.calibrations: StationCalibrations | None = None  # fed its magnetometer samples (likewise)
-        self._mag_calibrations: dict[int, CalibrationResult] = {}  # the station's own, by sysid (any thread sets)
+        self.calibrations: StationCalibrations | None = None  # fed its mag and IMU samples, MAG_CAL_REPORTs (likewise)
+        self._station_calibrations: dict[int, dict[str, CalibrationResult]] = {}  # sysid -> sensor -> the station's
+        # own (any thread sets)
         self._restart: set[int] = set()  # vehicles whose estimator starts again at their next record (any thread)
         # written by the source thread only; other threads read momentary values
         self.records = 0
@@ -176,13 +177,16 @@ class Ingest:
             self.errors += 1
             log.exception("ingest failed on %s", type(record).__name__)
 
-    def apply_mag_calibration(self, sysid: int, calibration: CalibrationResult | None) -> None:
-        """Estimate vehicle ``sysid`` with ``calibration`` of the field it reports (gauss; None: as reported): its
-        estimator starts again at its next sample with it (any thread; the station-side calibration's "apply")."""
+    def apply_calibration(self, sysid: int, sensor: str, calibration: CalibrationResult | None) -> None:
+        """Estimate vehicle ``sysid`` with ``calibration`` of what its ``sensor`` ("mag": the field in gauss,
+        "accel": the specific force in m/s^2) reports (None: as reported): its estimator starts again at its next
+        sample with it (any thread; the station-side calibration's "apply")."""
+        own = {**self._station_calibrations.get(sysid, {})}
         if calibration is None:
-            self._mag_calibrations.pop(sysid, None)
+            own.pop(sensor, None)
         else:
-            self._mag_calibrations[sysid] = calibration
+            own[sensor] = calibration
+        self._station_calibrations[sysid] = own
         self._restart.add(sysid)
 
     def _track(self) -> _Track:
@@ -192,9 +196,9 @@ class Ingest:
         track = self._tracks.get(self._sysid)
         if track is None:
             settings = self.pipeline_settings or pipeline_settings_for(self._mav_types.get(self._sysid))
-            station_mag = self._mag_calibrations.get(self._sysid)
-            if station_mag is not None:
-                settings = dataclasses.replace(settings, mag_calibration=station_mag)
+            station = self._station_calibrations.get(self._sysid, {})
+            if station:
+                settings = dataclasses.replace(settings, **{f"{k}_calibration": v for k, v in station.items()})
             track = self._tracks[self._sysid] = _Track(Pipeline(settings), LiveInputMonitor(settings.attitude),
                                                        np.full(3, np.nan))
             own = self._declinations.get(self._sysid)
@@ -215,6 +219,8 @@ class Ingest:
         self._set_declination(self._track(), record.declination, record.source)
 
     def _route(self, record: Record) -> None:
+        if isinstance(record, MagCalReport) and self.calibrations is not None:  # (and to the commands below)
+            self.calibrations.on_mag_report(self._sysid, record)
         if isinstance(record, VehicleTag):
             self._sysid = record.sysid
         elif isinstance(record, Heartbeat):
@@ -267,6 +273,8 @@ class Ingest:
     def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
         if isinstance(sample, MagSample) and self.calibrations is not None:
             self.calibrations.on_mag(self._sysid, sample)
+        elif isinstance(sample, ImuSample) and self.calibrations is not None:
+            self.calibrations.on_imu(self._sysid, sample)
         track = self._track()
         pipeline = track.pipeline
         if track.inputs.observe(sample):
@@ -454,6 +462,7 @@ class Sources:
         self.param_factory = param_factory  # likewise its parameter service (the server: live_param_factory)
         self.params: ParamService | None = None
         self.calibrations: StationCalibrations | None = None  # its station-side calibrations (with params)
+        self.calibration_history: CalibrationHistory | None = None  # where they are kept (the server: its library)
         self._rates = (history_rate_hz, trajectory_rate_hz)
         self._lock = threading.RLock()  # (open_log replaces the source while it holds it)
         self._reading: ReplaySource | None = None  # the replay whose log is being read, not yet the source
@@ -519,7 +528,8 @@ class Sources:
             if self.param_factory is not None:
                 ingest.params = self.param_factory(source)
             if ingest.params is not None:
-                ingest.calibrations = StationCalibrations(ingest.params, apply=ingest.apply_mag_calibration)
+                ingest.calibrations = StationCalibrations(ingest.params, apply=ingest.apply_calibration,
+                                                          history=self.calibration_history)
             self.source, self.ingest, self.kind, self.target = source, ingest, kind, target
             self.commands, self.params = ingest.commands, ingest.params
             self.calibrations = ingest.calibrations

@@ -702,6 +702,21 @@ class MagFit(Wire):
     params: dict[str, float]
 
 
+class VehicleMagFit(Wire):
+    """The vehicle's own compass fit (a MAG_CAL_REPORT), beside the station's: as it reports it and as our model."""
+
+    compass_id: int
+    status: str = Field(description="MAG_CAL_STATUS without its prefix: SUCCESS, FAILED, BAD_ORIENTATION, ...")
+    autosaved: bool
+    fitness_mgauss: float
+    offsets_mgauss: list[float] = Field(description="COMPASS_OFS_*: what the vehicle ADDS to the raw field, mG")
+    diag: list[float]
+    offdiag: list[float]
+    scale_factor: float
+    offset_mgauss: list[float] = Field(description="our model's offset (the negated offsets), mG")
+    matrix: list[list[float]] = Field(description="our model's soft-iron matrix from diag and offdiag")
+
+
 class MagCalibration(Wire):
     """A station-side magnetometer calibration (backend/calibration/mag_session.py ``snapshot``)."""
 
@@ -718,6 +733,97 @@ class MagCalibration(Wire):
     previous_params: dict[str, float] | None
     applied: bool = Field(description="the station's estimators of the vehicle use the fit")
     uploaded: bool = Field(description="the fit's parameters were sent to the vehicle")
+    vehicle_fits: list[VehicleMagFit] = Field(description="the vehicle's own compass fits (its DO_START_MAG_CAL "
+                                              "calibration's MAG_CAL_REPORTs during this session), by compass")
+
+
+class StationAccelPose(Wire):
+    """A still pose of an accelerometer calibration: its mean raw specific force and the face it is, if any."""
+
+    mean_mps2: list[float] = Field(description="mean raw specific force, m/s^2, body FRD")
+    face: str | None = Field(description="LEVEL, LEFT, RIGHT, NOSEDOWN, NOSEUP, BACK, or null (a tilted pose)")
+
+
+class AccelFit(Wire):
+    """A fit of the accelerometer: ``calibrated = matrix @ (raw - offset)``; its INS_ACC* parameters."""
+
+    offset_mps2: list[float]
+    matrix: list[list[float]]
+    parameters: Literal[6, 9] = Field(description="6: offsets and scales; 9: and cross-axis terms")
+    poses_used: int = Field(description="the poses fitted (as many as parameters: the residual is 0 by construction)")
+    residual_mps2: float = Field(description="RMS of |calibrated| - g over the poses fitted, m/s^2")
+    residual_mg: float = Field(description="the same in milli-g")
+    residual_all_mps2: float | None = Field(description="RMS of |calibrated| - g over every pose held, m/s^2 (the "
+                                            "6-parameter fit checked on the tilted poses)")
+    max_residual_mps2: float
+    accepted: bool
+    reason: str | None
+    params: dict[str, float] | None = Field(description="its INS_ACCOFFS_* / INS_ACCSCAL_*; null: ArduPilot cannot "
+                                            "hold it (params_reason says why)")
+    params_reason: str | None
+
+
+class AccelCalibration(Wire):
+    """A station-side accelerometer calibration (backend/calibration/accel_session.py ``snapshot``)."""
+
+    sysid: int
+    state: str = Field(description="collecting, fitted, refused (the last fit failed; collecting goes on), accepted")
+    parameters: Literal[6, 9] = Field(description="the fit asked for: 6 (the six faces) or 9 (nine poses or more)")
+    samples_seen: int
+    samples_kept: int
+    samples_dropped: int
+    still: bool = Field(description="the vehicle is still now (the last still window)")
+    poses: list[StationAccelPose]
+    faces: list[str] = Field(description="the faces collected, in ArduPilot's order")
+    asked: str | None = Field(description="the pose asked for next: a face, TILTED (any other still pose, for the "
+                              "9-parameter fit), or null (nothing more is needed)")
+    fit: AccelFit | None
+    previous_params: dict[str, float] | None
+    applied: bool = Field(description="the station's estimators of the vehicle use the fit")
+    uploaded: bool = Field(description="the fit's parameters were sent to the vehicle")
+
+
+class CalibrationSet(Wire):
+    """One parameter set of an upload or a restore as the history keeps it."""
+
+    id: int
+    name: str
+    value: float
+    stored: float | None
+    state: str
+    text: str
+
+
+class CalibrationRecord(Wire):
+    """One calibration of the history (the flight library's ``calibrations`` table); times UTC ISO 8601."""
+
+    id: int
+    sysid: int
+    sensor: Literal["mag", "accel"]
+    started: str
+    ended: str | None = Field(description="when it was cancelled or replaced by another")
+    state: str = Field(description="collecting, fitted, refused, accepted, cancelled, replaced")
+    client: str | None = Field(description="the requester's address")
+    user_agent: str | None
+    operator: str | None = Field(description="the name the request gave, if any")
+    previous: dict[str, float] | None = Field(description="the vehicle's parameters in force at the start")
+    fit: dict[str, Any] | None = Field(description="the last fit: offset, matrix, fitness / residual, coverage or "
+                                       "poses (the session's fit fields)")
+    verdict: Literal["accepted", "refused"] | None
+    reason: str | None
+    params: dict[str, float] | None = Field(description="the fit's vehicle parameters")
+    applied: str | None = Field(description="when the fit was applied to the station's estimators")
+    unapplied: str | None = Field(description="when it was taken off them again")
+    uploaded: str | None
+    upload_sets: list[CalibrationSet] | None = Field(description="each set's outcome (as queued until all end)")
+    restored: str | None
+    restore_sets: list[CalibrationSet] | None
+
+
+class CalibrationHistory(Wire):
+    """GET /api/calibration/history: the calibrations, newest first."""
+
+    calibrations: list[CalibrationRecord]
 
 
 class ParamSets(Wire):

@@ -21,6 +21,7 @@ accelerometer 1 ``INS_ACCOFFS_X``, 2 ``INS_ACC2OFFS_X``, 3 ``INS_ACC3OFFS_X`` (l
     params = compass_parameters(offset_mgauss, matrix)        # {"COMPASS_OFS_X": ..., "COMPASS_DIA_X": ..., ...}
     offset_mgauss, matrix = compass_model(params)             # back, from the vehicle's parameters
     raw = compass_raw(corrected, params)                      # undo what the vehicle applies to its field
+    raw = accel_raw(corrected, params)                        # likewise its specific force
 """
 
 from __future__ import annotations
@@ -126,6 +127,17 @@ def accel_model(params: Mapping[str, float], instance: int = 1) -> tuple[FloatAr
     return v[0:3], np.diag(v[3:6])
 
 
+def accel_raw(corrected: object, params: Mapping[str, float], instance: int = 1) -> FloatArray:
+    """The raw specific force (m/s^2, (N, 3) or (3,)) of forces the vehicle corrected with ``params``: the
+    inverse of ``corrected = diag(scal) @ (raw - offs)``. ValueError when a scale is zero (no inverse)."""
+    offset, m = accel_model(params, instance)
+    scales = np.diag(m)
+    if not np.all(scales != 0.0):
+        raise ValueError(f"INS_ACCSCAL of accelerometer {instance} has a zero scale: {scales.tolist()}")
+    x = np.asarray(corrected, dtype=float)
+    return (x.reshape(-1, 3) / scales + offset).reshape(x.shape)
+
+
 def accel_corrected(raw: object, params: Mapping[str, float], instance: int = 1) -> FloatArray:
     """The specific force (m/s^2) a vehicle with ``params`` reports for ``raw``: ``diag(scal) @ (raw - offs)``."""
     offset, m = accel_model(params, instance)
@@ -133,5 +145,5 @@ def accel_corrected(raw: object, params: Mapping[str, float], instance: int = 1)
     return ((x.reshape(-1, 3) - offset) @ m.T).reshape(x.shape)
 
 
-__all__ = ["NotRepresentable", "accel_corrected", "accel_model", "accel_names", "accel_parameters",
+__all__ = ["NotRepresentable", "accel_corrected", "accel_model", "accel_names", "accel_parameters", "accel_raw",
            "compass_corrected", "compass_model", "compass_names", "compass_parameters", "compass_raw"]

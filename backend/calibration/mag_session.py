@@ -23,7 +23,6 @@ States: "collecting" -> "fitted" (accepted) or "refused" (the last fit failed; c
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,6 +30,9 @@ from typing import Any
 import numpy as np
 
 from backend.calibration.ardupilot_params import compass_model, compass_names, compass_parameters, compass_raw
+from backend.calibration.session import CalibrationSession
+from backend.link.commands import _MAG_CAL_STATUS as MAG_CAL_STATUS_NAMES  # (the command service's names)
+from backend.link.decode import MagCalReport
 from estimators.calibration import CalibrationResult, MagCalibrationSettings, calibrate_mag, sphere_coverage
 
 FloatArray = np.ndarray
@@ -60,29 +62,28 @@ class MagSessionSettings:
             raise ValueError("separation_mgauss must be >= 0, max_samples >= 100, refit_samples >= 1")
 
 
-class MagSession:
+class MagSession(CalibrationSession):
     """One magnetometer calibration of one vehicle (module docstring)."""
+
+    sensor = "mag"
+    reported_units = "gauss"
+    reported_per_fit_unit = 1e-3  # the fit is in mG
 
     def __init__(self, vehicle_params: Mapping[str, float] | None = None,
                  settings: MagSessionSettings = MagSessionSettings(),
                  expected_strength_mgauss: float | None = None) -> None:
         """vehicle_params: the vehicle's COMPASS_* parameters in force (None: it reports the raw field);
         expected_strength_mgauss: the local field strength (World Magnetic Model), None to fit the radius."""
+        super().__init__(compass_names(), vehicle_params)
         self.settings = settings
         self.expected_strength_mgauss = expected_strength_mgauss
-        self.previous = ({name: float(vehicle_params[name]) for name in compass_names()}
-                         if vehicle_params is not None else None)
-        self._lock = threading.Lock()
         self._kept: list[FloatArray] = []  # raw field, mG
         self._seen = 0
         self._dropped = 0  # moved enough but over max_samples
         self._outliers = 0  # left out of the last fit
         self._coverage = 0.0
-        self._fit: CalibrationResult | None = None
         self._next_fit_at = 0
-        self._state = "collecting"
-        self.applied = False  # the fit is applied to the station's estimators (StationCalibrations.apply_mag)
-        self.uploaded = False  # its parameters were uploaded to the vehicle
+        self._vehicle_fits: dict[int, dict[str, Any]] = {}  # the vehicle's own compass fits, by compass id
 
     def add(self, t: float, field_gauss: FloatArray) -> None:
         """A field the vehicle reported at ``t`` s (gauss, body, corrected by ``vehicle_params``)."""
@@ -103,48 +104,38 @@ class MagSession:
             if len(self._kept) >= MIN_COVERAGE_SAMPLES:
                 x = np.asarray(self._kept)
                 self._coverage = sphere_coverage(x - x.mean(axis=0), self.settings.fit.min_samples_per_bin)
-            if self._coverage >= self.settings.target_coverage and len(self._kept) >= self._next_fit_at:
+            fitting = self._coverage >= self.settings.target_coverage and len(self._kept) >= self._next_fit_at
+            if fitting:
                 self._run_fit()
+        if fitting:
+            self._fitted()
 
-    def fit_now(self) -> CalibrationResult:
-        """Fit the samples kept so far, whatever the coverage (the operator's "fit now")."""
+    def vehicle_report(self, report: MagCalReport) -> None:
+        """The vehicle's own compass fit (a MAG_CAL_REPORT of its DO_START_MAG_CAL calibration), kept beside the
+        station's: as it reports it (offsets mG that it adds, diagonal, off-diagonal, fitness mG, status) and
+        as our model (offset mG, matrix)."""
+        values = [*report.offsets, *report.diag, *report.offdiag]
+        offset, matrix = compass_model(dict(zip(compass_names(), values, strict=True)))
+        fit = {"compass_id": report.compass_id, "status": MAG_CAL_STATUS_NAMES.get(report.cal_status,
+                                                                                  str(report.cal_status)),
+               "autosaved": report.autosaved, "fitness_mgauss": report.fitness,
+               "offsets_mgauss": report.offsets.tolist(), "diag": report.diag.tolist(),
+               "offdiag": report.offdiag.tolist(), "scale_factor": report.scale_factor,
+               "offset_mgauss": offset.tolist(), "matrix": matrix.tolist()}
         with self._lock:
-            self._run_fit()
-            assert self._fit is not None
-            return self._fit
+            self._vehicle_fits[report.compass_id] = fit
 
-    def accept(self) -> dict[str, float]:
-        """The accepted fit's COMPASS_* parameters (state "accepted"); ValueError when no accepted fit is there."""
-        with self._lock:
-            if self._fit is None or not self._fit.accepted:
-                reason = "no fit yet" if self._fit is None else f"the fit was refused: {self._fit.reason}"
-                raise ValueError(f"nothing to accept: {reason}")
-            self._state = "accepted"
-            return compass_parameters(self._fit.offset, self._fit.matrix)
+    def _parameters(self, fit: CalibrationResult) -> dict[str, float]:
+        return compass_parameters(fit.offset, fit.matrix)
 
-    def station_calibration(self) -> CalibrationResult:
-        """The accepted fit as a calibration of the field the vehicle REPORTS (gauss, corrected by the parameters in
-        force at the start), for the station's own estimators: with the vehicle's ``reported = A0 (raw - o0)`` and
-        the fit's ``M (raw - c)``, that is ``M A0^-1 (reported - A0 (c - o0))``. ValueError without an accepted fit."""
-        with self._lock:
-            fit = self._fit
-        if fit is None or not fit.accepted:
-            raise ValueError("no accepted fit to apply" + ("" if fit is None else f": {fit.reason}"))
-        o0, a0 = compass_model(self.previous) if self.previous is not None else (np.zeros(3), np.eye(3))
-        offset_gauss = a0 @ (fit.offset - o0) / 1000.0
-        return CalibrationResult("mag", offset_gauss, fit.matrix @ np.linalg.inv(a0), fit.fitness / 1000.0, "gauss",
-                                 True, None)
-
-    @property
-    def fit(self) -> CalibrationResult | None:
-        with self._lock:
-            return self._fit
+    def _model(self, params: Mapping[str, float]) -> tuple[FloatArray, FloatArray]:
+        return compass_model(params)
 
     def snapshot(self) -> dict[str, Any]:
         """JSON-ready: state, samples seen/kept/dropped, the outliers left out of the fit, coverage (0-1) and
         target, the kept raw points (mG, at most ``point_cloud``, evenly thinned), the fit (offset mG, matrix,
-        fitness mG and its limit, accepted, reason) with its COMPASS_* parameters, and the parameters it
-        replaces."""
+        fitness mG and its limit, accepted, reason) with its COMPASS_* parameters, the parameters it
+        replaces and the vehicle's own fits (:meth:`vehicle_report`, by compass)."""
         with self._lock:
             points = np.asarray(self._kept).reshape(-1, 3)
             step = max(1, -(-points.shape[0] // self.settings.point_cloud))
@@ -159,7 +150,7 @@ class MagSession:
                     "samples_dropped": self._dropped, "outliers": self._outliers, "coverage": self._coverage,
                     "target_coverage": self.settings.target_coverage, "points_mgauss": points[::step].tolist(),
                     "fit": fit, "previous_params": self.previous, "applied": self.applied,
-                    "uploaded": self.uploaded}
+                    "uploaded": self.uploaded, "vehicle_fits": [v for _, v in sorted(self._vehicle_fits.items())]}
 
     def _run_fit(self) -> None:
         """(lock held) Fit what is kept, once more without the outliers of the first fit (pulses: samples whose

@@ -11,6 +11,12 @@ Layout under ``data_dir``:
   of the same bytes is a duplicate naming the first), source ("recorded" | "imported"), file (relative to
   ``data_dir`` when inside it), format and the :class:`~backend.flights.summary.FlightSummary` (JSON columns:
   modes, events, calibration, tags), notes, imported_at (UTC ISO 8601).
+* ``library.sqlite`` also holds the ``calibrations`` table: every station-side calibration (issue 12; written
+  as its session moves by :class:`~backend.calibration.service.StationCalibrations`): id, sysid, sensor ("mag" |
+  "accel"), started / ended (UTC), state, who (client address, User-Agent, operator name: the API token's holder
+  cannot be named), previous (the parameters in force), fit (JSON: offset, matrix, fitness or residual, coverage
+  or poses), verdict and reason, params (the fit's vehicle parameters), applied / unapplied (when), uploaded (when)
+  with upload_sets (each set's outcome), restored (when) with restore_sets. DuckDB sees it as ``calibrations``.
 * ``imports/`` - imported logs, copied byte for byte as ``<sha256 prefix>_<name>``; a recording is not
   copied (its file stays where the recorder wrote it).
 * ``series/flight_id=<id>/states.parquet`` - the states table of :func:`backend.analysis.analyze_log` (ours
@@ -51,13 +57,16 @@ import shutil
 import sqlite3
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from backend.analysis import Analysis, analyze_log, settings_for
+from backend.calibration.service import Requester
 from backend.config import MIB, Settings
 from backend.flights.derived import TABLES as DERIVED_TABLES
 from backend.flights.derived import write_derived
@@ -131,10 +140,39 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX runs_by_flight ON runs (flight_id);
     """,
+    """
+    CREATE TABLE calibrations (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        sysid INTEGER NOT NULL,
+        sensor TEXT NOT NULL CHECK (sensor IN ('mag', 'accel')),
+        started TEXT NOT NULL,
+        ended TEXT,
+        state TEXT NOT NULL,
+        client TEXT,
+        user_agent TEXT,
+        operator TEXT,
+        previous TEXT,
+        fit TEXT,
+        verdict TEXT CHECK (verdict IN ('accepted', 'refused')),
+        reason TEXT,
+        params TEXT,
+        applied TEXT,
+        unapplied TEXT,
+        uploaded TEXT,
+        upload_sets TEXT,
+        restored TEXT,
+        restore_sets TEXT
+    );
+    CREATE INDEX calibrations_by_vehicle ON calibrations (sysid, sensor, id);
+    """,
 )
 """The schema, one script per version: version n is reached by applying ``MIGRATIONS[:n]`` in order (never
 edit one that shipped; append). Statements are separated by ";" (none inside a literal)."""
 JSON_COLUMNS = ("modes", "events", "calibration", "tags")
+CALIBRATION_JSON_COLUMNS = ("previous", "fit", "params", "upload_sets", "restore_sets")
+CALIBRATION_UPDATES = frozenset({"ended", "state", "fit", "verdict", "reason", "params", "applied", "unapplied",
+                                 "uploaded", "upload_sets", "restored", "restore_sets"})
+"""The columns of a calibration record that change as its session moves (the rest are written at its start)."""
 
 
 RunState = Literal["done", "failed"]
@@ -710,6 +748,7 @@ class FlightLibrary:
         con = duckdb.connect()
         try:
             con.register("flights", self._flights_table())
+            con.register("calibrations", self._table_of("calibrations"))
             for name in ("states", *DERIVED_TABLES):
                 pattern = self.series_root / "flight_id=*" / f"{name}.parquet"
                 if any(self.series_root.glob(f"flight_id=*/{name}.parquet")):
@@ -730,13 +769,93 @@ class FlightLibrary:
         """The flights table as a pyarrow Table with the SQLite columns' types (text, int64, float64)."""
         import pyarrow as pa
 
+        table = self._table_of("flights")
+        files = [str(self.data_dir / f) for f in table.column("file").to_pylist()]
+        return table.set_column(table.schema.get_field_index("file"), "file", pa.array(files, pa.string()))
+
+    # ------------------------------------------------------------------ the calibration history
+    def _table_of(self, table: str) -> Any:
+        """An SQLite table as a pyarrow Table with its columns' types (text, int64, float64)."""
+        import pyarrow as pa
+
         types = {"INTEGER": pa.int64(), "REAL": pa.float64(), "TEXT": pa.string()}
         with self._connect() as conn:
-            schema = pa.schema([(r["name"], types[r["type"]]) for r in conn.execute("PRAGMA table_info(flights)")])
-            rows = [dict(r) for r in conn.execute("SELECT * FROM flights ORDER BY id")]
-        for row in rows:
-            row["file"] = str(self.data_dir / row["file"])
+            schema = pa.schema([(r["name"], types[r["type"]]) for r in conn.execute(f"PRAGMA table_info({table})")])
+            rows = [dict(r) for r in conn.execute(f"SELECT * FROM {table} ORDER BY id")]
         return pa.Table.from_pylist(rows, schema=schema)
+
+    def add_calibration(self, sysid: int, sensor: str, who: Requester,
+                        previous: Mapping[str, float] | None) -> int:
+        """A new calibration record (state "collecting", started now, UTC) of vehicle ``sysid``'s ``sensor``
+        ("mag" | "accel"), requested by ``who``, with the parameters in force; its id."""
+        with self._connect() as conn, conn:
+            cursor = conn.execute(
+                "INSERT INTO calibrations (sysid, sensor, started, state, client, user_agent, operator, previous) "
+                "VALUES (?, ?, ?, 'collecting', ?, ?, ?, ?)",
+                (sysid, sensor, _utc_now_ms(), who.client, who.user_agent, who.operator,
+                 None if previous is None else json.dumps(finite_json(dict(previous)))))
+            return int(cursor.lastrowid)
+
+    def update_calibration(self, calibration_id: int, **fields: Any) -> None:
+        """Set columns of calibration record ``calibration_id`` (:data:`CALIBRATION_UPDATES`; the JSON ones as
+        values, times as UTC ISO 8601). KeyError for another column or an unknown record."""
+        unknown = set(fields) - CALIBRATION_UPDATES
+        if unknown or not fields:
+            raise KeyError(f"calibration columns that cannot be set: {sorted(unknown) or 'none given'}")
+        names = sorted(fields)
+        values = [json.dumps(finite_json(fields[n])) if n in CALIBRATION_JSON_COLUMNS and fields[n] is not None
+                  else fields[n] for n in names]
+        with self._connect() as conn, conn:
+            changed = conn.execute(f"UPDATE calibrations SET {', '.join(f'{n} = ?' for n in names)} WHERE id = ?",
+                                   (*values, calibration_id)).rowcount
+        if not changed:
+            raise KeyError(f"no calibration {calibration_id} in the library")
+
+    def calibrations(self, sysid: int | None = None, sensor: str | None = None,
+                     limit: int | None = None) -> list[dict[str, Any]]:
+        """The calibration records, newest first (of vehicle ``sysid``, of ``sensor``; at most ``limit``), each a
+        dict of its columns with the JSON ones decoded."""
+        where, args = [], []
+        for column, value in (("sysid", sysid), ("sensor", sensor)):
+            if value is not None:
+                where.append(f"{column} = ?")
+                args.append(value)
+        sql = "SELECT * FROM calibrations" + (f" WHERE {' AND '.join(where)}" if where else "") + " ORDER BY id DESC"
+        if limit is not None:
+            sql += " LIMIT ?"
+            args.append(limit)
+        with self._connect() as conn:
+            rows = [dict(r) for r in conn.execute(sql, args)]
+        for row in rows:
+            for name in CALIBRATION_JSON_COLUMNS:
+                row[name] = None if row[name] is None else json.loads(row[name])
+        return rows
+
+    def calibration_in_force(self, flight_id: int) -> int | None:
+        """The calibration record whose uploaded parameters the flight flew with: the newest record of its
+        vehicle, uploaded before the flight was kept, every set of its upload confirmed and each of those values
+        the flight's own (its summary's ``calibration``, as float32); None when none is."""
+        flight = self.get(flight_id)
+        if flight.sysid is None or not flight.calibration:
+            return None
+        for record in self.calibrations(sysid=flight.sysid):
+            sets = record["upload_sets"] or []
+            if record["uploaded"] is None or record["uploaded"] > (flight.start_utc or flight.imported_at):
+                continue
+            if sets and all(s["state"] == "confirmed" and s["name"] in flight.calibration
+                            and _same_float32(flight.calibration[s["name"]], s["stored"]) for s in sets):
+                return int(record["id"])
+        return None
+
+
+def _utc_now_ms() -> str:
+    """Now as UTC ISO 8601 to the millisecond (calibration records)."""
+    return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def _same_float32(a: float, b: float | None) -> bool:
+    """Whether two values are the same once stored as float32 (ArduPilot's parameters)."""
+    return b is not None and bool(np.float32(a) == np.float32(b))
 
 
 COMPARED = ("attitude_deg", "euler_deg", "position_m", "velocity_rms_mps")  # of a run's metrics vs a reference

@@ -11,6 +11,7 @@ from backend.calibration.ardupilot_params import (
     accel_model,
     accel_names,
     accel_parameters,
+    accel_raw,
     compass_corrected,
     compass_model,
     compass_names,
@@ -102,6 +103,15 @@ def test_accel_parameters_both_ways_and_the_ardupilot_formula() -> None:
     back_offset, back_matrix = accel_model(accel_parameters(offset, np.diag(scales), instance=3), instance=3)
     assert back_offset == pytest.approx(offset) and back_matrix == pytest.approx(np.diag(scales))
     assert accel_names(2)[0] == "INS_ACC2OFFS_X"
+
+
+def test_accel_raw_undoes_what_the_vehicle_applies() -> None:
+    params = accel_parameters([0.12, -0.08, 0.3], np.diag([1.01, 0.99, 1.02]))
+    raw = RNG.normal(0.0, 9.8, (50, 3))
+    assert accel_raw(accel_corrected(raw, params), params) == pytest.approx(raw, abs=1e-12)
+    assert accel_raw(accel_corrected(raw[0], params), params) == pytest.approx(raw[0], abs=1e-12)
+    with pytest.raises(ValueError, match="zero scale"):
+        accel_raw(raw[0], {**params, "INS_ACCSCAL_Y": 0.0})
 
 
 def test_accel_cross_axis_terms_are_not_representable() -> None:

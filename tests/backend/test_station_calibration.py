@@ -59,7 +59,7 @@ def test_fit_upload_and_restore_over_udp(run):
         for name, value in STALE.items():
             r.vehicle.params.set(name, value)  # the vehicle flies with an old calibration
         calibrations = StationCalibrations(r.params, expected_strength=lambda sysid: STRENGTH_MGAUSS,
-                                           apply=r.ingest.apply_mag_calibration)
+                                           apply=r.ingest.apply_calibration)
         r.ingest.calibrations = calibrations
         with pytest.raises(CalibrationRefused, match="read its parameter list first"):
             calibrations.start_mag()

@@ -329,7 +329,8 @@ export interface paths {
         };
         /**
          * Mag State
-         * @description The session's state: coverage so far, the kept points, the fit and its verdict once fitted.
+         * @description The session's state: coverage so far, the kept points, the fit and its verdict once fitted, and the
+         *     vehicle's own fits when it runs its compass calibration meanwhile.
          */
         get: operations["mag_state_api_calibration_mag_get"];
         put?: never;
@@ -423,6 +424,139 @@ export interface paths {
          *     starts again); the vehicle's parameters are not changed. ``"apply": false`` takes it off again.
          */
         post: operations["apply_mag_api_calibration_mag_apply_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibration/accel": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Accel State
+         * @description The session's state: the poses held, the faces collected, the pose asked for next, the fit and its
+         *     verdict once fitted.
+         */
+        get: operations["accel_state_api_calibration_accel_get"];
+        put?: never;
+        /**
+         * Start Accel
+         * @description Start collecting the vehicle's still poses (a running session of that vehicle starts again); 201, the
+         *     state with the pose asked for first.
+         */
+        post: operations["start_accel_api_calibration_accel_post"];
+        /**
+         * Cancel Accel
+         * @description End the session; nothing is uploaded.
+         */
+        delete: operations["cancel_accel_api_calibration_accel_delete"];
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibration/accel/fit": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Fit Accel
+         * @description Fit the poses held so far, whatever is still asked for; the state with the fit's verdict.
+         */
+        post: operations["fit_accel_api_calibration_accel_fit_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibration/accel/upload": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Upload Accel
+         * @description Accept the fit and set its INS_ACCOFFS_* / INS_ACCSCAL_* on the vehicle; 201, the sets. 409 for a
+         *     9-parameter fit with cross-axis terms (ArduPilot holds none).
+         */
+        post: operations["upload_accel_api_calibration_accel_upload_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibration/accel/restore": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Restore Accel
+         * @description Set back the INS_ACC* values in force when the session started; 201, the sets.
+         */
+        post: operations["restore_accel_api_calibration_accel_restore_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibration/accel/apply": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Apply Accel
+         * @description The station's estimators of the vehicle use the accepted fit on the specific force it reports (its
+         *     estimator starts again); the vehicle's parameters are not changed. ``"apply": false`` takes it off again.
+         */
+        post: operations["apply_accel_api_calibration_accel_apply_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/calibration/history": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Calibration History
+         * @description The calibrations kept (who, when, fit, verdict, applied, uploaded with each set's outcome, restored),
+         *     newest first.
+         */
+        get: operations["calibration_history_api_calibration_history_get"];
+        put?: never;
+        post?: never;
         delete?: never;
         options?: never;
         head?: never;
@@ -831,6 +965,114 @@ export type webhooks = Record<string, never>;
 export interface components {
     schemas: {
         /**
+         * AccelCalibration
+         * @description A station-side accelerometer calibration (backend/calibration/accel_session.py ``snapshot``).
+         */
+        AccelCalibration: {
+            /** Sysid */
+            sysid: number;
+            /**
+             * State
+             * @description collecting, fitted, refused (the last fit failed; collecting goes on), accepted
+             */
+            state: string;
+            /**
+             * Parameters
+             * @description the fit asked for: 6 (the six faces) or 9 (nine poses or more)
+             * @enum {integer}
+             */
+            parameters: 6 | 9;
+            /** Samples Seen */
+            samples_seen: number;
+            /** Samples Kept */
+            samples_kept: number;
+            /** Samples Dropped */
+            samples_dropped: number;
+            /**
+             * Still
+             * @description the vehicle is still now (the last still window)
+             */
+            still: boolean;
+            /** Poses */
+            poses: components["schemas"]["StationAccelPose"][];
+            /**
+             * Faces
+             * @description the faces collected, in ArduPilot's order
+             */
+            faces: string[];
+            /**
+             * Asked
+             * @description the pose asked for next: a face, TILTED (any other still pose, for the 9-parameter fit), or null (nothing more is needed)
+             */
+            asked: string | null;
+            fit: components["schemas"]["AccelFit"] | null;
+            /** Previous Params */
+            previous_params: {
+                [key: string]: number;
+            } | null;
+            /**
+             * Applied
+             * @description the station's estimators of the vehicle use the fit
+             */
+            applied: boolean;
+            /**
+             * Uploaded
+             * @description the fit's parameters were sent to the vehicle
+             */
+            uploaded: boolean;
+        };
+        /**
+         * AccelFit
+         * @description A fit of the accelerometer: ``calibrated = matrix @ (raw - offset)``; its INS_ACC* parameters.
+         */
+        AccelFit: {
+            /** Offset Mps2 */
+            offset_mps2: number[];
+            /** Matrix */
+            matrix: number[][];
+            /**
+             * Parameters
+             * @description 6: offsets and scales; 9: and cross-axis terms
+             * @enum {integer}
+             */
+            parameters: 6 | 9;
+            /**
+             * Poses Used
+             * @description the poses fitted (as many as parameters: the residual is 0 by construction)
+             */
+            poses_used: number;
+            /**
+             * Residual Mps2
+             * @description RMS of |calibrated| - g over the poses fitted, m/s^2
+             */
+            residual_mps2: number;
+            /**
+             * Residual Mg
+             * @description the same in milli-g
+             */
+            residual_mg: number;
+            /**
+             * Residual All Mps2
+             * @description RMS of |calibrated| - g over every pose held, m/s^2 (the 6-parameter fit checked on the tilted poses)
+             */
+            residual_all_mps2: number | null;
+            /** Max Residual Mps2 */
+            max_residual_mps2: number;
+            /** Accepted */
+            accepted: boolean;
+            /** Reason */
+            reason: string | null;
+            /**
+             * Params
+             * @description its INS_ACCOFFS_* / INS_ACCSCAL_*; null: ArduPilot cannot hold it (params_reason says why)
+             */
+            params: {
+                [key: string]: number;
+            } | null;
+            /** Params Reason */
+            params_reason: string | null;
+        };
+        /**
          * AccelPose
          * @description The pose a 6-position accelerometer calibration asks for now (None: none, or the vehicle is collecting),
          *     in ArduPilot's names and words ("Place vehicle <words>"), and the poses done.
@@ -872,6 +1114,26 @@ export interface components {
              */
             position: number;
         };
+        /** AccelStart */
+        AccelStart: {
+            /**
+             * Sysid
+             * @description target vehicle; needed when several are on the link
+             */
+            sysid?: number | null;
+            /**
+             * Operator
+             * @description who calibrates (kept in the history with the client's address)
+             */
+            operator?: string | null;
+            /**
+             * Parameters
+             * @description 6: offsets and scales from the six faces (what ArduPilot holds); 9: and cross-axis terms, from nine poses or more
+             * @default 6
+             * @enum {integer}
+             */
+            parameters?: 6 | 9;
+        };
         /**
          * AcceptMagCalRequest
          * @description Save the compass fit (the calibration's state "fitted": its fitness was shown to the operator).
@@ -903,7 +1165,7 @@ export interface components {
             sysid?: number | null;
             /**
              * Apply
-             * @description false: the station's estimators go back to the field as reported
+             * @description false: the station's estimators go back to what the vehicle reports
              * @default true
              */
             apply?: boolean;
@@ -997,6 +1259,117 @@ export interface components {
              * @enum {string}
              */
             sensor: "gyro" | "accel" | "accel6" | "baro" | "mag";
+        };
+        /**
+         * CalibrationHistory
+         * @description GET /api/calibration/history: the calibrations, newest first.
+         */
+        CalibrationHistory: {
+            /** Calibrations */
+            calibrations: components["schemas"]["CalibrationRecord"][];
+        };
+        /**
+         * CalibrationRecord
+         * @description One calibration of the history (the flight library's ``calibrations`` table); times UTC ISO 8601.
+         */
+        CalibrationRecord: {
+            /** Id */
+            id: number;
+            /** Sysid */
+            sysid: number;
+            /**
+             * Sensor
+             * @enum {string}
+             */
+            sensor: "mag" | "accel";
+            /** Started */
+            started: string;
+            /**
+             * Ended
+             * @description when it was cancelled or replaced by another
+             */
+            ended: string | null;
+            /**
+             * State
+             * @description collecting, fitted, refused, accepted, cancelled, replaced
+             */
+            state: string;
+            /**
+             * Client
+             * @description the requester's address
+             */
+            client: string | null;
+            /** User Agent */
+            user_agent: string | null;
+            /**
+             * Operator
+             * @description the name the request gave, if any
+             */
+            operator: string | null;
+            /**
+             * Previous
+             * @description the vehicle's parameters in force at the start
+             */
+            previous: {
+                [key: string]: number;
+            } | null;
+            /**
+             * Fit
+             * @description the last fit: offset, matrix, fitness / residual, coverage or poses (the session's fit fields)
+             */
+            fit: {
+                [key: string]: unknown;
+            } | null;
+            /** Verdict */
+            verdict: ("accepted" | "refused") | null;
+            /** Reason */
+            reason: string | null;
+            /**
+             * Params
+             * @description the fit's vehicle parameters
+             */
+            params: {
+                [key: string]: number;
+            } | null;
+            /**
+             * Applied
+             * @description when the fit was applied to the station's estimators
+             */
+            applied: string | null;
+            /**
+             * Unapplied
+             * @description when it was taken off them again
+             */
+            unapplied: string | null;
+            /** Uploaded */
+            uploaded: string | null;
+            /**
+             * Upload Sets
+             * @description each set's outcome (as queued until all end)
+             */
+            upload_sets: components["schemas"]["CalibrationSet"][] | null;
+            /** Restored */
+            restored: string | null;
+            /** Restore Sets */
+            restore_sets: components["schemas"]["CalibrationSet"][] | null;
+        };
+        /**
+         * CalibrationSet
+         * @description One parameter set of an upload or a restore as the history keeps it.
+         */
+        CalibrationSet: {
+            /** Id */
+            id: number;
+            /** Name */
+            name: string;
+            /** Value */
+            value: number;
+            /** Stored */
+            stored: number | null;
+            /** State */
+            state: string;
+            /** Text */
+            text: string;
         };
         /**
          * CancelMagCalRequest
@@ -1733,6 +2106,11 @@ export interface components {
              * @description the fit's parameters were sent to the vehicle
              */
             uploaded: boolean;
+            /**
+             * Vehicle Fits
+             * @description the vehicle's own compass fits (its DO_START_MAG_CAL calibration's MAG_CAL_REPORTs during this session), by compass
+             */
+            vehicle_fits: components["schemas"]["VehicleMagFit"][];
         };
         /**
          * MagFit
@@ -2617,6 +2995,19 @@ export interface components {
                 [key: string]: components["schemas"]["SettingValue"] | components["schemas"]["SettingGroup"] | components["schemas"]["SettingCalibration"];
             };
         };
+        /** Start */
+        Start: {
+            /**
+             * Sysid
+             * @description target vehicle; needed when several are on the link
+             */
+            sysid?: number | null;
+            /**
+             * Operator
+             * @description who calibrates (kept in the history with the client's address)
+             */
+            operator?: string | null;
+        };
         /**
          * State
          * @description GET /api/state: server time (Unix s), link health, one vehicle's snapshot, the newest commands.
@@ -2631,6 +3022,22 @@ export interface components {
              * @description the newest commands (of every vehicle), newest first
              */
             commands: components["schemas"]["CommandRecord"][];
+        };
+        /**
+         * StationAccelPose
+         * @description A still pose of an accelerometer calibration: its mean raw specific force and the face it is, if any.
+         */
+        StationAccelPose: {
+            /**
+             * Mean Mps2
+             * @description mean raw specific force, m/s^2, body FRD
+             */
+            mean_mps2: number[];
+            /**
+             * Face
+             * @description LEVEL, LEFT, RIGHT, NOSEDOWN, NOSEUP, BACK, or null (a tilted pose)
+             */
+            face: string | null;
         };
         /** StatusText */
         StatusText: {
@@ -2783,6 +3190,44 @@ export interface components {
             status: components["schemas"]["StatusText"][];
             /** Trajectory Points */
             trajectory_points: number;
+        };
+        /**
+         * VehicleMagFit
+         * @description The vehicle's own compass fit (a MAG_CAL_REPORT), beside the station's: as it reports it and as our model.
+         */
+        VehicleMagFit: {
+            /** Compass Id */
+            compass_id: number;
+            /**
+             * Status
+             * @description MAG_CAL_STATUS without its prefix: SUCCESS, FAILED, BAD_ORIENTATION, ...
+             */
+            status: string;
+            /** Autosaved */
+            autosaved: boolean;
+            /** Fitness Mgauss */
+            fitness_mgauss: number;
+            /**
+             * Offsets Mgauss
+             * @description COMPASS_OFS_*: what the vehicle ADDS to the raw field, mG
+             */
+            offsets_mgauss: number[];
+            /** Diag */
+            diag: number[];
+            /** Offdiag */
+            offdiag: number[];
+            /** Scale Factor */
+            scale_factor: number;
+            /**
+             * Offset Mgauss
+             * @description our model's offset (the negated offsets), mG
+             */
+            offset_mgauss: number[];
+            /**
+             * Matrix
+             * @description our model's soft-iron matrix from diag and offdiag
+             */
+            matrix: number[][];
         };
         /**
          * VehicleSummary
@@ -3810,7 +4255,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description no live link, no session, the vehicle's compass parameters are not known yet, or the fit is not accepted */
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -3839,7 +4284,7 @@ export interface operations {
         };
         requestBody?: {
             content: {
-                "application/json": components["schemas"]["Target"] | null;
+                "application/json": components["schemas"]["Start"] | null;
             };
         };
         responses: {
@@ -3888,7 +4333,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description no live link, no session, the vehicle's compass parameters are not known yet, or the fit is not accepted */
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -3954,7 +4399,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description no live link, no session, the vehicle's compass parameters are not known yet, or the fit is not accepted */
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -4032,7 +4477,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description no live link, no session, the vehicle's compass parameters are not known yet, or the fit is not accepted */
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -4110,7 +4555,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description no live link, no session, the vehicle's compass parameters are not known yet, or the fit is not accepted */
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -4197,7 +4642,7 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description no live link, no session, the vehicle's compass parameters are not known yet, or the fit is not accepted */
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
             409: {
                 headers: {
                     [name: string]: unknown;
@@ -4284,8 +4729,577 @@ export interface operations {
                     "application/problem+json": components["schemas"]["Problem"];
                 };
             };
-            /** @description no live link, no session, the vehicle's compass parameters are not known yet, or the fit is not accepted */
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    accel_state_api_calibration_accel_get: {
+        parameters: {
+            query?: {
+                /** @description the vehicle; needed when several are calibrated */
+                sysid?: number | null;
+            };
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["AccelCalibration"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    start_accel_api_calibration_accel_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: {
+            content: {
+                "application/json": components["schemas"]["AccelStart"] | null;
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            201: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["AccelCalibration"];
+                };
+            };
+            /** @description a body that cannot be read (FastAPI: "There was an error parsing the body") */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    cancel_accel_api_calibration_accel_delete: {
+        parameters: {
+            query?: {
+                /** @description the vehicle; needed when several are calibrated */
+                sysid?: number | null;
+            };
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            204: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    fit_accel_api_calibration_accel_fit_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: {
+            content: {
+                "application/json": components["schemas"]["Target"] | null;
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["AccelCalibration"];
+                };
+            };
+            /** @description a body that cannot be read (FastAPI: "There was an error parsing the body") */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    upload_accel_api_calibration_accel_upload_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["Confirmed"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            201: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ParamSets"];
+                };
+            };
+            /** @description a body that cannot be read (FastAPI: "There was an error parsing the body") */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description an upload or restore without "confirm": true */
+            428: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    restore_accel_api_calibration_accel_restore_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["Confirmed"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            201: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ParamSets"];
+                };
+            };
+            /** @description a body that cannot be read (FastAPI: "There was an error parsing the body") */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description an upload or restore without "confirm": true */
+            428: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    apply_accel_api_calibration_accel_apply_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["Apply"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["AccelCalibration"];
+                };
+            };
+            /** @description a body that cannot be read (FastAPI: "There was an error parsing the body") */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no live link, no session, the vehicle's parameters of that sensor are not known yet, or the fit is not accepted (or ArduPilot's parameters cannot hold it) */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    calibration_history_api_calibration_history_get: {
+        parameters: {
+            query?: {
+                /** @description the vehicle; needed when several are calibrated */
+                sysid?: number | null;
+                sensor?: ("mag" | "accel") | null;
+                /** @description only the calibration whose upload this flight flew with (none: an empty list) */
+                flight_id?: number | null;
+                limit?: number;
+            };
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationHistory"];
+                };
+            };
+            /** @description no such flight */
+            404: {
                 headers: {
                     [name: string]: unknown;
                 };

@@ -524,11 +524,18 @@ class ParamService:
     def _answer(self, s: _Set, p: Parameter) -> None:
         """A PARAM_VALUE of the set's parameter: the value asked confirms it; another value ends it only as the
         set's echo (index 65535), else it is the list's copy (maybe sent before the set arrived): kept for the
-        verdict after the last retry."""
+        verdict after the last retry. An echo of the previous value is not taken as a refusal either: ArduPilot
+        sends one for every element of a vector parameter when one element is set (COMPASS_DIA_X's set echoes
+        DIA_Y and DIA_Z as they still are), and a refusal says so ("Param write denied", :meth:`on_status`);
+        the set's own echo follows, or the last retry decides."""
         s.stored, s.param_type = p.value, p.param_type
         echo = p.index == NO_INDEX or not 0 <= p.index < p.count
-        if p.value == float32(s.value) or echo:
+        param_type = s.param_type or mavlink.MAV_PARAM_TYPE_REAL32
+        kept = s.previous is not None and p.value == s.previous and stored_value(s.value, param_type) != p.value
+        if p.value == float32(s.value) or (echo and not kept):
             self._verdict(s, p.value)
+        elif echo:
+            s.text = f"the vehicle still shows {_shown(p.value)} (an echo of another element?): waiting for its answer"
         else:
             s.text = f"the vehicle's list shows {_shown(p.value)}: waiting for the answer to the set"
 

@@ -6,6 +6,7 @@ the REST routes (token, confirmation, progress, search)."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import pytest
 from fastapi.testclient import TestClient
@@ -13,7 +14,8 @@ from fastapi.testclient import TestClient
 from backend.app import create_app
 from backend.config import Settings
 from backend.link.commands import CommandRefused, CommandSettings
-from backend.link.params import ParamInvalid, ParamSettings, float32, stored_value
+from backend.link.decode import Parameter
+from backend.link.params import NO_INDEX, ParamInvalid, ParamService, ParamSettings, float32, stored_value
 from backend.link.spec import mavlink
 from backend.sim import simulate
 from backend.sim.vehicle import SimVehicle, VehicleSettings
@@ -194,3 +196,39 @@ def test_no_live_link_no_params():
         assert c.get("/api/params").status_code == 409
         assert c.put("/api/params/X", json={"value": 1, "confirm": True}).status_code == 409
         assert c.get("/api/params/sets").json() == []
+
+
+class VectorLink:
+    """A link to a vehicle answering as ArduPilot does for a vector parameter: setting one element echoes every
+    element (AP_Param notifies the whole Vector3f), the others as they still are, before their own sets."""
+
+    def __init__(self) -> None:
+        self.router = SimpleNamespace(vehicles={1: (1, 1)})
+        self.health = SimpleNamespace(vehicles=[1])
+        self.sent: list = []
+
+    def add_tick_hook(self, hook) -> None:
+        self.tick = hook
+
+    def send(self, msg) -> None:
+        self.sent.append(msg)
+
+
+def test_an_echo_of_a_vector_siblings_old_value_is_not_a_refusal():
+    """Against ArduPlane SITL a batch of COMPASS_DIA_X/Y/Z had DIA_Y and DIA_Z taken as refused: DIA_X's echo of
+    the whole vector (Y and Z still 1) came before their own echoes."""
+    link = VectorLink()
+    params = ParamService(link)
+    real = mavlink.MAV_PARAM_TYPE_REAL32
+    for i, name in enumerate(("COMPASS_DIA_X", "COMPASS_DIA_Y", "COMPASS_DIA_Z")):
+        params.on_param(1, Parameter(0.0, name, 1.0, real, i, 3))
+    batch = params.submit_batch({"COMPASS_DIA_X": 1.01, "COMPASS_DIA_Y": 0.97, "COMPASS_DIA_Z": 1.02}, 1)
+    link.tick(0.0)
+    assert len(link.sent) == 3
+    for name, value in (("COMPASS_DIA_X", 1.01), ("COMPASS_DIA_Y", 1.0), ("COMPASS_DIA_Z", 1.0)):  # X's notify
+        params.on_param(1, Parameter(0.0, name, float32(value), real, NO_INDEX, 3))
+    states = {r.name: params.get(r.id).state for r in batch}
+    assert states == {"COMPASS_DIA_X": "confirmed", "COMPASS_DIA_Y": "sent", "COMPASS_DIA_Z": "sent"}, states
+    params.on_param(1, Parameter(0.0, "COMPASS_DIA_Y", float32(0.97), real, NO_INDEX, 3))  # their own echoes
+    params.on_status(1, "Param write denied (COMPASS_DIA_Z)")  # a refusal says so
+    assert [params.get(r.id).state for r in batch] == ["confirmed", "confirmed", "refused"]

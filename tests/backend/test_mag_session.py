@@ -3,11 +3,15 @@ recovered through the vehicle's own correction, coverage growing, pulses left ou
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from backend.calibration.ardupilot_params import compass_corrected, compass_parameters
 from backend.calibration.mag_session import MagSession, MagSessionSettings
+from backend.link.decode import MagCalReport
+from backend.link.spec import mavlink
 from backend.sim import simulate
 from backend.sim.params import MagParams
 from backend.sim.sensors import earth_field_ned
@@ -103,3 +107,18 @@ def test_the_station_calibration_of_the_reported_field_equals_the_raw_fit(run):
     reported = compass_corrected(1000.0 * raw, STALE) / 1000.0
     assert station.units == "gauss" and station.accepted
     assert station.apply(reported) == pytest.approx(session.fit.apply(1000.0 * raw) / 1000.0, abs=1e-9)
+
+
+def test_the_vehicles_own_fit_is_kept_beside_the_stations_as_reported_and_as_our_model():
+    session = MagSession()
+    assert session.snapshot()["vehicle_fits"] == []
+    report = MagCalReport(t=12.0, compass_id=0, cal_status=mavlink.MAG_CAL_SUCCESS, autosaved=False, fitness=4.5,
+                          offsets=np.array([-120.0, 85.0, -40.0]), diag=np.array([1.04, 0.97, 1.01]),
+                          offdiag=np.array([0.03, -0.02, 0.015]), scale_factor=1.0)
+    session.vehicle_report(report)
+    session.vehicle_report(dataclasses.replace(report, compass_id=1, cal_status=mavlink.MAG_CAL_FAILED))
+    first, second = session.snapshot()["vehicle_fits"]
+    assert first["compass_id"] == 0 and first["status"] == "SUCCESS" and second["status"] == "FAILED"
+    assert first["offsets_mgauss"] == [-120.0, 85.0, -40.0] and first["fitness_mgauss"] == 4.5
+    assert first["offset_mgauss"] == [120.0, -85.0, 40.0]  # ArduPilot adds its offsets: ours are the negation
+    assert first["matrix"] == [[1.04, 0.03, -0.02], [0.03, 0.97, 0.015], [-0.02, 0.015, 1.01]]

@@ -151,3 +151,24 @@ def test_rest_routes_token_confirmation_and_refusals():
         assert bad.status_code == 422
         assert c.delete("/api/calibration/mag", headers=AUTH).status_code == 204
         assert c.get("/api/calibration/mag").status_code == 409
+
+
+def test_the_vehicles_own_compass_fit_beside_the_stations(run):
+    """The operator starts the vehicle's DO_START_MAG_CAL while the station collects: its MAG_CAL_REPORT (decoded
+    once, routed by the ingest) is in the station session's snapshot, and both fits find the same hard iron."""
+    with rig(run, start_at=0.0, speed=5.0) as r:
+        calibrations = StationCalibrations(r.params, expected_strength=lambda sysid: STRENGTH_MGAUSS)
+        r.ingest.calibrations = calibrations
+        r.params.request_list()
+        assert wait_until(lambda: r.params.status().state == "complete", timeout=60.0), r.params.status()
+        _, session = calibrations.start_mag()
+        onboard = r.service.submit_calibration("mag")
+        assert wait_until(lambda: session.snapshot()["vehicle_fits"] and session.snapshot()["fit"], timeout=180.0), \
+            (r.service.get(onboard.id), session.snapshot()["state"])
+        (vehicle,) = session.snapshot()["vehicle_fits"]
+        assert vehicle["status"] == "SUCCESS" and vehicle["compass_id"] == 0 and vehicle["fitness_mgauss"] < 16.0
+        hard = 1000.0 * run.truth.mag_hard_iron
+        station = np.array(session.snapshot()["fit"]["offset_mgauss"])
+        assert np.abs(np.array(vehicle["offset_mgauss"]) - hard).max() < 5.0, (vehicle["offset_mgauss"], hard)
+        assert np.abs(station - hard).max() < 5.0
+        assert vehicle["offset_mgauss"] == pytest.approx([-x for x in vehicle["offsets_mgauss"]])

@@ -741,7 +741,8 @@ class FlightLibrary:
         absolute) and, once a flight has series, ``states`` (every ``series/flight_id=*/states.parquet``,
         with the column ``flight_id``) and each derived table some flight has (``gps``, ``baro``,
         ``innovations``, ``wingbeat``, ``truth``: :mod:`backend.flights.derived`, the import's analysis of
-        each flight). Returns a pyarrow Table; raises ValueError for a bad query."""
+        each flight), and ``calibrations`` (the calibration history; JSON columns as text). Returns a pyarrow
+        Table; raises ValueError for a bad query."""
         import duckdb  # (imported here: only queries need it)
         import pyarrow as pa
 

@@ -563,6 +563,7 @@ class Sources:
 
     def _stop_current(self) -> None:  # with the lock held
         source, kind, commands, params = self.source, self.kind, self.commands, self.params
+        calibrations = self.calibrations
         self.source, self.ingest, self.kind, self.target, self.commands, self.params = (None,) * 6
         self.calibrations = None
         if source is not None:
@@ -574,6 +575,8 @@ class Sources:
             commands.close("the link was closed")
         if params is not None:
             params.close("the link was closed")
+        if calibrations is not None:
+            calibrations.close()
 
     def health(self) -> dict[str, Any] | None:
         """The source's kind ("link" | "log"), target, its own health (LiveLink ``health`` / replay

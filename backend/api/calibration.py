@@ -249,7 +249,8 @@ def cancel_accel(sources: SourcesDep, _: TokenDep, sysid: SysidQuery = None) -> 
 
 
 # ------------------------------------------------------------------ history
-@router.get("/history", responses={404: {"model": Problem, "description": "no such flight"}})
+@router.get("/history", responses={404: {"model": Problem, "description": "no such flight"},
+                                   503: {"model": Problem, "description": "the flight library could not be opened"}})
 def calibration_history(intake: IntakeDep, sysid: SysidQuery = None,
                         sensor: Annotated[Literal["mag", "accel"] | None, Query()] = None,
                         flight_id: Annotated[int | None, Query(ge=1, le=2**63 - 1, description=(

@@ -801,8 +801,9 @@ class CalibrationRecord(Wire):
     sysid: int
     sensor: Literal["mag", "accel"]
     started: str
-    ended: str | None = Field(description="when it was cancelled or replaced by another")
-    state: str = Field(description="collecting, fitted, refused, accepted, cancelled, replaced")
+    ended: str | None = Field(description="when it was cancelled, replaced by another or closed with the link")
+    state: str = Field(description="collecting, fitted, refused, accepted; at its end cancelled, replaced (by "
+                       "another start) or closed (with the link)")
     client: str | None = Field(description="the requester's address")
     user_agent: str | None
     operator: str | None = Field(description="the name the request gave, if any")

@@ -106,8 +106,9 @@ class AccelSession(CalibrationSession):
         """vehicle_params: the vehicle's INS_ACC* parameters in force (None: it reports the raw force)."""
         super().__init__(accel_names(), vehicle_params)
         self.settings = settings
-        self._t: list[float] = []
-        self._raw: list[FloatArray] = []  # m/s^2, body
+        self._t = np.empty(0)  # s, the kept samples' times (the first ``_n`` of a buffer grown by doubling)
+        self._raw = np.empty((0, 3))  # m/s^2, body
+        self._n = 0
         self._seen = 0
         self._dropped = 0  # out of time order or over max_samples
         self._poses = np.empty((0, 3))
@@ -125,11 +126,15 @@ class AccelSession(CalibrationSession):
             self._seen += 1
             if self._state == "accepted":  # collection goes on after a fit (each new pose refits) until accepted
                 return
-            if (self._t and t <= self._t[-1]) or len(self._t) >= self.settings.max_samples:
+            if (self._n and t <= self._t[self._n - 1]) or self._n >= self.settings.max_samples:
                 self._dropped += 1
                 return
-            self._t.append(float(t))
-            self._raw.append(raw)
+            if self._n == self._t.size:
+                size = min(max(1024, 2 * self._n), self.settings.max_samples)
+                self._t = np.concatenate([self._t, np.empty(size - self._n)])
+                self._raw = np.concatenate([self._raw, np.empty((size - self._n, 3))])
+            self._t[self._n], self._raw[self._n] = t, raw
+            self._n += 1
             if t < self._next_search_t:
                 return
             self._next_search_t = t + self.settings.update_interval
@@ -142,9 +147,9 @@ class AccelSession(CalibrationSession):
 
     # ------------------------------------------------------------------ (lock held)
     def _find_poses(self) -> FloatArray:
-        if len(self._t) < 2:
+        if self._n < 2:
             return np.empty((0, 3))
-        return still_orientations(np.asarray(self._raw), np.asarray(self._t), self.settings.fit)
+        return still_orientations(self._raw[:self._n], self._t[:self._n], self.settings.fit)
 
     def _faces(self) -> dict[str, int]:
         """Face name -> the index of its pose (the one nearest the face's axis)."""
@@ -190,10 +195,10 @@ class AccelSession(CalibrationSession):
 
     def _still_now(self) -> bool:
         """The last ``still_window`` s of samples are within ``still_max_std`` on every axis."""
-        if len(self._t) < 2:
+        if self._n < 2:
             return False
-        t = np.asarray(self._t[-1000:])
-        recent = np.asarray(self._raw[-1000:])[t >= t[-1] - self.settings.fit.still_window]
+        start = int(np.searchsorted(self._t[:self._n], self._t[self._n - 1] - self.settings.fit.still_window))
+        recent = self._raw[start:self._n]
         return recent.shape[0] >= 2 and float(recent.std(axis=0).max()) <= self.settings.fit.still_max_std
 
     # ------------------------------------------------------------------ readers
@@ -209,7 +214,7 @@ class AccelSession(CalibrationSession):
             names = {i: name for name, i in faces.items()}
             poses = [{"mean_mps2": p.tolist(), "face": names.get(i)} for i, p in enumerate(self._poses)]
             return {"state": self._state, "parameters": self.settings.parameters,
-                    "samples_seen": self._seen, "samples_kept": len(self._t), "samples_dropped": self._dropped,
+                    "samples_seen": self._seen, "samples_kept": self._n, "samples_dropped": self._dropped,
                     "still": self._still_now(), "poses": poses,
                     "faces": [name for name, _ in FACES if name in faces], "asked": self._asked(),
                     "fit": None if self._fit is None else self._fit_dict(self._fit), "previous_params": self.previous,

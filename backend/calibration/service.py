@@ -29,7 +29,7 @@ import datetime as dt
 import logging
 import threading
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partialmethod
 from typing import Any, Literal, Protocol
 
@@ -145,10 +145,8 @@ class StationCalibrations:
         if sensor == "mag":
             session = MagSession(known, self.settings, self.expected_strength(target))
         else:
-            settings = self.accel_settings
-            if parameters is not None and parameters != settings.parameters:
-                settings = AccelSessionSettings(parameters, settings.face_tolerance, settings.max_samples,
-                                                settings.update_interval, settings.fit)
+            settings = self.accel_settings if parameters is None else replace(self.accel_settings,
+                                                                              parameters=parameters)
             session = AccelSession(known, settings)
         session.record_id = self._record(lambda h: h.add_calibration(target, sensor, who, session.previous))
         session.on_fit = self._on_fit
@@ -224,6 +222,15 @@ class StationCalibrations:
         self._update(session, restored=utc_now(), restore_sets=_sets(records))
         self._watch(session, "restore_sets", records)
         return records
+
+    def close(self) -> None:
+        """The link closes: every session ends (state "closed" in the history)."""
+        with self._lock:
+            sessions = [session for by_vehicle in self._sessions.values() for session in by_vehicle.values()]
+            for by_vehicle in self._sessions.values():
+                by_vehicle.clear()
+        for session in sessions:
+            self._update(session, ended=utc_now(), state="closed")
 
     start_mag = partialmethod(start, "mag")
     mag = partialmethod(session, "mag")

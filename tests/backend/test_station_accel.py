@@ -210,3 +210,5 @@ def test_rest_accel_routes_and_the_history(tmp_path):
         assert c.get("/api/calibration/history?sysid=2").json()["calibrations"] == []
         assert c.get("/api/calibration/history?sensor=gyro").status_code == 422
         assert c.get("/api/calibration/history?flight_id=99").status_code == 404
+    (closed, _) = FlightLibrary(tmp_path / "data").calibrations()
+    assert closed["sensor"] == "mag" and closed["state"] == "closed" and closed["ended"]  # ended with the link

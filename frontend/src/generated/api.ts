@@ -1286,12 +1286,12 @@ export interface components {
             started: string;
             /**
              * Ended
-             * @description when it was cancelled or replaced by another
+             * @description when it was cancelled, replaced by another or closed with the link
              */
             ended: string | null;
             /**
              * State
-             * @description collecting, fitted, refused, accepted, cancelled, replaced
+             * @description collecting, fitted, refused, accepted; at its end cancelled, replaced (by another start) or closed (with the link)
              */
             state: string;
             /**
@@ -5309,6 +5309,15 @@ export interface operations {
             };
             /** @description invalid request */
             422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description the flight library could not be opened */
+            503: {
                 headers: {
                     [name: string]: unknown;
                 };

@@ -47,7 +47,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.optimize import least_squares
 
 FloatArray = np.ndarray
 
@@ -302,6 +301,9 @@ def _radial_fit(x: FloatArray, center: FloatArray, shape: FloatArray, radius: fl
             cols.append(np.stack([u[:, j] * d[:, k] + u[:, k] * d[:, j]
                                   for j, k in ((0, 1), (0, 2), (1, 2))], axis=1))
         return np.concatenate(cols, axis=1)
+
+    from scipy.optimize import least_squares  # (imported here: scipy.optimize is ~0.5 s to import, and the
+    # pipeline, which imports this module for CalibrationResult, never fits)
 
     p0 = np.concatenate([center, np.diag(shape)] if diagonal else
                         [center, np.diag(shape), shape[[0, 0, 1], [1, 2, 2]]])

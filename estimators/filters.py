@@ -32,7 +32,6 @@ from typing import Literal
 
 import numpy as np
 from numba import njit
-from scipy.signal import butter, sosfilt_zi
 
 FloatArray = np.ndarray
 
@@ -221,6 +220,8 @@ class _SosFilter:
     def _initial_state(self, first: FloatArray, sections: FloatArray) -> FloatArray:
         if not self._start_at_first_sample:
             return np.zeros((sections.shape[0], 2, first.size))
+        from scipy.signal import sosfilt_zi  # (imported here: scipy.signal is ~0.6 s and ~70 MB to import)
+
         zi = sosfilt_zi(sections)  # (S, 2) steady state for a unit step
         return np.ascontiguousarray(zi[:, :, None] * first[None, None, :])
 
@@ -266,6 +267,8 @@ class LowPassFilter(_SosFilter):
             raise FilterInputError(f"order must be a positive integer, got {settings.order}")
         self.settings = settings
         self.sample_rate = rate
+        from scipy.signal import butter  # (imported here: see _SosFilter._initial_state)
+
         self.sections = butter(int(settings.order), cutoff, btype="low", fs=rate, output="sos")
         super().__init__(self.sections, settings.start_at_first_sample)
 

@@ -50,7 +50,6 @@ from typing import Any
 
 import numpy as np
 from pymavlink import DFReader, mavutil
-from pyulog import ULog
 
 from backend.link import dataflash_columns, tlog_columns
 from backend.link.columnar import Block, ColumnarDataflashDecoder, ColumnarMavlinkDecoder
@@ -615,6 +614,8 @@ class _ReadBudget(io.BufferedReader):
 
 
 def _read_ulog(path: Path, progress: _Progress, name: str) -> _Read:
+    from pyulog import ULog  # (imported here: only a .ulg needs it)
+
     try:
         with _ReadBudget(path) as f:
             ulog = ULog(f, message_name_filter_list=list(UlogDecoder.TOPICS))

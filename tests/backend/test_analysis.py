@@ -103,3 +103,16 @@ def test_local_only_positions_and_the_data_warnings(shared_data: Path, tmp_path:
     warnings = " ".join(metrics["warnings"])
     assert "IMU at 10.0 Hz" in warnings and "no magnetometer: heading from the GPS course" in warnings
     assert vs["euler_deg"]["roll"] < 5.0 and vs["euler_deg"]["pitch"] < 5.0  # measured 2.8 / 2.9 deg
+
+
+def test_analyze_imports_only_what_it_uses() -> None:
+    # (a fresh interpreter: these are seconds of start-up under load; scipy.signal and .optimize serve the
+    # sliding filters' siblings and the calibration fits, pyulog only .ulg files - each imported when used)
+    import subprocess
+    import sys
+
+    heavy = ("scipy.signal", "scipy.optimize", "pyulog")
+    code = ("import sys, backend.cli, backend.analysis; "
+            f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == ""

@@ -18,6 +18,7 @@ offset removed.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -160,7 +161,8 @@ class Analysis:
     log's boot clock, positions NED m about ``track.origin_lla``, velocities m/s NED, quaternions body ->
     NED scalar first; NaN where the onboard estimate is absent); metrics: the ``metrics.json`` payload;
     track: our estimate; estimates: (q, pos) of ours, onboard and truth where present, for the report;
-    gps_ned: (N, 3) m, the 3D GPS fixes about our origin (empty without an origin)."""
+    gps_ned: (N, 3) m, the 3D GPS fixes about our origin (empty without an origin); eulers: ``to_euler`` (N, 3)
+    rad of each estimate's q (computed for the metrics; the report draws them)."""
 
     log: FlightLog
     track: StateTrack
@@ -168,6 +170,7 @@ class Analysis:
     metrics: dict
     estimates: dict[str, tuple[np.ndarray, np.ndarray]]
     gps_ned: np.ndarray
+    eulers: dict[str, np.ndarray]
 
 
 def innovation_summary(track: StateTrack) -> dict[str, dict]:
@@ -224,25 +227,33 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Ana
         "nis": innovation_summary(track),
     }
     estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
+    eulers = {"ours": ours_euler, "onboard": onboard.euler}
     if log.truth is not None:
         truth = reference_at(log.truth, track.t, track.origin_lla, track.pos_ned)
         metrics["vs_truth"] = compare(track, truth, ours_euler)
         metrics["onboard_vs_truth_attitude_deg"] = _reference_attitude(onboard, truth)
         estimates["truth"] = (truth.q, truth.pos)
+        eulers["truth"] = truth.euler
     gps_ned = (lla_to_ned(log.sensors.gps_lla, track.origin_lla).reshape(-1, 3) if track.origin_lla is not None
                else np.empty((0, 3)))
-    return Analysis(log, track, columns, metrics, estimates, gps_ned)
+    return Analysis(log, track, columns, metrics, estimates, gps_ned, eulers)
 
 
 def write_analysis(result: Analysis, out_dir: Path) -> None:
-    """Write ``states.csv``, ``states.parquet``, ``metrics.json`` and ``report.png`` into ``out_dir``."""
+    """Write ``states.csv``, ``states.parquet``, ``metrics.json`` and ``report.png`` into ``out_dir``.
+
+    The CSV is written by a second thread while this one writes the rest: its text formatting (pyarrow's, the
+    largest part of writing: ~2 s of CPU for an hour at 200 Hz) runs without the interpreter lock, on another
+    core when one is free. Each file appears whole or not at all; an error of either is raised once both have ended."""
     out_dir = Path(out_dir)
     log = result.log
-    write_csv(out_dir / "states.csv", result.columns)
-    write_parquet(out_dir / "states.parquet", result.columns)
-    write_json(out_dir / "metrics.json", result.metrics)
-    write_report(out_dir / "report.png", f"{log.source.name} ({log.format}, {log.duration:.0f} s)", result.track.t,
-                 result.estimates, result.gps_ned)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="states-csv") as pool:
+        csv_written = pool.submit(write_csv, out_dir / "states.csv", result.columns)
+        write_parquet(out_dir / "states.parquet", result.columns)
+        write_json(out_dir / "metrics.json", result.metrics)
+        write_report(out_dir / "report.png", f"{log.source.name} ({log.format}, {log.duration:.0f} s)",
+                     result.track.t, result.estimates, result.gps_ned, result.eulers)
+        csv_written.result()
 
 
 def analyze(path: Path, out_dir: Path, progress: Callable[[float], None] | None = None) -> dict:

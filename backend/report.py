@@ -25,11 +25,15 @@ BUCKETS = 2000  # a time series drawn as the lowest and highest sample of each o
 TRACK_POINTS = 20_000  # a horizontal track (or the GPS fixes) drawn with at most about this many points
 
 
-def _euler_deg(q: FloatArray) -> FloatArray:
-    """ZYX Euler angles in deg, with a gap (NaN) where yaw wraps past +-180 (no vertical line across)."""
+def _euler_deg(q: FloatArray, euler: FloatArray | None = None) -> FloatArray:
+    """ZYX Euler angles of ``q`` (N, 4) in deg, NaN rows where q is not finite, with a gap (NaN) where yaw wraps
+    past +-180 (no vertical line across). euler: ``quaternion.to_euler(q)`` (N, 3) rad when the caller has it
+    (then q is not converted again)."""
     out = np.full((q.shape[0], 3), np.nan)
     ok = np.all(np.isfinite(q), axis=1)
-    if ok.any():
+    if euler is not None:
+        out[ok] = np.degrees(euler[ok])
+    elif ok.any():
         out[ok] = np.degrees(quaternion.to_euler(q[ok]))
     wraps = np.abs(np.diff(out[:, 2])) > 180.0
     out[1:, 2][wraps] = np.nan
@@ -79,20 +83,23 @@ def _every(x: FloatArray, points: int = TRACK_POINTS) -> FloatArray:
 
 
 def write_report(path: Path, title: str, t: FloatArray, estimates: dict[str, tuple[FloatArray, FloatArray]],
-                 gps_ned: FloatArray) -> None:
+                 gps_ned: FloatArray, eulers: dict[str, FloatArray] | None = None) -> None:
     """Draw ``estimates`` - name ("ours", "onboard", "truth") -> (q (N, 4) body -> NED, pos (N, 3) NED m
     about our origin), NaN where absent, sampled at ``t`` (N,) s - and the GPS fixes ``gps_ned`` (K, 3)
-    into the PNG ``path``."""
+    into the PNG ``path``. eulers: name -> ``quaternion.to_euler(q)`` (N, 3) rad of those estimates the caller
+    has already converted (an hour at 200 Hz: 0.1-0.2 s each, not spent twice)."""
     fig, axes = plt.subplots(3, 2, figsize=(13, 10), constrained_layout=True)
     fig.suptitle(title)
-    eulers = {name: _euler_deg(q) for name, (q, _) in estimates.items()}
-    for row, (axis, label) in enumerate(((0, "roll"), (1, "pitch"), (2, "yaw"))):
-        ax = axes[row, 0]
-        for name, e in eulers.items():
-            color, line = STYLES[name]
-            ax.plot(*_envelope(t, e[:, axis]), line, color=color, lw=0.9, label=name)
-        ax.set_ylabel(f"{label} (deg)")
-        ax.grid(alpha=0.3)
+    given = eulers or {}
+    for name, (q, _) in estimates.items():  # (one estimate's angles at a time: each is (N, 3) float64)
+        color, line = STYLES[name]
+        e = _euler_deg(q, given.get(name))
+        for axis in range(3):
+            axes[axis, 0].plot(*_envelope(t, e[:, axis]), line, color=color, lw=0.9, label=name)
+        del e
+    for row, label in enumerate(("roll", "pitch", "yaw")):
+        axes[row, 0].set_ylabel(f"{label} (deg)")
+        axes[row, 0].grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right")
     axes[2, 0].set_xlabel("t (s)")
 

@@ -116,3 +116,21 @@ def test_analyze_imports_only_what_it_uses() -> None:
             f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert loaded == ""
+
+
+def test_a_csv_write_that_fails_in_its_thread_is_raised(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import backend.analysis
+    from backend.sim import simulate
+    from bench.logread import write_dataflash
+
+    path = tmp_path / "flight.bin"
+    write_dataflash(simulate("static", seed=1, duration=60.0), path)
+    result = backend.analysis.analyze_log(read_log(path))
+
+    def disk_full(target: Path, columns: dict) -> None:
+        raise OSError(f"{target}: disk full")
+
+    monkeypatch.setattr(backend.analysis, "write_csv", disk_full)
+    with pytest.raises(OSError, match="states.csv: disk full"):
+        backend.analysis.write_analysis(result, tmp_path / "out")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["metrics.json", "report.png", "states.parquet"]

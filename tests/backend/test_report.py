@@ -43,3 +43,14 @@ def test_the_report_of_an_hour_at_200_hz(tmp_path: Path) -> None:
     path = tmp_path / "report.png"
     write_report(path, "an hour", t, {"ours": (q, pos), "onboard": (q[::-1], pos)}, pos[::40])
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_euler_angles_given_draw_as_those_converted_here() -> None:
+    from backend.report import _euler_deg
+    from estimators.quaternion import to_euler
+
+    t = np.linspace(0.0, 600.0, 5000)
+    q = np.column_stack([np.cos(t / 20), np.zeros(t.size), np.zeros(t.size), np.sin(t / 20)])  # yaw wraps
+    q[100:140] = np.nan  # (absent rows)
+    assert np.array_equal(_euler_deg(q, to_euler(q)), _euler_deg(q), equal_nan=True)
+    assert np.isnan(_euler_deg(q)[100:140]).all() and np.isnan(_euler_deg(q)[:, 2]).sum() > 40  # and the wraps

@@ -282,12 +282,14 @@ class ColumnarDataflashDecoder(DataflashDecoder, _BlockBuilder):
         parts = {m: (index.columns(m), view_class(m, ("_index", *(k for k in index.columns(m).dtype.names
                                                                   if not k.startswith("_")))))
                  for m in per_message}
+        # per message (iter_views gives them in file order): the latest time the gathered records before it set
+        rows = np.sort(np.concatenate([cols["_index"] for cols, _ in parts.values()])) if parts else at
+        latest_before = np.concatenate([[-np.inf], latest])[np.searchsorted(at, rows)]
         out: list[Record] = []
         total = max(int(index.types.size), 1)
-        for i, msg in enumerate(iter_views(int(index.types.size), parts)):
-            k = int(np.searchsorted(at, msg._index))
-            if k:
-                self._t = max(self._t, float(latest[k - 1]))
+        for i, (msg, t_before) in enumerate(zip(iter_views(int(index.types.size), parts), latest_before.tolist(),
+                                                strict=True)):
+            self._t = max(self._t, t_before)
             if first_ekf is not None and self.ekf_source is None and msg._index > first_ekf[0]:
                 self.ekf_source = first_ekf[1]
             out.extend(self.decode(msg))

@@ -4,8 +4,10 @@ For each file, in one run: pymavlink reading it (the anchor: ``mavlink_connectio
 ``recv_match()`` loop over every message), our columnar reader (framing/indexing plus every message
 type decoded into column arrays), ``read_log`` (the FlightLog the app uses), and the whole ``wingbeat
 analyze`` (a child process: start-up, read, estimate, write CSV + Parquet + metrics + report.png) with
-its peak memory (the child's maximum resident set, from ``wait4``) against the file size, and what
-writing its table costs as CSV and as Parquet. Goals: analyze
+its peak memory (the child's maximum resident set, from ``wait4``: analyze reads in its own process, so that
+is the whole tree) against the file size; its steps (read, estimate, write) timed one by one in this process
+beside the start-up (a child that only imports), and what writing its table costs as CSV and as Parquet
+alone. Goals: analyze
 in at most 1/4 of pymavlink's read time (moonshot 1/10); peak memory at most 3x the file size. The
 PX4 ULog of the shared data (pyulog, already columnar) is measured beside them.
 
@@ -198,11 +200,27 @@ def columnar_read(path: Path) -> tuple[int, float]:
 
 def read_log_seconds(path: Path) -> float:
     """s of ``read_log`` (the FlightLog the app and analyze use)."""
+    return analyze_split(path, None)[0]
+
+
+def analyze_split(path: Path, out: Path | None) -> tuple[float, float, float]:
+    """(s reading, s estimating, s writing) of ``wingbeat analyze``'s steps run here in turn: ``read_log``,
+    ``analyze_log`` (the pipeline and the metrics) and ``write_analysis`` into ``out`` (CSV, Parquet, metrics,
+    report.png); without ``out`` only the read (0 for the others)."""
+    from backend.analysis import analyze_log, write_analysis
     from backend.link.logs import read_log
 
     start = time.perf_counter()
-    read_log(path)
-    return time.perf_counter() - start
+    log = read_log(path)
+    read_s = time.perf_counter() - start
+    if out is None:
+        return read_s, 0.0, 0.0
+    start = time.perf_counter()
+    result = analyze_log(log)
+    estimate_s = time.perf_counter() - start
+    start = time.perf_counter()
+    write_analysis(result, out)
+    return read_s, estimate_s, time.perf_counter() - start
 
 
 def child(argv: list[str]) -> tuple[float, float, int]:
@@ -250,6 +268,7 @@ def warm_up(tlog: Path, dataflash: Path) -> None:
 
 def run() -> dict:
     """Print the table; returns the figures."""
+    load_start = os.getloadavg()[0]
     tlog, dataflash = flight_files()
     warm_up(tlog, dataflash)
     python = sys.executable
@@ -260,15 +279,15 @@ def run() -> dict:
         size_mb = path.stat().st_size / 1e6
         n_ref, ref_s = pymavlink_read(path)
         n_ours, ours_s = columnar_read(path)
-        log_s = read_log_seconds(path)
+        log_s, estimate_s, write_s = analyze_split(path, BENCH_DIR / f"split-{path.suffix[1:]}")
         out = BENCH_DIR / f"analyze-{path.suffix[1:]}"
         analyze_s, peak_mb, status = child([wingbeat, "analyze", str(path), "-o", str(out)])
         if status != 0:
             raise RuntimeError(f"wingbeat analyze {path} failed with status {status}")
         csv_s, parquet_s = write_seconds(out)
         rows[path.suffix] = {"size_mb": size_mb, "messages": n_ref, "decoded": n_ours, "pymavlink_s": ref_s,
-                             "columnar_s": ours_s, "read_log_s": log_s, "analyze_s": analyze_s, "peak_mb": peak_mb,
-                             "csv_s": csv_s, "parquet_s": parquet_s}
+                             "columnar_s": ours_s, "read_log_s": log_s, "estimate_s": estimate_s, "write_s": write_s,
+                             "analyze_s": analyze_s, "peak_mb": peak_mb, "csv_s": csv_s, "parquet_s": parquet_s}
     data = shared_data()
     ulog = None if data is None else data / "logs" / "px4-quad-realflight-cubeorange-hop.ulg"
     if ulog is not None and ulog.is_file():
@@ -280,7 +299,8 @@ def run() -> dict:
         rows[".ulg"] = {"size_mb": ulog.stat().st_size / 1e6, "pyulog_s": pyulog_s,
                         "read_log_s": read_log_seconds(ulog)}
 
-    print(f"one-hour 200 Hz flight; interpreter + imports alone: {baseline_s:.1f} s, {baseline_mb:.0f} MB resident")
+    print(f"one-hour 200 Hz flight; interpreter + imports alone: {baseline_s:.1f} s, {baseline_mb:.0f} MB resident; "
+          f"load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
     print(f"{'file':6s} {'MB':>6s} {'messages':>9s} {'pymavlink s':>11s} {'columnar s':>10s} {'read_log s':>10s} "
           f"{'analyze s':>9s} {'analyze/pymavlink':>17s} {'peak MB':>8s} {'peak/file':>9s} "
           f"{'peak-imports/file':>17s}")
@@ -292,7 +312,10 @@ def run() -> dict:
         print(f"{suffix:6s} {r['size_mb']:6.1f} {r['messages']:9d} {r['pymavlink_s']:11.1f} {r['columnar_s']:10.2f} "
               f"{r['read_log_s']:10.2f} {r['analyze_s']:9.1f} {ratio:12.3f} {verdict:>4s} {r['peak_mb']:8.0f} "
               f"{r['peak_mb'] / r['size_mb']:9.2f} {(r['peak_mb'] - baseline_mb) / r['size_mb']:17.2f}")
-        print(f"{'':6s} of analyze: writing states.csv {r['csv_s']:.1f} s, states.parquet {r['parquet_s']:.1f} s")
+        print(f"{'':6s} its steps run here in turn: start-up and imports {baseline_s:.1f} s, "
+              f"read {r['read_log_s']:.1f} s, estimate {r['estimate_s']:.1f} s, write {r['write_s']:.1f} s "
+              f"(states.csv alone {r['csv_s']:.1f} s, in a thread beside the others; "
+              f"states.parquet alone {r['parquet_s']:.1f} s)")
     if ".ulg" in rows:
         r = rows[".ulg"]
         print(f"{'.ulg':6s} {r['size_mb']:6.1f} (shared PX4 log) pyulog {r['pyulog_s']:.2f} s, "

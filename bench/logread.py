@@ -223,13 +223,26 @@ def analyze_split(path: Path, out: Path | None) -> tuple[float, float, float]:
     return read_s, estimate_s, time.perf_counter() - start
 
 
+# Runs argv (sys.argv[1:]) to its end; prints "wall s, peak resident MB, exit status" of it
+_LAUNCHER = """import os, subprocess, sys, time
+start = time.perf_counter()
+proc = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+_, status, usage = os.wait4(proc.pid, 0)
+print(time.perf_counter() - start, usage.ru_maxrss / 1024.0, os.waitstatus_to_exitcode(status))
+"""
+
+
 def child(argv: list[str]) -> tuple[float, float, int]:
-    """(wall s, peak resident MB, exit status) of a child process run to its end."""
-    start = time.perf_counter()
-    proc = subprocess.Popen(argv, cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return time.perf_counter() - start, usage.ru_maxrss / 1024.0, proc.returncode
+    """(wall s, peak resident MB, exit status) of a child process run to its end, its peak from ``wait4``.
+
+    Started by a small launcher process, not from here: a process started by this one (vfork and exec)
+    begins its maximum resident set at this process's own high-water mark - hundreds of MB once pymavlink
+    and the in-process steps have read an hour's log - so that figure would be this process's, not the
+    child's."""
+    launcher = subprocess.run([sys.executable, "-c", _LAUNCHER, *argv], cwd=REPO_ROOT, capture_output=True,
+                              text=True, check=True)
+    wall, peak, status = launcher.stdout.split()
+    return float(wall), float(peak), int(status)
 
 
 def write_seconds(out: Path) -> tuple[float, float]:

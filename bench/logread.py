@@ -7,7 +7,8 @@ analyze`` (a child process: start-up, read, estimate, write CSV + Parquet + metr
 its peak memory (the child's maximum resident set, from ``wait4``: analyze reads in its own process, so that
 is the whole tree) against the file size; its steps (read, estimate, write) timed one by one in this process
 beside the start-up (a child that only imports), and what writing its table costs as CSV and as Parquet
-alone. Goals: analyze
+alone; beside the wall times, the CPU times of pymavlink's read and of the analyze child (on the shared
+2-core machine the wall times swing with the other users' load, the CPU times much less). Goals: analyze
 in at most 1/4 of pymavlink's read time (moonshot 1/10); peak memory at most 3x the file size. The
 PX4 ULog of the shared data (pyulog, already columnar) is measured beside them.
 
@@ -166,21 +167,21 @@ def flight_files(duration: float = HOUR) -> tuple[Path, Path]:
 
 
 # --------------------------------------------------------------------------- measurements
-def pymavlink_read(path: Path) -> tuple[int, float]:
-    """(messages, s) of pymavlink reading every message of ``path`` with a recv_match loop (the anchor)."""
+def pymavlink_read(path: Path) -> tuple[int, float, float]:
+    """(messages, s, CPU s) of pymavlink reading every message of ``path`` with a recv_match loop (the anchor)."""
     import contextlib
     import io
 
     from backend.link.decode import mavutil
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     with contextlib.redirect_stderr(io.StringIO()):
         conn = mavutil.mavlink_connection(str(path))
     n = 0
     while conn.recv_match() is not None:
         n += 1
     conn.close()
-    return n, time.perf_counter() - start
+    return n, time.perf_counter() - start, time.process_time() - cpu
 
 
 def columnar_read(path: Path) -> tuple[int, float]:
@@ -223,17 +224,19 @@ def analyze_split(path: Path, out: Path | None) -> tuple[float, float, float]:
     return read_s, estimate_s, time.perf_counter() - start
 
 
-# Runs argv (sys.argv[1:]) to its end; prints "wall s, peak resident MB, exit status" of it
+# Runs argv (sys.argv[1:]) to its end; prints "wall s, CPU s (user + system), peak resident MB, exit status" of it
 _LAUNCHER = """import os, subprocess, sys, time
 start = time.perf_counter()
 proc = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 _, status, usage = os.wait4(proc.pid, 0)
-print(time.perf_counter() - start, usage.ru_maxrss / 1024.0, os.waitstatus_to_exitcode(status))
+print(time.perf_counter() - start, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0,
+      os.waitstatus_to_exitcode(status))
 """
 
 
-def child(argv: list[str]) -> tuple[float, float, int]:
-    """(wall s, peak resident MB, exit status) of a child process run to its end, its peak from ``wait4``.
+def child(argv: list[str]) -> tuple[float, float, float, int]:
+    """(wall s, CPU s of all its threads, peak resident MB, exit status) of a child process run to its end, its
+    CPU time and peak from ``wait4``.
 
     Started by a small launcher process, not from here: a process started by this one (vfork and exec)
     begins its maximum resident set at this process's own high-water mark - hundreds of MB once pymavlink
@@ -241,8 +244,8 @@ def child(argv: list[str]) -> tuple[float, float, int]:
     child's."""
     launcher = subprocess.run([sys.executable, "-c", _LAUNCHER, *argv], cwd=REPO_ROOT, capture_output=True,
                               text=True, check=True)
-    wall, peak, status = launcher.stdout.split()
-    return float(wall), float(peak), int(status)
+    wall, cpu, peak, status = launcher.stdout.split()
+    return float(wall), float(cpu), float(peak), int(status)
 
 
 def write_seconds(out: Path) -> tuple[float, float]:
@@ -273,7 +276,7 @@ def warm_up(tlog: Path, dataflash: Path) -> None:
         head = BENCH_DIR / f"head{path.suffix}"
         head.write_bytes(path.read_bytes()[:2_000_000])
         out = BENCH_DIR / f"head-{path.suffix[1:]}"
-        _, _, status = child([str(Path(sys.executable).with_name("wingbeat")), "analyze", str(head), "-o", str(out)])
+        *_, status = child([str(Path(sys.executable).with_name("wingbeat")), "analyze", str(head), "-o", str(out)])
         if status != 0:
             raise RuntimeError(f"wingbeat analyze {head} failed with status {status}")
         head.unlink()
@@ -286,21 +289,22 @@ def run() -> dict:
     warm_up(tlog, dataflash)
     python = sys.executable
     wingbeat = str(Path(python).with_name("wingbeat"))
-    baseline_s, baseline_mb, _ = child([python, "-c", "import backend.analysis, backend.cli"])
+    baseline_s, _, baseline_mb, _ = child([python, "-c", "import backend.analysis, backend.cli"])
     rows = {}
     for path in (tlog, dataflash):
         size_mb = path.stat().st_size / 1e6
-        n_ref, ref_s = pymavlink_read(path)
+        n_ref, ref_s, ref_cpu = pymavlink_read(path)
         n_ours, ours_s = columnar_read(path)
         log_s, estimate_s, write_s = analyze_split(path, BENCH_DIR / f"split-{path.suffix[1:]}")
         out = BENCH_DIR / f"analyze-{path.suffix[1:]}"
-        analyze_s, peak_mb, status = child([wingbeat, "analyze", str(path), "-o", str(out)])
+        analyze_s, analyze_cpu, peak_mb, status = child([wingbeat, "analyze", str(path), "-o", str(out)])
         if status != 0:
             raise RuntimeError(f"wingbeat analyze {path} failed with status {status}")
         csv_s, parquet_s = write_seconds(out)
         rows[path.suffix] = {"size_mb": size_mb, "messages": n_ref, "decoded": n_ours, "pymavlink_s": ref_s,
-                             "columnar_s": ours_s, "read_log_s": log_s, "estimate_s": estimate_s, "write_s": write_s,
-                             "analyze_s": analyze_s, "peak_mb": peak_mb, "csv_s": csv_s, "parquet_s": parquet_s}
+                             "pymavlink_cpu_s": ref_cpu, "columnar_s": ours_s, "read_log_s": log_s,
+                             "estimate_s": estimate_s, "write_s": write_s, "analyze_s": analyze_s,
+                             "analyze_cpu_s": analyze_cpu, "peak_mb": peak_mb, "csv_s": csv_s, "parquet_s": parquet_s}
     data = shared_data()
     ulog = None if data is None else data / "logs" / "px4-quad-realflight-cubeorange-hop.ulg"
     if ulog is not None and ulog.is_file():
@@ -325,6 +329,9 @@ def run() -> dict:
         print(f"{suffix:6s} {r['size_mb']:6.1f} {r['messages']:9d} {r['pymavlink_s']:11.1f} {r['columnar_s']:10.2f} "
               f"{r['read_log_s']:10.2f} {r['analyze_s']:9.1f} {ratio:12.3f} {verdict:>4s} {r['peak_mb']:8.0f} "
               f"{r['peak_mb'] / r['size_mb']:9.2f} {(r['peak_mb'] - baseline_mb) / r['size_mb']:17.2f}")
+        print(f"{'':6s} CPU time (user + system, every thread): pymavlink {r['pymavlink_cpu_s']:.1f} s, analyze "
+              f"{r['analyze_cpu_s']:.1f} s: {r['analyze_cpu_s'] / r['pymavlink_cpu_s']:.3f}x (what a loaded machine "
+              "changes least)")
         print(f"{'':6s} its steps run here in turn: start-up and imports {baseline_s:.1f} s, "
               f"read {r['read_log_s']:.1f} s, estimate {r['estimate_s']:.1f} s, write {r['write_s']:.1f} s "
               f"(states.csv alone {r['csv_s']:.1f} s, in a thread beside the others; "

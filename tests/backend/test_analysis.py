@@ -103,3 +103,34 @@ def test_local_only_positions_and_the_data_warnings(shared_data: Path, tmp_path:
     warnings = " ".join(metrics["warnings"])
     assert "IMU at 10.0 Hz" in warnings and "no magnetometer: heading from the GPS course" in warnings
     assert vs["euler_deg"]["roll"] < 5.0 and vs["euler_deg"]["pitch"] < 5.0  # measured 2.8 / 2.9 deg
+
+
+def test_analyze_imports_only_what_it_uses() -> None:
+    # (a fresh interpreter: these are seconds of start-up under load; scipy.signal and .optimize serve the
+    # sliding filters' siblings and the calibration fits, pyulog only .ulg files - each imported when used)
+    import subprocess
+    import sys
+
+    heavy = ("scipy.signal", "scipy.optimize", "pyulog")
+    code = ("import sys, backend.cli, backend.analysis; "
+            f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == ""
+
+
+def test_a_csv_write_that_fails_in_its_thread_is_raised(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import backend.analysis
+    from backend.sim import simulate
+    from bench.logread import write_dataflash
+
+    path = tmp_path / "flight.bin"
+    write_dataflash(simulate("static", seed=1, duration=60.0), path)
+    result = backend.analysis.analyze_log(read_log(path))
+
+    def disk_full(target: Path, columns: dict) -> None:
+        raise OSError(f"{target}: disk full")
+
+    monkeypatch.setattr(backend.analysis, "write_csv", disk_full)
+    with pytest.raises(OSError, match="states.csv: disk full"):
+        backend.analysis.write_analysis(result, tmp_path / "out")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["metrics.json", "report.png", "states.parquet"]

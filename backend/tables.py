@@ -157,11 +157,28 @@ def _cells(values: np.ndarray) -> Any:
     return pa.array(values, mask=np.isnan(values))
 
 
-def write_parquet(path: Path, columns: dict[str, np.ndarray], chunk: int = 131_072) -> None:
-    """Write equal-length 1-D columns as a Parquet table (pyarrow, zstd), atomically: the columnar twin of
-    :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are dictionary-encoded strings).
-    Written a row group of ``chunk`` rows at a time, so that only one chunk of the table is ever copied; only
-    text is dictionary-encoded (numbers are not: for an hour at 200 Hz that is 3x faster and 6 % smaller)."""
+def write_parquet(path: Path, columns: dict[str, np.ndarray], chunk: int = 131_072, compression: str = "zstd") -> None:
+    """Write equal-length 1-D columns as a Parquet table (pyarrow, zstd or another ``compression`` of pyarrow's),
+    atomically: the columnar twin of :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are
+    dictionary-encoded strings). Written a row group of ``chunk`` rows at a time, so that only one chunk of the
+    table is ever copied; only text is dictionary-encoded (numbers are not: for an hour at 200 Hz that is 3x faster
+    and 6 % smaller)."""
+    with atomic_path(path) as tmp:
+        _parquet_to(str(tmp), columns, chunk, compression)
+
+
+def parquet_bytes(columns: dict[str, np.ndarray], chunk: int = 131_072, compression: str = "zstd") -> bytes:
+    """The Parquet file :func:`write_parquet` writes (with ``compression``: any of pyarrow's, e.g. "lz4" or
+    "none"), as bytes in memory: for a process that computes a table and another that stores it."""
+    import pyarrow as pa
+
+    sink = pa.BufferOutputStream()
+    _parquet_to(sink, columns, chunk, compression)
+    return sink.getvalue().to_pybytes()
+
+
+def _parquet_to(sink: Any, columns: dict[str, np.ndarray], chunk: int, compression: str) -> None:
+    """Write ``columns`` as Parquet into ``sink`` (a path or a pyarrow output stream): :func:`write_parquet`."""
     import pyarrow as pa  # (imported here: only analyze writes Parquet)
     import pyarrow.parquet as pq
 
@@ -180,15 +197,14 @@ def write_parquet(path: Path, columns: dict[str, np.ndarray], chunk: int = 131_0
             parts.append(lambda lo, hi, c=codes, d=dictionary: pa.DictionaryArray.from_arrays(c[lo:hi], d))
         else:
             parts.append(lambda lo, hi, v=values: pa.array(v[lo:hi]))
-    with atomic_path(path) as tmp:
-        writer = None
-        for start in range(0, max(n, 1), chunk):
-            batch = pa.record_batch([part(start, start + chunk) for part in parts], names=names)
-            if writer is None:
-                writer = pq.ParquetWriter(tmp, batch.schema, compression="zstd", use_dictionary=text or False)
-            writer.write_batch(batch, row_group_size=chunk)
-        if writer is not None:
-            writer.close()
+    writer = None
+    for start in range(0, max(n, 1), chunk):
+        batch = pa.record_batch([part(start, start + chunk) for part in parts], names=names)
+        if writer is None:
+            writer = pq.ParquetWriter(sink, batch.schema, compression=compression, use_dictionary=text or False)
+        writer.write_batch(batch, row_group_size=chunk)
+    if writer is not None:
+        writer.close()
 
 
 def write_json(path: Path, payload: Any) -> None:

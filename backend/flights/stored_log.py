@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import io
 import json
 import math
 import shutil
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +41,7 @@ from backend.link.logs import FlightLog
 
 STORED_LOG_DIR = "log"  # in a flight's series folder
 INDEX_NAME = "log.json"
+PACK_MAGIC = b"wingbeat-stored-log\n"  # the start of :func:`pack_stored_log`'s bytes
 VERSION = 1  # bump when the stored form changes in a way field names do not show
 _MODULES = ("backend.", "estimators.")  # the only modules whose classes are rebuilt from log.json
 
@@ -144,47 +147,125 @@ def _current(classes: dict[str, list[str]]) -> bool:
         return False
 
 
-def _decode(value: Any, folder: Path) -> Any:
+Loader = Callable[[str], np.ndarray]  # an array's name -> its stored values
+
+
+def _decode(value: Any, load: Loader, where: str) -> Any:
+    """``value`` of a ``log.json`` body rebuilt, its arrays by ``load`` (float32 ones widened to float64);
+    ``where``: the store, for an error's message."""
     if isinstance(value, list):
-        return [_decode(v, folder) for v in value]
+        return [_decode(v, load, where) for v in value]
     if not isinstance(value, dict):
         return value
     if "__array__" in value:
-        path = folder / f"{value['__array__']}.npy"
-        try:
-            stored = np.asarray(np.load(path, mmap_mode="c", allow_pickle=False))  # (copy-on-write pages of the file)
-        except ValueError:  # (an empty array cannot be mapped)
-            stored = np.load(path, allow_pickle=False)
+        stored = load(value["__array__"])
         return stored.astype(np.float64) if stored.dtype == np.float32 else stored
     if "__dataclass__" in value:
-        return _class(value["__dataclass__"])(**{k: _decode(v, folder) for k, v in value["fields"].items()})
+        return _class(value["__dataclass__"])(**{k: _decode(v, load, where) for k, v in value["fields"].items()})
     if "__path__" in value:
         return Path(value["__path__"])
     if "__tuple__" in value:
-        return tuple(_decode(v, folder) for v in value["__tuple__"])
+        return tuple(_decode(v, load, where) for v in value["__tuple__"])
     if "__dict__" in value:
-        return {k: _decode(v, folder) for k, v in value["__dict__"].items()}
+        return {k: _decode(v, load, where) for k, v in value["__dict__"].items()}
     if "__float__" in value:
         return float(value["__float__"])
-    raise StoredLogError(f"{folder / INDEX_NAME}: an unknown entry {sorted(value)}")
+    raise StoredLogError(f"{where}: an unknown entry {sorted(value)}")
+
+
+def _usable(index: Any) -> bool:
+    """Whether a ``log.json`` index is of this ``VERSION`` and its classes' fields are those of this program."""
+    return isinstance(index, dict) and index.get("version") == VERSION and _current(index.get("classes", {}))
+
+
+def _index(folder: Path) -> dict | None:
+    """The usable index of the store in ``folder`` (:func:`_usable`), or None."""
+    try:
+        index = json.loads((Path(folder) / INDEX_NAME).read_text())
+    except (OSError, ValueError):
+        return None
+    return index if _usable(index) else None
+
+
+def _rebuilt(index: dict, load: Loader, where: str) -> FlightLog | None:
+    try:
+        log = _decode(index["log"], load, where)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, ImportError):
+        return None
+    return log if isinstance(log, FlightLog) else None
+
+
+def _mapped(folder: Path) -> Loader:
+    def load(name: str) -> np.ndarray:
+        path = folder / f"{name}.npy"
+        try:
+            return np.asarray(np.load(path, mmap_mode="c", allow_pickle=False))  # (copy-on-write pages of the file)
+        except ValueError:  # (an empty array cannot be mapped)
+            return np.load(path, allow_pickle=False)
+
+    return load
 
 
 def read_stored_log(folder: Path) -> FlightLog | None:
     """The log stored in ``folder`` (its arrays memory-mapped, float32 ones widened to float64), or None when
     there is none, it is incomplete, of another ``VERSION``, or its classes' fields have changed since."""
     folder = Path(folder)
-    try:
-        index = json.loads((folder / INDEX_NAME).read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(index, dict) or index.get("version") != VERSION or not _current(index.get("classes", {})):
-        return None
-    try:
-        log = _decode(index["log"], folder)
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, ImportError):
-        return None
-    return log if isinstance(log, FlightLog) else None
+    index = _index(folder)
+    return None if index is None else _rebuilt(index, _mapped(folder), str(folder / INDEX_NAME))
 
 
-__all__ = ["INDEX_NAME", "STORED_LOG_DIR", "VERSION", "StoredLogError", "build_stored_log", "compact",
-           "read_stored_log", "write_stored_log"]
+def stored_log_usable(folder: Path) -> bool:
+    """Whether ``folder`` holds a whole store that :func:`read_stored_log` reads (its index checked; no array
+    read)."""
+    return _index(Path(folder)) is not None
+
+
+def pack_stored_log(folder: Path) -> bytes | None:
+    """The store in ``folder`` as one byte string, for a process that cannot read the folder (a worker on another
+    host: :mod:`backend.flights.reanalyze`), or None when :func:`read_stored_log` would give None. Layout:
+    ``PACK_MAGIC``, the length of a JSON header (8 bytes, little-endian), the header (``log.json``'s index and
+    each array's [offset, length] in the rest), then each array's ``.npy`` bytes as stored (float32 kept)."""
+    folder = Path(folder)
+    index = _index(folder)
+    if index is None:
+        return None
+    try:
+        files = [(name, (folder / f"{name}.npy").read_bytes()) for name in index["arrays"]]
+    except OSError:
+        return None
+    offsets, at = {}, 0
+    for name, data in files:
+        offsets[name] = [at, len(data)]
+        at += len(data)
+    header = json.dumps({"index": index, "offsets": offsets}, allow_nan=False).encode()
+    return b"".join([PACK_MAGIC, len(header).to_bytes(8, "little"), header, *(data for _, data in files)])
+
+
+def unpack_stored_log(packed: bytes) -> FlightLog | None:
+    """The log of :func:`pack_stored_log`'s bytes (arrays copied out of them, float32 ones widened to float64: the
+    values :func:`read_stored_log` gives), or None for bytes that are not a usable packed store."""
+    view = memoryview(packed)
+    start = len(PACK_MAGIC) + 8
+    if bytes(view[:len(PACK_MAGIC)]) != PACK_MAGIC or len(view) < start:
+        return None
+    size = int.from_bytes(view[len(PACK_MAGIC):start], "little")
+    try:
+        header = json.loads(bytes(view[start:start + size]))
+        index, offsets = header["index"], header["offsets"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    if not _usable(index):
+        return None
+    base = start + size
+
+    def load(name: str) -> np.ndarray:
+        at, length = offsets[name]
+        if base + at + length > len(view):
+            raise ValueError(f"the packed store is cut short in {name}")
+        return np.load(io.BytesIO(view[base + at:base + at + length]), allow_pickle=False)
+
+    return _rebuilt(index, load, "a packed stored log")
+
+
+__all__ = ["INDEX_NAME", "PACK_MAGIC", "STORED_LOG_DIR", "VERSION", "StoredLogError", "build_stored_log", "compact",
+           "pack_stored_log", "read_stored_log", "stored_log_usable", "unpack_stored_log", "write_stored_log"]

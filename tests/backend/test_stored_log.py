@@ -20,7 +20,10 @@ from backend.flights.stored_log import (
     STORED_LOG_DIR,
     StoredLogError,
     compact,
+    pack_stored_log,
     read_stored_log,
+    stored_log_usable,
+    unpack_stored_log,
     write_stored_log,
 )
 from backend.link.logs import read_log
@@ -58,6 +61,7 @@ def test_a_stored_log_is_the_log_read_and_gives_the_same_analysis(shared_data, t
     write_stored_log(tmp_path / STORED_LOG_DIR, log)
     stored = read_stored_log(tmp_path / STORED_LOG_DIR)
     assert_same(stored, log)
+    assert_same(unpack_stored_log(pack_stored_log(tmp_path / STORED_LOG_DIR)), log)  # (as shipped to a worker)
     settings = settings_for(log)  # (one settings object: without the log's UTC the declination is dated now)
     assert settings_for(stored) == settings or log.utc_offset is None
     ours, theirs = analyze_log(stored, settings), analyze_log(log, settings)
@@ -84,13 +88,20 @@ def test_the_imu_is_stored_as_float32_and_time_as_float64(tmp_path):
     back = read_stored_log(folder)
     assert back.sensors.gyro.dtype == np.float64 and back.sensors.gyro.flags.writeable  # (copy-on-write map)
     assert_same(back, log)
+    packed = pack_stored_log(folder)
+    assert packed.startswith(b"wingbeat-stored-log\n") and len(packed) < 1.01 * sum(
+        p.stat().st_size for p in folder.iterdir())  # (the .npy files as stored: float32 kept)
+    shipped = unpack_stored_log(packed)
+    assert shipped.sensors.imu_t.flags.writeable and shipped.sensors.gyro.dtype == np.float64
+    assert_same(shipped, log)
+    assert unpack_stored_log(packed[:-1]) is None and unpack_stored_log(b"other bytes") is None
 
     index = json.loads((folder / INDEX_NAME).read_text())
     stale = {**index, "classes": {**index["classes"]}}
     key = next(k for k in stale["classes"] if k.endswith(":FlightLog"))
     stale["classes"][key] = stale["classes"][key][:-1]  # (a store written before the last field existed)
     (folder / INDEX_NAME).write_text(json.dumps(stale))
-    assert read_stored_log(folder) is None
+    assert read_stored_log(folder) is None and not stored_log_usable(folder) and pack_stored_log(folder) is None
     (folder / INDEX_NAME).write_text(json.dumps({**index, "version": -1}))
     assert read_stored_log(folder) is None
     (folder / INDEX_NAME).unlink()  # (cut short before its index)

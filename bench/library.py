@@ -8,9 +8,11 @@ directory (a child process) answering, over HTTP on 127.0.0.1, the first series 
 pixel columns, the whole flight and a one-minute zoom; median of 20), two re-estimations of the flight with a
 gravity gain changed (``POST /api/flights/{id}/runs``, timed from the POST to its job done; both map the decoded
 log stored at import, ``backend/flights/stored_log.py``; with the worker's own split: read = mapping the stored
-log, estimate, rest = the Parquet and SQLite writes), and that server's peak resident memory (VmHWM) then; last,
-a third re-estimation after the stored log is removed (a flight imported before the store existed: that run
-reads the log once, in the reader's child process, and stores it) and the peak after it. The load average is
+log, estimate, Parquet = the tables encoded and written, rest = handing the run over between the processes, the
+SQLite row and the rename), and that server's peak resident memory (VmHWM) then - the runs are computed in its
+estimation process (``backend/flights/rerun.py``), whose own peak the run reports; last, a third
+re-estimation after the stored log is removed (a flight imported before the store existed: that run reads the
+log once, in the reader's child process, and stores it) and the peak after it. The load average is
 printed before and after (the machine is shared: compare the ratios to pymavlink's read of the same run).
 Goals (issue 8): open < 1 s, re-estimate < 1 s, a plot request < 50 ms, peak < 1 GB. Run:
 ``.venv/bin/python -m bench library``.
@@ -135,7 +137,9 @@ def run() -> dict:
                "rerun_first_s": rerun_first_s, "rerun_s": rerun_s, "rerun_timing_s": again["metrics"]["run_timing_s"],
                "rerun_worker_s": again["seconds"], "server_peak_mb": peak_mb, "open_peak_mb": open_peak_mb,
                "rerun_build_s": rerun_build_s, "rerun_build_read_s": built["metrics"]["run_timing_s"]["read"],
-               "build_peak_mb": build_peak_mb, "load_before": load_before, "load_after": os.getloadavg()}
+               "build_peak_mb": build_peak_mb, "worker_peak_mb": built["metrics"]["run_worker"]["peak_rss_mb"],
+               "load_before": load_before, "load_after": os.getloadavg()}
+    worker_peak_mb = figures["worker_peak_mb"]
 
     def verdict(value: float, goal: float) -> str:
         return "goal" if value < goal else "MISSED"
@@ -154,11 +158,13 @@ def run() -> dict:
           f"{verdict(peak_mb, PEAK_GOAL_MB)}; {open_peak_mb:.0f} MB before the re-estimations)")
     for label, elapsed, run in (("first", rerun_first_s, first), ("second", rerun_s, again)):
         timing = run["metrics"]["run_timing_s"]
-        writes = run["seconds"] - timing["estimate"] - timing["read"]
+        rest = run["seconds"] - timing["estimate"] - timing["read"] - timing["encode"]
         print(f"re-estimate, {label} (POST to done): {elapsed * 1e3:5.0f} ms  (goal < {RUN_GOAL_S * 1e3:.0f}: "
-              f"{verdict(elapsed, RUN_GOAL_S)}; worker {run['seconds']:.2f} s = stored log {timing['read']:.2f} s "
-              f"+ estimate {timing['estimate']:.2f} s + writes {writes:.2f} s; {elapsed / pymavlink_s:.3f}x "
-              "pymavlink's read)")
+              f"{verdict(elapsed, RUN_GOAL_S)}; run {run['seconds']:.2f} s = stored log {timing['read']:.2f} s "
+              f"+ estimate {timing['estimate']:.2f} s + Parquet {timing['encode']:.2f} s + the rest (process "
+              f"hand-over, row, rename) {rest:.2f} s; {elapsed / pymavlink_s:.3f}x pymavlink's read)")
+    print(f"estimation process peak memory: {worker_peak_mb:7.0f} MB  (the server's child: not in the server's "
+          "peak)")
     print(f"re-estimate of a flight imported before the stored log (reads the log once, stores it): "
           f"{rerun_build_s:.1f} s (read {figures['rerun_build_read_s']:.1f} s); server peak then "
           f"{build_peak_mb:.0f} MB")

@@ -16,7 +16,9 @@ error of the station's, e.g. a full disk). The latest ``keep`` jobs are kept. A 
 (a session with no vehicle, too short for the estimators) gets a ``<file>.refused`` beside it saying why, so
 that it is not tried again at every start; a recording still being written is left for its writer.
 
-A run job (``kind`` "run", ``flight_id`` the flight re-estimated) is "queued", "running", then "done"
+A run is computed in the intake's estimation process (:class:`~backend.flights.rerun.RunProcess`: the run's
+memory is the child's, not the server's) and stored by this thread. A run job (``kind`` "run", ``flight_id`` the
+flight re-estimated) is "queued", "running", then "done"
 (``run_id``: :meth:`FlightLibrary.add_run`'s run), "refused" (``message``: settings the flight's log does not
 take) or "failed" (the flight is gone, its log unreadable, or the estimators failed: ``message``; a run the
 estimators failed on is kept, ``run_id``).
@@ -38,7 +40,9 @@ from typing import Any, Literal
 
 from backend.flights.library import FlightLibrary, FlightNotFound, ImportRefused, Source
 from backend.flights.recorder import recording_open
+from backend.flights.rerun import RunProcess
 from backend.flights.settings_schema import SettingsError
+from backend.link.log_process import default_memory_limit
 from backend.link.logs import LogError
 
 log = logging.getLogger(__name__)
@@ -81,10 +85,13 @@ class LibraryIntake:
     """The one import and re-estimation worker of a server (module docstring). Thread-safety: every method from
     any thread."""
 
-    def __init__(self, library: FlightLibrary, recordings: Path, keep: int = 64) -> None:
+    def __init__(self, library: FlightLibrary, recordings: Path, keep: int = 64,
+                 run_memory: int | None = None) -> None:
         self.library = library
         self.recordings = recordings
         self.keep = keep
+        #: the runs' estimation process; run_memory: its bytes of address space (default half the machine's memory)
+        self.runs = RunProcess(default_memory_limit() if run_memory is None else run_memory)
         self._queue: queue.SimpleQueue[_Work | None] = queue.SimpleQueue()
         self._jobs: OrderedDict[int, ImportJob] = OrderedDict()
         self._ids = itertools.count(1)
@@ -145,6 +152,7 @@ class LibraryIntake:
         self._queue.put(None)
         if self._thread.is_alive():
             self._thread.join(timeout)
+        self.runs.stop()
         while True:
             try:
                 work = self._queue.get_nowait()
@@ -158,7 +166,8 @@ class LibraryIntake:
 
     # ------------------------------------------------------------------ the worker
     def _run(self) -> None:
-        warm_up()  # (before the first job: the estimators' kernels loaded once, not during a user's run)
+        self.runs.start()  # (from this thread, the one that waits for it: its warm-up alongside the next line's)
+        warm_up()  # (before the first job: the estimators' kernels loaded once, not during a user's import)
         while (work := self._queue.get()) is not None:
             try:
                 if work.path is None:
@@ -182,7 +191,7 @@ class LibraryIntake:
         with self._lock:
             job.state = "running"
         try:
-            run = self.library.add_run(job.flight_id, work.overrides, self._progress(job))
+            run = self.library.add_run(job.flight_id, work.overrides, self._progress(job), self.runs.compute)
         except SettingsError as exc:
             self._finish(job, "refused", job.flight_id, str(exc))
         except (FlightNotFound, LogError) as exc:

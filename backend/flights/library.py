@@ -23,7 +23,9 @@ Layout under ``data_dir``:
   that a re-estimation maps it instead of reading the log again; built by the first run of a flight imported
   before it existed.
 * ``series/flight_id=<id>/run=<run_id>/states.parquet``, its derived tables and ``metrics.json`` - a
-  re-estimation of the flight with other settings (:meth:`FlightLibrary.add_run`), one row of the ``runs``
+  re-estimation of the flight with other settings (:meth:`FlightLibrary.add_run`: computed by
+  :func:`~backend.flights.rerun.compute_run`, anywhere - float32 but for times and latitudes/longitudes, LZ4 -
+  and kept by :meth:`FlightLibrary.store_run`, in this process only), one row of the ``runs``
   table each (id, flight_id, created UTC, settings: the overrides as given, metrics, seconds, state "done" |
   "failed", message). Run ids are unique across flights and never reused; 0 is the import's analysis.
 
@@ -57,16 +59,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from backend.analysis import Analysis, analyze_log, settings_for
+from backend.analysis import Analysis, analyze_log
 from backend.config import MIB, Settings
 from backend.flights.derived import TABLES as DERIVED_TABLES
 from backend.flights.derived import write_derived
+from backend.flights.rerun import RunOutput, RunSource, compute_run
 from backend.flights.settings_schema import settings_from
 from backend.flights.stored_log import (
     STORED_LOG_DIR,
     StoredLogError,
     build_stored_log,
-    read_stored_log,
+    stored_log_usable,
     write_stored_log,
 )
 from backend.flights.summary import summarize
@@ -78,6 +81,7 @@ from estimators.pipeline import PipelineSettings
 
 _log = logging.getLogger(__name__)
 Progress = Callable[[float], None]
+Compute = Callable[[RunSource, dict[str, Any], Path, Path], RunOutput]  # how a run is computed: as compute_run
 Source = Literal["recorded", "imported"]
 DB_NAME = "library.sqlite"
 TEMP_PREFIX = ".tmp-"
@@ -465,15 +469,15 @@ class FlightLibrary:
         """The folder of a flight's decoded log, kept for its runs (:mod:`backend.flights.stored_log`)."""
         return self.series_dir(flight_id) / STORED_LOG_DIR
 
-    def _log_of(self, flight: Flight, progress: Progress | None) -> FlightLog:
-        """The flight's decoded log as its runs use it: the one stored beside its series (memory-mapped), else
-        (a flight imported before the store, or a store older than the reader's classes) the log read again,
-        and stored for the next run. Nothing is kept in memory after the run."""
+    def run_source(self, flight_id: int, progress: Progress | None = None) -> RunSource:
+        """What a run of the flight is computed from (:func:`~backend.flights.rerun.compute_run`): the folder of
+        its decoded log stored beside its series; for a flight imported before the store (or a store older than the
+        reader's classes) the log is read again here, once, and stored for the next runs - or given itself when
+        the store cannot keep it. FlightNotFound; LogError when the log must be read and cannot be."""
+        flight = self.get(flight_id)
         folder = self.stored_log_dir(flight.id)
-        log = read_stored_log(folder)
-        if log is not None:
-            log.source = flight.file  # (the file a read would name: the stored one names the file imported)
-            return log
+        if stored_log_usable(folder):
+            return folder
         log = self._reader(flight.file, progress, None)
         if self.series_dir(flight.id).is_dir():  # (not for a flight deleted meanwhile)
             try:
@@ -481,46 +485,69 @@ class FlightLibrary:
                 build_stored_log(folder, log, self.series_root, TEMP_PREFIX)  # (a stale temp name: removed)
             except (OSError, StoredLogError) as exc:  # the next run reads the log again
                 _log.warning("flight %d: its log is not stored for the next runs: %s", flight.id, exc)
-        return log
+        return folder if stored_log_usable(folder) else log
 
-    def add_run(self, flight_id: int, overrides: dict[str, Any], progress: Progress | None = None) -> Run:
+    def add_run(self, flight_id: int, overrides: dict[str, Any], progress: Progress | None = None,
+                compute: Compute | None = None) -> Run:
         """Re-estimate a flight with the vehicle's settings (:func:`~backend.analysis.settings_for`) changed by
-        ``overrides`` (:func:`~backend.flights.settings_schema.settings_from`) and keep the run: its series
-        and metrics under :meth:`run_dir` (written under a temporary name, renamed into place with the row's
-        insert) and its row. The log is not read again: its decoded samples stored at import are (a flight
-        imported before they were is read once and stored: :meth:`_log_of`). progress: 0..1 as it goes.
+        ``overrides`` (:func:`~backend.flights.settings_schema.settings_from`) and keep the run
+        (:meth:`store_run`). The log is not read again: its decoded samples stored at import are (a flight
+        imported before they were is read once and stored: :meth:`run_source`). compute: how the run is computed
+        from that source, by default :func:`~backend.flights.rerun.compute_run` in this process (the server's:
+        in its estimation process, :class:`~backend.flights.rerun.RunProcess`). progress: 0..1 as it goes.
         Raises SettingsError (nothing kept), FlightNotFound, LogError (the log has to be read and its file is
         gone or unreadable); a run the estimators fail on is kept as "failed" (message)."""
         started = time.perf_counter()
         flight = self.get(flight_id)
-        log = self._log_of(flight, _scaled(progress, 0.0, RUN_READ_SHARE))
-        read_s = time.perf_counter() - started
-        settings = settings_from(overrides, settings_for(log))
+        self.check_overrides(flight_id, overrides)  # (bad fields: before any work)
+        source = self.run_source(flight_id, _scaled(progress, 0.0, RUN_READ_SHARE))
+        prepare_s = time.perf_counter() - started
         if progress is not None:
             progress(RUN_READ_SHARE)
+        spool = self.series_root / f"{TEMP_PREFIX}{uuid.uuid4().hex}"  # (the tables written there, then renamed)
         try:
-            analysis = analyze_log(log, settings)
-        except Exception as exc:  # settings the estimators cannot run with on this log (the log is short...)
-            why = str(exc) if isinstance(exc, ValueError) else f"the estimators failed ({type(exc).__name__}: {exc})"
-            return self._insert_run(flight_id, overrides, None, time.perf_counter() - started, "failed", why, None)
-        estimate_s = time.perf_counter() - started - read_s
-        if progress is not None:
-            progress(RUN_ESTIMATE_SHARE)
-        metrics = {**analysis.metrics, "run_timing_s": {"read": read_s, "estimate": estimate_s}}
-        token = uuid.uuid4().hex
-        series_tmp = self.series_root / f"{TEMP_PREFIX}{token}"
-        try:
-            series_tmp.mkdir()
-            write_parquet(series_tmp / "states.parquet", analysis.columns)
-            write_derived(series_tmp, analysis)
-            write_json(series_tmp / "metrics.json", metrics)
-            run = self._insert_run(flight_id, overrides, metrics, time.perf_counter() - started, "done", None,
-                                   series_tmp)
+            output = (compute or compute_run)(source, overrides, flight.file, spool)
+            if progress is not None:
+                progress(RUN_ESTIMATE_SHARE)
+            run = self.store_run(flight_id, overrides, output, started, prepare_s, spool)
         finally:
-            _remove(series_tmp)
+            _remove(spool)
         if progress is not None:
             progress(1.0)
         return run
+
+    def store_run(self, flight_id: int, overrides: dict[str, Any], output: RunOutput, started: float,
+                  prepare_s: float = 0.0, spool: Path | None = None) -> Run:
+        """Keep a computed run (:class:`~backend.flights.rerun.RunOutput`, from this process or another host):
+        its tables and ``metrics.json`` written under a temporary name in the series folder (or, for tables the
+        computation wrote there itself, ``spool``: such a folder), renamed into place as :meth:`run_dir` with its
+        row's insert (id, the settings as given, metrics, seconds, state); a failed output is kept as a "failed"
+        row (its message) without series. started: ``time.perf_counter()`` when the run began here (its
+        ``seconds`` count from then); prepare_s: s spent here getting its log ready (added to the metrics'
+        ``run_timing_s.read``). ValueError for a table name that is not a plain ``*.parquet`` or a run without
+        ``states.parquet``; FlightNotFound when the flight was deleted meanwhile."""
+        if output.failed is not None or output.metrics is None:
+            return self._insert_run(flight_id, overrides, None, time.perf_counter() - started, "failed",
+                                    output.failed or "the run has no metrics", None)
+        names = [*output.tables, *output.written]
+        bad = [n for n in names if Path(n).name != n or not n.endswith(".parquet") or n.startswith(".")]
+        if bad or "states.parquet" not in names or (output.written and spool is None):
+            raise ValueError(f"a run's tables must be plain *.parquet names with states.parquet (and a folder for "
+                             f"those written), not {sorted(names)}")
+        metrics = dict(output.metrics)
+        timing = dict(metrics.get("run_timing_s") or {})
+        timing["read"] = timing.get("read", 0.0) + prepare_s
+        metrics["run_timing_s"] = timing
+        series_tmp = spool if spool is not None else self.series_root / f"{TEMP_PREFIX}{uuid.uuid4().hex}"
+        try:
+            series_tmp.mkdir(exist_ok=True)
+            for name, data in output.tables.items():
+                (series_tmp / name).write_bytes(data)
+            write_json(series_tmp / "metrics.json", metrics)
+            return self._insert_run(flight_id, overrides, metrics, time.perf_counter() - started, "done", None,
+                                    series_tmp)
+        finally:
+            _remove(series_tmp)
 
     def _insert_run(self, flight_id: int, overrides: dict[str, Any], metrics: dict | None, seconds: float,
                     state: RunState, message: str | None, series_tmp: Path | None) -> Run:

@@ -9,44 +9,30 @@ process pool or on a Ray cluster (issue 8 section 6).
 The command line is ``wingbeat flights reanalyze [--where SQL] [--settings P.json] [--workers N] [--ray
 ADDRESS] [--json]`` (:mod:`backend.cli`).
 
-**One per-flight function.** :func:`reanalyze_flight` (module level, so a worker process or a Ray worker imports
-it by name; its arguments and its :class:`FlightResult` are small and picklable) opens the library of the data
-directory it is given and calls :meth:`FlightLibrary.add_run <backend.flights.library.FlightLibrary.add_run>` -
-the library's own re-estimation, not a copy of it - so a run made here is the same as one made from the review
-page: its series and metrics under ``series/flight_id=<id>/run=<run id>/``, its row in ``runs`` with the
-settings as given. It never raises: whatever goes wrong with one flight (its log gone or unreadable, the flight
-deleted meanwhile, the estimators failing: then the run is kept as "failed", as add_run keeps it) comes back as
-that flight's ``error``, and the other flights go on. The process pool (:class:`ProcessPoolExecutor`, "spawn"
-workers: the parent has DuckDB's and tqdm's threads, which a fork would copy mid-state) and Ray both run this
-same function.
-
-**SQLite with several writers: the workers write, through WAL.** Each worker stores its own run, in the
-library's one short write transaction per run (``BEGIN IMMEDIATE``: insert the row, rename the series folder
-written beforehand under a temporary name, commit). The database is in WAL mode, so readers (the server, the
-other workers reading flight rows) never wait for a writer, and writers queue on SQLite's lock for up to the
-library's busy timeout (30 s) - against transactions that last milliseconds, while a run's estimation lasts
-seconds, so N workers do not contend in practice. The alternative, workers computing and the parent writing,
-would need the re-estimation split in two (compute, store) inside the library; calling add_run as it is keeps
-one code path for the review page, the server and this module. A worker killed mid-run leaves no row and at
-most a ``.tmp-*`` series folder, which the library removes once stale.
-
-**Ray: a shared data directory, on one host.** Nothing is shipped but the data directory's path, the flight id
-and the settings: the Ray workers open the library at that same absolute path, with the same environment
-installed (``pip install 'wingbeat[cluster]'``, the same version). Every node must therefore see the data
-directory at that path - the logs are read and the series written there as plain files, which a shared
-filesystem (NFS, CephFS, Lustre, ...) serves to other machines. The database is the limit: SQLite's WAL index
-is shared memory, coherent only between the processes of one host, and SQLite does not support a WAL database
-on a network filesystem (writers on two hosts would each trust a stale index and overwrite each other's
-frames). So every process that opens the database must run on one host: the process pool, ``--ray local``,
-or a Ray cluster whose nodes all run on the machine that holds the data directory. A cluster with nodes on
-other hosts is refused (exit 2, naming them) before any task starts, rather than risk the library. Spanning
-machines needs the other design: workers that only compute (reading the log from the shared filesystem or
-shipped to them) and send the run back for this process to store - which needs :meth:`add_run` split into
-compute and store inside the library, left for when its re-estimation path settles.
+**One per-flight function; the workers compute, this process stores.** Every flight is one call of
+:func:`backend.flights.rerun.compute_run` - the function the server's own re-estimations run - in a worker: it
+takes the flight's decoded log and the settings and returns the run's tables (Parquet bytes) and metrics,
+touching neither the database nor the data directory. This process alone opens the library: for each flight it
+gets the log ready (:meth:`FlightLibrary.run_source <backend.flights.library.FlightLibrary.run_source>`: the log
+stored at import; a flight imported before the store has its log read here, once, and stored), hands it to a
+worker, and stores each run as it comes back (:meth:`FlightLibrary.store_run
+<backend.flights.library.FlightLibrary.store_run>`: its series under ``series/flight_id=<id>/run=<run id>/``,
+its row in ``runs`` with the settings as given - the same run as one made from the review page). At most
+``WINDOW_PER_WORKER`` flights per worker are outstanding at a time, so a fleet of long flights holds a bounded
+number of logs and results in memory. Whatever goes wrong with one flight (its log gone or unreadable, the
+flight deleted meanwhile, its worker lost; the estimators failing: then the run is kept as "failed") is that
+flight's ``error``, and the other flights go on. The process pool (:class:`ProcessPoolExecutor`, "spawn"
+workers: the parent has DuckDB's and tqdm's threads, which a fork would copy mid-state) gives its workers the
+stored log's folder (they are on this host); Ray gives them the stored log's bytes
+(:func:`~backend.flights.stored_log.pack_stored_log`, put into Ray's object store with ``ray.put``), so that a
+Ray worker reads nothing but what it is sent: a cluster's nodes on other hosts need this program installed
+(``pip install 'wingbeat[cluster]'``, the same version), not the data directory. The SQLite database (WAL: its
+index is shared memory, coherent between the processes of one host only) is written by this process alone.
 
 ``--ray local`` starts a Ray instance of ``--workers`` CPUs (default the CPU count) without the dashboard, for
 this command only; ``--ray ADDRESS`` joins a running cluster (``ray start --head`` ...; ``auto``) and runs one
-task of one CPU per flight, at most ``--workers`` at a time when that is given. Ray is imported only then;
+task of one CPU per flight, at most ``WINDOW_PER_WORKER`` times ``--workers`` (default: the cluster's CPUs) of
+them outstanding. Ray is imported only then;
 without the ``cluster`` extra the command says how to install it.
 """
 
@@ -62,16 +48,20 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
+from backend.flights.rerun import RunOutput, RunSource, RunSourceError, compute_run
 from backend.flights.settings_schema import SettingsError, settings_from
+from backend.flights.stored_log import pack_stored_log
 from backend.link.log_process import LogReader
 from estimators.pipeline import PipelineSettings
 
 ResultState = Literal["done", "failed", "error"]
 LOCAL = "local"  # --ray local: a Ray instance started for this command
 RAY_EXTRA_HINT = "pip install 'wingbeat[cluster]' (or pip install ray)"
-RAY_LOCAL_OBJECT_STORE = 256 * 2**20  # bytes of Ray's object store on a local instance (results are small)
+RAY_LOCAL_OBJECT_STORE = 512 * 2**20  # bytes of Ray's object store on a local instance (logs and runs: ~0.2 GB
+# per hour of flight outstanding; Ray spills to disk beyond it)
+WINDOW_PER_WORKER = 2  # flights outstanding per worker: one computing, one ready for when it finishes
 RAY_CONNECT_TIMEOUT_S = 5.0  # s for a cluster's address to accept a TCP connection before Ray is asked to join
 RAY_LOCAL_ATTEMPTS = 2  # starts of a local instance tried (each bounded by Ray: ~30 s for its raylet)
 
@@ -83,8 +73,9 @@ class ReanalyzeError(ValueError):
 @dataclass(frozen=True, slots=True)
 class FlightResult:
     """One flight's outcome. state: "done" (run stored), "failed" (the estimators failed: the run is stored as
-    failed, ``error`` says why) or "error" (no run stored: ``error`` says why); seconds: s of wall time in the
-    worker; summary: the run's line of the comparison table (:func:`~backend.flights.library.comparison_row`:
+    failed, ``error`` says why) or "error" (no run stored: ``error`` says why); seconds: s of wall time from its
+    log made ready here to its run stored; summary: the run's line of the comparison table
+    (:func:`~backend.flights.library.comparison_row`:
     RMSE vs onboard and vs truth, NIS, height-source switches) without the settings; host: where it ran."""
 
     flight_id: int
@@ -105,23 +96,19 @@ class FlightResult:
         return finite_json(asdict(self))
 
 
-# --------------------------------------------------------------------------------------- the per-flight function
-def reanalyze_flight(data_dir: str | Path, flight_id: int, overrides: dict[str, Any],
-                     reader: LogReader | None = None) -> FlightResult:
-    """Re-estimate flight ``flight_id`` of the library in ``data_dir`` with ``overrides`` and store the run
-    (:meth:`FlightLibrary.add_run`); returns its :class:`FlightResult`, never raises (module docstring).
-    reader: the library's log reader (default: :func:`~backend.link.log_process.read_log_isolated`)."""
-    started = time.perf_counter()
-    host = socket.gethostname()
+# --------------------------------------------------------------------------------------- one flight, stored here
+def _stored(library: Any, flight_id: int, overrides: dict[str, Any], output: RunOutput, started: float,
+            prepare_s: float) -> FlightResult:
+    """Store a flight's computed run (:meth:`FlightLibrary.store_run`) and give its result; never raises."""
     try:
-        from backend.flights.library import FlightLibrary, comparison_row
+        run = library.store_run(flight_id, overrides, output, started, prepare_s)
+    except Exception as exc:  # (the flight deleted meanwhile, a full disk: this flight's)
+        return FlightResult(flight_id, None, "error", time.perf_counter() - started, None, _error_text(exc))
+    from backend.flights.library import comparison_row
 
-        run = FlightLibrary(Path(data_dir), reader=reader).add_run(int(flight_id), overrides)
-    except Exception as exc:  # (whatever it is, it is this flight's: the others go on)
-        return FlightResult(int(flight_id), None, "error", time.perf_counter() - started, None,
-                            _error_text(exc), host)
     row = comparison_row(run)
     summary = {k: v for k, v in row.items() if k not in ("settings", "run", "state", "created", "seconds")}
+    host = ((output.metrics or {}).get("run_worker") or {}).get("host")
     return FlightResult(run.flight_id, run.id, "done" if run.state == "done" else "failed",
                         time.perf_counter() - started, summary, run.message if run.state != "done" else None, host)
 
@@ -130,7 +117,7 @@ def _error_text(exc: BaseException) -> str:
     from backend.flights.library import FlightNotFound
     from backend.link.logs import LogError
 
-    if isinstance(exc, LogError | SettingsError | FlightNotFound):
+    if isinstance(exc, LogError | SettingsError | FlightNotFound | RunSourceError):
         return str(exc)
     return f"{type(exc).__name__}: {exc}"
 
@@ -189,19 +176,110 @@ def check_settings(library: Any, flight_ids: Iterable[int], overrides: dict[str,
 
 
 # --------------------------------------------------------------------------------------- in parallel
+class _Backend(Protocol):
+    """Where the flights are computed: the process pool or Ray."""
+
+    slots: int  # workers: WINDOW_PER_WORKER times this many flights outstanding at most
+
+    def submit(self, source: RunSource, overrides: dict[str, Any], name: str) -> Any: ...
+
+    def wait(self, handles: list[Any]) -> list[Any]: ...
+
+    def result(self, handle: Any) -> RunOutput: ...
+
+
+class _Processes:
+    """A local pool of "spawn" processes; a worker is given the stored log's folder (it is on this host)."""
+
+    def __init__(self, workers: int) -> None:
+        self.slots = workers
+        self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def submit(self, source: RunSource, overrides: dict[str, Any], name: str) -> Future:
+        return self.pool.submit(compute_run, source, overrides, name)
+
+    def wait(self, handles: list[Future]) -> list[Future]:
+        return list(wait(handles, return_when=FIRST_COMPLETED).done)
+
+    def result(self, handle: Future) -> RunOutput:
+        return handle.result()
+
+    def close(self, interrupted: bool) -> None:
+        """Shut the pool down; interrupted (Ctrl-C): the flights not started are not started, the running ones
+        finish."""
+        self.pool.shutdown(wait=True, cancel_futures=interrupted)
+
+
+class _Ray:
+    """Ray tasks of one CPU each; a task is given the stored log's bytes through the object store."""
+
+    def __init__(self, ray: Any, slots: int) -> None:
+        self.ray = ray
+        self.slots = slots
+        self.task = ray.remote(num_cpus=1, max_retries=0)(compute_run)
+
+    def submit(self, source: RunSource, overrides: dict[str, Any], name: str) -> Any:
+        if isinstance(source, Path):
+            packed = pack_stored_log(source)
+            if packed is None:
+                raise RunSourceError(f"{source}: the stored log cannot be packed (cut short, or of another version)")
+            source = packed
+        return self.task.remote(self.ray.put(source), overrides, name)  # (the worker gets the bytes themselves)
+
+    def wait(self, handles: list[Any]) -> list[Any]:
+        done, _ = self.ray.wait(handles, num_returns=1)
+        return done
+
+    def result(self, handle: Any) -> RunOutput:
+        return self.ray.get(handle)
+
+
+def _drive(library: Any, flight_ids: Sequence[int], overrides: dict[str, Any], backend: _Backend,
+           got: Callable[[FlightResult], None]) -> None:
+    """Each flight's log made ready and submitted, at most ``WINDOW_PER_WORKER * backend.slots`` outstanding, and
+    each run stored as it comes back (module docstring)."""
+    queue = list(flight_ids)
+    pending: dict[Any, tuple[int, float, float]] = {}  # handle -> (flight id, started, s to get its log ready)
+    window = WINDOW_PER_WORKER * backend.slots
+    while queue or pending:
+        while queue and len(pending) < window:
+            flight_id = int(queue.pop(0))
+            started = time.perf_counter()
+            try:
+                source = library.run_source(flight_id)
+                handle = backend.submit(source, overrides, str(library.get(flight_id).file))
+            except Exception as exc:  # its log gone, the flight deleted, a broken pool: this flight's
+                got(FlightResult(flight_id, None, "error", time.perf_counter() - started, None, _error_text(exc)))
+                continue
+            pending[handle] = (flight_id, started, time.perf_counter() - started)
+        if not pending:
+            continue
+        for handle in backend.wait(list(pending)):
+            flight_id, started, prepare_s = pending.pop(handle)
+            try:
+                output = backend.result(handle)
+            except Exception as exc:  # the worker's error (RunSourceError...), or a worker or node lost
+                got(FlightResult(flight_id, None, "error", time.perf_counter() - started, None, _lost(exc)))
+                continue
+            got(_stored(library, flight_id, overrides, output, started, prepare_s))
+
+
 def reanalyze(data_dir: Path, flight_ids: Sequence[int], overrides: dict[str, Any], *, workers: int | None = None,
               ray_address: str | None = None, reader: LogReader | None = None,
               on_result: Callable[[FlightResult], None] | None = None) -> list[FlightResult]:
-    """Run :func:`reanalyze_flight` for every flight of ``flight_ids``: on a process pool of ``workers``
-    processes (default the CPU count), or on Ray when ``ray_address`` is given ("local": a local instance of
-    ``workers`` CPUs). on_result: called in this process with each result as it comes. Returns the results by
-    flight id. ReanalyzeError when Ray is not installed or cannot be reached, or when the cluster has nodes on
-    other hosts (module docstring)."""
-    data_dir = Path(data_dir).resolve()
+    """Re-estimate every flight of ``flight_ids`` with ``overrides`` and store the runs (module docstring): on a
+    process pool of ``workers`` processes (default the CPU count), or on Ray when ``ray_address`` is given
+    ("local": a local instance of ``workers`` CPUs). reader: the library's log reader, for a flight whose log
+    must be read again (default: :func:`~backend.link.log_process.read_log_isolated`). on_result: called in
+    this process with each result as it comes. Returns the results by flight id. ReanalyzeError when Ray is not
+    installed or cannot be reached."""
+    from backend.flights.library import FlightLibrary
+
     if workers is not None and workers < 1:
         raise ReanalyzeError(f"--workers must be at least 1, not {workers}")
     if not flight_ids:
         return []
+    library = FlightLibrary(Path(data_dir).resolve(), reader=reader)
     results: list[FlightResult] = []
 
     def got(result: FlightResult) -> None:
@@ -209,37 +287,35 @@ def reanalyze(data_dir: Path, flight_ids: Sequence[int], overrides: dict[str, An
         if on_result is not None:
             on_result(result)
 
-    args = [(str(data_dir), int(f), overrides, reader) for f in flight_ids]
     if ray_address is None:
-        _on_processes(args, workers, got)
+        processes = _Processes(min(workers or os.cpu_count() or 1, len(flight_ids)))
+        interrupted = False
+        try:
+            _drive(library, flight_ids, overrides, processes, got)
+        except BaseException:
+            interrupted = True
+            raise
+        finally:
+            processes.close(interrupted)
     else:
-        _on_ray(ray_address, args, workers, got)
+        ray = _import_ray()
+        _start_ray(ray, ray_address, workers)
+        try:
+            cpus = int(ray.cluster_resources().get("CPU", 1))
+            slots = workers if workers is not None and ray_address != LOCAL else max(cpus, 1)
+            _drive(library, flight_ids, overrides, _Ray(ray, slots), got)
+        finally:
+            ray.shutdown()
     return sorted(results, key=lambda r: r.flight_id)
 
 
-def _lost(args: tuple, exc: BaseException, seconds: float) -> FlightResult:
-    """The result of a flight whose worker died (or whose task was lost) before it answered."""
-    return FlightResult(int(args[1]), None, "error", seconds, None,
-                        f"its worker ended without an answer ({type(exc).__name__}: {exc})")
+def _lost(exc: BaseException) -> str:
+    """The error of a flight whose worker failed or ended (or whose task was lost) before it answered."""
+    from backend.flights.settings_schema import SettingsError
 
-
-def _on_processes(args: list[tuple], workers: int | None, got: Callable[[FlightResult], None]) -> None:
-    count = min(workers or os.cpu_count() or 1, len(args))
-    with ProcessPoolExecutor(count, mp_context=multiprocessing.get_context("spawn")) as pool:
-        started = time.perf_counter()
-        pending: dict[Future, tuple] = {pool.submit(reanalyze_flight, *a): a for a in args}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    a = pending.pop(future)
-                    try:
-                        got(future.result())
-                    except Exception as exc:  # BrokenProcessPool: a worker was killed (out of memory...)
-                        got(_lost(a, exc, time.perf_counter() - started))
-        except BaseException:  # Ctrl-C: the flights not started are not started; the running ones finish
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+    if isinstance(exc, RunSourceError | SettingsError):
+        return str(exc)
+    return f"its worker ended without an answer ({type(exc).__name__}: {exc})"
 
 
 def _import_ray() -> Any:
@@ -289,47 +365,6 @@ def _check_reachable(address: str) -> None:
                              "--head)?") from exc
 
 
-def _other_hosts(ray: Any) -> list[str]:
-    """The addresses of the cluster's alive nodes that are not on this host (Ray's address of this node, or
-    one of this host's own)."""
-    here = {"127.0.0.1", "localhost", ray.util.get_node_ip_address()}
-    try:
-        here.add(socket.gethostbyname(socket.gethostname()))
-    except OSError:
-        pass
-    nodes = [n.get("NodeManagerAddress") for n in ray.nodes() if n.get("Alive")]
-    return sorted({n for n in nodes if n and n not in here})
-
-
-def _on_ray(address: str, args: list[tuple], workers: int | None, got: Callable[[FlightResult], None]) -> None:
-    ray = _import_ray()
-    _start_ray(ray, address, workers)
-    try:
-        if others := _other_hosts(ray):
-            raise ReanalyzeError(
-                f"the Ray cluster at {address} has nodes on other hosts ({', '.join(others)}): their workers would "
-                f"write the library's SQLite database in {args[0][0]} from there, and SQLite's WAL is not safe "
-                "across hosts; run on one host (--ray local, the process pool) - see backend/flights/reanalyze.py")
-        task = ray.remote(num_cpus=1, max_retries=0)(reanalyze_flight)
-        window = len(args) if workers is None or address == LOCAL else workers  # (local: its CPUs bound it)
-        queue = list(args)
-        pending: dict[Any, tuple] = {}
-        started = time.perf_counter()
-        while queue or pending:
-            while queue and len(pending) < window:
-                a = queue.pop(0)
-                pending[task.remote(*a)] = a
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                a = pending.pop(ref)
-                try:
-                    got(ray.get(ref))
-                except Exception as exc:  # a worker or node lost (reanalyze_flight itself never raises)
-                    got(_lost(a, exc, time.perf_counter() - started))
-    finally:
-        ray.shutdown()
-
-
 # --------------------------------------------------------------------------------------- reporting
 SUMMARY_COLUMNS = ("flight", "run", "state", "seconds", "attitude_rmse_deg", "horizontal_rmse_m", "error")
 
@@ -344,5 +379,5 @@ def summary_row(result: FlightResult) -> list[Any]:
             result.error]
 
 
-__all__ = ["FlightResult", "ReanalyzeError", "SUMMARY_COLUMNS", "check_settings", "load_settings", "reanalyze",
-           "reanalyze_flight", "select_flights", "summary_row"]
+__all__ = ["FlightResult", "ReanalyzeError", "SUMMARY_COLUMNS", "WINDOW_PER_WORKER", "check_settings",
+           "load_settings", "reanalyze", "select_flights", "summary_row"]

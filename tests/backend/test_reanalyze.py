@@ -19,7 +19,9 @@ import pytest
 
 from backend.cli import main
 from backend.flights.library import FlightLibrary
-from backend.flights.reanalyze import FlightResult, reanalyze_flight, select_flights
+from backend.flights.reanalyze import reanalyze, select_flights
+from backend.flights.rerun import RunOutput, RunSourceError, compute_run
+from backend.flights.stored_log import pack_stored_log
 from tests.backend.test_library import write_sim_tlog
 from tests.conftest import REPO_ROOT
 
@@ -159,22 +161,77 @@ def test_ray_not_installed_is_a_clear_error(data_dir, monkeypatch, capsys):
     assert runs_of(data_dir) == {1: [], 2: [], 3: []}
 
 
-def test_a_ray_cluster_with_nodes_on_other_hosts_is_refused_before_any_task(data_dir, monkeypatch, capsys):
-    """Its workers would write the SQLite database (WAL) from other hosts: refused, naming them (a stand-in for
-    Ray answers as a two-host cluster would)."""
-    calls: list[str] = []
-    nodes = [{"Alive": True, "NodeManagerAddress": "10.0.0.5"}, {"Alive": True, "NodeManagerAddress": "10.0.0.7"},
-             {"Alive": False, "NodeManagerAddress": "10.0.0.9"}]
-    fake = types.SimpleNamespace(
-        init=lambda **kw: calls.append(f"init {kw.get('address')}"), nodes=lambda: nodes,
-        util=types.SimpleNamespace(get_node_ip_address=lambda: "10.0.0.5"),
-        remote=lambda *a, **kw: pytest.fail("no task may start"), shutdown=lambda: calls.append("shutdown"))
+class FakeRay:
+    """A stand-in for Ray answering as a cluster whose workers are on other hosts: each task runs when its result
+    is asked for, with the data directory moved away (a worker elsewhere cannot see it) and another working
+    directory; what it was given is recorded."""
+
+    def __init__(self, data_dir: Path, elsewhere: Path) -> None:
+        self.data_dir, self.elsewhere = data_dir, elsewhere
+        self.given: list[object] = []
+        self.calls: list[str] = []
+        self.util = types.SimpleNamespace(get_node_ip_address=lambda: "10.0.0.5")
+
+    def init(self, **kw):
+        self.calls.append(f"init {kw.get('address')}")
+
+    def cluster_resources(self):
+        return {"CPU": 2.0}
+
+    def put(self, value):
+        self.given.append(value)
+        return ("ref", len(self.given) - 1)
+
+    def remote(self, **kw):
+        assert kw == {"num_cpus": 1, "max_retries": 0}
+
+        class Task:
+            @staticmethod
+            def remote(ref, overrides, name):
+                return ("task", ref[1], json.dumps(overrides), name)
+
+        def task(function):
+            assert function is compute_run  # (the one per-flight function)
+            return Task
+
+        return task
+
+    def wait(self, handles, num_returns):
+        return handles[:num_returns], handles[num_returns:]
+
+    def get(self, handle):
+        _, index, overrides, name = handle
+        cwd = Path.cwd()
+        self.data_dir.rename(self.elsewhere)  # the worker's host has no data directory
+        try:
+            os.chdir(self.elsewhere.parent)
+            return compute_run(self.given[index], json.loads(overrides), name)
+        finally:
+            os.chdir(cwd)
+            self.elsewhere.rename(self.data_dir)
+
+    def shutdown(self):
+        self.calls.append("shutdown")
+
+
+def test_ray_workers_on_other_hosts_get_the_stored_logs_bytes_and_this_process_stores(data_dir, tmp_path,
+                                                                                      monkeypatch):
+    """Nothing but the bytes shipped through the object store is used by a worker: the data directory is not
+    where the library is while each task computes, and the runs are stored here, the same as the pool's."""
+    fake = FakeRay(data_dir, tmp_path / "moved")
     monkeypatch.setitem(sys.modules, "ray", fake)
-    assert main(["flights", "reanalyze", "--ray", "10.0.0.5:6379"]) == 2
-    err = capsys.readouterr().err
-    assert "nodes on other hosts (10.0.0.7)" in err and "SQLite" in err, err
-    assert calls == ["init 10.0.0.5:6379", "shutdown"]
-    assert runs_of(data_dir) == {1: [], 2: [], 3: []}
+    results = reanalyze(data_dir, [1, 2], SETTINGS, ray_address="10.0.0.5:6379")
+    assert fake.calls == ["init 10.0.0.5:6379", "shutdown"]
+    assert [(r.flight_id, r.state) for r in results] == [(1, "done"), (2, "done")], results
+    assert all(isinstance(given, bytes) for given in fake.given) and len(fake.given) == 2
+    assert_stored(data_dir, [r.to_json() for r in results], SETTINGS)
+    library = FlightLibrary(data_dir)
+    on_folder = compute_run(library.stored_log_dir(1), SETTINGS, str(library.get(1).file))
+    shipped = library.get_run(1, results[0].run_id)
+    assert shipped.metrics["vs_truth"]["attitude_deg"] == pytest.approx(
+        on_folder.metrics["vs_truth"]["attitude_deg"], rel=1e-6)  # (WMM dated now: ~1e-10 rad)
+    assert sorted(p.name for p in library.run_dir(1, shipped.id).iterdir()) == sorted(
+        [*on_folder.tables, "metrics.json"])
 
 
 def test_a_ray_address_nothing_answers_at_is_a_clear_error_at_once(data_dir, capsys):
@@ -188,11 +245,18 @@ def test_a_ray_address_nothing_answers_at_is_a_clear_error_at_once(data_dir, cap
 
 
 # ------------------------------------------------------------------------------------------- the function itself
-def test_the_per_flight_function_is_picklable_and_answers_instead_of_raising(data_dir):
-    assert pickle.loads(pickle.dumps(reanalyze_flight)) is reanalyze_flight  # (by name: workers import it)
-    result = reanalyze_flight(str(data_dir), 99, {})
-    assert isinstance(result, FlightResult) and result.state == "error" and "no flight 99" in result.error
-    assert pickle.loads(pickle.dumps(result)) == result
+def test_the_per_flight_function_is_picklable_and_refuses_what_is_not_a_stored_log(data_dir):
+    assert pickle.loads(pickle.dumps(compute_run)) is compute_run  # (by name: workers import it)
+    packed = pack_stored_log(FlightLibrary(data_dir).stored_log_dir(1))
+    output = compute_run(packed, {"periodic": None})
+    assert isinstance(output, RunOutput) and output.failed is None and "states.parquet" in output.tables
+    assert "wingbeat.parquet" not in output.tables  # (no periodic correction: no wingbeat table)
+    assert pickle.loads(pickle.dumps(output)) == output
+    for bad in (b"not a stored log", packed[: len(packed) // 2]):
+        with pytest.raises(RunSourceError, match="not a usable stored log"):
+            compute_run(bad, {})
+    with pytest.raises(RunSourceError):
+        compute_run(data_dir / "nowhere", {})
 
 
 # ------------------------------------------------------------------------------------------- Ray

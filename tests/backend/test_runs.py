@@ -6,6 +6,8 @@ asserted: run with ``-s`` to see it)."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import time
 from pathlib import Path
 
@@ -16,6 +18,7 @@ from fastapi.testclient import TestClient
 from backend.app import create_app
 from backend.config import Settings
 from backend.flights.library import FlightLibrary, FlightNotFound, RunNotFound
+from backend.flights.rerun import RunProcess, RunProcessDied
 from backend.flights.settings_schema import SettingsError, settings_from, settings_schema
 from backend.link.log_process import read_log_isolated
 from estimators.pipeline import PipelineSettings
@@ -145,6 +148,9 @@ def test_runs_with_other_settings_are_kept_listed_and_differ(client, runs, data_
     assert [r["settings"] for r in listed] == [{}, {"attitude": {"kp": KP}}, {"periodic": None}]
     assert all(r["state"] == "done" and r["metrics"]["vs_truth"] for r in listed)
     assert listed[0]["seconds"] is None and all(r["seconds"] > 0 for r in listed[1:])
+    for run in listed[1:]:  # computed in the server's estimation process, not in the server's own
+        worker = run["metrics"]["run_worker"]
+        assert worker["pid"] != os.getpid() and worker["peak_rss_mb"] > 0 and worker["host"]
     assert listed[0]["metrics"]["periodic_correction"] and not listed[2]["metrics"]["periodic_correction"]
     truth = [r["metrics"]["vs_truth"]["attitude_deg"]["total"] for r in listed]
     assert truth[1] != pytest.approx(truth[0], rel=1e-3)  # the gravity gain changes the attitude
@@ -259,3 +265,27 @@ def test_a_library_re_run_maps_the_stored_log(tmp_path):
     with pytest.raises(SettingsError):
         library.add_run(fid, {"attitude": {"kp": "fast"}})
     assert [r.id for r in library.list_runs(fid)] == [0, first.id, again.id]
+
+
+def test_the_estimation_process_computes_the_runs_and_one_that_dies_is_replaced(tmp_path):
+    """The server's runs are computed in a child (RunProcess): a run there is the run of this process, and a
+    child killed (as the kernel kills one over its memory) fails that run with a clear error, not the next."""
+    library = FlightLibrary(tmp_path / "data")
+    fid = library.import_file(write_sim_tlog(tmp_path / "circuit.tlog")).flight.id
+    here = library.add_run(fid, {"attitude": {"kp": 2.0}})
+    child = RunProcess()
+    try:
+        there = library.add_run(fid, {"attitude": {"kp": 2.0}}, compute=child.compute)
+        pid = there.metrics["run_worker"]["pid"]
+        assert pid != os.getpid() and there.state == "done"
+        assert there.metrics["vs_truth"]["attitude_deg"] == pytest.approx(here.metrics["vs_truth"]["attitude_deg"],
+                                                                          rel=1e-6)  # (WMM dated now: ~1e-10 rad)
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(RunProcessDied, match="ended without an answer"):
+            library.add_run(fid, {}, compute=child.compute)
+        again = library.add_run(fid, {}, compute=child.compute)
+        assert again.state == "done" and again.metrics["run_worker"]["pid"] not in (pid, os.getpid())
+    finally:
+        child.stop()
+    assert [r.id for r in library.list_runs(fid)] == [0, here.id, there.id, again.id]  # (nothing of the lost one)
+    assert not list((tmp_path / "data" / "series").glob(".tmp-*"))

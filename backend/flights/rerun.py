@@ -1,0 +1,215 @@
+"""A re-estimation computed apart from the library: the run's tables and metrics from a flight's decoded log.
+
+    output = compute_run(pack_stored_log(folder), overrides, name=flight.file)   # the bytes shipped to a worker
+    run = library.store_run(7, overrides, output, started)                       # where the library is
+    output = compute_run(library.stored_log_dir(7), overrides, out_dir=spool)    # or on the library's host
+
+:func:`compute_run` is the one per-flight function of every re-estimation: the server's (in its estimation
+process, :class:`RunProcess`), the fleet's process pool's and Ray's (:mod:`backend.flights.reanalyze`). It opens
+no database and writes no file, so it runs on any host with this program installed: it reads the decoded log it
+is given - a stored log's folder (memory-mapped, :func:`~backend.flights.stored_log.read_stored_log`), the bytes
+of :func:`~backend.flights.stored_log.pack_stored_log`, or a FlightLog in memory - estimates it with the
+vehicle's settings (:func:`~backend.analysis.settings_for`) changed by the overrides, and returns a
+:class:`RunOutput`: the run's tables as Parquet files in bytes (``states.parquet`` and the derived tables of
+:mod:`backend.flights.derived`: the columns the import writes; or, on the library's host, those files written
+into a folder the caller names, which the library renames into place) and its metrics (``metrics.json``:
+:func:`~backend.analysis.analyze_log`'s, with ``run_timing_s`` - read, estimate, encode, s - and
+``run_worker``: the host, process id and peak resident memory (MB) of the process that computed it).
+
+A run's tables are kept lighter than the import's (:func:`narrowed`): every float column is float32 except the
+times (``t``: float64, microseconds over days) and the GPS latitudes and longitudes (float64: float32 would
+round them to ~1 m). float32's 24-bit significand keeps a quaternion component to 6e-8 (an attitude to ~1e-5
+deg), a position or height to 6e-8 of its value (6 um at 100 m, 0.6 mm at 10 km), a velocity, bias, NIS or
+wingbeat figure to 7 significant digits: far below what the estimates themselves resolve, and the metrics are
+computed before, in float64. The files are LZ4-compressed (``RUN_COMPRESSION``; the import's are zstd, written
+once and read often): for an hour at 200 Hz that halves the bytes and the time of the encoding. The states and
+the derived tables are encoded in two threads (pyarrow releases the GIL).
+:meth:`FlightLibrary.store_run <backend.flights.library.FlightLibrary.store_run>` writes them and the run's row.
+
+:class:`RunProcess` keeps one child process for the server's re-estimations, started with the server and warmed
+(the estimators' kernels loaded), so that a run's ~1 GB of tracks, references and encodings is the child's,
+never the server's; the child's address space is bounded (RLIMIT_AS), and a child that dies (over its bound) is
+replaced for the next run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import resource
+import socket
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.analysis import analyze_log, settings_for
+from backend.config import MIB
+from backend.flights.derived import derived_tables
+from backend.flights.settings_schema import settings_from
+from backend.flights.stored_log import read_stored_log, unpack_stored_log
+from backend.link.logs import FlightLog
+from backend.tables import parquet_bytes, write_parquet
+
+RunSource = Path | bytes | FlightLog
+"""What a run is computed from: a stored log's folder, the bytes of ``pack_stored_log``, or the log itself."""
+RUN_COMPRESSION = "lz4"  # Parquet codec of a run's tables (the import's are zstd: written once, read often)
+WIDE_COLUMNS = frozenset({"t", "lat_deg", "lon_deg"})  # a run's float64 columns kept float64 (the others: float32)
+
+
+class RunSourceError(ValueError):
+    """A source that holds no usable decoded log (a store cut short, of another version, bytes of something else)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RunOutput:
+    """A computed run. tables: file name (``states.parquet``, ``gps.parquet``, ...) -> the Parquet file's bytes
+    (empty when they were written into the caller's folder); written: the names of the tables written there;
+    metrics: its ``metrics.json`` (None when it failed); failed: why the estimators failed on it (None when
+    done)."""
+
+    tables: dict[str, bytes]
+    written: tuple[str, ...]
+    metrics: dict[str, Any] | None
+    failed: str | None
+
+
+def _log_of(source: RunSource) -> FlightLog:
+    if isinstance(source, FlightLog):
+        return source
+    if isinstance(source, bytes | bytearray | memoryview):
+        log = unpack_stored_log(bytes(source))
+        what = "the bytes shipped"
+    else:
+        log = read_stored_log(Path(source))
+        what = str(source)
+    if log is None:
+        raise RunSourceError(f"{what}: not a usable stored log (cut short, of another version, or not one)")
+    return log
+
+
+def narrowed(table: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A run's table as it is kept: every float64 column as float32 but the times and the latitudes and longitudes
+    (``WIDE_COLUMNS``), which keep float64 (module docstring: the precision this keeps)."""
+    return {name: values.astype(np.float32) if values.dtype == np.float64 and name not in WIDE_COLUMNS else values
+            for name, values in ((n, np.asarray(v)) for n, v in table.items())}
+
+
+def _encoded(tables: dict[str, dict[str, Any]], out_dir: Path | None) -> dict[str, bytes]:
+    """Each table as a Parquet file: its bytes, or (``out_dir`` given) written there; the largest (the states) in
+    one thread and the others in a second."""
+    names = sorted(tables, key=lambda n: -len(next(iter(tables[n].values()), ())))
+
+    def encode(group: list[str]) -> dict[str, bytes]:
+        if out_dir is None:
+            return {f"{n}.parquet": parquet_bytes(narrowed(tables[n]), compression=RUN_COMPRESSION) for n in group}
+        for n in group:
+            write_parquet(out_dir / f"{n}.parquet", narrowed(tables[n]), compression=RUN_COMPRESSION)
+        return {}
+
+    with ThreadPoolExecutor(2) as pool:
+        parts = list(pool.map(encode, [names[:1], names[1:]]))
+    return {name: data for part in parts for name, data in part.items()}
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MB (Linux's ru_maxrss is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def compute_run(source: RunSource, overrides: dict[str, Any], name: str | Path | None = None,
+                out_dir: Path | None = None) -> RunOutput:
+    """Estimate the log of ``source`` with the vehicle's settings changed by ``overrides`` (module docstring);
+    ``name``: the flight's file, as its metrics name the log (default: the file the log was read from);
+    ``out_dir``: a folder (made if missing) to write the tables into instead of returning their bytes - for a
+    process on the library's host, which saves moving ~100 MB per hour of flight between processes. Raises
+    RunSourceError for a source without a usable log, SettingsError for overrides it does not take; an
+    estimation that fails is a RunOutput with ``failed`` (no tables)."""
+    started = time.perf_counter()
+    log = _log_of(source)
+    if name is not None:
+        log.source = Path(name)
+    read_s = time.perf_counter() - started
+    settings = settings_from(overrides, settings_for(log))
+    try:
+        analysis = analyze_log(log, settings)
+    except Exception as exc:  # settings the estimators cannot run with on this log (the log is short...)
+        why = str(exc) if isinstance(exc, ValueError) else f"the estimators failed ({type(exc).__name__}: {exc})"
+        return RunOutput({}, (), None, why)
+    estimate_s = time.perf_counter() - started - read_s
+    computed = {"states": analysis.columns, **derived_tables(analysis)}
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    tables = _encoded(computed, None if out_dir is None else Path(out_dir))
+    written = () if out_dir is None else tuple(f"{n}.parquet" for n in computed)
+    encode_s = time.perf_counter() - started - read_s - estimate_s
+    metrics = {**analysis.metrics, "run_timing_s": {"read": read_s, "estimate": estimate_s, "encode": encode_s},
+               "run_worker": {"host": socket.gethostname(), "pid": os.getpid(), "peak_rss_mb": peak_rss_mb()}}
+    return RunOutput(tables, written, metrics, None)
+
+
+def _start_child(memory: int | None) -> None:
+    """A RunProcess child's start: its address space bounded, the estimators warmed."""
+    from backend.flights.intake import warm_up  # (intake imports this module)
+
+    if memory is not None:
+        _, hard = resource.getrlimit(resource.RLIMIT_AS)
+        resource.setrlimit(resource.RLIMIT_AS, (memory, hard))
+    warm_up()
+
+
+class RunProcessDied(RuntimeError):
+    """The estimation process ended without an answer (killed, or over its memory bound)."""
+
+
+class RunProcess:
+    """The server's estimation process (module docstring): :meth:`compute` is :func:`compute_run` in it.
+    memory: bytes of address space of the child (None: unbounded). Thread-safe; one run at a time."""
+
+    def __init__(self, memory: int | None = None) -> None:
+        self.memory = memory
+        self._pool: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    def _started(self) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_start_child, initargs=(self.memory,))
+                self._pool.submit(peak_rss_mb)  # (starts the child and its warm-up now, not at the first run)
+            return self._pool
+
+    def start(self) -> None:
+        """Start the child (and its warm-up) now rather than at the first run."""
+        self._started()
+
+    def compute(self, source: RunSource, overrides: dict[str, Any], name: str | Path | None = None,
+                out_dir: Path | None = None) -> RunOutput:
+        """:func:`compute_run` in the child; RunProcessDied when the child ended first (the next run gets a new
+        one); the child's exceptions (RunSourceError, SettingsError) are raised here."""
+        pool = self._started()
+        try:
+            return pool.submit(compute_run, source, overrides, name, out_dir).result()  # (submit: broken too)
+        except BrokenProcessPool as exc:
+            with self._lock:
+                if self._pool is pool:
+                    self._pool = None
+            pool.shutdown(wait=False, cancel_futures=True)
+            bound = "" if self.memory is None else f" (over its {self.memory / MIB:.0f} MiB of memory?)"
+            raise RunProcessDied(f"the estimation process ended without an answer{bound}") from exc
+
+    def stop(self) -> None:
+        """End the child, once a run under way has finished."""
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+__all__ = ["RUN_COMPRESSION", "RunOutput", "RunProcess", "RunProcessDied", "RunSource", "RunSourceError",
+           "compute_run", "peak_rss_mb"]

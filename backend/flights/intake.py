@@ -166,8 +166,10 @@ class LibraryIntake:
 
     # ------------------------------------------------------------------ the worker
     def _run(self) -> None:
-        self.runs.start()  # (from this thread, the one that waits for it: its warm-up alongside the next line's)
-        warm_up()  # (before the first job: the estimators' kernels loaded once, not during a user's import)
+        # The estimation process starts (and warms: warm_up) now, not at the first run. This process is not warmed
+        # for its imports: an import loads the batch kernels once (~0.5 s of CPU in a read of seconds), and a
+        # warm-up here would compete with the requests of a server just started and hold the kernels' memory.
+        self.runs.start()
         while (work := self._queue.get()) is not None:
             try:
                 if work.path is None:
@@ -240,7 +242,8 @@ class LibraryIntake:
 def warm_up() -> None:
     """Run the analysis once over a few seconds of a still, level vehicle, so that the numba kernels of the
     pipeline and of the comparisons (each loaded from numba's cache, or compiled, at its first call: ~0.5 s of
-    CPU in all) and pyarrow's Parquet module are ready before the first import or re-estimation. Never raises."""
+    CPU in all) and pyarrow's Parquet module are ready before the first re-estimation: the estimation process's
+    start (:class:`~backend.flights.rerun.RunProcess`). Never raises."""
     try:
         import numpy as np
         import pyarrow.parquet  # noqa: F401  (the writers' module, imported once here)

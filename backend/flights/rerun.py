@@ -22,7 +22,8 @@ round them to ~1 m). float32's 24-bit significand keeps a quaternion component t
 deg), a position or height to 6e-8 of its value (6 um at 100 m, 0.6 mm at 10 km), a velocity, bias, NIS or
 wingbeat figure to 7 significant digits: far below what the estimates themselves resolve, and the metrics are
 computed before, in float64. The files are LZ4-compressed (``RUN_COMPRESSION``; the import's are zstd, written
-once and read often): for an hour at 200 Hz that halves the bytes and the time of the encoding. The states and
+once and read often): for an hour at 200 Hz the states take half the bytes (45 vs 86-90 MB) and ~0.6x the time of
+float64 zstd to encode (0.40 vs 0.67 s, one loaded 2-core run of both). The states and
 the derived tables are encoded in two threads (pyarrow releases the GIL).
 :meth:`FlightLibrary.store_run <backend.flights.library.FlightLibrary.store_run>` writes them and the run's row.
 

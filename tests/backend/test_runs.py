@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 from backend.app import create_app
 from backend.config import Settings
 from backend.flights.library import FlightLibrary, FlightNotFound, RunNotFound
-from backend.flights.rerun import RunProcess, RunProcessDied
+from backend.flights.rerun import RunOutput, RunProcess, RunProcessDied, compute_run
 from backend.flights.settings_schema import SettingsError, settings_from, settings_schema
 from backend.link.log_process import read_log_isolated
 from estimators.pipeline import PipelineSettings
@@ -289,3 +289,21 @@ def test_the_estimation_process_computes_the_runs_and_one_that_dies_is_replaced(
         child.stop()
     assert [r.id for r in library.list_runs(fid)] == [0, here.id, there.id, again.id]  # (nothing of the lost one)
     assert not list((tmp_path / "data" / "series").glob(".tmp-*"))
+
+
+def test_a_computed_run_from_elsewhere_names_only_its_own_tables(tmp_path):
+    """store_run keeps what a worker (perhaps on another host) sends only under plain *.parquet names beside its
+    states: a name reaching out of the run's folder, or a run without states, is refused and nothing is kept."""
+    library = FlightLibrary(tmp_path / "data")
+    fid = library.import_file(write_sim_tlog(tmp_path / "circuit.tlog")).flight.id
+    good = compute_run(library.stored_log_dir(fid), {})
+    for tables in ({**good.tables, "../escaped.parquet": b"x"}, {**good.tables, "metrics.json": b"{}"},
+                   {"gps.parquet": good.tables["gps.parquet"]}):
+        with pytest.raises(ValueError, match="plain"):
+            library.store_run(fid, {}, RunOutput(tables, (), good.metrics, None), time.perf_counter())
+    assert [r.id for r in library.list_runs(fid)] == [0]
+    assert not (tmp_path / "data" / "escaped.parquet").exists() and not (tmp_path / "data" / "series" /
+                                                                          "escaped.parquet").exists()
+    run = library.store_run(fid, {}, good, time.perf_counter())
+    assert run.state == "done" and sorted(p.name for p in library.run_dir(fid, run.id).iterdir()) == sorted(
+        [*good.tables, "metrics.json"])

@@ -311,8 +311,6 @@ def reanalyze(data_dir: Path, flight_ids: Sequence[int], overrides: dict[str, An
 
 def _lost(exc: BaseException) -> str:
     """The error of a flight whose worker failed or ended (or whose task was lost) before it answered."""
-    from backend.flights.settings_schema import SettingsError
-
     if isinstance(exc, RunSourceError | SettingsError):
         return str(exc)
     return f"its worker ended without an answer ({type(exc).__name__}: {exc})"

@@ -28,7 +28,7 @@ from pyulog import ULog  # noqa: E402
 
 from backend.analysis import STATE_NAMES  # noqa: E402
 from backend.cli import main  # noqa: E402
-from backend.flights.library import MIGRATIONS, FlightLibrary, FlightNotFound, ImportRefused  # noqa: E402
+from backend.flights.library import DB_NAME, MIGRATIONS, FlightLibrary, FlightNotFound, ImportRefused  # noqa: E402
 from backend.link.log_process import read_log_isolated  # noqa: E402
 from backend.link.logs import ReadLimits, read_log  # noqa: E402
 from backend.sim import simulate  # noqa: E402
@@ -188,8 +188,11 @@ def shared_library(shared_data, tmp_path_factory, reader) -> tuple[FlightLibrary
 
 
 def snapshot(*dirs: Path) -> dict[str, int]:
-    """Every file under ``dirs``, by path, with its size."""
-    return {str(p): p.stat().st_size for d in dirs for p in sorted(d.rglob("*")) if p.is_file()}
+    """Every file under ``dirs``, by path, with its size - but SQLite's own: the database and its -wal/-shm
+    change size, appear and vanish with checkpoints and the closing of any connection (a test compares the
+    library's rows for those)."""
+    return {str(p): p.stat().st_size for d in dirs for p in sorted(d.rglob("*"))
+            if p.is_file() and not p.name.startswith(DB_NAME)}
 
 
 # --------------------------------------------------------------------------- shared logs

@@ -158,7 +158,8 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
                 await run_in_threadpool(sources.open_log, settings.log)
             except LogError as exc:  # the station still starts: a log or a link can be opened from the API
                 log.error("the log to replay cannot be read, no source: %s", exc)
-        app.state.scene = scene = await run_in_threadpool(SceneController, store)
+        app.state.scene = scene = await run_in_threadpool(SceneController, store,
+                                                             calibrations=lambda: sources.calibrations)
         scene.start()
         app.state.review_scene = review_scene = await run_in_threadpool(ReviewScene)
         task = asyncio.create_task(hub.run(), name="telemetry-hub")

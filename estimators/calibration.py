@@ -50,6 +50,7 @@ from numba import njit
 from scipy.optimize import least_squares
 
 FloatArray = np.ndarray
+IntArray = np.ndarray
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
@@ -335,18 +336,27 @@ def _sqrtm_spd(m: FloatArray) -> FloatArray:
     return (v * np.sqrt(w)) @ v.T
 
 
-def sphere_coverage(directions: FloatArray, min_samples_per_bin: int = 2) -> float:
-    """Fraction of 80 equal-area bins of the unit sphere holding at least ``min_samples_per_bin`` rows.
+def sphere_bin_edges() -> tuple[FloatArray, FloatArray]:
+    """The coverage bins' edges: z of the 8 equal-height bands (9 values, -1 .. 1; equal height is equal area)
+    and longitude ``atan2(y, x)`` of the 10 sectors (11 values, rad, -pi .. pi)."""
+    return np.linspace(-1.0, 1.0, _COVERAGE_BANDS + 1), np.linspace(-np.pi, np.pi, _COVERAGE_SECTORS + 1)
 
-    directions: (N, 3) vectors (normalised here). Bins: 8 bands of equal height in z (equal area) times
-    10 longitude sectors.
-    """
+
+def sphere_bins(directions: FloatArray) -> IntArray:
+    """Rows of (N, 3) vectors (normalised here) in each of the 80 equal-area bins of the unit sphere, (8, 10):
+    [band, sector] with the bands and sectors of :func:`sphere_bin_edges`."""
     u = directions / np.linalg.norm(directions, axis=1, keepdims=True)
     band = np.minimum(((u[:, 2] + 1.0) * 0.5 * _COVERAGE_BANDS).astype(int), _COVERAGE_BANDS - 1)
     lon = np.arctan2(u[:, 1], u[:, 0]) + np.pi
     sector = np.minimum((lon / (2.0 * np.pi) * _COVERAGE_SECTORS).astype(int), _COVERAGE_SECTORS - 1)
     counts = np.bincount(band * _COVERAGE_SECTORS + sector, minlength=_COVERAGE_BANDS * _COVERAGE_SECTORS)
-    return float(np.mean(counts >= min_samples_per_bin))
+    return counts.reshape(_COVERAGE_BANDS, _COVERAGE_SECTORS)
+
+
+def sphere_coverage(directions: FloatArray, min_samples_per_bin: int = 2) -> float:
+    """Fraction of the 80 equal-area bins of the unit sphere (:func:`sphere_bins`) holding at least
+    ``min_samples_per_bin`` of the (N, 3) vectors ``directions``."""
+    return float(np.mean(sphere_bins(directions) >= min_samples_per_bin))
 
 
 def calibrate_mag(field: FloatArray, settings: MagCalibrationSettings = MagCalibrationSettings(),

@@ -8,6 +8,7 @@ operator turns the vehicle, uploaded as the vehicle's parameters, restorable.
     POST   /api/calibration/mag/restore {"confirm": true} set back the values in force at the start (token); 201
     POST   /api/calibration/mag/apply {"apply": true}     the station's estimators use the fit (token); the state
     DELETE /api/calibration/mag?sysid=                    end the session, nothing uploaded (token); 204
+    GET    /api/calibration/mag/scene                     what the live 3D scene draws of it (points, bins, fit)
 
 Only a live link has station-side calibrations (409 otherwise). A session needs the vehicle's compass parameters
 in force (409 until its parameter list is read: POST /api/params/refresh). Uploading or restoring changes how
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Response
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api import schemas
@@ -139,3 +140,13 @@ def cancel_mag(sources: SourcesDep, _: TokenDep, sysid: SysidQuery = None) -> Re
     """End the session; nothing is uploaded."""
     _refusing(get_calibrations(sources).cancel_mag, sysid)
     return Response(status_code=204)
+
+
+@router.get("/mag/scene", responses={503: {"model": Problem, "description": "the live 3D scene is not running"}})
+def mag_scene(request: Request) -> schemas.CalibrationScene:
+    """What the live 3D scene (/viser/) draws of the running magnetometer calibration: the samples in its point
+    cloud, the coverage bins filled, whether the fitted ellipsoid is drawn (sysid null: none is drawn)."""
+    scene = getattr(request.app.state, "scene", None)
+    if scene is None:
+        raise HTTPException(503, "the live 3D scene is not running")
+    return schemas.CalibrationScene(**scene.calibration.state())

@@ -713,6 +713,9 @@ class MagCalibration(Wire):
     outliers: int
     coverage: float = Field(description="fraction of the 80 equal-area direction bins filled")
     target_coverage: float
+    bins: list[list[int]] = Field(description="kept samples in each coverage bin, [band][sector] (8 x 10): bands "
+                                  "of equal height in z from -1 up, sectors of longitude atan2(y, x) from -pi")
+    bin_min_samples: int = Field(description="samples a bin needs to count as filled")
     points_mgauss: list[list[float]] = Field(description="the kept raw field samples (mG, body), thinned")
     fit: MagFit | None
     previous_params: dict[str, float] | None
@@ -724,6 +727,17 @@ class ParamSets(Wire):
     """The parameter sets an upload or a restore queued, each confirmed on its own."""
 
     sets: list[ParamSetRecord]
+
+
+class CalibrationScene(Wire):
+    """GET /api/calibration/mag/scene: what the live 3D scene draws of a magnetometer calibration
+    (backend/scene/calibration_view.py)."""
+
+    sysid: int | None = Field(description="the calibrated vehicle drawn; null: no calibration is drawn")
+    points: int = Field(description="samples drawn in the point cloud")
+    bins_filled: int = Field(description="coverage bins drawn filled")
+    ellipsoid: bool = Field(description="the fitted ellipsoid is drawn")
+    radius_m: float = Field(description="the drawn sphere's radius (m; the field's strength at this scale)")
 
 
 # --- review (backend/api/review.py) --------------------------------------------------------------------

@@ -31,7 +31,13 @@ from typing import Any
 import numpy as np
 
 from backend.calibration.ardupilot_params import compass_model, compass_names, compass_parameters, compass_raw
-from estimators.calibration import CalibrationResult, MagCalibrationSettings, calibrate_mag, sphere_coverage
+from estimators.calibration import (
+    CalibrationResult,
+    MagCalibrationSettings,
+    calibrate_mag,
+    sphere_bins,
+    sphere_coverage,
+)
 
 FloatArray = np.ndarray
 MIN_COVERAGE_SAMPLES = 10  # fewer kept samples have no coverage
@@ -142,11 +148,14 @@ class MagSession:
 
     def snapshot(self) -> dict[str, Any]:
         """JSON-ready: state, samples seen/kept/dropped, the outliers left out of the fit, coverage (0-1) and
-        target, the kept raw points (mG, at most ``point_cloud``, evenly thinned), the fit (offset mG, matrix,
-        fitness mG and its limit, accepted, reason) with its COMPASS_* parameters, and the parameters it
-        replaces."""
+        target, the kept samples in each of the coverage's 80 bins ((8, 10), :func:`estimators.calibration.
+        sphere_bins` about their mean; a bin counts from ``bin_min_samples``), the kept raw points (mG, at most
+        ``point_cloud``, evenly thinned), the fit (offset mG, matrix, fitness mG and its limit, accepted,
+        reason) with its COMPASS_* parameters, and the parameters it replaces."""
         with self._lock:
             points = np.asarray(self._kept).reshape(-1, 3)
+            centred = points - points.mean(axis=0) if points.shape[0] >= MIN_COVERAGE_SAMPLES else np.empty((0, 3))
+            bins = sphere_bins(centred)
             step = max(1, -(-points.shape[0] // self.settings.point_cloud))
             fit = None
             if self._fit is not None:
@@ -157,7 +166,8 @@ class MagSession:
                        "params": compass_parameters(self._fit.offset, self._fit.matrix)}
             return {"state": self._state, "samples_seen": self._seen, "samples_kept": len(self._kept),
                     "samples_dropped": self._dropped, "outliers": self._outliers, "coverage": self._coverage,
-                    "target_coverage": self.settings.target_coverage, "points_mgauss": points[::step].tolist(),
+                    "target_coverage": self.settings.target_coverage, "bins": bins.tolist(),
+                    "bin_min_samples": self.settings.fit.min_samples_per_bin, "points_mgauss": points[::step].tolist(),
                     "fit": fit, "previous_params": self.previous, "applied": self.applied,
                     "uploaded": self.uploaded}
 

@@ -15,6 +15,9 @@ scene, :mod:`backend.scene.review`):
   points. Points are fetched incrementally with the store's trajectory cursor and drawn in chunks of
   ``CHUNK_POINTS``: full chunks are sent once and frozen; only the open (last) chunk is re-sent as it
   grows, so the whole path is never re-sent. A cleared store (new source) or a new vehicle resets them.
+- ``/calibration``: while a station-side magnetometer calibration of the scene's vehicle runs, its samples,
+  coverage bins and fitted ellipsoid about the vehicle (:mod:`backend.scene.calibration_view`); removed when
+  the session ends.
 - Camera follow (GUI checkbox "Follow vehicle", on by default): every client's camera looks at the
   vehicle and moves with it, keeping the viewing offset a user chose (:class:`backend.scene.camera.CameraFollow`).
 
@@ -28,12 +31,15 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import viser
 
+from backend.calibration.service import CalibrationRefused, StationCalibrations
+from backend.scene.calibration_view import CalibrationView
 from backend.scene.camera import CameraFollow
 from backend.scene.frames import ned_to_enu
 from backend.scene.model import COLORS, VehicleModel, add_ghost, add_ground, add_track, add_vehicle
@@ -59,9 +65,12 @@ class _TrackNodes:
 
 class SceneController:
     """Own viser server on ``host``:``port`` (0: any free port; read ``port``) and a thread drawing the
-    store's default vehicle at ``rate_hz``. ``start()`` then ``stop()``; also usable as a context manager."""
+    store's default vehicle at ``rate_hz``. ``start()`` then ``stop()``; also usable as a context manager.
+    ``calibrations``: the live link's station-side calibrations now (None: none), whose magnetometer session of
+    the drawn vehicle is drawn (:mod:`backend.scene.calibration_view`)."""
 
-    def __init__(self, store: StateStore, host: str = "127.0.0.1", port: int = 0, rate_hz: float = 20.0) -> None:
+    def __init__(self, store: StateStore, host: str = "127.0.0.1", port: int = 0, rate_hz: float = 20.0,
+                 calibrations: Callable[[], StationCalibrations | None] = lambda: None) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz}")
         self._store = store
@@ -72,6 +81,8 @@ class SceneController:
         self.ghost: VehicleModel = add_ghost(self.server)
         self.follow = self.server.gui.add_checkbox("Follow vehicle", initial_value=True)
         self._cameras = CameraFollow(self.server)
+        self._calibrations = calibrations
+        self.calibration = CalibrationView(self.server)
         self._tracks = {kind: _TrackNodes() for kind in TRAJECTORY_KINDS}
         self._cursor = 0
         self._sysid: int | None = None
@@ -130,6 +141,7 @@ class SceneController:
         if snap is None:
             return
         self._pose(snap, dt)
+        self._draw_calibration(snap["sysid"])
         self._grow_trajectories()
         if self.follow.value and self.vehicle.root.visible:
             self._cameras.follow(np.asarray(self.vehicle.root.position, dtype=np.float64))
@@ -150,6 +162,17 @@ class SceneController:
         att = snap["onboard"]["attitude"]
         if att is not None and None not in att["q"]:
             self.ghost.place(np.array(att["q"]), position, angle)
+
+    def _draw_calibration(self, sysid: int) -> None:
+        """The magnetometer session of vehicle ``sysid`` about the vehicle, or nothing when none runs."""
+        calibrations = self._calibrations()
+        snapshot = None
+        if calibrations is not None:
+            try:
+                snapshot = calibrations.mag(sysid)[1].snapshot()
+            except CalibrationRefused:  # no session of this vehicle
+                pass
+        self.calibration.update(sysid, snapshot, np.asarray(self.vehicle.root.position, dtype=np.float64))
 
     def _grow_trajectories(self) -> None:
         traj = self._store.trajectory(self._cursor, FETCH_LIMIT)

@@ -429,6 +429,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/calibration/mag/scene": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Mag Scene
+         * @description What the live 3D scene (/viser/) draws of the running magnetometer calibration: the samples in its point
+         *     cloud, the coverage bins filled, whether the fitted ellipsoid is drawn (sysid null: none is drawn).
+         */
+        get: operations["mag_scene_api_calibration_mag_scene_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/logs": {
         parameters: {
             query?: never;
@@ -997,6 +1018,38 @@ export interface components {
              * @enum {string}
              */
             sensor: "gyro" | "accel" | "accel6" | "baro" | "mag";
+        };
+        /**
+         * CalibrationScene
+         * @description GET /api/calibration/mag/scene: what the live 3D scene draws of a magnetometer calibration
+         *     (backend/scene/calibration_view.py).
+         */
+        CalibrationScene: {
+            /**
+             * Sysid
+             * @description the calibrated vehicle drawn; null: no calibration is drawn
+             */
+            sysid: number | null;
+            /**
+             * Points
+             * @description samples drawn in the point cloud
+             */
+            points: number;
+            /**
+             * Bins Filled
+             * @description coverage bins drawn filled
+             */
+            bins_filled: number;
+            /**
+             * Ellipsoid
+             * @description the fitted ellipsoid is drawn
+             */
+            ellipsoid: boolean;
+            /**
+             * Radius M
+             * @description the drawn sphere's radius (m; the field's strength at this scale)
+             */
+            radius_m: number;
         };
         /**
          * CancelMagCalRequest
@@ -1713,6 +1766,16 @@ export interface components {
             coverage: number;
             /** Target Coverage */
             target_coverage: number;
+            /**
+             * Bins
+             * @description kept samples in each coverage bin, [band][sector] (8 x 10): bands of equal height in z from -1 up, sectors of longitude atan2(y, x) from -pi
+             */
+            bins: number[][];
+            /**
+             * Bin Min Samples
+             * @description samples a bin needs to count as filled
+             */
+            bin_min_samples: number;
             /**
              * Points Mgauss
              * @description the kept raw field samples (mG, body), thinned
@@ -4295,6 +4358,53 @@ export interface operations {
             };
             /** @description invalid request */
             422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    mag_scene_api_calibration_mag_scene_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["CalibrationScene"];
+                };
+            };
+            /** @description not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description the live 3D scene is not running */
+            503: {
                 headers: {
                     [name: string]: unknown;
                 };

@@ -4,8 +4,8 @@
 // body.
 
 import type {
-  CommandRecord, CommandRequest, Comparison, FieldProblem, Flight, FlightRun, RunJob, SettingsSchema, FlightChange, History, ImportJob, LogFile, ModeTable, ParamListing,
-  ParamSetRecord, Problem, ReplayChange, ReplayStatus, ReviewSceneRequest, ReviewSceneState, SeriesWindow,
+  CommandRecord, CommandRequest, Comparison, FieldProblem, Flight, FlightRun, RunJob, SettingsSchema, FlightChange, History, ImportJob, LogFile, MagCalibration, ModeTable, ParamListing,
+  ParamSetRecord, ParamSets, Problem, ReplayChange, ReplayStatus, ReviewSceneRequest, ReviewSceneState, SeriesWindow,
 } from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
@@ -121,6 +121,41 @@ export const setParam = (name: string, value: number, sysid: number, token: stri
 
 /** One set's record (GET /api/params/sets/{id}). */
 export const fetchParamSet = (id: number) => call<ParamSetRecord>("GET", `/api/params/sets/${id}`, "");
+
+/** The station-side magnetometer calibration of vehicle ``sysid`` (GET /api/calibration/mag), or null when none
+ * runs (409). */
+export async function fetchMagCalibration(sysid: number): Promise<MagCalibration | null> {
+  try {
+    return await call<MagCalibration>("GET", `/api/calibration/mag?sysid=${sysid}`, "");
+  } catch (e) {
+    if (e instanceof ApiError && e.problem.status === 409) return null;
+    throw e;
+  }
+}
+
+/** Start (again) collecting vehicle ``sysid``'s field: the new session's state. */
+export const startMagCalibration = (sysid: number, token: string) =>
+  call<MagCalibration>("POST", "/api/calibration/mag", token, { sysid });
+
+/** Fit what is collected now, whatever the coverage. */
+export const fitMagCalibration = (sysid: number, token: string) =>
+  call<MagCalibration>("POST", "/api/calibration/mag/fit", token, { sysid });
+
+/** Accept the fit and set its COMPASS_* on the vehicle (the user confirmed it): the sets. */
+export const uploadMagCalibration = (sysid: number, token: string) =>
+  call<ParamSets>("POST", "/api/calibration/mag/upload", token, { sysid, confirm: true });
+
+/** Set back the COMPASS_* in force when the session started (the user confirmed it): the sets. */
+export const restoreMagCalibration = (sysid: number, token: string) =>
+  call<ParamSets>("POST", "/api/calibration/mag/restore", token, { sysid, confirm: true });
+
+/** The station's estimators use the accepted fit (``apply``), or no longer. */
+export const applyMagCalibration = (sysid: number, apply: boolean, token: string) =>
+  call<MagCalibration>("POST", "/api/calibration/mag/apply", token, { sysid, apply });
+
+/** End the session; nothing is uploaded. */
+export const cancelMagCalibration = (sysid: number, token: string) =>
+  call<null>("DELETE", `/api/calibration/mag?sysid=${sysid}`, token);
 
 /** The library's flights, newest first; ``q``: only those whose vehicle, file, date, modes, notes or tags
  * contain it (searched by the server). */

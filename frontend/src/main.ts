@@ -1,11 +1,12 @@
 // The Wingbeat dashboard: one reconnecting telemetry socket (of the picked vehicle) feeds the panels,
-// the replay controls, the commands and parameters panels and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
+// the replay controls, the commands, parameters and calibration panels and the live plots; the link form drives POST/DELETE /api/links. The 3D scene is
 // viser's own page in an iframe (/viser/). The API token comes with the URL the server printed (./token.ts).
 // The "Flights" view (./flights.ts) shares the page: the hash picks the view (./router.ts); the live one
 // keeps running while hidden.
 
 import "./style.css";
 import { connectLink, disconnectLink, fetchHistory, problemText } from "./api";
+import { CalibrationWizard } from "./calibration";
 import { DashboardCharts } from "./charts";
 import { CommandsPanel } from "./commands";
 import { ParamsPanel } from "./params";
@@ -44,6 +45,7 @@ const charts = new DashboardCharts();
 const replay = new ReplayPanel(() => token.value);
 const commands = new CommandsPanel(() => token.value);
 const params = new ParamsPanel(() => token.value);
+const calibration = new CalibrationWizard(() => token.value);
 
 function onFrame(frame: TelemetryFrame): void {
   renderLink(frame);
@@ -51,6 +53,7 @@ function onFrame(frame: TelemetryFrame): void {
   replay.render(frame.link);
   commands.render(frame);
   params.render(frame);
+  calibration.render(frame);
   picker.render(frame.vehicles ?? []);
   if (frame.vehicle) charts.pushFrame(frame.vehicle);
 }

@@ -56,6 +56,17 @@ export type ParamListing = Schemas["ParamListing"];
 /** A parameter set and its answer (backend/link/params.py ParamSetRecord). */
 export type ParamSetRecord = Schemas["ParamSetRecord"];
 
+/** GET /api/calibration/mag: a station-side magnetometer calibration (coverage, kept points mG, fit, verdict). */
+export type MagCalibration = Schemas["MagCalibration"];
+/** A station-side magnetometer fit: ``calibrated = matrix @ (raw - offset)`` (mG) and its COMPASS_*. */
+export type MagFit = Schemas["MagFit"];
+/** POST /api/calibration/mag/upload and /restore: the parameter sets queued, each confirmed on its own. */
+export type ParamSets = Schemas["ParamSets"];
+/** GET /api/calibration/mag/scene: what the live 3D scene draws of the calibration. */
+export type CalibrationScene = Schemas["CalibrationScene"];
+/** One compass of the vehicle's own calibration report (MAG_CAL_REPORT). */
+export type MagCalCompass = Schemas["MagCalCompass"];
+
 /** One /ws/telemetry frame: the state body, the vehicle list and the new trajectory points. */
 export type TelemetryFrame = Schemas["TelemetryFrame"];
 /** GET /api/history: decimated columns (t s, Euler rad, altitudes m up, velocity m/s NED). */

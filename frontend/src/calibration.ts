@@ -1,0 +1,341 @@
+// The calibration wizard of the live dashboard (issue 12): choose the sensor, then follow its steps.
+//
+// Compass (the station's own fit, /api/calibration/mag): Start (optionally the vehicle's own compass calibration,
+// DO_START_MAG_CAL, at the same time) -> "turn the vehicle" with the coverage (% and the 80 bins: a grid of 8
+// bands of z by 10 sectors of longitude, as the 3D scene draws them around the vehicle) -> the fit, automatic at
+// the target coverage or "Fit now" -> its offset (mG), matrix, fitness (mG) against the limit, the verdict and its
+// reason, beside the vehicle's own fit when it runs (its MAG_CAL_REPORT: offsets, diagonal, off-diagonal, fitness),
+// the field's norm before / after and the residual histogram (./calibrationplots.ts) -> "Accept and upload"
+// (confirmation listing each COMPASS_* old -> new), each parameter set shown confirmed or failed as the vehicle
+// answers; "Apply to the station's estimators"; "Restore previous values" (confirmation); "Cancel".
+// Accelerometer: the vehicle's 6-position dialogue (./accelcal.ts).
+// The session's state is polled (POLL_MS) while a live link has a vehicle; the vehicle's own calibration comes in
+// the telemetry frames. What is shown can be read from the page: ``data-state`` on #calibration-panel (idle,
+// collecting, fitted, refused, accepted), ``data-coverage`` (0-1) and ``data-filled`` on #cal-mag-bins, each set's
+// ``data-state`` in #cal-mag-sets.
+
+import { AccelDialogue } from "./accelcal";
+import {
+  applyMagCalibration, cancelMagCalibration, fetchMagCalibration, fetchParamSet, fitMagCalibration, problemText,
+  restoreMagCalibration, startMagCalibration, submitCommand, uploadMagCalibration,
+} from "./api";
+import { MagFitPlots } from "./calibrationplots";
+import { byId } from "./dom";
+import { fixed } from "./format";
+import type { CommandRecord, MagCalCompass, MagCalibration, ParamSetRecord, TelemetryFrame } from "./types";
+
+const POLL_MS = 500;
+const SET_POLL_MS = 250;
+const SET_FINAL = new Set(["confirmed", "rounded", "refused", "timed_out"]);
+const AXES = ["X", "Y", "Z"];
+const STEPS = ["start", "turn", "fit", "accept"] as const;
+
+/** The step of a session's state (null: none running). */
+function step(cal: MagCalibration | null): (typeof STEPS)[number] {
+  if (cal == null) return "start";
+  if (cal.state === "accepted") return "accept";
+  return cal.fit != null ? "fit" : "turn";
+}
+
+/** The newest compass calibration the vehicle itself runs (DO_START_MAG_CAL) of ``sysid``. */
+function vehicleMagCal(records: CommandRecord[], sysid: number | null): CommandRecord | undefined {
+  return records.find((r) => r.sysid === sysid && r.kind === "calibrate" && r.params.sensor === "mag");
+}
+
+function cell(tag: "td" | "th", text: string, className = ""): HTMLElement {
+  return Object.assign(document.createElement(tag), { textContent: text, className });
+}
+
+function row(label: string, ...values: string[]): HTMLTableRowElement {
+  const tr = document.createElement("tr");
+  tr.append(cell("th", label), ...values.map((v) => cell("td", v)));
+  return tr;
+}
+
+const triple = (v: number[] | undefined, digits: number) => (v ? v.map((x) => fixed(x, digits)).join(", ") : "-");
+
+export class CalibrationWizard {
+  private readonly panel = byId("calibration-panel");
+  private readonly controls = byId<HTMLFieldSetElement>("cal-controls");
+  private readonly sensor = byId<HTMLSelectElement>("cal-sensor");
+  private readonly error = byId("cal-error");
+  private readonly coverage = byId<HTMLProgressElement>("cal-mag-coverage");
+  private readonly bins = byId<HTMLTableElement>("cal-mag-bins");
+  private readonly fits = byId<HTMLTableElement>("cal-mag-fits");
+  private readonly matrix = byId<HTMLTableElement>("cal-mag-matrix");
+  private readonly verdict = byId("cal-mag-verdict");
+  private readonly sets = byId<HTMLUListElement>("cal-mag-sets");
+  private readonly apply = byId<HTMLButtonElement>("cal-mag-apply");
+  private readonly plots = new MagFitPlots(byId("cal-plot-norm"), byId("cal-plot-residual"));
+  private readonly accel: AccelDialogue;
+  private sysid: number | null = null;
+  private live = false;
+  private cal: MagCalibration | null = null;
+  private onboard: CommandRecord | undefined;
+  private timer: number | undefined;
+  private loading = false;
+
+  /** ``token``: the API token to send (the link form's field). */
+  constructor(private readonly token: () => string) {
+    this.accel = new AccelDialogue(token);
+    this.sensor.addEventListener("change", () => this.showSensor());
+    byId("cal-mag-start").addEventListener("click", () => void this.start());
+    byId("cal-mag-fit").addEventListener("click", () => void this.act(() => fitMagCalibration(this.target(), this.token())));
+    byId("cal-mag-upload").addEventListener("click", () => void this.upload());
+    byId("cal-mag-restore").addEventListener("click", () => void this.restore());
+    this.apply.addEventListener("click", () =>
+      void this.act(() => applyMagCalibration(this.target(), !(this.cal?.applied ?? false), this.token())));
+    byId("cal-mag-cancel").addEventListener("click", () => void this.cancel());
+    this.showSensor();
+    this.renderSession();
+  }
+
+  /** Follow the streamed vehicle, the source, and the vehicle's own calibrations (a telemetry frame). */
+  render(frame: TelemetryFrame | null): void {
+    const live = frame?.link?.kind === "link" && frame.vehicle?.sysid != null;
+    const sysid = frame?.vehicle?.sysid ?? null;
+    const records = frame?.commands ?? [];
+    this.accel.render(sysid, records);
+    const onboard = vehicleMagCal(records, sysid);
+    if (JSON.stringify(onboard) !== JSON.stringify(this.onboard)) {
+      this.onboard = onboard;
+      this.renderFits();
+    }
+    if (live === this.live && sysid === this.sysid) return;
+    this.live = live;
+    this.sysid = sysid;
+    this.controls.disabled = !live;
+    this.controls.title = live ? "" : "calibration needs a live link to a vehicle (not a log replay)";
+    byId("cal-target").textContent = sysid == null ? "-" : `vehicle ${sysid}`;
+    window.clearInterval(this.timer);
+    this.timer = live ? window.setInterval(() => void this.load(), POLL_MS) : undefined;
+    if (live) void this.load();
+    else this.show(null);
+  }
+
+  private target(): number {
+    if (this.sysid == null) throw new Error("no vehicle");
+    return this.sysid;
+  }
+
+  private showSensor(): void {
+    const mag = this.sensor.value === "mag";
+    byId("cal-mag").hidden = !mag;
+    byId("cal-accel").hidden = mag;
+    this.panel.dataset.sensor = this.sensor.value;
+  }
+
+  private async load(): Promise<void> {
+    if (this.sysid == null || this.loading) return;
+    this.loading = true;
+    try {
+      this.show(await fetchMagCalibration(this.sysid));
+    } catch (e) {
+      this.say(problemText(e), "error");
+    } finally {
+      this.loading = false;
+    }
+  }
+
+  /** Run ``call`` (a change of the session), show its answer or its refusal. */
+  private async act(call: () => Promise<MagCalibration>): Promise<void> {
+    this.say("", "");
+    try {
+      this.show(await call());
+    } catch (e) {
+      this.say(problemText(e), "error");
+    }
+  }
+
+  private async start(): Promise<void> {
+    if (this.sysid == null) return;
+    const onboard = byId<HTMLInputElement>("cal-mag-onboard").checked;
+    if (onboard && !window.confirm(`Also run the compass calibration of vehicle ${this.sysid} itself?\n\n` +
+      "The vehicle must be disarmed; its own fit is shown beside the station's.")) return;
+    await this.act(() => startMagCalibration(this.target(), this.token()));
+    if (onboard) {
+      try {
+        await submitCommand({ kind: "calibrate", sensor: "mag", confirm: true, sysid: this.target() }, this.token());
+      } catch (e) {
+        this.say(`the vehicle's own compass calibration: ${problemText(e)}`, "error");
+      }
+    }
+    this.sets.replaceChildren();
+  }
+
+  private async cancel(): Promise<void> {
+    if (this.sysid == null) return;
+    this.say("", "");
+    try {
+      await cancelMagCalibration(this.sysid, this.token());
+      if (this.onboard && ["in_progress", "fitted"].includes(this.onboard.state)) {
+        await submitCommand({ kind: "cancel_mag_cal", sysid: this.sysid }, this.token());
+      }
+      this.show(null);
+      this.say("calibration cancelled: nothing was uploaded", "ok");
+    } catch (e) {
+      this.say(problemText(e), "error");
+    }
+  }
+
+  /** The COMPASS_* an upload (``to`` the fit's) or a restore would set, old -> new, for the confirmation. */
+  private changes(to: Record<string, number>, from: Record<string, number> | null): string {
+    return Object.entries(to).map(([k, v]) => `${k}: ${from?.[k] != null ? fixed(from[k], 3) : "?"} -> ${fixed(v, 3)}`)
+      .join("\n");
+  }
+
+  private async upload(): Promise<void> {
+    const fit = this.cal?.fit;
+    if (this.sysid == null || !fit) return;
+    if (!window.confirm(`Upload this compass calibration to vehicle ${this.sysid}?\n\nfitness ` +
+      `${fixed(fit.fitness_mgauss, 1)} mG (limit ${fixed(fit.max_fitness_mgauss, 0)}); it flies with it at once:\n\n` +
+      `${this.changes(fit.params, this.cal?.previous_params ?? null)}`)) return;
+    await this.followSets(() => uploadMagCalibration(this.target(), this.token()), "upload");
+  }
+
+  private async restore(): Promise<void> {
+    const previous = this.cal?.previous_params;
+    if (this.sysid == null || !previous) return;
+    if (!window.confirm(`Restore the compass parameters vehicle ${this.sysid} had when this calibration started?\n\n` +
+      `${this.changes(previous, this.cal?.fit?.params ?? null)}`)) return;
+    await this.followSets(() => restoreMagCalibration(this.target(), this.token()), "restore");
+  }
+
+  /** Queue the sets (``call``), then follow each until the vehicle answered it, shown in #cal-mag-sets. */
+  private async followSets(call: () => Promise<{ sets: ParamSetRecord[] }>, what: string): Promise<void> {
+    this.say("", "");
+    let records: ParamSetRecord[];
+    try {
+      records = (await call()).sets;
+    } catch (e) {
+      this.say(problemText(e), "error");
+      return;
+    }
+    this.sets.dataset.what = what;
+    this.renderSets(records);
+    void this.load();
+    try {
+      while (records.some((r) => !SET_FINAL.has(r.state))) {
+        await new Promise((resolve) => window.setTimeout(resolve, SET_POLL_MS));
+        records = await Promise.all(records.map((r) => (SET_FINAL.has(r.state) ? r : fetchParamSet(r.id))));
+        this.renderSets(records);
+      }
+    } catch (e) {
+      this.say(problemText(e), "error");
+      return;
+    }
+    const failed = records.filter((r) => r.state !== "confirmed" && r.state !== "rounded");
+    this.say(failed.length ? `${what}: ${failed.length} of ${records.length} parameters not confirmed` :
+      `${what}: all ${records.length} parameters confirmed by the vehicle`, failed.length ? "error" : "ok");
+    this.sets.dataset.done = failed.length ? "failed" : "confirmed";
+  }
+
+  private renderSets(records: ParamSetRecord[]): void {
+    delete this.sets.dataset.done;
+    this.sets.replaceChildren(...records.map((r) => {
+      const li = document.createElement("li");
+      li.dataset.state = r.state;
+      li.dataset.name = r.name;
+      const pill = Object.assign(document.createElement("span"), { className: "pill", textContent: r.state.replaceAll("_", " ") });
+      pill.dataset.state = r.state;
+      li.append(`${r.name} = ${fixed(r.value, 4)} `, pill, ` ${r.text}`);
+      return li;
+    }));
+  }
+
+  private say(text: string, kind: string): void {
+    this.error.textContent = text;
+    this.error.dataset.kind = kind;
+  }
+
+  private show(cal: MagCalibration | null): void {
+    this.cal = cal;
+    this.renderSession();
+    this.renderFits();
+  }
+
+  private renderSession(): void {
+    const cal = this.cal;
+    this.panel.dataset.state = cal?.state ?? "idle";
+    const current = step(cal);
+    for (const li of byId("cal-mag-steps").querySelectorAll<HTMLLIElement>("li")) {
+      const i = STEPS.indexOf(li.dataset.step as (typeof STEPS)[number]);
+      li.dataset.state = i < STEPS.indexOf(current) ? "done" : i === STEPS.indexOf(current) ? "current" : "todo";
+    }
+    byId("cal-mag-instruction").textContent = cal == null ? "Start, then turn the vehicle slowly through every orientation." :
+      cal.fit == null ? `Turn the vehicle: every bin of the sphere wants samples (the fit runs at ${fixed(100 * cal.target_coverage, 0)} % coverage, or press "Fit now").` :
+        cal.state === "refused" ? "The fit was refused (below): keep turning the vehicle, the next fit follows." :
+          cal.state === "accepted" ? "Uploaded: the vehicle corrects its field with the new parameters." :
+            "The fit is good: accept and upload it, or apply it to the station's estimators only.";
+    const coverage = cal?.coverage ?? 0;
+    this.coverage.value = coverage;
+    const filled = cal ? cal.bins.flat().filter((n) => n >= cal.bin_min_samples).length : 0;
+    byId("cal-mag-coverage-text").textContent = cal ? `${fixed(100 * coverage, 0)} % (${filled} / 80 bins; target ` +
+      `${fixed(100 * cal.target_coverage, 0)} %)` : "-";
+    byId("cal-mag-counts").textContent = cal ? `samples seen ${cal.samples_seen}, kept ${cal.samples_kept}` +
+      `${cal.samples_dropped ? `, dropped ${cal.samples_dropped}` : ""}, left out of the fit ${cal.outliers}` : "-";
+    this.renderBins(cal, filled);
+    for (const id of ["cal-mag-fit", "cal-mag-cancel"]) byId<HTMLButtonElement>(id).disabled = cal == null;
+    byId<HTMLButtonElement>("cal-mag-upload").disabled = !cal?.fit?.accepted || cal.uploaded;
+    byId<HTMLButtonElement>("cal-mag-restore").disabled = cal?.previous_params == null;
+    this.apply.disabled = !cal?.fit?.accepted || cal.uploaded;
+    this.apply.textContent = cal?.applied ? "Stop applying to the station's estimators" : "Apply to the station's estimators";
+    this.apply.dataset.applied = String(cal?.applied ?? false);
+    const points = cal?.points_mgauss ?? [];
+    this.plots.show(points, cal?.fit ?? null, JSON.stringify([cal?.samples_kept, cal?.fit?.fitness_mgauss, cal?.state]));
+  }
+
+  private renderBins(cal: MagCalibration | null, filled: number): void {
+    const bins = cal?.bins ?? [];
+    this.bins.dataset.coverage = String(cal?.coverage ?? 0);
+    this.bins.dataset.filled = String(filled);
+    const key = JSON.stringify(bins);
+    if (this.bins.dataset.key === key) return;
+    this.bins.dataset.key = key;
+    const rows = [...bins].reverse().map((band, i) => {  // the top band (z up to 1) first
+      const tr = document.createElement("tr");
+      tr.title = `band ${bins.length - i} of z`;
+      tr.append(...band.map((n, sector) => {
+        const td = document.createElement("td");
+        td.dataset.filled = String(cal != null && n >= cal.bin_min_samples);
+        td.title = `${n} samples (sector ${sector + 1} of longitude)`;
+        return td;
+      }));
+      return tr;
+    });
+    this.bins.replaceChildren(...rows);
+  }
+
+  /** The station's fit beside the vehicle's own (its MAG_CAL_REPORT), as COMPASS_* offsets, diagonal and
+   * off-diagonal, the fitness against the limit and the verdict; the station's matrix. */
+  private renderFits(): void {
+    const fit = this.cal?.fit ?? null;
+    const compasses = Object.entries(this.onboard?.report?.compasses ?? {}) as [string, MagCalCompass][];
+    const progress = this.onboard?.report?.progress ?? {};
+    const p = fit?.params;
+    const head = document.createElement("tr");
+    head.append(cell("th", ""), cell("th", "station"), ...compasses.map(([id]) => cell("th", `vehicle (compass ${id})`)));
+    if (!compasses.length && this.onboard) head.append(cell("th", "vehicle"));
+    const vehicleOnly = !compasses.length && this.onboard ? [`${this.onboard.state.replaceAll("_", " ")} ${
+      Object.values(progress).map((v) => `${fixed(v, 0)} %`).join(", ")}`] : [];
+    const station = (names: string[], digits: number) => (p ? names.map((n) => fixed(p[n], digits)).join(", ") : "-");
+    this.fits.replaceChildren(head,
+      row("offsets (COMPASS_OFS, mG)", station(AXES.map((a) => `COMPASS_OFS_${a}`), 1),
+        ...compasses.map(([, c]) => triple(c.offsets_mgauss, 1)), ...vehicleOnly),
+      row("diagonal (COMPASS_DIA)", station(AXES.map((a) => `COMPASS_DIA_${a}`), 3),
+        ...compasses.map(([, c]) => triple(c.diag, 3))),
+      row("off-diagonal (COMPASS_ODI)", station(AXES.map((a) => `COMPASS_ODI_${a}`), 3),
+        ...compasses.map(([, c]) => triple(c.offdiag, 3))),
+      row("fitness (mG)", fit ? `${fixed(fit.fitness_mgauss, 2)} (limit ${fixed(fit.max_fitness_mgauss, 0)})` : "-",
+        ...compasses.map(([, c]) => fixed(c.fitness_mgauss, 2))),
+      row("verdict", fit ? (fit.accepted ? "accepted" : "refused") : "-", ...compasses.map(([, c]) => c.status)),
+    );
+    this.matrix.replaceChildren(...(fit ? fit.matrix.map((r, i) =>
+      row(i === 0 ? "matrix M" : "", ...r.map((x) => fixed(x, 4)))) : []),
+      ...(fit ? [row("offset c (mG)", ...fit.offset_mgauss.map((x) => fixed(x, 1)))] : []));
+    this.verdict.textContent = fit == null ? "" : fit.accepted ?
+      `Accepted: fitness ${fixed(fit.fitness_mgauss, 2)} mG <= ${fixed(fit.max_fitness_mgauss, 0)} mG` :
+      `Refused: ${fit.reason ?? "the fit failed"}`;
+    this.verdict.dataset.verdict = fit == null ? "none" : fit.accepted ? "accepted" : "refused";
+  }
+}

@@ -1,0 +1,137 @@
+"""The calibration wizard in real headless Chromium against ``wingbeat serve`` and the simulated vehicle flying its
+calibration run over real UDP on 127.0.0.1: read the parameters, start the compass calibration (the vehicle's own,
+DO_START_MAG_CAL, shown beside it), see the coverage grow in the wizard and the 3D scene's point cloud and filled bins
+grow with it (GET /api/calibration/mag/scene: what the live viser scene draws), the fit accepted with its verdict
+and fitness, then Accept and upload behind its confirmation and see every COMPASS_*
+set confirmed by the vehicle, which now holds the fit's values; cancel, and the scene's calibration is gone."""
+
+from __future__ import annotations
+
+import json
+import urllib.parse
+import urllib.request
+from collections.abc import Iterator
+
+import pytest
+
+from backend.sim import simulate
+from backend.sim.vehicle import SimVehicle, VehicleSettings
+from tests.browser.conftest import ServeServer, free_tcp_port, free_udp_port
+from tests.browser.test_commands_ui import LIVE_TIMEOUT_MS, RESULT_TIMEOUT_MS
+from tests.waiting import wait_until
+
+SPEED = 2.0  # sim s per wall s: the parameters are read and the session started before the tumble (62 s sim)
+FIT_TIMEOUT_MS = 240_000  # the tumble (62-120 s sim) at SPEED on a loaded machine: a deadline, not a timing
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory) -> Iterator[tuple[ServeServer, SimVehicle]]:
+    """``wingbeat serve`` listening on a UDP port, and the calibration run's vehicle sending to it once it serves
+    (held still after the ~120 s choreography, so the link stays up for the upload)."""
+    udp = free_udp_port()
+    server = ServeServer(free_tcp_port(), tmp_path_factory.mktemp("logs"),
+                         {"WINGBEAT_DATA_DIR": str(tmp_path_factory.mktemp("data"))}, link=f"udpin:127.0.0.1:{udp}")
+    flight = simulate("calibration", seed=3, duration=600.0)
+    server.start()
+    try:
+        with SimVehicle(flight, f"udpout:127.0.0.1:{udp}", VehicleSettings(speed=SPEED)) as vehicle:
+            vehicle.start()
+            yield server, vehicle
+    finally:
+        server.stop()
+
+
+def scene_state(server: ServeServer) -> dict:
+    """GET /api/calibration/mag/scene with the server's token."""
+    token = urllib.parse.parse_qs(urllib.parse.urlsplit(server.dashboard_url).query)["token"][0]
+    req = urllib.request.Request(f"{server.url}/api/calibration/mag/scene",
+                                 headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(req, timeout=10) as resp:
+        return json.load(resp)
+
+
+def js(page, expression: str):
+    return page.evaluate(f"() => {expression}")
+
+
+def test_the_compass_wizard_to_accept_and_upload(rig, page) -> None:
+    server, vehicle = rig
+    dialogs: list[str] = []
+
+    def on_dialog(dialog) -> None:
+        dialogs.append(dialog.message)
+        dialog.accept()
+
+    page.on("dialog", on_dialog)
+    page.goto(server.dashboard_url)
+    page.wait_for_function("!document.querySelector('#params-controls').disabled"
+                           " && !document.querySelector('#cal-controls').disabled", timeout=LIVE_TIMEOUT_MS)
+    assert page.text_content("#cal-target") == "vehicle 1"
+    assert page.get_attribute("#calibration-panel", "data-state") == "idle"
+    page.click("#cal-mag-start")  # before the parameter list is read: the station refuses, saying why
+    page.wait_for_function("document.querySelector('#cal-error').textContent.includes('read its parameter list')",
+                           timeout=RESULT_TIMEOUT_MS)
+    page.click("#params-refresh")
+    page.wait_for_function("document.querySelector('#params-progress').dataset.state === 'complete'",
+                           timeout=RESULT_TIMEOUT_MS)
+
+    page.check("#cal-mag-onboard")
+    page.click("#cal-mag-start")
+    page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'collecting'",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert any("compass calibration of vehicle 1 itself" in d for d in dialogs), dialogs
+
+    # the coverage grows in the wizard and the scene's cloud and bins grow with it, until the fit
+    coverage: list[float] = []
+    drawn: list[dict] = []
+    page.wait_for_function("Number(document.querySelector('#cal-mag-bins').dataset.coverage) > 0.1",
+                           timeout=FIT_TIMEOUT_MS)
+    for _ in range(2):
+        coverage.append(float(page.get_attribute("#cal-mag-bins", "data-coverage")))
+        drawn.append(scene_state(server))
+        page.wait_for_function(f"Number(document.querySelector('#cal-mag-bins').dataset.coverage) > {coverage[-1]}"
+                               " || document.querySelector('#calibration-panel').dataset.state !== 'collecting'",
+                               timeout=FIT_TIMEOUT_MS)
+    page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'fitted'",
+                           timeout=FIT_TIMEOUT_MS)
+    coverage.append(float(page.get_attribute("#cal-mag-bins", "data-coverage")))
+    page.wait_for_function("document.querySelector('#cal-mag-verdict').dataset.verdict === 'accepted'",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert wait_until(lambda: scene_state(server)["ellipsoid"]), scene_state(server)  # the scene's next tick
+    drawn.append(scene_state(server))
+    assert coverage == sorted(coverage) and coverage[-1] >= 0.7 > coverage[0], coverage
+    assert all(d["sysid"] == 1 for d in drawn), drawn
+    points = [d["points"] for d in drawn]
+    bins = [d["bins_filled"] for d in drawn]
+    assert points == sorted(points) and points[-1] > points[0] and bins == sorted(bins) and bins[-1] > bins[0], drawn
+    assert int(page.get_attribute("#cal-mag-bins", "data-filled")) == bins[-1]  # the wizard's grid = the scene's
+    assert page.locator("#cal-mag-bins td[data-filled='true']").count() == bins[-1]
+    verdict = page.text_content("#cal-mag-verdict")
+    assert verdict.startswith("Accepted: fitness") and "<= 16 mG" in verdict, verdict
+    assert page.get_attribute("#cal-plot-residual", "data-samples") not in (None, "0")
+    # the vehicle's own calibration beside the station's fit (its MAG_CAL_PROGRESS here: the simulator's own fit,
+    # without the station's outlier rejection, fails on this run's pulses and starts again)
+    page.wait_for_function("document.querySelector('#cal-mag-fits tr').textContent.includes('vehicle')",
+                           timeout=RESULT_TIMEOUT_MS)
+    fits = page.text_content("#cal-mag-fits")
+    assert "station" in fits and "fitness (mG)" in fits and "verdict" in fits, fits
+
+    page.click("#cal-mag-upload")
+    page.wait_for_function("document.querySelector('#cal-mag-sets').dataset.done !== undefined",
+                           timeout=RESULT_TIMEOUT_MS)
+    upload = dialogs[-1]
+    assert upload.startswith("Upload this compass calibration to vehicle 1?") and "COMPASS_OFS_X" in upload, upload
+    states = page.eval_on_selector_all("#cal-mag-sets li", "lis => lis.map(li => [li.dataset.name, li.dataset.state])")
+    assert len(states) == 9 and all(s == "confirmed" for _, s in states), states
+    assert page.get_attribute("#cal-mag-sets", "data-done") == "confirmed"
+    page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'accepted'",
+                           timeout=RESULT_TIMEOUT_MS)
+    fit = json.loads(js(page, "fetch('/api/calibration/mag?sysid=1').then(r => r.text())"))["fit"]
+    for name, value in fit["params"].items():
+        assert vehicle.params.values[name] == pytest.approx(value, rel=1e-6, abs=1e-6), name  # read back
+
+    page.click("#cal-mag-cancel")
+    page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'idle'",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert wait_until(lambda: scene_state(server)["sysid"] is None), scene_state(server)  # the scene's next tick
+    assert scene_state(server)["points"] == 0 and not scene_state(server)["ellipsoid"]

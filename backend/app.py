@@ -33,6 +33,7 @@ import logging
 import sqlite3
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
@@ -48,6 +49,7 @@ from backend.api import (
     replay,
     review,
     review_scene,
+    sim,
     telemetry,
     viser_bridge,
 )
@@ -80,6 +82,9 @@ from backend.scene.review import ReviewScene
 from backend.store import StateStore
 from backend.warmup import warm_up
 from estimators.pipeline import PipelineSettings
+
+if TYPE_CHECKING:
+    from backend.sim.vehicle import SimVehicle
 
 log = logging.getLogger(__name__)
 
@@ -129,9 +134,10 @@ def open_intake(settings: Settings) -> LibraryIntake | None:
 def create_app(settings: Settings | None = None, source_factory: SourceFactory | None = None,
                log_factory: LogFactory | None = None,
                pipeline_settings: PipelineSettings | None = None,
-               frontend_dist: Path = FRONTEND_DIST) -> FastAPI:
+               frontend_dist: Path = FRONTEND_DIST, sim_vehicle: SimVehicle | None = None) -> FastAPI:
     """The application. ``source_factory(url, on_record)`` makes the source of a link URL (default a
-    LiveLink), ``log_factory(path, on_record, on_seek, speed)`` the replay of a log (default ``LogReplay``)."""
+    LiveLink), ``log_factory(path, on_record, on_seek, speed)`` the replay of a log (default ``LogReplay``);
+    ``sim_vehicle``: the :class:`~backend.sim.vehicle.SimVehicle` the server hosts (``/api/sim``), if any."""
     settings = settings or Settings()
 
     @contextlib.asynccontextmanager
@@ -176,6 +182,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
 
     app = FastAPI(title="Wingbeat", summary="Ground station for flapping-wing robots", lifespan=lifespan,
                   strict_content_type=True)  # a text/plain body (a form's, a no-cors fetch's) is not JSON
+    app.state.sim = sim_vehicle
     install_problem_handlers(app)
     install_openapi(app)  # errors as problems, the WebSocket frame's schema (backend/openapi.py)
     app.add_middleware(PrivateViewGate, settings=settings)
@@ -190,6 +197,7 @@ def create_app(settings: Settings | None = None, source_factory: SourceFactory |
     app.include_router(review.router)
     app.include_router(review_scene.router)
     app.include_router(viser_bridge.router)
+    app.include_router(sim.router)
     if (frontend_dist / "index.html").is_file():
         app.mount("/", StaticFiles(directory=frontend_dist, html=True), name="dashboard")
     else:

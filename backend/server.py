@@ -25,9 +25,11 @@ DEMO_SCENARIO = "circuit"
 DEMO_DURATION_S = 1800.0  # sim s of the demo flight
 
 
-def serve(settings: Settings) -> None:
-    """Run the server on ``settings.host:settings.port`` until interrupted (Ctrl-C)."""
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+def serve(settings: Settings, sim_vehicle: SimVehicle | None = None) -> None:
+    """Run the server on ``settings.host:settings.port`` until interrupted (Ctrl-C); ``sim_vehicle``: the
+    simulated vehicle it hosts (``/api/sim``)."""
+    uvicorn.run(create_app(settings, sim_vehicle=sim_vehicle), host=settings.host, port=settings.port,
+                log_level="info")
 
 
 def local_base_url(settings: Settings) -> str:
@@ -86,6 +88,6 @@ def demo(host: str = "127.0.0.1", port: int = 8000, speed: float = 1.0, seed: in
         print(f"Wingbeat demo: dashboard at {dashboard_url(settings)} (simulated vehicle on udp {udp_port}; "
               "Ctrl-C stops)", flush=True)
         try:
-            serve(settings)
+            serve(settings, vehicle)
         finally:
             vehicle.stop()

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # before the first pymavlink import (DESIGN.md)
+os.environ["MAVLINK_DIALECT"] = "all"  # as backend/link/__init__.py
 
 from pymavlink import mavutil  # noqa: E402
 

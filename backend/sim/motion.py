@@ -107,6 +107,16 @@ def euler_rates_to_body(euler: FloatArray, euler_rate: FloatArray) -> FloatArray
     return np.stack([dphi - dpsi * st, dtheta * cp + dpsi * sp * ct, -dtheta * sp + dpsi * cp * ct], axis=1)
 
 
+def body_to_euler_rates(euler: FloatArray, omega: FloatArray) -> FloatArray:
+    """ZYX Euler-angle rates (rad/s) of body rate ``omega`` (rad/s, FRD) at ``euler`` ``[roll, pitch, yaw]``
+    (rad): the inverse of :func:`euler_rates_to_body` (singular at pitch +-90 deg)."""
+    phi, theta = euler[:, 0], euler[:, 1]
+    p, q, r = omega[:, 0], omega[:, 1], omega[:, 2]
+    sp, cp = np.sin(phi), np.cos(phi)
+    turn = q * sp + r * cp
+    return np.stack([p + turn * np.tan(theta), q * cp - r * sp, turn / np.cos(theta)], axis=1)
+
+
 def _gust_translation(rng: np.random.Generator, t: FloatArray, flight: FlightParams) -> Deriv:
     """Gust-induced displacement of the centroid (N, 3), NED m: the vehicle's velocity follows the
     Dryden-like gust velocity by ``gust_response``; slow drift is held by the guidance (high-pass)."""
@@ -134,9 +144,10 @@ def _gust_attitude(rng: np.random.Generator, t: FloatArray, flight: FlightParams
     return tuple(np.stack([c[i] for c in columns], axis=1) for i in range(3))  # type: ignore[return-value]
 
 
-def _wingbeat(t: FloatArray, throttle: FloatArray,
-              flapping: FlappingParams) -> tuple[Deriv, Deriv, FloatArray]:
-    """Wingbeat phase (rad, with derivatives), flapping envelope (with derivatives) and frequency (Hz).
+def _wingbeat(t: FloatArray, throttle: FloatArray, flapping: FlappingParams,
+              phase0: float = 0.0) -> tuple[Deriv, Deriv, FloatArray]:
+    """Wingbeat phase (rad from ``phase0`` at the first sample, with derivatives), flapping envelope (with
+    derivatives) and frequency (Hz).
 
     f = envelope * (f_min + (f_max - f_min) throttle) (or the fixed override); the envelope ramps
     smoothly from 0 at throttle 0 to 1 at ``throttle_on``.
@@ -149,17 +160,19 @@ def _wingbeat(t: FloatArray, throttle: FloatArray,
         nominal = flapping.flap_freq_min + (flapping.flap_freq_max - flapping.flap_freq_min) * throttle
     freq = envelope * nominal
     phase_rate = 2.0 * np.pi * freq
-    phase = (cumulative_integral(phase_rate, dt), phase_rate, derivative(phase_rate, dt))
+    phase = (phase0 + cumulative_integral(phase_rate, dt), phase_rate, derivative(phase_rate, dt))
     d_env = derivative(envelope, dt)
     env = (envelope, d_env, derivative(d_env, dt))
     return phase, env, freq
 
 
 def fly(t: FloatArray, path: Path, speed: Deriv, height: Deriv, throttle: FloatArray, airborne: Deriv,
-        gusty: Deriv, flight: FlightParams, flapping: FlappingParams, rng: np.random.Generator) -> Motion:
+        gusty: Deriv, flight: FlightParams, flapping: FlappingParams, rng: np.random.Generator,
+        phase0: float = 0.0) -> Motion:
     """Fly ``path`` at ground ``speed`` (m/s) and centroid ``height`` (m above the origin), both
     with derivatives; ``airborne`` (0 on the ground / in hand, 1 flying) gates the angle of attack
-    and crab, ``gusty`` (0..1, slow ramps) the gusts; ``throttle`` (0..1) drives the wingbeat."""
+    and crab, ``gusty`` (0..1, slow ramps) the gusts; ``throttle`` (0..1) drives the wingbeat, whose
+    phase starts at ``phase0`` rad."""
     dt = t[1] - t[0]
     v, dv, _ = speed
     arc = cumulative_integral(v, dt)
@@ -197,7 +210,7 @@ def fly(t: FloatArray, path: Path, speed: Deriv, height: Deriv, throttle: FloatA
     pitch_base = airborne[0] * (gamma + alpha)
 
     gust_att = product(gate, _gust_attitude(rng, t, flight))  # type: ignore[arg-type]
-    phase, env, freq = _wingbeat(t, throttle, flapping)
+    phase, env, freq = _wingbeat(t, throttle, flapping, phase0)
     enabled = 1.0 if flapping.heave > 0.0 else 0.0
     env = scale(env, enabled)
     pitch_wb = oscillation(scale(env, flapping.pitch_amplitude), phase, 1, flapping.pitch_phase)

@@ -49,7 +49,7 @@ def _time_grid(duration: float, rate: float) -> FloatArray:
 
 
 # --------------------------------------------------------------------------- circuit
-def _corner_shape(u: FloatArray, turn_length: float, ramp: float) -> FloatArray:
+def corner_shape(u: FloatArray, turn_length: float, ramp: float) -> FloatArray:
     """Curvature profile of one corner, 0..1, at path length u (m) into it: raised-cosine ramps."""
     rise = 0.5 * (1.0 - np.cos(np.pi * np.clip(u / ramp, 0.0, 1.0)))
     fall = 0.5 * (1.0 - np.cos(np.pi * np.clip((turn_length - u) / ramp, 0.0, 1.0)))
@@ -65,7 +65,7 @@ def rectangle_circuit(flight: FlightParams) -> Path:
         raise ValueError(f"corner_ramp must be in (0, pi R / 2] m, got {ramp} for R = {radius}")
     turn_length = 0.5 * np.pi * radius + ramp  # integral of the curvature = pi / 2
     u = np.linspace(0.0, turn_length, 20001)
-    heading = cumulative_integral(_corner_shape(u, turn_length, ramp) / radius, u[1] - u[0])
+    heading = cumulative_integral(corner_shape(u, turn_length, ramp) / radius, u[1] - u[0])
     corner = np.trapezoid(np.cos(heading), u)  # advance along the entry direction (= lateral offset)
     leg_ns, leg_ew = flight.field_length - 2.0 * corner, flight.field_width - 2.0 * corner
     if min(leg_ns, leg_ew) <= 0.0:
@@ -79,7 +79,7 @@ def rectangle_circuit(flight: FlightParams) -> Path:
         s = np.mod(arc, lap)
         segment = np.clip(np.searchsorted(bounds, s, side="right") - 1, 0, legs.size - 1)
         in_turn = segment % 2 == 1
-        return np.where(in_turn, _corner_shape(s - bounds[segment], turn_length, ramp) / radius, 0.0)
+        return np.where(in_turn, corner_shape(s - bounds[segment], turn_length, ramp) / radius, 0.0)
 
     return Path(start=(-0.5 * leg_ns, -0.5 * flight.field_width), heading=0.0, curvature=curvature,
                 max_curvature=1.0 / radius)
@@ -142,19 +142,33 @@ def handlaunch(duration: float | None, flight: FlightParams, flapping: FlappingP
 # --------------------------------------------------------------------------- hand-held
 X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 QUARTER, HALF, FULL = 0.5 * np.pi, np.pi, 2.0 * np.pi
-CALIBRATION_SEGMENTS: tuple[Hold | Turn, ...] = (
-    Hold(5.0),  # gyro bias: still and level
-    # six accelerometer faces (level, right side down, upside down, left side down, nose up, nose down)
+ACCEL_FACES: tuple[Hold | Turn, ...] = (
+    # six accelerometer faces from level (right side down, upside down, left side down, level, nose up,
+    # nose down, level), each held 3 s
     Turn(X, QUARTER, 2.5), Hold(3.0), Turn(X, QUARTER, 2.5), Hold(3.0), Turn(X, QUARTER, 2.5), Hold(3.0),
     Turn(X, QUARTER, 2.5), Hold(3.0), Turn(Y, QUARTER, 2.5), Hold(3.0), Turn(Y, HALF, 4.0), Hold(3.0),
     Turn(Y, QUARTER, 2.5), Hold(3.0),
+)
+MAG_TUMBLE: tuple[Hold | Turn, ...] = (
+    # slow tumble for the magnetometer: full turns about six axes (45 deg/s mean), back where it started
+    Turn(Z, FULL, 8.0), Turn(X, FULL, 8.0), Turn(Y, FULL, 8.0), Turn((1.0, 1.0, 1.0), FULL, 8.0),
+    Turn((1.0, -1.0, 0.0), FULL, 8.0), Turn((0.0, 1.0, -1.0), FULL, 8.0),
+)
+MAG_TURNS: tuple[Hold | Turn, ...] = (
+    # the tumble the simulated vehicle turns itself through when asked (backend.sim.vehicle.TURNS): MAG_TUMBLE
+    # and full turns about six more axes, so a compass calibration's sphere coverage passes 0.9
+    *MAG_TUMBLE, Turn((1.0, 0.0, 1.0), FULL, 8.0), Turn((0.0, 1.0, 1.0), FULL, 8.0),
+    Turn((1.0, 1.0, 0.0), FULL, 8.0), Turn((-1.0, 1.0, 1.0), FULL, 8.0), Turn((1.0, -1.0, 1.0), FULL, 8.0),
+    Turn((1.0, 1.0, -1.0), FULL, 8.0),
+)
+CALIBRATION_SEGMENTS: tuple[Hold | Turn, ...] = (
+    Hold(5.0),  # gyro bias: still and level
+    *ACCEL_FACES,
     # tilted still orientations for the 9-parameter fit
     Turn(X, 0.25 * np.pi, 2.0), Hold(3.0), Turn(Y, 0.25 * np.pi, 2.0), Hold(3.0),
     Turn(X, -0.5 * np.pi, 2.0), Hold(3.0), Turn(Y, -0.5 * np.pi, 2.0), Hold(3.0),
     Turn(X, 0.75 * np.pi, 3.0), Hold(3.0),
-    # slow tumble for the magnetometer: full turns about six axes (45 deg/s mean)
-    Turn(Z, FULL, 8.0), Turn(X, FULL, 8.0), Turn(Y, FULL, 8.0), Turn((1.0, 1.0, 1.0), FULL, 8.0),
-    Turn((1.0, -1.0, 0.0), FULL, 8.0), Turn((0.0, 1.0, -1.0), FULL, 8.0),
+    *MAG_TUMBLE,
     Hold(3.0),
 )
 CALIBRATION_HEADING = 0.5  # rad, initial yaw of the calibration and static scenarios

@@ -10,15 +10,22 @@ Options are fields of :class:`~backend.sim.params.FlightParams` or
 ``sensors=SensorParams(...)`` (default: the scenario's own, ``SCENARIO_SENSORS``, else
 ``SensorParams()``), ``origin=(lat, lon, alt)`` and ``baro_fault`` (True: the scenario's scripted
 window; False/None: none; ``(start, end)`` s: that window).
+
+:func:`resimulate` senses another truth motion on the same grid with the same vehicle, sensors and seed
+(every random draw the same): the simulated vehicle flies the operator's modes that way, its sensor
+biases and noise carried over where the motions part.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
+from backend.sim.motion import Motion
 from backend.sim.params import ORIGIN_LLA, FlappingParams, FlightParams, SensorParams
 from backend.sim.scenarios import SCENARIO_SENSORS, SCENARIOS
 from backend.sim.sensors import (
@@ -77,13 +84,16 @@ class Truth:
 @dataclass(frozen=True, slots=True)
 class SimResult:
     """A simulated flight: raw sensor log, truth, and GPS delivery times (``sensors.gps_t`` is the
-    validity time; ``gps_arrival_t`` when each fix reached the autopilot)."""
+    validity time; ``gps_arrival_t`` when each fix reached the autopilot); ``motion`` the truth motion it
+    sensed and ``options`` the options it was simulated with (for :func:`resimulate`)."""
 
     scenario: str
     seed: int
     sensors: SensorLog
     truth: Truth
     gps_arrival_t: FloatArray
+    motion: Motion | None = None
+    options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
 
 _FLIGHT_FIELDS = {f.name for f in fields(FlightParams)}
@@ -110,20 +120,45 @@ def simulate(scenario: str, *, seed: int = 0, duration: float | None = None, **o
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; choose one of {sorted(SCENARIOS)}")
     _check_options(options)
-    flight = replace(FlightParams(), **{k: v for k, v in options.items() if k in _FLIGHT_FIELDS})
-    flapping = replace(FlappingParams(), **{k: v for k, v in options.items() if k in _FLAPPING_FIELDS})
-    sensors: SensorParams = options.get("sensors", SCENARIO_SENSORS.get(scenario, SensorParams()))
-    origin = np.asarray(options.get("origin", ORIGIN_LLA), dtype=np.float64)
-    rate = sensors.imu.rate
-    motion_rng, imu_rng, mag_rng, baro_rng, gps_rng, power_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6))
-
-    run = SCENARIOS[scenario](duration, flight, flapping, rate, motion_rng, sensors.baro.fault_duration)
-    motion = run.motion
+    flight, flapping = flight_settings(options)
+    sensors = _sensor_params(scenario, options)
+    motion_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(6)[0])
+    run = SCENARIOS[scenario](duration, flight, flapping, sensors.imu.rate, motion_rng, sensors.baro.fault_duration)
     requested = options.get("baro_fault", True)
     fault = run.baro_fault if requested is True else (None if requested in (False, None) else
                                                      (float(requested[0]), float(requested[1])))
+    return _sense(scenario, seed, run.motion, fault, run.launch_t, options)
 
+
+def flight_settings(options: Mapping[str, Any]) -> tuple[FlightParams, FlappingParams]:
+    """The flight and flapping settings of ``options`` (the defaults overridden by name)."""
+    flight = replace(FlightParams(), **{k: v for k, v in options.items() if k in _FLIGHT_FIELDS})
+    flapping = replace(FlappingParams(), **{k: v for k, v in options.items() if k in _FLAPPING_FIELDS})
+    return flight, flapping
+
+
+def _sensor_params(scenario: str, options: Mapping[str, Any]) -> SensorParams:
+    return options.get("sensors", SCENARIO_SENSORS.get(scenario, SensorParams()))
+
+
+def resimulate(flight: SimResult, motion: Motion) -> SimResult:
+    """``flight``'s vehicle and sensors over another truth ``motion`` on the same time grid: the same seed
+    and options, so every random draw is the same - where the motions agree the logs agree, and the biases,
+    noise, pulses and dropouts carry on where they part."""
+    if flight.motion is None or motion.t.size != flight.truth.t.size or motion.t[0] != flight.truth.t[0]:
+        raise ValueError("resimulate needs a flight made by simulate() and a motion on its time grid")
+    return _sense(flight.scenario, flight.seed, motion, flight.truth.baro_fault, flight.truth.launch_t,
+                  flight.options)
+
+
+def _sense(scenario: str, seed: int, motion: Motion, fault: tuple[float, float] | None, launch_t: float | None,
+           options: Mapping[str, Any]) -> SimResult:
+    """The sensors of ``motion`` (the generators after the motion's own, from ``seed``)."""
+    sensors = _sensor_params(scenario, options)
+    origin = np.asarray(options.get("origin", ORIGIN_LLA), dtype=np.float64)
+    rate = sensors.imu.rate
+    imu_rng, mag_rng, baro_rng, gps_rng, power_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6)[1:])
     imu = simulate_imu(motion, sensors.imu, imu_rng, power_rng)
     mag = simulate_mag(motion, sensors.mag, rate, mag_rng)
     baro = simulate_baro(motion, sensors.baro, rate, float(origin[2]), fault, baro_rng)
@@ -140,11 +175,12 @@ def simulate(scenario: str, *, seed: int = 0, duration: float | None = None, **o
         centroid_pos_ned=motion.centroid_pos, centroid_vel_ned=motion.centroid_vel, heave=motion.heave,
         wingbeat_freq=motion.wingbeat_freq, wingbeat_phase=np.mod(motion.wingbeat_phase, 2.0 * np.pi),
         throttle=motion.throttle, airspeed=motion.airspeed, still=motion.still, gyro_bias=imu.gyro_bias,
-        launch_t=run.launch_t,
+        launch_t=launch_t,
         origin_lla=origin, declination=sensors.mag.declination, mag_field_ned=earth_field_ned(sensors.mag),
         baro_fault=fault, accel_offset=imu.accel_offset, accel_matrix=imu.accel_matrix,
         mag_hard_iron=mag.hard_iron, mag_soft_iron=mag.soft_iron,
         mag_throttle_interference=np.asarray(sensors.mag.throttle_interference, dtype=np.float64),
         mag_spike_t=mag.spike_t, gps_dropouts=gps.dropouts,
         sea_level_pressure=sensors.baro.sea_level_pressure)
-    return SimResult(scenario=scenario, seed=seed, sensors=log, truth=truth, gps_arrival_t=gps.arrival_t)
+    return SimResult(scenario=scenario, seed=seed, sensors=log, truth=truth, gps_arrival_t=gps.arrival_t,
+                     motion=motion, options=MappingProxyType(dict(options)))

@@ -48,6 +48,9 @@ SIMSTATE             25     truth (ArduPilot's SITL message): roll, pitch, yaw r
 STATUSTEXT           event  arming, calibrations, GPS fix lost/regained, mode fallbacks
 COMMAND_ACK          event  see the command table
 MAG_CAL_PROGRESS     10     while a compass calibration runs; MAG_CAL_REPORT once at its end
+CURRENT_MODE         1      standard_mode (:data:`STANDARD_MODES`), custom_mode = intended_custom_mode; also
+                            at once on every mode change
+AVAILABLE_MODES      asked  one per mode of :data:`MODES` for REQUEST_MESSAGE(435) (below)
 =================== ====== =====================================================================
 
 Onboard estimate. Deliberately imperfect and cheap: each attitude axis carries a first-order
@@ -57,12 +60,42 @@ small NED-frame rotation of the true attitude), each position axis and velocity 
 (A complementary filter on the raw IMU was tried: 3-8 deg in flight on uncalibrated sensors, far from
 what an autopilot reports, and it would duplicate the ground station's own job.)
 
-Modes (ArduPlane's numbers, so ArduPilot-aware tools name them): MANUAL 0, STABILIZE 2, AUTO 10,
-RTL 11, LOITER 12. The circuit scenario starts in AUTO, the others in MANUAL. AUTO without a mission
-(every scenario but circuit) falls back to RTL at once with "Mission complete, changing mode to RTL",
-as ArduPlane SITL does. Modes are bookkeeping only: the flight is the recorded simulation and does not
-follow them. The circuit script arms itself when its throttle first rises ("Throttle armed") and
-disarms 2 s after the throttle is cut on the ground, unless the GCS already did.
+Modes (ArduPlane's numbers, so ArduPilot-aware tools name them), and what the vehicle flies in each
+(:mod:`backend.sim.phases`, from its current truth state, continuously):
+
+=========== ====== =================================================================================
+mode         number flight
+=========== ====== =================================================================================
+MANUAL       0      wings level, holding heading and height (the sticks centred)
+STABILIZE    2      the same
+CRUISE       7      laps of the paper's circuit (158 m x 78 m) from where it is, along its track
+AUTO         10     the circuit scenario's script (the mission); re-entered after leaving it: laps
+RTL          11     back to home (the origin), then a loiter circle about it at the cruise height
+LOITER       12     a circle of 25 m radius entered where it is, at the current height
+TAKEOFF      13     armed on the ground: run-up and climb to the cruise height, then a loiter circle
+                    (ArduPlane's TAKEOFF mode); in the air: the climb
+AUTOLAND     26     straight ahead: descent, touchdown, ground roll, rest; disarmed
+                    ``land_disarm_delay`` s after coming to rest (ArduPlane 4.6's AUTOLAND number)
+=========== ====== =================================================================================
+
+The circuit scenario starts in AUTO, the others in MANUAL. On the ground (not flying) a mode change is
+bookkeeping, except that it stops the circuit script's coming launch (the vehicle stays where it is), and
+TAKEOFF takes off once armed. AUTO without a mission (every scenario but circuit) falls back to RTL at
+once with "Mission complete, changing mode to RTL", as ArduPlane SITL does. The circuit script arms
+itself when its throttle first rises ("Throttle armed") and disarms 2 s after the throttle is cut on the
+ground, unless the GCS already did; it no longer acts once the vehicle has left it.
+
+Splicing. A new flight is generated in a worker thread from the state ``splice_lead`` s ahead (more at
+a finite ``speed``: ``splice_margin`` times the last measured generation time), while the stream goes
+on; the loop takes it over at that tick (:attr:`SimVehicle.splices` records each one's generation time
+and how long, if at all, the stream waited for it). The whole remaining flight is re-sensed with the
+flight's own seed (:func:`~backend.sim.simulate.resimulate`): sensor biases, noise, pulses, dropouts and
+the onboard estimate's errors carry on unchanged.
+
+Turning itself (:meth:`SimVehicle.turn`, ``POST /api/sim/turn``): disarmed and on the ground, the vehicle
+turns through :data:`TURNS` ("mag": a tumble covering the sphere; "accel": the six faces) as an operator
+would in hand, from where it rests; while its 6-position accelerometer dialogue runs, "accel" turns it
+into each pose the dialogue asks instead (the GCS still answers each one, as an operator would).
 
 Commands (COMMAND_LONG and COMMAND_INT alike; answered with COMMAND_ACK to the sender):
 
@@ -104,7 +137,10 @@ DO_CANCEL_MAG_CAL (42426)       ACCEPTED (always)
 SET_MESSAGE_INTERVAL (511)      ACCEPTED (param2 us; -1 off, 0 default); a message not streamed -> FAILED;
                                 faster than ``max_stream_rate`` -> DENIED with ArduPilot's STATUSTEXT
 GET_MESSAGE_INTERVAL (510)      MESSAGE_INTERVAL then ACCEPTED; unknown message -> FAILED
-REQUEST_MESSAGE (512)           the message once, ACCEPTED; unknown message -> FAILED
+REQUEST_MESSAGE (512)           the message once, ACCEPTED; unknown message -> FAILED. AVAILABLE_MODES
+                                (435): param2 0 every mode (number_modes, mode_index 1.., standard_mode,
+                                custom_mode, properties 0, mode_name), else that mode_index; out of
+                                range -> FAILED
 PARAM_REQUEST_LIST / _READ,     the parameters of backend.sim.vehicle_params (calibration ones and a few
 PARAM_SET messages              others): the list streamed ``param_burst`` per loop pass, a read by index
                                 or name, a set echoed (index 65535) as stored (float32, integers
@@ -141,7 +177,7 @@ import math
 import random
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -154,7 +190,10 @@ from backend.link.signing import sign_link
 from backend.link.spec import LinkSpec, bound_port, mavlink, open_link, parse_link
 from backend.sim.accel_dialogue import SUCCESS as ACCEL_SUCCESS
 from backend.sim.accel_dialogue import AccelDialogue
-from backend.sim.simulate import SimResult, simulate
+from backend.sim.motion import Hold, Motion, Turn
+from backend.sim.phases import BLEND_S, FLYING_AIRSPEED, phase_motion, splice, turn_motion
+from backend.sim.scenarios import ACCEL_FACES, MAG_TURNS
+from backend.sim.simulate import SimResult, flight_settings, resimulate, simulate
 from backend.sim.vehicle_params import VehicleParams
 from backend.vehicle_types import MAV_TYPE_FLAPPING_WING
 from estimators import quaternion as quat
@@ -164,14 +203,34 @@ from estimators.geodesy import ned_to_lla, pressure_altitude
 SYSTEM_ID = 1
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
 
-MODES: Mapping[int, str] = MappingProxyType({0: "MANUAL", 2: "STABILIZE", 10: "AUTO", 11: "RTL", 12: "LOITER"})
-"""custom_mode -> name (ArduPlane numbering)."""
+MODES: Mapping[int, str] = MappingProxyType({0: "MANUAL", 2: "STABILIZE", 7: "CRUISE", 10: "AUTO", 11: "RTL",
+                                              12: "LOITER", 13: "TAKEOFF", 26: "AUTOLAND"})
+"""custom_mode -> name (ArduPlane numbering; see the module docstring for what each flies)."""
 MODE_NUMBERS: Mapping[str, int] = MappingProxyType({name: number for number, name in MODES.items()})
-_AUTO_MODES = (10, 11, 12)
+MODE_PHASES: Mapping[str, str] = MappingProxyType({
+    "MANUAL": "LEVEL", "STABILIZE": "LEVEL", "CRUISE": "CRUISE", "AUTO": "CRUISE", "RTL": "RTL", "LOITER": "LOITER",
+    "TAKEOFF": "TAKEOFF", "AUTOLAND": "LAND"})
+"""Mode name -> the flight phase of :mod:`backend.sim.phases` it flies (AUTO: the circuit's script, laps
+once the vehicle has left it)."""
+STANDARD_MODES: Mapping[str, int] = MappingProxyType({
+    "MANUAL": mavlink.MAV_STANDARD_MODE_NON_STANDARD, "STABILIZE": mavlink.MAV_STANDARD_MODE_NON_STANDARD,
+    "CRUISE": mavlink.MAV_STANDARD_MODE_CRUISE, "AUTO": mavlink.MAV_STANDARD_MODE_MISSION,
+    "RTL": mavlink.MAV_STANDARD_MODE_SAFE_RECOVERY, "LOITER": mavlink.MAV_STANDARD_MODE_ORBIT,
+    "TAKEOFF": mavlink.MAV_STANDARD_MODE_TAKEOFF, "AUTOLAND": mavlink.MAV_STANDARD_MODE_LAND})
+"""Mode name -> MAV_STANDARD_MODE it is announced as in AVAILABLE_MODES and CURRENT_MODE."""
+_AUTO_MODES = (10, 11, 12, 13, 26)
+TURNS: Mapping[str, tuple[Hold | Turn, ...]] = MappingProxyType({"mag": MAG_TURNS, "accel": ACCEL_FACES})
+"""What :meth:`SimVehicle.turn` turns the vehicle through: a magnetometer tumble (the calibration scenario's and
+six more axes, 96 s) and the calibration scenario's six accelerometer faces (38 s)."""
+POSE_EULER: Mapping[int, tuple[float, float]] = MappingProxyType({
+    1: (0.0, 0.0), 2: (-0.5 * math.pi, 0.0), 3: (0.5 * math.pi, 0.0), 4: (0.0, -0.5 * math.pi),
+    5: (0.0, 0.5 * math.pi), 6: (math.pi, 0.0)})
+"""6-position accelerometer calibration pose (ACCELCAL_VEHICLE_POS) -> (roll, pitch) rad it is held at."""
+POSE_TURN_RATE = math.radians(45.0)  # rad/s mean rate of a turn into an asked pose
 
 DEFAULT_RATES: Mapping[str, float] = MappingProxyType({
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "HIGHRES_IMU": 200.0, "SCALED_PRESSURE": 50.0, "GPS_RAW_INT": 5.0,
-    "ATTITUDE": 25.0, "GLOBAL_POSITION_INT": 10.0, "SIMSTATE": 25.0})
+    "ATTITUDE": 25.0, "GLOBAL_POSITION_INT": 10.0, "SIMSTATE": 25.0, "CURRENT_MODE": 1.0})
 """Message name -> default rate, Hz of sim time (0 = off)."""
 
 DATA_STREAMS: Mapping[int, tuple[str, ...]] = MappingProxyType({
@@ -244,6 +303,9 @@ class VehicleSettings:
     retry_window: float = 5.0  # WALL seconds during which a confirmation > 0 repeat is a GCS retry
     param_burst: int = 20  # PARAM_VALUEs of a requested list sent per pass of the loop
     poll_interval: float = 0.005  # WALL seconds, longest sleep of the pacing loop
+    splice_lead: float = 0.5  # least sim s between a mode change (or turn) and the new flight taking over
+    splice_margin: float = 2.0  # the lead covers this many times the expected generation time (wall, x speed)
+    land_disarm_delay: float = 20.0  # s at rest after an AUTOLAND touchdown before disarming (LAND_DISARMDELAY)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.speed, int | float) and self.speed > 0.0 and not math.isnan(self.speed)):
@@ -262,7 +324,7 @@ class VehicleSettings:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("attitude_error_tau", "position_error_tau", "velocity_error_tau", "gyro_cal_time",
                      "baro_cal_time", "accel_cal_time", "progress_interval", "mag_cal_rate", "mag_cal_separation",
-                     "retry_window", "poll_interval"):
+                     "retry_window", "poll_interval", "splice_lead", "splice_margin", "land_disarm_delay"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not (isinstance(self.param_burst, int) and self.param_burst >= 1):
@@ -283,6 +345,32 @@ class CommandRecord:
 
 class VehicleError(RuntimeError):
     """The vehicle's loop failed; raised from :meth:`SimVehicle.stop` with the original as cause."""
+
+
+class TurnRefused(RuntimeError):
+    """:meth:`SimVehicle.turn` cannot turn the vehicle now: it is armed, flying or moving."""
+
+
+@dataclass(frozen=True, slots=True)
+class SpliceRecord:
+    """A new flight segment that took over: its label, the sim time s it took over at, the wall s its
+    generation took and the wall s the stream waited for it (0: generated ahead in time)."""
+
+    label: str
+    t: float
+    generation: float
+    stall: float
+
+
+@dataclass(slots=True)
+class _Splice:
+    label: str
+    index: int  # the IMU tick the new flight takes over at
+    thread: threading.Thread
+    started: float  # wall
+    done: float = math.nan  # wall
+    result: tuple[SimResult, dict[str, Any]] | None = None
+    error: BaseException | None = None
 
 
 # --------------------------------------------------------------------------- outgoing link faults
@@ -388,6 +476,45 @@ def _last_index(times: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.searchsorted(times, t + 1e-9, side="right") - 1
 
 
+def _prepared(flight: SimResult, s: VehicleSettings) -> dict[str, Any]:
+    """The arrays a vehicle streams ``flight`` from (attribute name -> value): deterministic for the flight's
+    seed and length, so a spliced flight keeps the onboard estimate's errors of the samples before it."""
+    out: dict[str, Any] = {}
+    log, truth = flight.sensors, flight.truth
+    t = np.asarray(log.imu_t, dtype=np.float64)
+    if t.size < 2:
+        raise ValueError("the flight needs at least two IMU samples")
+    out["_imu_t"] = t
+    dt = float(np.median(np.diff(t)))
+    out["_imu_rate"] = 1.0 / dt
+    out["_baro_rate"] = 1.0 / float(np.median(np.diff(log.baro_t))) if log.baro_t.size > 1 else out["_imu_rate"]
+    out["_gps_rate"] = 1.0 / float(np.median(np.diff(log.gps_t))) if log.gps_t.size > 1 else 5.0
+    out["_mag_index"] = _last_index(log.mag_t, t)
+    out["_baro_index"] = _last_index(log.baro_t, t)
+    order = np.argsort(flight.gps_arrival_t, kind="stable")
+    out["_gps_order"] = order
+    out["_gps_index"] = _last_index(flight.gps_arrival_t[order], t)  # index into order
+    out["_pressure_alt"] = pressure_altitude(log.pressure) if log.baro_t.size else np.empty(0)
+    out["_gps_speed"] = np.hypot(log.gps_vel[:, 0], log.gps_vel[:, 1])
+    out["_gps_cog"] = np.mod(np.degrees(np.arctan2(log.gps_vel[:, 1], log.gps_vel[:, 0])), 360.0)
+
+    rng = np.random.default_rng(np.random.SeedSequence([flight.seed, 0x57494E47]))
+    n = t.size
+    att_err = _gauss_markov(rng, n, 3, dt, s.attitude_error, s.attitude_error_tau)
+    pos_err = _gauss_markov(rng, n, 3, dt, s.position_error, s.position_error_tau)
+    vel_err = _gauss_markov(rng, n, 3, dt, s.velocity_error, s.velocity_error_tau)
+    q_err = quat.from_euler(att_err[:, 0], att_err[:, 1], att_err[:, 2])
+    out["_onboard_euler"] = quat.to_euler(quat.multiply(q_err, truth.q))  # error rotation in NED
+    out["_onboard_rates"] = log.gyro - truth.gyro_bias
+    onboard_pos = truth.pos_ned + pos_err
+    out["_onboard_lla"] = ned_to_lla(onboard_pos, truth.origin_lla)
+    out["_onboard_height"] = -onboard_pos[:, 2]
+    out["_onboard_vel"] = truth.vel_ned + vel_err
+    out["_truth_lla"] = ned_to_lla(truth.pos_ned, truth.origin_lla)
+
+    return out
+
+
 # --------------------------------------------------------------------------- the vehicle
 class SimVehicle:
     """A MAVLink autopilot around a simulated flight (see the module docstring).
@@ -398,10 +525,12 @@ class SimVehicle:
 
     def __init__(self, flight: SimResult, link: str | LinkSpec = "udpout:127.0.0.1:14550",
                  settings: VehicleSettings = VehicleSettings(), faults: LinkFaults = LinkFaults()) -> None:
+        if flight.motion is None:
+            raise ValueError("the flight needs its truth motion (made by simulate())")
         self.flight = flight
         self.settings = settings
         self.spec = parse_link(link) if isinstance(link, str) else link
-        self._prepare(flight, settings)
+        vars(self).update(_prepared(flight, settings))
         self.conn = open_link(self.spec, settings.system_id, settings.component_id)
         if settings.signing_key is not None:
             sign_link(self.conn, settings.signing_key)
@@ -429,6 +558,22 @@ class SimVehicle:
         self._reported_mag = self._reported_baro = -1  # last samples HIGHRES_IMU flagged as new
         self._auto_arm_done = False
         self._auto_disarm_done = False
+        throttle_on = np.flatnonzero(flight.truth.throttle > 0.0)
+        t = self._imu_t
+        self._auto_arm_t = float(t[throttle_on[0]]) if throttle_on.size else math.inf
+        last_on = float(t[throttle_on[-1]]) if throttle_on.size else math.inf
+        self._auto_disarm_t = last_on + 2.0 if last_on + 2.0 <= t[-1] else math.inf
+        self._on_script = flight.scenario == "circuit"  # flying the circuit's own script (AUTO's mission)
+        self.activity = "script" if self._on_script else flight.scenario  # what the flight is doing now
+        self._splice: _Splice | None = None
+        self._turn_end: int | None = None  # the tick the turn being flown ends at
+        self._queued: tuple | None = None  # the latest splice asked while one was being generated
+        self._requests: list[tuple[str, Any]] = []  # from other threads, handled by the loop
+        self.splices: list[SpliceRecord] = []
+        self._generation_cost = 1.5e-5  # wall s per IMU sample of flight ahead, measured by each splice
+        self._landed_since: float | None = None
+        self._follow_dialogue = False  # turn into each pose the accelerometer dialogue asks
+        self._posed = 0  # the pose last turned into
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
@@ -437,7 +582,7 @@ class SimVehicle:
         sources = {"HEARTBEAT": self._imu_rate, "SYS_STATUS": self._imu_rate, "HIGHRES_IMU": self._imu_rate,
                    "SCALED_PRESSURE": self._baro_rate, "GPS_RAW_INT": self._gps_rate,
                    "ATTITUDE": self._imu_rate, "GLOBAL_POSITION_INT": self._imu_rate,
-                   "SIMSTATE": self._imu_rate}
+                   "SIMSTATE": self._imu_rate, "CURRENT_MODE": self._imu_rate}
         self._streams = {name: _Stream(name, getattr(mavlink, f"MAVLINK_MSG_ID_{name}"), sources[name],
                                        min(DEFAULT_RATES[name], sources[name]), 0.0) for name in DEFAULT_RATES}
         for name, stream in self._streams.items():
@@ -446,46 +591,8 @@ class SimVehicle:
         self._senders = {"HEARTBEAT": self._send_heartbeat, "SYS_STATUS": self._send_sys_status,
                          "HIGHRES_IMU": self._send_highres_imu, "SCALED_PRESSURE": self._send_scaled_pressure,
                          "GPS_RAW_INT": self._send_gps, "ATTITUDE": self._send_attitude,
-                         "GLOBAL_POSITION_INT": self._send_global_position, "SIMSTATE": self._send_simstate}
-
-    # ------------------------------------------------------------------ precomputation
-    def _prepare(self, flight: SimResult, s: VehicleSettings) -> None:
-        log, truth = flight.sensors, flight.truth
-        t = np.asarray(log.imu_t, dtype=np.float64)
-        if t.size < 2:
-            raise ValueError("the flight needs at least two IMU samples")
-        self._imu_t = t
-        dt = float(np.median(np.diff(t)))
-        self._imu_rate = 1.0 / dt
-        self._baro_rate = 1.0 / float(np.median(np.diff(log.baro_t))) if log.baro_t.size > 1 else self._imu_rate
-        self._gps_rate = 1.0 / float(np.median(np.diff(log.gps_t))) if log.gps_t.size > 1 else 5.0
-        self._mag_index = _last_index(log.mag_t, t)
-        self._baro_index = _last_index(log.baro_t, t)
-        order = np.argsort(flight.gps_arrival_t, kind="stable")
-        self._gps_order = order
-        self._gps_index = _last_index(flight.gps_arrival_t[order], t)  # index into order
-        self._pressure_alt = pressure_altitude(log.pressure) if log.baro_t.size else np.empty(0)
-        self._gps_speed = np.hypot(log.gps_vel[:, 0], log.gps_vel[:, 1])
-        self._gps_cog = np.mod(np.degrees(np.arctan2(log.gps_vel[:, 1], log.gps_vel[:, 0])), 360.0)
-
-        rng = np.random.default_rng(np.random.SeedSequence([flight.seed, 0x57494E47]))
-        n = t.size
-        att_err = _gauss_markov(rng, n, 3, dt, s.attitude_error, s.attitude_error_tau)
-        pos_err = _gauss_markov(rng, n, 3, dt, s.position_error, s.position_error_tau)
-        vel_err = _gauss_markov(rng, n, 3, dt, s.velocity_error, s.velocity_error_tau)
-        q_err = quat.from_euler(att_err[:, 0], att_err[:, 1], att_err[:, 2])
-        self._onboard_euler = quat.to_euler(quat.multiply(q_err, truth.q))  # error rotation in NED
-        self._onboard_rates = log.gyro - truth.gyro_bias
-        onboard_pos = truth.pos_ned + pos_err
-        self._onboard_lla = ned_to_lla(onboard_pos, truth.origin_lla)
-        self._onboard_height = -onboard_pos[:, 2]
-        self._onboard_vel = truth.vel_ned + vel_err
-        self._truth_lla = ned_to_lla(truth.pos_ned, truth.origin_lla)
-
-        throttle_on = np.flatnonzero(truth.throttle > 0.0)
-        self._auto_arm_t = float(t[throttle_on[0]]) if throttle_on.size else math.inf
-        last_on = float(t[throttle_on[-1]]) if throttle_on.size else math.inf
-        self._auto_disarm_t = last_on + 2.0 if last_on + 2.0 <= t[-1] else math.inf
+                         "GLOBAL_POSITION_INT": self._send_global_position, "SIMSTATE": self._send_simstate,
+                         "CURRENT_MODE": self._send_current_mode}
 
     # ------------------------------------------------------------------ public surface
     @property
@@ -502,6 +609,43 @@ class SimVehicle:
     def mode(self) -> str:
         """Name of the current mode (see :data:`MODES`)."""
         return MODES[self.custom_mode]
+
+    @property
+    def flying(self) -> bool:
+        """Moving through the air (true airspeed over :data:`~backend.sim.phases.FLYING_AIRSPEED`) now."""
+        return bool(self.flight.truth.airspeed[max(self._index - 1, 0)] > FLYING_AIRSPEED)
+
+    @property
+    def at_rest(self) -> bool:
+        """Not moving at all now (the truth's ``still``)."""
+        return bool(self.flight.truth.still[max(self._index - 1, 0)])
+
+    @property
+    def turning(self) -> str | None:
+        """The calibration motion being turned through ("mag", "accel"), asked or under way, else None."""
+        for kind, arg in self._requests:
+            if kind == "turn":
+                return arg
+        label = self._splice.label if self._splice is not None else self.activity
+        return label.removeprefix("turn ") if label.startswith("turn ") and not self._turn_done() else None
+
+    def _turn_done(self) -> bool:
+        """The turn the flight is in has ended (the motion is still from here to the end)."""
+        i = max(self._index - 1, 0)
+        return bool(self._turn_end is not None and i >= self._turn_end)
+
+    def turn(self, motion: str) -> None:
+        """Turn the vehicle through a calibration motion by itself (:data:`TURNS`: "mag" the magnetometer
+        tumble, "accel" the six accelerometer faces - or, while the vehicle's 6-position dialogue runs, into
+        each pose it asks, in step with it), as if the operator turned it; from any thread. Raises
+        :class:`TurnRefused` while armed, flying or moving, ValueError for an unknown motion."""
+        if motion not in TURNS:
+            raise ValueError(f"unknown motion {motion!r}; one of {sorted(TURNS)}")
+        if self.armed or self.flying:
+            raise TurnRefused("the vehicle is armed or flying: it turns itself only disarmed on the ground")
+        if self.turning is not None:
+            raise TurnRefused(f"the vehicle is already turning ({self.turning})")
+        self._requests.append(("turn", motion))
 
     @property
     def executed(self) -> list[CommandRecord]:
@@ -584,11 +728,15 @@ class SimVehicle:
     # ------------------------------------------------------------------ the loop
     def _advance(self, target: float) -> None:
         """Process every IMU tick with time <= target."""
-        imu_t = self._imu_t
-        while self._index < imu_t.size and imu_t[self._index] <= target:
+        while self._index < self._imu_t.size and self._imu_t[self._index] <= target:
             i = self._index
-            self._t = t = float(imu_t[i])
-            self._script(i, t)
+            if self._splice is not None and i >= self._splice.index:
+                self._take_splice()
+            self._t = t = float(self._imu_t[i])
+            if self._on_script:
+                self._script(i, t)
+            elif self.armed and self.custom_mode == MODE_NUMBERS["AUTOLAND"]:
+                self._land_tick(i, t)
             if self._job is not None:
                 self._preflight_tick(i, t)
             if self._mag_cal is not None:
@@ -628,6 +776,10 @@ class SimVehicle:
                 self._set_armed(False)
 
     def _poll(self) -> None:
+        while self._requests:
+            kind, arg = self._requests.pop(0)
+            if kind == "turn":
+                self._start_turn(arg)
         for _ in range(100):
             msg = self.conn.recv_match(blocking=False)
             if msg is None:
@@ -635,6 +787,138 @@ class SimVehicle:
             self._receive(msg)
         for value in self.params.due(self.settings.param_burst):
             self.conn.mav.send(value)
+
+    # ------------------------------------------------------------------ flying the modes
+    def _fly_mode(self) -> None:
+        """The mode just set: leave the script and fly its phase (:data:`MODE_PHASES`) from the current state.
+        On the ground a mode only stops the script's launch; TAKEOFF takes off once armed."""
+        name = MODES[self.custom_mode]
+        if name == "AUTO" and self._on_script:
+            return
+        if not self.flying and not self._on_script and not (name == "TAKEOFF" and self.armed):
+            return
+        phase = MODE_PHASES[name]
+        if not self.flying and not (name == "TAKEOFF" and self.armed):
+            phase = "REST"
+        self._on_script = False
+        flight_params, flapping = flight_settings(self.flight.options)
+        seed = np.random.SeedSequence([self.flight.seed, 0x600D, self._index])
+
+        def make(motion: Motion, i: int) -> Motion:
+            return phase_motion(phase, motion, i, flight_params, flapping, np.random.default_rng(seed))
+
+        self._request_splice(name if phase != "REST" else f"{name} (at rest)", make, BLEND_S, at_rest=False)
+
+    def _start_turn(self, kind: str) -> None:
+        """A turn asked by :meth:`turn`, checked again in the loop."""
+        if self.armed or self.flying:
+            self._text(mavlink.MAV_SEVERITY_WARNING, "Sim turn refused: armed or flying")
+            return
+        self._on_script = False
+        if kind == "accel" and self._accel_cal is not None:
+            self._follow_dialogue, self._posed = True, 0  # each asked pose from now on
+            self.activity = "turn accel"
+            return
+        segments = TURNS[kind]
+
+        def make(motion: Motion, i: int) -> Motion:
+            return turn_motion(segments, motion, i)
+
+        self._request_splice(f"turn {kind}", make, 0.0, at_rest=True, length=sum(x.duration for x in segments))
+
+    def _turn_to_pose(self, position: int) -> None:
+        """Turn into the 6-position calibration's ``position`` from wherever the vehicle rests."""
+        roll, pitch = POSE_EULER[position]
+
+        def make(motion: Motion, i: int) -> Motion:
+            q0 = motion.q[i]
+            yaw = float(quat.to_euler(q0[None, :])[0, 2]) if abs(quat.to_euler(q0[None, :])[0, 1]) < 1.0 else 0.0
+            target = quat.from_euler(np.array([roll]), np.array([pitch]), np.array([yaw]))[0]
+            rotation = quat.multiply(quat.conjugate(q0[None, :]), target[None, :])[0]  # in body axes
+            rotation = rotation if rotation[0] >= 0.0 else -rotation
+            half = math.atan2(float(np.linalg.norm(rotation[1:])), float(rotation[0]))
+            if half < 1e-6:
+                return turn_motion((), motion, i)
+            axis = tuple(float(x) for x in rotation[1:] / np.linalg.norm(rotation[1:]))
+            duration = max(2.0 * half / POSE_TURN_RATE, 1.0)
+            return turn_motion((Turn(axis, 2.0 * half, duration),), motion, i)  # type: ignore[arg-type]
+
+        self._request_splice(f"turn accel pose {position}", make, 0.0, at_rest=True, length=4.0)
+
+    def _request_splice(self, label: str, make: Callable[[Motion, int], Motion], blend: float, *,
+                        at_rest: bool, length: float = 0.0) -> None:
+        """Generate ``make``'s flight in a worker thread, to take over ``splice_lead`` s (or the expected
+        generation time, at ``speed``) ahead - at rest there when ``at_rest`` - while the stream goes on;
+        ``length`` s: how long the new motion moves (a turn's end). A request while one is generated waits
+        for it (the latest wins)."""
+        if self._splice is not None:
+            self._queued = (label, make, blend, at_rest, length)
+            return
+        n = self._imu_t.size
+        s = self.settings
+        lead = s.splice_lead
+        if not math.isinf(s.speed):
+            lead = max(lead, s.splice_margin * self._generation_cost * (n - self._index) * s.speed)
+        index = int(np.searchsorted(self._imu_t, self._t + lead))
+        flight = self.flight
+        if at_rest:
+            still = np.flatnonzero(flight.truth.still[index:])
+            index = index + int(still[0]) if still.size else n
+        if index >= n - 1:
+            self._text(mavlink.MAV_SEVERITY_WARNING, f"Sim: no time left to fly {label}")
+            return
+        job = _Splice(label, index, threading.Thread(), time.monotonic())
+        job.thread = threading.Thread(target=self._generate, args=(job, flight, make, blend, length),
+                                      name="sim-splice", daemon=True)
+        self._splice = job
+        job.thread.start()
+
+    def _generate(self, job: _Splice, flight: SimResult, make: Callable[[Motion, int], Motion], blend: float,
+                  length: float) -> None:
+        """(worker thread) the spliced flight and its arrays."""
+        try:
+            assert flight.motion is not None
+            motion = splice(flight.motion, make(flight.motion, job.index), job.index, blend)
+            spliced = resimulate(flight, motion)
+            arrays = _prepared(spliced, self.settings)
+            arrays["_turn_end"] = (int(np.searchsorted(spliced.truth.t, spliced.truth.t[job.index] + length))
+                                   if length > 0.0 else None)
+            job.result = (spliced, arrays)
+        except BaseException as exc:  # re-raised by the loop
+            job.error = exc
+        job.done = time.monotonic()
+
+    def _take_splice(self) -> None:
+        """The loop reached a splice: wait for its generation if needed, then stream the new flight."""
+        job = self._splice
+        assert job is not None
+        waited = time.monotonic()
+        job.thread.join()
+        stall = time.monotonic() - waited
+        self._splice = None
+        if job.error is not None:
+            raise VehicleError(f"generating {job.label} failed: {job.error!r}") from job.error
+        assert job.result is not None
+        self.flight, arrays = job.result
+        vars(self).update(arrays)
+        self.activity = job.label
+        generation = job.done - job.started
+        self._generation_cost = max(generation / max(self._imu_t.size - job.index, 1), 1e-7)
+        self.splices = [*self.splices, SpliceRecord(job.label, float(self._imu_t[job.index]), generation, stall)]
+        if self._queued is not None:
+            queued, self._queued = self._queued, None
+            label, make, blend, at_rest, length = queued
+            self._request_splice(label, make, blend, at_rest=at_rest, length=length)
+
+    def _land_tick(self, i: int, t: float) -> None:
+        """AUTOLAND: disarm ``land_disarm_delay`` s after coming to rest, as ArduPlane does."""
+        if not self.flight.truth.still[i]:
+            self._landed_since = None
+        elif self._landed_since is None:
+            self._landed_since = t
+        elif t - self._landed_since >= self.settings.land_disarm_delay:
+            self._landed_since = None
+            self._set_armed(False)
 
     # ------------------------------------------------------------------ senders
     def _send_heartbeat(self, i: int, t: float) -> None:
@@ -716,6 +1000,10 @@ class SimVehicle:
         self.conn.mav.global_position_int_send(int(round(t * 1e3)), int(round(lat * 1e7)), int(round(lon * 1e7)),
                                                int(round(alt * 1e3)), int(round(self._onboard_height[i] * 1e3)),
                                                int(v[0]), int(v[1]), int(v[2]), heading)
+
+    def _send_current_mode(self, i: int, t: float) -> None:
+        name = MODES[self.custom_mode]
+        self.conn.mav.current_mode_send(STANDARD_MODES[name], self.custom_mode, self.custom_mode)
 
     def _send_simstate(self, i: int, t: float) -> None:
         truth = self.flight.truth
@@ -837,6 +1125,8 @@ class SimVehicle:
                 return mavlink.MAV_RESULT_FAILED
             self.conn.mav.message_interval_send(stream.msg_id, int(round(1e6 / stream.rate)) if stream.rate else -1)
             return mavlink.MAV_RESULT_ACCEPTED
+        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and int(p[0]) == mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES:
+            return self._send_available_modes(int(p[1]))
         if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             stream = self._by_id.get(int(p[0]))
             if stream is None:
@@ -854,14 +1144,30 @@ class SimVehicle:
         if custom_mode == MODE_NUMBERS["AUTO"] and self.flight.scenario != "circuit":
             self._text(mavlink.MAV_SEVERITY_INFO, "Mission complete, changing mode to RTL")
             custom_mode = MODE_NUMBERS["RTL"]
+        changed = custom_mode != self.custom_mode
         with self._lock:
             self.custom_mode = custom_mode
+        if changed:
+            self._send_current_mode(self._index, self._t)
+            self._fly_mode()
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _send_available_modes(self, index: int) -> int:
+        """REQUEST_MESSAGE(AVAILABLE_MODES): param2 0 every mode (one message each), else the one of that index."""
+        modes = list(MODES.items())
+        if not 0 <= index <= len(modes):
+            return mavlink.MAV_RESULT_FAILED
+        for k, (number, name) in enumerate(modes, start=1):
+            if index in (0, k):
+                self.conn.mav.available_modes_send(len(modes), k, STANDARD_MODES[name], number, 0, name.encode())
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _set_armed(self, armed: bool) -> None:
         with self._lock:
             self.armed = armed
         self._text(mavlink.MAV_SEVERITY_INFO, "Throttle armed" if armed else "Throttle disarmed")
+        if armed and self.custom_mode == MODE_NUMBERS["TAKEOFF"] and not self.flying:
+            self._fly_mode()
 
     def prearm_failures(self) -> list[str]:
         """What ArduPilot's pre-arm checks would say now (empty: it may arm)."""
@@ -966,6 +1272,9 @@ class SimVehicle:
         dialogue = self._accel_cal
         assert dialogue is not None
         for send in dialogue.tick(t):
+            if self._follow_dialogue and send.position in POSE_EULER and send.position != self._posed:
+                self._posed = send.position
+                self._turn_to_pose(send.position)
             if send.position == ACCEL_SUCCESS and dialogue.params is not None and "accel" not in self.calibrations:
                 for name, value in dialogue.params.items():
                     self.params.set(name, value)
@@ -976,6 +1285,7 @@ class SimVehicle:
                                             0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         if dialogue.done:
             self._accel_cal = None
+            self._follow_dialogue = False
 
     # ------------------------------------------------------------------ compass calibration
     def _start_mag_cal(self, requester: _Requester, p: tuple) -> int:

@@ -826,6 +826,47 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/sim": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * State
+         * @description What the simulated vehicle can do and is doing.
+         */
+        get: operations["state_api_sim_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/sim/turn": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Turn
+         * @description Turn the vehicle through ``motion`` by itself, as an operator would turn it in hand (its state follows
+         *     in GET /api/sim: ``turning`` until the motion ends).
+         */
+        post: operations["turn_api_sim_turn_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
 }
 export type webhooks = Record<string, never>;
 export interface components {
@@ -2618,6 +2659,78 @@ export interface components {
             };
         };
         /**
+         * SimSplice
+         * @description A flight segment that took over: what, at sim time ``t`` s; its generation and the stream's wait, wall s.
+         */
+        SimSplice: {
+            /** Label */
+            label: string;
+            /** T */
+            t: number;
+            /** Generation S */
+            generation_s: number;
+            /** Stall S */
+            stall_s: number;
+        };
+        /**
+         * SimState
+         * @description The simulated vehicle now.
+         */
+        SimState: {
+            /**
+             * Scenario
+             * @description the scenario it started from (circuit: the demo's)
+             */
+            scenario: string;
+            /**
+             * Sim Time
+             * @description s of simulation time streamed
+             */
+            sim_time: number;
+            /**
+             * Mode
+             * @description its flight mode's name
+             */
+            mode: string;
+            /** Armed */
+            armed: boolean;
+            /**
+             * Flying
+             * @description moving through the air
+             */
+            flying: boolean;
+            /**
+             * At Rest
+             * @description not moving at all
+             */
+            at_rest: boolean;
+            /**
+             * Activity
+             * @description what the flight follows: 'script' (the circuit's), a mode, 'turn mag', ...
+             */
+            activity: string;
+            /**
+             * Turning
+             * @description the calibration motion it is turning through, asked or under way
+             */
+            turning: ("mag" | "accel") | null;
+            /**
+             * Motions
+             * @description the motions POST /api/sim/turn takes
+             */
+            motions: ("mag" | "accel")[];
+            /**
+             * Can Turn
+             * @description a turn would be taken now (disarmed, on the ground, not turning)
+             */
+            can_turn: boolean;
+            /**
+             * Splices
+             * @description the segments that took over, oldest first (the last 20)
+             */
+            splices: components["schemas"]["SimSplice"][];
+        };
+        /**
          * State
          * @description GET /api/state: server time (Unix s), link health, one vehicle's snapshot, the newest commands.
          */
@@ -2749,6 +2862,18 @@ export interface components {
             lon: number | null;
             /** Alt */
             alt: number | null;
+        };
+        /**
+         * TurnRequest
+         * @description Turn the vehicle through a calibration motion.
+         */
+        TurnRequest: {
+            /**
+             * Motion
+             * @description mag: the magnetometer tumble; accel: the six accelerometer faces
+             * @enum {string}
+             */
+            motion: "mag" | "accel";
         };
         /**
          * Vehicle
@@ -5848,6 +5973,122 @@ export interface operations {
             };
             /** @description no flight library, or the review scene is not running */
             503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    state_api_sim_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["SimState"];
+                };
+            };
+            /** @description no simulator */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+        };
+    };
+    turn_api_sim_turn_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["TurnRequest"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            202: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["SimState"];
+                };
+            };
+            /** @description a body that cannot be read (FastAPI: "There was an error parsing the body") */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no API token (Authorization: Bearer <token>) */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description a wrong API token */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description no simulator */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description armed, flying, moving or already turning */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/problem+json": components["schemas"]["Problem"];
+                };
+            };
+            /** @description invalid request */
+            422: {
                 headers: {
                     [name: string]: unknown;
                 };

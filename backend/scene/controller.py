@@ -169,7 +169,7 @@ class SceneController:
         snapshot = None
         if calibrations is not None:
             try:
-                snapshot = calibrations.mag(sysid)[1].snapshot()
+                snapshot = calibrations.session("mag", sysid)[1].snapshot()
             except CalibrationRefused:  # no session of this vehicle
                 pass
         self.calibration.update(sysid, snapshot, np.asarray(self.vehicle.root.position, dtype=np.float64))

@@ -112,8 +112,8 @@ class Calibrations:
     def __init__(self) -> None:
         self.sessions: dict[int, MagSession] = {}
 
-    def mag(self, sysid: int | None = None) -> tuple[int, MagSession]:
-        if sysid not in self.sessions:
+    def session(self, sensor: str, sysid: int | None = None) -> tuple[int, MagSession]:
+        if sensor != "mag" or sysid not in self.sessions:
             raise CalibrationRefused(f"no magnetometer calibration of vehicle {sysid}")
         return sysid, self.sessions[sysid]
 

@@ -4,8 +4,8 @@
 // body.
 
 import type {
-  CommandRecord, CommandRequest, Comparison, FieldProblem, Flight, FlightRun, RunJob, SettingsSchema, FlightChange, History, ImportJob, LogFile, MagCalibration, ModeTable, ParamListing,
-  ParamSetRecord, ParamSets, Problem, ReplayChange, ReplayStatus, ReviewSceneRequest, ReviewSceneState, SeriesWindow,
+  CommandRecord, CommandRequest, Comparison, FieldProblem, Flight, FlightRun, RunJob, SettingsSchema, FlightChange, History, ImportJob, LogFile, AccelCalibration, MagCalibration, ModeTable, ParamListing,
+  ParamSetRecord, ParamSets, Problem, SimState, ReplayChange, ReplayStatus, ReviewSceneRequest, ReviewSceneState, SeriesWindow,
 } from "./types";
 
 /** A failed API call, carrying the server's problem detail (status, title, detail). */
@@ -122,40 +122,59 @@ export const setParam = (name: string, value: number, sysid: number, token: stri
 /** One set's record (GET /api/params/sets/{id}). */
 export const fetchParamSet = (id: number) => call<ParamSetRecord>("GET", `/api/params/sets/${id}`, "");
 
-/** The station-side magnetometer calibration of vehicle ``sysid`` (GET /api/calibration/mag), or null when none
- * runs (409). */
-export async function fetchMagCalibration(sysid: number): Promise<MagCalibration | null> {
+/** A station-side calibration's sensor: its routes are /api/calibration/{sensor}. */
+export type StationSensor = "mag" | "accel";
+type StationState<S extends StationSensor> = S extends "mag" ? MagCalibration : AccelCalibration;
+
+/** The station-side calibration of ``sensor`` of vehicle ``sysid`` (GET /api/calibration/{sensor}), or null when
+ * none runs (409). */
+export async function fetchStationCalibration<S extends StationSensor>(sensor: S, sysid: number):
+  Promise<StationState<S> | null> {
   try {
-    return await call<MagCalibration>("GET", `/api/calibration/mag?sysid=${sysid}`, "");
+    return await call<StationState<S>>("GET", `/api/calibration/${sensor}?sysid=${sysid}`, "");
   } catch (e) {
     if (e instanceof ApiError && e.problem.status === 409) return null;
     throw e;
   }
 }
 
-/** Start (again) collecting vehicle ``sysid``'s field: the new session's state. */
-export const startMagCalibration = (sysid: number, token: string) =>
-  call<MagCalibration>("POST", "/api/calibration/mag", token, { sysid });
+/** Start (again) collecting: the new session's state; ``extra``: e.g. the accelerometer's ``parameters`` (6, 9). */
+export const startStationCalibration = <S extends StationSensor>(sensor: S, sysid: number, token: string,
+  extra: Record<string, unknown> = {}) => call<StationState<S>>("POST", `/api/calibration/${sensor}`, token, { sysid, ...extra });
 
-/** Fit what is collected now, whatever the coverage. */
-export const fitMagCalibration = (sysid: number, token: string) =>
-  call<MagCalibration>("POST", "/api/calibration/mag/fit", token, { sysid });
+/** Fit what is collected now, whatever the coverage / the poses still asked for. */
+export const fitStationCalibration = <S extends StationSensor>(sensor: S, sysid: number, token: string) =>
+  call<StationState<S>>("POST", `/api/calibration/${sensor}/fit`, token, { sysid });
 
-/** Accept the fit and set its COMPASS_* on the vehicle (the user confirmed it): the sets. */
-export const uploadMagCalibration = (sysid: number, token: string) =>
-  call<ParamSets>("POST", "/api/calibration/mag/upload", token, { sysid, confirm: true });
+/** Accept the fit and set its parameters on the vehicle (the user confirmed it): the sets. */
+export const uploadStationCalibration = (sensor: StationSensor, sysid: number, token: string) =>
+  call<ParamSets>("POST", `/api/calibration/${sensor}/upload`, token, { sysid, confirm: true });
 
-/** Set back the COMPASS_* in force when the session started (the user confirmed it): the sets. */
-export const restoreMagCalibration = (sysid: number, token: string) =>
-  call<ParamSets>("POST", "/api/calibration/mag/restore", token, { sysid, confirm: true });
+/** Set back the parameters in force when the session started (the user confirmed it): the sets. */
+export const restoreStationCalibration = (sensor: StationSensor, sysid: number, token: string) =>
+  call<ParamSets>("POST", `/api/calibration/${sensor}/restore`, token, { sysid, confirm: true });
 
 /** The station's estimators use the accepted fit (``apply``), or no longer. */
-export const applyMagCalibration = (sysid: number, apply: boolean, token: string) =>
-  call<MagCalibration>("POST", "/api/calibration/mag/apply", token, { sysid, apply });
+export const applyStationCalibration = <S extends StationSensor>(sensor: S, sysid: number, apply: boolean,
+  token: string) => call<StationState<S>>("POST", `/api/calibration/${sensor}/apply`, token, { sysid, apply });
 
 /** End the session; nothing is uploaded. */
-export const cancelMagCalibration = (sysid: number, token: string) =>
-  call<null>("DELETE", `/api/calibration/mag?sysid=${sysid}`, token);
+export const cancelStationCalibration = (sensor: StationSensor, sysid: number, token: string) =>
+  call<null>("DELETE", `/api/calibration/${sensor}?sysid=${sysid}`, token);
+
+/** The simulated vehicle the server hosts (GET /api/sim), or null when it hosts none (404). */
+export async function fetchSim(): Promise<SimState | null> {
+  try {
+    return await call<SimState>("GET", "/api/sim", "");
+  } catch (e) {
+    if (e instanceof ApiError && e.problem.status === 404) return null;
+    throw e;
+  }
+}
+
+/** Turn the simulated vehicle through a calibration motion by itself (POST /api/sim/turn). */
+export const turnSim = (motion: "mag" | "accel", token: string) =>
+  call<SimState>("POST", "/api/sim/turn", token, { motion });
 
 /** The library's flights, newest first; ``q``: only those whose vehicle, file, date, modes, notes or tags
  * contain it (searched by the server). */

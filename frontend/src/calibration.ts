@@ -15,18 +15,18 @@
 // ``data-state`` in #cal-mag-sets.
 
 import { AccelDialogue } from "./accelcal";
+import { AccelStation } from "./accelstation";
 import {
-  applyMagCalibration, cancelMagCalibration, fetchMagCalibration, fetchParamSet, fitMagCalibration, problemText,
-  restoreMagCalibration, startMagCalibration, submitCommand, uploadMagCalibration,
+  applyStationCalibration, cancelStationCalibration, fetchSim, fetchStationCalibration, fitStationCalibration,
+  problemText, restoreStationCalibration, startStationCalibration, submitCommand, turnSim, uploadStationCalibration,
 } from "./api";
 import { MagFitPlots } from "./calibrationplots";
 import { byId } from "./dom";
 import { fixed } from "./format";
-import type { CommandRecord, MagCalCompass, MagCalibration, ParamSetRecord, TelemetryFrame } from "./types";
+import { ParamSetsList } from "./paramsets";
+import type { CommandRecord, MagCalCompass, MagCalibration, ParamSetRecord, SimState, TelemetryFrame } from "./types";
 
 const POLL_MS = 500;
-const SET_POLL_MS = 250;
-const SET_FINAL = new Set(["confirmed", "rounded", "refused", "timed_out"]);
 const AXES = ["X", "Y", "Z"];
 const STEPS = ["start", "turn", "fit", "accept"] as const;
 
@@ -64,10 +64,14 @@ export class CalibrationWizard {
   private readonly fits = byId<HTMLTableElement>("cal-mag-fits");
   private readonly matrix = byId<HTMLTableElement>("cal-mag-matrix");
   private readonly verdict = byId("cal-mag-verdict");
-  private readonly sets = byId<HTMLUListElement>("cal-mag-sets");
+  private readonly sets = new ParamSetsList(byId<HTMLUListElement>("cal-mag-sets"));
+  private readonly turn = byId<HTMLButtonElement>("cal-sim-turn");
   private readonly apply = byId<HTMLButtonElement>("cal-mag-apply");
   private readonly plots = new MagFitPlots(byId("cal-plot-norm"), byId("cal-plot-residual"));
   private readonly accel: AccelDialogue;
+  private readonly station: AccelStation;
+  private sim: SimState | null = null;
+  private simAsked = false; // GET /api/sim answered once for this source (null: the server hosts none)
   private sysid: number | null = null;
   private live = false;
   private cal: MagCalibration | null = null;
@@ -78,13 +82,16 @@ export class CalibrationWizard {
   /** ``token``: the API token to send (the link form's field). */
   constructor(private readonly token: () => string) {
     this.accel = new AccelDialogue(token);
+    this.station = new AccelStation(token);
+    this.turn.addEventListener("click", () => void this.turnSim());
     this.sensor.addEventListener("change", () => this.showSensor());
     byId("cal-mag-start").addEventListener("click", () => void this.start());
-    byId("cal-mag-fit").addEventListener("click", () => void this.act(() => fitMagCalibration(this.target(), this.token())));
+    byId("cal-mag-fit").addEventListener("click",
+      () => void this.act(() => fitStationCalibration("mag", this.target(), this.token())));
     byId("cal-mag-upload").addEventListener("click", () => void this.upload());
     byId("cal-mag-restore").addEventListener("click", () => void this.restore());
     this.apply.addEventListener("click", () =>
-      void this.act(() => applyMagCalibration(this.target(), !(this.cal?.applied ?? false), this.token())));
+      void this.act(() => applyStationCalibration("mag", this.target(), !(this.cal?.applied ?? false), this.token())));
     byId("cal-mag-cancel").addEventListener("click", () => void this.cancel());
     this.showSensor();
     this.renderSession();
@@ -107,10 +114,36 @@ export class CalibrationWizard {
     this.controls.disabled = !live;
     this.controls.title = live ? "" : "calibration needs a live link to a vehicle (not a log replay)";
     byId("cal-target").textContent = sysid == null ? "-" : `vehicle ${sysid}`;
+    this.station.follow(live ? sysid : null);
+    this.simAsked = false;
     window.clearInterval(this.timer);
     this.timer = live ? window.setInterval(() => void this.load(), POLL_MS) : undefined;
     if (live) void this.load();
     else this.show(null);
+  }
+
+  /** The simulated vehicle's state, when the server hosts one: the turn button follows it. */
+  private async loadSim(): Promise<void> {
+    if (this.simAsked && this.sim == null) return;
+    this.simAsked = true;
+    this.sim = await fetchSim();
+    this.turn.hidden = this.sim == null;
+    if (this.sim == null) return;
+    const motion = this.sensor.value === "mag" ? "mag" : "accel";
+    this.turn.disabled = !this.sim.can_turn;
+    this.turn.title = this.sim.turning ? `turning (${this.sim.turning})` : this.sim.can_turn ? "" :
+      "the simulated vehicle turns itself only disarmed on the ground";
+    this.turn.dataset.motion = motion;
+    this.turn.dataset.turning = this.sim.turning ?? "";
+  }
+
+  private async turnSim(): Promise<void> {
+    try {
+      this.sim = await turnSim(this.sensor.value === "mag" ? "mag" : "accel", this.token());
+      this.say(`the simulated vehicle turns itself (${this.sim.turning})`, "ok");
+    } catch (e) {
+      this.say(problemText(e), "error");
+    }
   }
 
   private target(): number {
@@ -129,7 +162,8 @@ export class CalibrationWizard {
     if (this.sysid == null || this.loading) return;
     this.loading = true;
     try {
-      this.show(await fetchMagCalibration(this.sysid));
+      this.show(await fetchStationCalibration("mag", this.sysid));
+      await this.loadSim();
     } catch (e) {
       this.say(problemText(e), "error");
     } finally {
@@ -152,7 +186,7 @@ export class CalibrationWizard {
     const onboard = byId<HTMLInputElement>("cal-mag-onboard").checked;
     if (onboard && !window.confirm(`Also run the compass calibration of vehicle ${this.sysid} itself?\n\n` +
       "The vehicle must be disarmed; its own fit is shown beside the station's.")) return;
-    await this.act(() => startMagCalibration(this.target(), this.token()));
+    await this.act(() => startStationCalibration("mag", this.target(), this.token()));
     if (onboard) {
       try {
         await submitCommand({ kind: "calibrate", sensor: "mag", confirm: true, sysid: this.target() }, this.token());
@@ -160,14 +194,14 @@ export class CalibrationWizard {
         this.say(`the vehicle's own compass calibration: ${problemText(e)}`, "error");
       }
     }
-    this.sets.replaceChildren();
+    this.sets.clear();
   }
 
   private async cancel(): Promise<void> {
     if (this.sysid == null) return;
     this.say("", "");
     try {
-      await cancelMagCalibration(this.sysid, this.token());
+      await cancelStationCalibration("mag", this.sysid, this.token());
       if (this.onboard && ["in_progress", "fitted"].includes(this.onboard.state)) {
         await submitCommand({ kind: "cancel_mag_cal", sysid: this.sysid }, this.token());
       }
@@ -190,7 +224,7 @@ export class CalibrationWizard {
     if (!window.confirm(`Upload this compass calibration to vehicle ${this.sysid}?\n\nfitness ` +
       `${fixed(fit.fitness_mgauss, 1)} mG (limit ${fixed(fit.max_fitness_mgauss, 0)}); it flies with it at once:\n\n` +
       `${this.changes(fit.params, this.cal?.previous_params ?? null)}`)) return;
-    await this.followSets(() => uploadMagCalibration(this.target(), this.token()), "upload");
+    await this.followSets(() => uploadStationCalibration("mag", this.target(), this.token()), "upload");
   }
 
   private async restore(): Promise<void> {
@@ -198,49 +232,20 @@ export class CalibrationWizard {
     if (this.sysid == null || !previous) return;
     if (!window.confirm(`Restore the compass parameters vehicle ${this.sysid} had when this calibration started?\n\n` +
       `${this.changes(previous, this.cal?.fit?.params ?? null)}`)) return;
-    await this.followSets(() => restoreMagCalibration(this.target(), this.token()), "restore");
+    await this.followSets(() => restoreStationCalibration("mag", this.target(), this.token()), "restore");
   }
 
-  /** Queue the sets (``call``), then follow each until the vehicle answered it, shown in #cal-mag-sets. */
+  /** Queue the sets (``call``), then follow each until the vehicle answered it (#cal-mag-sets). */
   private async followSets(call: () => Promise<{ sets: ParamSetRecord[] }>, what: string): Promise<void> {
     this.say("", "");
-    let records: ParamSetRecord[];
     try {
-      records = (await call()).sets;
+      const records = (await call()).sets;
+      void this.load();
+      const outcome = await this.sets.follow(records, what);
+      this.say(outcome.text, outcome.ok ? "ok" : "error");
     } catch (e) {
       this.say(problemText(e), "error");
-      return;
     }
-    this.sets.dataset.what = what;
-    this.renderSets(records);
-    void this.load();
-    try {
-      while (records.some((r) => !SET_FINAL.has(r.state))) {
-        await new Promise((resolve) => window.setTimeout(resolve, SET_POLL_MS));
-        records = await Promise.all(records.map((r) => (SET_FINAL.has(r.state) ? r : fetchParamSet(r.id))));
-        this.renderSets(records);
-      }
-    } catch (e) {
-      this.say(problemText(e), "error");
-      return;
-    }
-    const failed = records.filter((r) => r.state !== "confirmed" && r.state !== "rounded");
-    this.say(failed.length ? `${what}: ${failed.length} of ${records.length} parameters not confirmed` :
-      `${what}: all ${records.length} parameters confirmed by the vehicle`, failed.length ? "error" : "ok");
-    this.sets.dataset.done = failed.length ? "failed" : "confirmed";
-  }
-
-  private renderSets(records: ParamSetRecord[]): void {
-    delete this.sets.dataset.done;
-    this.sets.replaceChildren(...records.map((r) => {
-      const li = document.createElement("li");
-      li.dataset.state = r.state;
-      li.dataset.name = r.name;
-      const pill = Object.assign(document.createElement("span"), { className: "pill", textContent: r.state.replaceAll("_", " ") });
-      pill.dataset.state = r.state;
-      li.append(`${r.name} = ${fixed(r.value, 4)} `, pill, ` ${r.text}`);
-      return li;
-    }));
   }
 
   private say(text: string, kind: string): void {

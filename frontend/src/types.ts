@@ -66,6 +66,10 @@ export type ParamSets = Schemas["ParamSets"];
 export type CalibrationScene = Schemas["CalibrationScene"];
 /** One compass of the vehicle's own calibration report (MAG_CAL_REPORT). */
 export type MagCalCompass = Schemas["MagCalCompass"];
+/** GET /api/calibration/accel: a station-side accelerometer calibration (poses held, faces, the pose asked, fit). */
+export type AccelCalibration = Schemas["AccelCalibration"];
+/** GET /api/sim: the simulated vehicle the server hosts (``wingbeat demo``). */
+export type SimState = Schemas["SimState"];
 
 /** One /ws/telemetry frame: the state body, the vehicle list and the new trajectory points. */
 export type TelemetryFrame = Schemas["TelemetryFrame"];

@@ -58,13 +58,13 @@ function accel6(records: CommandRecord[], sysid: number | null): CommandRecord |
 }
 
 export class AccelDialogue {
-  private readonly start = byId<HTMLButtonElement>("cal-accel-start");
-  private readonly confirm = byId<HTMLButtonElement>("cal-accel-confirm");
-  private readonly picture = byId("cal-accel-picture");
-  private readonly asked = byId("cal-accel-asked");
-  private readonly poses = byId<HTMLOListElement>("cal-accel-poses");
-  private readonly result = byId("cal-accel-result");
-  private readonly error = byId("cal-accel-error");
+  private readonly start = byId<HTMLButtonElement>("calib-accel-start");
+  private readonly confirm = byId<HTMLButtonElement>("calib-accel-confirm");
+  private readonly picture = byId("calib-accel-picture");
+  private readonly asked = byId("calib-accel-asked");
+  private readonly poses = byId<HTMLOListElement>("calib-accel-poses");
+  private readonly result = byId("calib-accel-result");
+  private readonly error = byId("calib-accel-error");
   private sysid: number | null = null;
   private askedPosition: number | null = null;
   private shown = "";

@@ -5,8 +5,8 @@
 // the residual m/s^2 and milli-g against its limit over the poses fitted and over every pose held, the verdict
 // and its reason, its INS_ACC* parameters); Accept and upload (confirmation, each set followed), apply to the
 // station's estimators, restore (confirmation), cancel. Polled (POLL_MS) while a live link has a vehicle.
-// Readable from the page: ``data-state`` on #cal-acc (idle, collecting, fitted, refused, accepted), ``data-asked``
-// on #cal-acc-asked, each face's ``data-state`` (collected / asked / pending) in #cal-acc-faces.
+// Readable from the page: ``data-state`` on #calib-acc (idle, collecting, fitted, refused, accepted), ``data-asked``
+// on #calib-acc-asked, each face's ``data-state`` (collected / asked / pending) in #calib-acc-faces.
 
 import { POSES, posePicture } from "./accelcal";
 import {
@@ -29,16 +29,16 @@ function row(label: string, ...values: string[]): HTMLTableRowElement {
 }
 
 export class AccelStation {
-  private readonly box = byId("cal-acc");
-  private readonly parameters = byId<HTMLSelectElement>("cal-acc-parameters");
-  private readonly picture = byId("cal-acc-picture");
-  private readonly asked = byId("cal-acc-asked");
-  private readonly faces = byId<HTMLOListElement>("cal-acc-faces");
-  private readonly fitTable = byId<HTMLTableElement>("cal-acc-fit");
-  private readonly verdict = byId("cal-acc-verdict");
-  private readonly apply = byId<HTMLButtonElement>("cal-acc-apply");
-  private readonly error = byId("cal-acc-error");
-  private readonly sets = new ParamSetsList(byId<HTMLUListElement>("cal-acc-sets"));
+  private readonly box = byId("calib-acc");
+  private readonly parameters = byId<HTMLSelectElement>("calib-acc-parameters");
+  private readonly picture = byId("calib-acc-picture");
+  private readonly asked = byId("calib-acc-asked");
+  private readonly faces = byId<HTMLOListElement>("calib-acc-faces");
+  private readonly fitTable = byId<HTMLTableElement>("calib-acc-fit");
+  private readonly verdict = byId("calib-acc-verdict");
+  private readonly apply = byId<HTMLButtonElement>("calib-acc-apply");
+  private readonly error = byId("calib-acc-error");
+  private readonly sets = new ParamSetsList(byId<HTMLUListElement>("calib-acc-sets"));
   private sysid: number | null = null;
   private cal: AccelCalibration | null = null;
   private timer: number | undefined;
@@ -52,15 +52,15 @@ export class AccelStation {
       li.append(posePicture(p.position, 56), Object.assign(document.createElement("span"), { textContent: p.name }));
       return li;
     }));
-    byId("cal-acc-start").addEventListener("click", () => void this.act(() =>
+    byId("calib-acc-start").addEventListener("click", () => void this.act(() =>
       startStationCalibration("accel", this.target(), this.token(), { parameters: Number(this.parameters.value) })));
-    byId("cal-acc-fit-now").addEventListener("click", () =>
+    byId("calib-acc-fit-now").addEventListener("click", () =>
       void this.act(() => fitStationCalibration("accel", this.target(), this.token())));
     this.apply.addEventListener("click", () => void this.act(() =>
       applyStationCalibration("accel", this.target(), !(this.cal?.applied ?? false), this.token())));
-    byId("cal-acc-upload").addEventListener("click", () => void this.upload());
-    byId("cal-acc-restore").addEventListener("click", () => void this.restore());
-    byId("cal-acc-cancel").addEventListener("click", () => void this.cancel());
+    byId("calib-acc-upload").addEventListener("click", () => void this.upload());
+    byId("calib-acc-restore").addEventListener("click", () => void this.restore());
+    byId("calib-acc-cancel").addEventListener("click", () => void this.cancel());
     this.render();
   }
 
@@ -172,7 +172,7 @@ export class AccelStation {
     this.asked.textContent = cal == null ? "" : asked == null ? "No more poses needed." : pose ?
       `Hold the vehicle ${pose.words} (${pose.name}), still${cal.still ? ": still now" : ""}` :
       `Hold the vehicle still in any other tilted pose (${cal.poses.length} of 9 poses held)`;
-    byId("cal-acc-counts").textContent = cal == null ? "-" : `${cal.parameters}-parameter fit; faces ` +
+    byId("calib-acc-counts").textContent = cal == null ? "-" : `${cal.parameters}-parameter fit; faces ` +
       `${collected.size} / 6, poses held ${cal.poses.length}; samples seen ${cal.samples_seen}, kept ${cal.samples_kept}`;
     const fit = cal?.fit ?? null;
     this.fitTable.replaceChildren(...(fit ? [
@@ -189,9 +189,9 @@ export class AccelStation {
     this.verdict.textContent = fit == null ? "" : fit.accepted ? `Accepted: residual ${fixed(fit.residual_mps2, 4)} ` +
       `m/s^2 <= ${fixed(fit.max_residual_mps2, 3)}` : `Refused: ${fit.reason ?? "the fit failed"}`;
     this.verdict.dataset.verdict = fit == null ? "none" : fit.accepted ? "accepted" : "refused";
-    for (const id of ["cal-acc-fit-now", "cal-acc-cancel"]) byId<HTMLButtonElement>(id).disabled = cal == null;
-    byId<HTMLButtonElement>("cal-acc-upload").disabled = !fit?.accepted || fit.params == null || !!cal?.uploaded;
-    byId<HTMLButtonElement>("cal-acc-restore").disabled = cal?.previous_params == null;
+    for (const id of ["calib-acc-fit-now", "calib-acc-cancel"]) byId<HTMLButtonElement>(id).disabled = cal == null;
+    byId<HTMLButtonElement>("calib-acc-upload").disabled = !fit?.accepted || fit.params == null || !!cal?.uploaded;
+    byId<HTMLButtonElement>("calib-acc-restore").disabled = cal?.previous_params == null;
     this.apply.disabled = !fit?.accepted || !!cal?.uploaded;
     this.apply.textContent = cal?.applied ? "Stop applying to the station's estimators" : "Apply to the station's estimators";
   }

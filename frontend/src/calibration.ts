@@ -11,8 +11,8 @@
 // Accelerometer: the vehicle's 6-position dialogue (./accelcal.ts).
 // The session's state is polled (POLL_MS) while a live link has a vehicle; the vehicle's own calibration comes in
 // the telemetry frames. What is shown can be read from the page: ``data-state`` on #calibration-panel (idle,
-// collecting, fitted, refused, accepted), ``data-coverage`` (0-1) and ``data-filled`` on #cal-mag-bins, each set's
-// ``data-state`` in #cal-mag-sets.
+// collecting, fitted, refused, accepted), ``data-coverage`` (0-1) and ``data-filled`` on #calib-mag-bins, each set's
+// ``data-state`` in #calib-mag-sets.
 
 import { AccelDialogue } from "./accelcal";
 import { AccelStation } from "./accelstation";
@@ -56,18 +56,18 @@ const triple = (v: number[] | undefined, digits: number) => (v ? v.map((x) => fi
 
 export class CalibrationWizard {
   private readonly panel = byId("calibration-panel");
-  private readonly controls = byId<HTMLFieldSetElement>("cal-controls");
-  private readonly sensor = byId<HTMLSelectElement>("cal-sensor");
-  private readonly error = byId("cal-error");
-  private readonly coverage = byId<HTMLProgressElement>("cal-mag-coverage");
-  private readonly bins = byId<HTMLTableElement>("cal-mag-bins");
-  private readonly fits = byId<HTMLTableElement>("cal-mag-fits");
-  private readonly matrix = byId<HTMLTableElement>("cal-mag-matrix");
-  private readonly verdict = byId("cal-mag-verdict");
-  private readonly sets = new ParamSetsList(byId<HTMLUListElement>("cal-mag-sets"));
-  private readonly turn = byId<HTMLButtonElement>("cal-sim-turn");
-  private readonly apply = byId<HTMLButtonElement>("cal-mag-apply");
-  private readonly plots = new MagFitPlots(byId("cal-plot-norm"), byId("cal-plot-residual"));
+  private readonly controls = byId<HTMLFieldSetElement>("calib-controls");
+  private readonly sensor = byId<HTMLSelectElement>("calib-sensor");
+  private readonly error = byId("calib-error");
+  private readonly coverage = byId<HTMLProgressElement>("calib-mag-coverage");
+  private readonly bins = byId<HTMLTableElement>("calib-mag-bins");
+  private readonly fits = byId<HTMLTableElement>("calib-mag-fits");
+  private readonly matrix = byId<HTMLTableElement>("calib-mag-matrix");
+  private readonly verdict = byId("calib-mag-verdict");
+  private readonly sets = new ParamSetsList(byId<HTMLUListElement>("calib-mag-sets"));
+  private readonly turn = byId<HTMLButtonElement>("calib-sim-turn");
+  private readonly apply = byId<HTMLButtonElement>("calib-mag-apply");
+  private readonly plots = new MagFitPlots(byId("calib-plot-norm"), byId("calib-plot-residual"));
   private readonly accel: AccelDialogue;
   private readonly station: AccelStation;
   private sim: SimState | null = null;
@@ -85,14 +85,14 @@ export class CalibrationWizard {
     this.station = new AccelStation(token);
     this.turn.addEventListener("click", () => void this.turnSim());
     this.sensor.addEventListener("change", () => this.showSensor());
-    byId("cal-mag-start").addEventListener("click", () => void this.start());
-    byId("cal-mag-fit").addEventListener("click",
+    byId("calib-mag-start").addEventListener("click", () => void this.start());
+    byId("calib-mag-fit").addEventListener("click",
       () => void this.act(() => fitStationCalibration("mag", this.target(), this.token())));
-    byId("cal-mag-upload").addEventListener("click", () => void this.upload());
-    byId("cal-mag-restore").addEventListener("click", () => void this.restore());
+    byId("calib-mag-upload").addEventListener("click", () => void this.upload());
+    byId("calib-mag-restore").addEventListener("click", () => void this.restore());
     this.apply.addEventListener("click", () =>
       void this.act(() => applyStationCalibration("mag", this.target(), !(this.cal?.applied ?? false), this.token())));
-    byId("cal-mag-cancel").addEventListener("click", () => void this.cancel());
+    byId("calib-mag-cancel").addEventListener("click", () => void this.cancel());
     this.showSensor();
     this.renderSession();
   }
@@ -113,7 +113,7 @@ export class CalibrationWizard {
     this.sysid = sysid;
     this.controls.disabled = !live;
     this.controls.title = live ? "" : "calibration needs a live link to a vehicle (not a log replay)";
-    byId("cal-target").textContent = sysid == null ? "-" : `vehicle ${sysid}`;
+    byId("calib-target").textContent = sysid == null ? "-" : `vehicle ${sysid}`;
     this.station.follow(live ? sysid : null);
     this.simAsked = false;
     window.clearInterval(this.timer);
@@ -153,8 +153,8 @@ export class CalibrationWizard {
 
   private showSensor(): void {
     const mag = this.sensor.value === "mag";
-    byId("cal-mag").hidden = !mag;
-    byId("cal-accel").hidden = mag;
+    byId("calib-mag").hidden = !mag;
+    byId("calib-accel").hidden = mag;
     this.panel.dataset.sensor = this.sensor.value;
   }
 
@@ -183,7 +183,7 @@ export class CalibrationWizard {
 
   private async start(): Promise<void> {
     if (this.sysid == null) return;
-    const onboard = byId<HTMLInputElement>("cal-mag-onboard").checked;
+    const onboard = byId<HTMLInputElement>("calib-mag-onboard").checked;
     if (onboard && !window.confirm(`Also run the compass calibration of vehicle ${this.sysid} itself?\n\n` +
       "The vehicle must be disarmed; its own fit is shown beside the station's.")) return;
     await this.act(() => startStationCalibration("mag", this.target(), this.token()));
@@ -235,7 +235,7 @@ export class CalibrationWizard {
     await this.followSets(() => restoreStationCalibration("mag", this.target(), this.token()), "restore");
   }
 
-  /** Queue the sets (``call``), then follow each until the vehicle answered it (#cal-mag-sets). */
+  /** Queue the sets (``call``), then follow each until the vehicle answered it (#calib-mag-sets). */
   private async followSets(call: () => Promise<{ sets: ParamSetRecord[] }>, what: string): Promise<void> {
     this.say("", "");
     try {
@@ -263,11 +263,11 @@ export class CalibrationWizard {
     const cal = this.cal;
     this.panel.dataset.state = cal?.state ?? "idle";
     const current = step(cal);
-    for (const li of byId("cal-mag-steps").querySelectorAll<HTMLLIElement>("li")) {
+    for (const li of byId("calib-mag-steps").querySelectorAll<HTMLLIElement>("li")) {
       const i = STEPS.indexOf(li.dataset.step as (typeof STEPS)[number]);
       li.dataset.state = i < STEPS.indexOf(current) ? "done" : i === STEPS.indexOf(current) ? "current" : "todo";
     }
-    byId("cal-mag-instruction").textContent = cal == null ? "Start, then turn the vehicle slowly through every orientation." :
+    byId("calib-mag-instruction").textContent = cal == null ? "Start, then turn the vehicle slowly through every orientation." :
       cal.fit == null ? `Turn the vehicle: every bin of the sphere wants samples (the fit runs at ${fixed(100 * cal.target_coverage, 0)} % coverage, or press "Fit now").` :
         cal.state === "refused" ? "The fit was refused (below): keep turning the vehicle, the next fit follows." :
           cal.state === "accepted" ? "Uploaded: the vehicle corrects its field with the new parameters." :
@@ -275,14 +275,14 @@ export class CalibrationWizard {
     const coverage = cal?.coverage ?? 0;
     this.coverage.value = coverage;
     const filled = cal ? cal.bins.flat().filter((n) => n >= cal.bin_min_samples).length : 0;
-    byId("cal-mag-coverage-text").textContent = cal ? `${fixed(100 * coverage, 0)} % (${filled} / 80 bins; target ` +
+    byId("calib-mag-coverage-text").textContent = cal ? `${fixed(100 * coverage, 0)} % (${filled} / 80 bins; target ` +
       `${fixed(100 * cal.target_coverage, 0)} %)` : "-";
-    byId("cal-mag-counts").textContent = cal ? `samples seen ${cal.samples_seen}, kept ${cal.samples_kept}` +
+    byId("calib-mag-counts").textContent = cal ? `samples seen ${cal.samples_seen}, kept ${cal.samples_kept}` +
       `${cal.samples_dropped ? `, dropped ${cal.samples_dropped}` : ""}, left out of the fit ${cal.outliers}` : "-";
     this.renderBins(cal, filled);
-    for (const id of ["cal-mag-fit", "cal-mag-cancel"]) byId<HTMLButtonElement>(id).disabled = cal == null;
-    byId<HTMLButtonElement>("cal-mag-upload").disabled = !cal?.fit?.accepted || cal.uploaded;
-    byId<HTMLButtonElement>("cal-mag-restore").disabled = cal?.previous_params == null;
+    for (const id of ["calib-mag-fit", "calib-mag-cancel"]) byId<HTMLButtonElement>(id).disabled = cal == null;
+    byId<HTMLButtonElement>("calib-mag-upload").disabled = !cal?.fit?.accepted || cal.uploaded;
+    byId<HTMLButtonElement>("calib-mag-restore").disabled = cal?.previous_params == null;
     this.apply.disabled = !cal?.fit?.accepted || cal.uploaded;
     this.apply.textContent = cal?.applied ? "Stop applying to the station's estimators" : "Apply to the station's estimators";
     this.apply.dataset.applied = String(cal?.applied ?? false);

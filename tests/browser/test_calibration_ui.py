@@ -65,18 +65,20 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page) -> None:
     page.on("dialog", on_dialog)
     page.goto(server.dashboard_url)
     page.wait_for_function("!document.querySelector('#params-controls').disabled"
-                           " && !document.querySelector('#cal-controls').disabled", timeout=LIVE_TIMEOUT_MS)
-    assert page.text_content("#cal-target") == "vehicle 1"
+                           " && !document.querySelector('#calib-controls').disabled", timeout=LIVE_TIMEOUT_MS)
+    assert page.text_content("#calib-target") == "vehicle 1"
+    ids = page.eval_on_selector_all("[id]", "els => els.map(e => e.id)")
+    assert len(ids) == len(set(ids)), sorted(i for i in ids if ids.count(i) > 1)  # no id taken twice on the page
     assert page.get_attribute("#calibration-panel", "data-state") == "idle"
-    page.click("#cal-mag-start")  # before the parameter list is read: the station refuses, saying why
-    page.wait_for_function("document.querySelector('#cal-error').textContent.includes('read its parameter list')",
+    page.click("#calib-mag-start")  # before the parameter list is read: the station refuses, saying why
+    page.wait_for_function("document.querySelector('#calib-error').textContent.includes('read its parameter list')",
                            timeout=RESULT_TIMEOUT_MS)
     page.click("#params-refresh")
     page.wait_for_function("document.querySelector('#params-progress').dataset.state === 'complete'",
                            timeout=RESULT_TIMEOUT_MS)
 
-    page.check("#cal-mag-onboard")
-    page.click("#cal-mag-start")
+    page.check("#calib-mag-onboard")
+    page.click("#calib-mag-start")
     page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'collecting'",
                            timeout=RESULT_TIMEOUT_MS)
     assert any("compass calibration of vehicle 1 itself" in d for d in dialogs), dialogs
@@ -84,18 +86,18 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page) -> None:
     # the coverage grows in the wizard and the scene's cloud and bins grow with it, until the fit
     coverage: list[float] = []
     drawn: list[dict] = []
-    page.wait_for_function("Number(document.querySelector('#cal-mag-bins').dataset.coverage) > 0.1",
+    page.wait_for_function("Number(document.querySelector('#calib-mag-bins').dataset.coverage) > 0.1",
                            timeout=FIT_TIMEOUT_MS)
     for _ in range(2):
-        coverage.append(float(page.get_attribute("#cal-mag-bins", "data-coverage")))
+        coverage.append(float(page.get_attribute("#calib-mag-bins", "data-coverage")))
         drawn.append(scene_state(server))
-        page.wait_for_function(f"Number(document.querySelector('#cal-mag-bins').dataset.coverage) > {coverage[-1]}"
+        page.wait_for_function(f"Number(document.querySelector('#calib-mag-bins').dataset.coverage) > {coverage[-1]}"
                                " || document.querySelector('#calibration-panel').dataset.state !== 'collecting'",
                                timeout=FIT_TIMEOUT_MS)
     page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'fitted'",
                            timeout=FIT_TIMEOUT_MS)
-    coverage.append(float(page.get_attribute("#cal-mag-bins", "data-coverage")))
-    page.wait_for_function("document.querySelector('#cal-mag-verdict').dataset.verdict === 'accepted'",
+    coverage.append(float(page.get_attribute("#calib-mag-bins", "data-coverage")))
+    page.wait_for_function("document.querySelector('#calib-mag-verdict').dataset.verdict === 'accepted'",
                            timeout=RESULT_TIMEOUT_MS)
     assert wait_until(lambda: scene_state(server)["ellipsoid"]), scene_state(server)  # the scene's next tick
     drawn.append(scene_state(server))
@@ -104,34 +106,71 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page) -> None:
     points = [d["points"] for d in drawn]
     bins = [d["bins_filled"] for d in drawn]
     assert points == sorted(points) and points[-1] > points[0] and bins == sorted(bins) and bins[-1] > bins[0], drawn
-    assert int(page.get_attribute("#cal-mag-bins", "data-filled")) == bins[-1]  # the wizard's grid = the scene's
-    assert page.locator("#cal-mag-bins td[data-filled='true']").count() == bins[-1]
-    verdict = page.text_content("#cal-mag-verdict")
+    assert int(page.get_attribute("#calib-mag-bins", "data-filled")) == bins[-1]  # the wizard's grid = the scene's
+    assert page.locator("#calib-mag-bins td[data-filled='true']").count() == bins[-1]
+    verdict = page.text_content("#calib-mag-verdict")
     assert verdict.startswith("Accepted: fitness") and "<= 16 mG" in verdict, verdict
-    assert page.get_attribute("#cal-plot-residual", "data-samples") not in (None, "0")
+    assert page.get_attribute("#calib-plot-residual", "data-samples") not in (None, "0")
     # the vehicle's own calibration beside the station's fit (its MAG_CAL_PROGRESS here: the simulator's own fit,
     # without the station's outlier rejection, fails on this run's pulses and starts again)
-    page.wait_for_function("document.querySelector('#cal-mag-fits tr').textContent.includes('vehicle')",
+    page.wait_for_function("document.querySelector('#calib-mag-fits tr').textContent.includes('vehicle')",
                            timeout=RESULT_TIMEOUT_MS)
-    fits = page.text_content("#cal-mag-fits")
+    fits = page.text_content("#calib-mag-fits")
     assert "station" in fits and "fitness (mG)" in fits and "verdict" in fits, fits
 
-    page.click("#cal-mag-upload")
-    page.wait_for_function("document.querySelector('#cal-mag-sets').dataset.done !== undefined",
+    page.click("#calib-mag-upload")
+    page.wait_for_function("document.querySelector('#calib-mag-sets').dataset.done !== undefined",
                            timeout=RESULT_TIMEOUT_MS)
     upload = dialogs[-1]
     assert upload.startswith("Upload this compass calibration to vehicle 1?") and "COMPASS_OFS_X" in upload, upload
-    states = page.eval_on_selector_all("#cal-mag-sets li", "lis => lis.map(li => [li.dataset.name, li.dataset.state])")
+    states = page.eval_on_selector_all("#calib-mag-sets li",
+                                       "lis => lis.map(li => [li.dataset.name, li.dataset.state])")
     assert len(states) == 9 and all(s == "confirmed" for _, s in states), states
-    assert page.get_attribute("#cal-mag-sets", "data-done") == "confirmed"
+    assert page.get_attribute("#calib-mag-sets", "data-done") == "confirmed"
     page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'accepted'",
                            timeout=RESULT_TIMEOUT_MS)
     fit = json.loads(js(page, "fetch('/api/calibration/mag?sysid=1').then(r => r.text())"))["fit"]
     for name, value in fit["params"].items():
         assert vehicle.params.values[name] == pytest.approx(value, rel=1e-6, abs=1e-6), name  # read back
 
-    page.click("#cal-mag-cancel")
+    page.click("#calib-mag-cancel")
     page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'idle'",
                            timeout=RESULT_TIMEOUT_MS)
     assert wait_until(lambda: scene_state(server)["sysid"] is None), scene_state(server)  # the scene's next tick
     assert scene_state(server)["points"] == 0 and not scene_state(server)["ellipsoid"]
+
+
+def test_the_vehicles_six_position_accelerometer_dialogue(rig, page) -> None:
+    """Accelerometer: the vehicle asks for each position (MAV_CMD_ACCELCAL_VEHICLE_POS), the wizard shows it as a
+    picture and by name, "Vehicle is in position" answers it, through the six to the vehicle's result."""
+    server, vehicle = rig
+    dialogs: list[str] = []
+
+    def on_dialog(dialog) -> None:
+        dialogs.append(dialog.message)
+        dialog.accept()
+
+    page.on("dialog", on_dialog)
+    page.goto(server.dashboard_url)
+    page.wait_for_function("!document.querySelector('#calib-controls').disabled", timeout=LIVE_TIMEOUT_MS)
+    page.select_option("#calib-sensor", "accel")
+    assert page.is_visible("#calib-accel-start") and not page.is_visible("#calib-mag-start")
+    assert page.locator("#calib-accel-poses li svg").count() == 6  # the six positions, each pictured
+    page.click("#calib-accel-start")
+    asked: list[str] = []
+    for position in range(1, 7):  # ArduPilot asks LEVEL, LEFT, RIGHT, NOSEDOWN, NOSEUP, BACK in turn
+        page.wait_for_function(f"document.querySelector('#calib-accel-asked').dataset.position === '{position}'"
+                               " && !document.querySelector('#calib-accel-confirm').disabled",
+                               timeout=RESULT_TIMEOUT_MS)
+        assert page.get_attribute("#calib-accel-picture svg", "data-position") == str(position)
+        assert page.get_attribute(f"#calib-accel-poses li[data-position='{position}']", "data-state") == "asked"
+        asked.append(page.text_content("#calib-accel-asked"))
+        page.click("#calib-accel-confirm")
+    page.wait_for_function("document.querySelector('#calib-accel-result').dataset.state === 'accepted'",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert dialogs and dialogs[0].startswith("Calibrate the accelerometers of vehicle 1 in six positions?"), dialogs
+    assert asked[0].startswith("Place vehicle level") and "on its LEFT side" in asked[1] and "on its BACK" in asked[5]
+    states = page.eval_on_selector_all("#calib-accel-poses li", "lis => lis.map(li => li.dataset.state)")
+    assert states == ["done"] * 6, states
+    assert page.text_content("#calib-accel-result").startswith("accepted: 6 / 6 positions")
+    assert all(vehicle.params.values[f"INS_ACCSCAL_{a}"] != 1.0 for a in "XYZ")  # the vehicle saved its fit

@@ -12,7 +12,7 @@
 // The session's state is polled (POLL_MS) while a live link has a vehicle; the vehicle's own calibration comes in
 // the telemetry frames. What is shown can be read from the page: ``data-state`` on #calibration-panel (idle,
 // collecting, fitted, refused, accepted), ``data-coverage`` (0-1) and ``data-filled`` on #calib-mag-bins, each set's
-// ``data-state`` in #calib-mag-sets.
+// ``data-state`` in #calib-mag-sets, ``data-sim`` (present / absent: GET /api/sim answered) on #calib-sim-turn.
 
 import { AccelDialogue } from "./accelcal";
 import { AccelStation } from "./accelstation";
@@ -128,6 +128,7 @@ export class CalibrationWizard {
     this.simAsked = true;
     this.sim = await fetchSim();
     this.turn.hidden = this.sim == null;
+    this.turn.dataset.sim = this.sim == null ? "absent" : "present";
     if (this.sim == null) return;
     const motion = this.sensor.value === "mag" ? "mag" : "accel";
     this.turn.disabled = !this.sim.can_turn;

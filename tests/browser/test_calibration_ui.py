@@ -8,20 +8,25 @@ set confirmed by the vehicle, which now holds the fit's values; cancel, and the 
 from __future__ import annotations
 
 import json
+import time
 import urllib.parse
 import urllib.request
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 
 from backend.sim import simulate
 from backend.sim.vehicle import SimVehicle, VehicleSettings
-from tests.browser.conftest import ServeServer, free_tcp_port, free_udp_port
+from tests.browser.conftest import ARTIFACTS, DemoServer, ServeServer, free_tcp_port, free_udp_port
 from tests.browser.test_commands_ui import LIVE_TIMEOUT_MS, RESULT_TIMEOUT_MS
+from tests.browser.test_dashboard import element_picture, pixels
 from tests.waiting import wait_until
 
 SPEED = 2.0  # sim s per wall s: the parameters are read and the session started before the tumble (62 s sim)
 FIT_TIMEOUT_MS = 240_000  # the tumble (62-120 s sim) at SPEED on a loaded machine: a deadline, not a timing
+SCENE_TIMEOUT_S = 90.0  # viser's page loaded and drawn by SwiftShader on a loaded machine
+MIN_PIXELS = 300  # the cloud (about 700 points of 6 cm, 3 m about the vehicle) and the bins cover thousands
 
 
 @pytest.fixture(scope="module")
@@ -50,11 +55,47 @@ def scene_state(server: ServeServer) -> dict:
         return json.load(resp)
 
 
+def purple(img: np.ndarray) -> int:
+    """Pixels of ``img`` (H, W, 3) of the cloud's purple (``POINT_COLOR``, shaded): blue and red well over green."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(np.count_nonzero((b - g > 60) & (r - g > 30)))
+
+
+def teal(img: np.ndarray) -> int:
+    """Pixels of the filled bins' teal (``BIN_COLOR``, half transparent on the light background): green and blue
+    alike, both well over red (not the GPS track's green, the ghost's blue or the grey grid)."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(np.count_nonzero((g - r > 40) & (b - r > 40) & (np.abs(g - b) < 40)))
+
+
+def scene_pixels(browser, server: ServeServer) -> dict[str, list[int]]:
+    """The live scene (/viser/, real) in a page of its own: its canvas' pixels of the point cloud's and the filled
+    bins' colours, screenshot each second until both show or the deadline (kept as artifacts/scene-calibration.png)."""
+    context = browser.new_context(viewport={"width": 900, "height": 700})
+    try:
+        page = context.new_page()
+        page.goto(server.url + "/viser/")
+        canvas = page.locator("canvas").first
+        canvas.wait_for(timeout=SCENE_TIMEOUT_S * 1000)
+        ARTIFACTS.mkdir(exist_ok=True)
+        counts: dict[str, list[int]] = {"points": [], "bins": []}
+        deadline = time.monotonic() + SCENE_TIMEOUT_S
+        while True:  # until the cloud and the bins are drawn, or the deadline (then the caller's assert fails)
+            img = pixels(element_picture(page, canvas, ARTIFACTS / "scene-calibration.png"))
+            counts["points"].append(purple(img))
+            counts["bins"].append(teal(img))
+            if min(counts["points"][-1], counts["bins"][-1]) >= MIN_PIXELS or time.monotonic() > deadline:
+                return counts
+            time.sleep(1.0)
+    finally:
+        context.close()
+
+
 def js(page, expression: str):
     return page.evaluate(f"() => {expression}")
 
 
-def test_the_compass_wizard_to_accept_and_upload(rig, page) -> None:
+def test_the_compass_wizard_to_accept_and_upload(rig, page, browser) -> None:
     server, vehicle = rig
     dialogs: list[str] = []
 
@@ -70,6 +111,9 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page) -> None:
     ids = page.eval_on_selector_all("[id]", "els => els.map(e => e.id)")
     assert len(ids) == len(set(ids)), sorted(i for i in ids if ids.count(i) > 1)  # no id taken twice on the page
     assert page.get_attribute("#calibration-panel", "data-state") == "idle"
+    page.wait_for_function("document.querySelector('#calib-sim-turn').dataset.sim === 'absent'",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert page.is_hidden("#calib-sim-turn")  # wingbeat serve hosts no simulated vehicle (GET /api/sim: 404)
     page.click("#calib-mag-start")  # before the parameter list is read: the station refuses, saying why
     page.wait_for_function("document.querySelector('#calib-error').textContent.includes('read its parameter list')",
                            timeout=RESULT_TIMEOUT_MS)
@@ -111,6 +155,8 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page) -> None:
     verdict = page.text_content("#calib-mag-verdict")
     assert verdict.startswith("Accepted: fitness") and "<= 16 mG" in verdict, verdict
     assert page.get_attribute("#calib-plot-residual", "data-samples") not in (None, "0")
+    drawn_pixels = scene_pixels(browser, server)  # and the viser page draws them
+    assert min(drawn_pixels["points"][-1], drawn_pixels["bins"][-1]) >= MIN_PIXELS, drawn_pixels
     # the vehicle's own calibration beside the station's fit (its MAG_CAL_PROGRESS here: the simulator's own fit,
     # without the station's outlier rejection, fails on this run's pulses and starts again)
     page.wait_for_function("document.querySelector('#calib-mag-fits tr').textContent.includes('vehicle')",
@@ -174,3 +220,18 @@ def test_the_vehicles_six_position_accelerometer_dialogue(rig, page) -> None:
     assert states == ["done"] * 6, states
     assert page.text_content("#calib-accel-result").startswith("accepted: 6 / 6 positions")
     assert all(vehicle.params.values[f"INS_ACCSCAL_{a}"] != 1.0 for a in "XYZ")  # the vehicle saved its fit
+
+
+def test_the_turn_button_follows_the_demos_simulated_vehicle(demo_server: DemoServer, page) -> None:
+    """``wingbeat demo`` hosts its simulated vehicle (GET /api/sim): the wizard offers "Turn the simulated vehicle
+    for me", held back while the vehicle flies (it turns itself only disarmed on the ground); ``wingbeat serve``
+    hosts none and the button stays hidden (above)."""
+    page.goto(demo_server.dashboard_url)
+    page.wait_for_function("!document.querySelector('#calib-sim-turn').hidden", timeout=LIVE_TIMEOUT_MS)
+    page.wait_for_function("document.querySelector('#armed').textContent === 'ARMED'", timeout=RESULT_TIMEOUT_MS)
+    page.wait_for_function("document.querySelector('#calib-sim-turn').disabled", timeout=RESULT_TIMEOUT_MS)
+    assert "disarmed on the ground" in page.get_attribute("#calib-sim-turn", "title")
+    assert page.get_attribute("#calib-sim-turn", "data-motion") == "mag"
+    page.select_option("#calib-sensor", "accel")
+    page.wait_for_function("document.querySelector('#calib-sim-turn').dataset.motion === 'accel'",
+                           timeout=RESULT_TIMEOUT_MS)

@@ -1,9 +1,11 @@
 """The calibration wizard in real headless Chromium against ``wingbeat serve`` and the simulated vehicle flying its
 calibration run over real UDP on 127.0.0.1: read the parameters, start the compass calibration (the vehicle's own,
-DO_START_MAG_CAL, shown beside it), see the coverage grow in the wizard and the 3D scene's point cloud and filled bins
-grow with it (GET /api/calibration/mag/scene: what the live viser scene draws), the fit accepted with its verdict
-and fitness, then Accept and upload behind its confirmation and see every COMPASS_*
-set confirmed by the vehicle, which now holds the fit's values; cancel, and the scene's calibration is gone."""
+DO_START_MAG_CAL, shown beside it), see the coverage grow in the wizard and the 3D scene's point cloud and filled
+bins grow with it (GET /api/calibration/mag/scene: what the live viser scene draws; and the real /viser/ page, in a
+page of its own, drawing them: its canvas' pixels), the fit accepted with its verdict and fitness, then Accept and
+upload behind its confirmation and see every COMPASS_* set confirmed by the vehicle, which now holds the fit's
+values; cancel, and the scene's calibration is gone. Then the vehicle's 6-position accelerometer dialogue driven
+from the wizard, and the "Turn the simulated vehicle for me" button against ``wingbeat demo``."""
 
 from __future__ import annotations
 

@@ -2,9 +2,10 @@
 calibration run over real UDP on 127.0.0.1: read the parameters, start the compass calibration (the vehicle's own,
 DO_START_MAG_CAL, shown beside it), see the coverage grow in the wizard and the 3D scene's point cloud and filled
 bins grow with it (GET /api/calibration/mag/scene: what the live viser scene draws; and the real /viser/ page, in a
-page of its own, drawing them: its canvas' pixels), the fit accepted with its verdict and fitness, then Accept and
-upload behind its confirmation and see every COMPASS_* set confirmed by the vehicle, which now holds the fit's
-values; cancel, and the scene's calibration is gone. Then the vehicle's 6-position accelerometer dialogue driven
+page of its own, drawing them: its canvas' pixels), the fit accepted with its verdict and fitness, applied to the
+station's estimators, then Accept and upload behind its confirmation and see every COMPASS_* set confirmed by the
+vehicle, which now holds the fit's values; restore the previous ones (confirmed, read back); cancel, and the scene's
+calibration is gone. Then the vehicle's 6-position accelerometer dialogue driven
 from the wizard, and the "Turn the simulated vehicle for me" button against ``wingbeat demo``."""
 
 from __future__ import annotations
@@ -166,6 +167,11 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page, browser) -> None:
     fits = page.text_content("#calib-mag-fits")
     assert "station" in fits and "fitness (mG)" in fits and "verdict" in fits, fits
 
+    page.click("#calib-mag-apply")  # the station's estimators first
+    page.wait_for_function("document.querySelector('#calib-mag-apply').dataset.applied === 'true'",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert page.text_content("#calib-mag-apply").startswith("Stop applying")
+
     page.click("#calib-mag-upload")
     page.wait_for_function("document.querySelector('#calib-mag-sets').dataset.done !== undefined",
                            timeout=RESULT_TIMEOUT_MS)
@@ -180,6 +186,17 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page, browser) -> None:
     fit = json.loads(js(page, "fetch('/api/calibration/mag?sysid=1').then(r => r.text())"))["fit"]
     for name, value in fit["params"].items():
         assert vehicle.params.values[name] == pytest.approx(value, rel=1e-6, abs=1e-6), name  # read back
+    assert page.get_attribute("#calib-mag-apply", "data-applied") == "false"  # the vehicle corrects its field now
+
+    page.click("#calib-mag-restore")  # the values in force at the start, behind a confirmation
+    page.wait_for_function("document.querySelector('#calib-mag-sets').dataset.what === 'restore'"
+                           " && document.querySelector('#calib-mag-sets').dataset.done !== undefined",
+                           timeout=RESULT_TIMEOUT_MS)
+    assert dialogs[-1].startswith("Restore the compass parameters vehicle 1 had"), dialogs[-1]
+    assert page.get_attribute("#calib-mag-sets", "data-done") == "confirmed"
+    previous = json.loads(js(page, "fetch('/api/calibration/mag?sysid=1').then(r => r.text())"))["previous_params"]
+    for name, value in previous.items():
+        assert vehicle.params.values[name] == pytest.approx(value, rel=1e-6, abs=1e-6), name
 
     page.click("#calib-mag-cancel")
     page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'idle'",

@@ -114,7 +114,7 @@ export class CalibrationWizard {
     this.controls.disabled = !live;
     this.controls.title = live ? "" : "calibration needs a live link to a vehicle (not a log replay)";
     byId("calib-target").textContent = sysid == null ? "-" : `vehicle ${sysid}`;
-    this.station.follow(live ? sysid : null);
+    this.followStation();
     this.simAsked = false;
     window.clearInterval(this.timer);
     this.timer = live ? window.setInterval(() => void this.load(), POLL_MS) : undefined;
@@ -157,6 +157,12 @@ export class CalibrationWizard {
     byId("calib-mag").hidden = !mag;
     byId("calib-accel").hidden = mag;
     this.panel.dataset.sensor = this.sensor.value;
+    this.followStation();
+  }
+
+  /** The station's accelerometer session is polled only while its sensor is shown. */
+  private followStation(): void {
+    this.station.follow(this.live && this.sensor.value === "accel" ? this.sysid : null);
   }
 
   private async load(): Promise<void> {

@@ -10,6 +10,7 @@ restorable, and every calibration kept in the history.
     POST   /api/calibration/mag/restore {"confirm": true} set back the values in force at the start (token); 201
     POST   /api/calibration/mag/apply {"apply": true}     the station's estimators use the fit (token); the state
     DELETE /api/calibration/mag?sysid=                    end the session, nothing uploaded (token); 204
+    GET    /api/calibration/mag/scene                     what the live 3D scene draws of it (points, bins, fit)
     /api/calibration/accel ...                            the same verbs for the accelerometer (INS_ACC*); its
                                                           start takes "parameters": 6 (default) or 9
     GET    /api/calibration/history?sysid=&sensor=&flight_id=&limit=   the calibrations kept, newest first
@@ -267,3 +268,13 @@ def calibration_history(intake: IntakeDep, sysid: SysidQuery = None,
         raise HTTPException(404, str(exc)) from exc
     records = [r for r in library.calibrations(sysid, sensor) if r["id"] == in_force]
     return schemas.CalibrationHistory(calibrations=records)
+
+
+@router.get("/mag/scene", responses={503: {"model": Problem, "description": "the live 3D scene is not running"}})
+def mag_scene(request: Request) -> schemas.CalibrationScene:
+    """What the live 3D scene (/viser/) draws of the running magnetometer calibration: the samples in its point
+    cloud, the coverage bins filled, whether the fitted ellipsoid is drawn (sysid null: none is drawn)."""
+    scene = getattr(request.app.state, "scene", None)
+    if scene is None:
+        raise HTTPException(503, "the live 3D scene is not running")
+    return schemas.CalibrationScene(**scene.calibration.state())

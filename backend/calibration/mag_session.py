@@ -33,7 +33,13 @@ from backend.calibration.ardupilot_params import compass_model, compass_names, c
 from backend.calibration.session import CalibrationSession
 from backend.link.commands import _MAG_CAL_STATUS as MAG_CAL_STATUS_NAMES  # (the command service's names)
 from backend.link.decode import MagCalReport
-from estimators.calibration import CalibrationResult, MagCalibrationSettings, calibrate_mag, sphere_coverage
+from estimators.calibration import (
+    CalibrationResult,
+    MagCalibrationSettings,
+    calibrate_mag,
+    sphere_bins,
+    sphere_coverage,
+)
 
 FloatArray = np.ndarray
 MIN_COVERAGE_SAMPLES = 10  # fewer kept samples have no coverage
@@ -133,11 +139,15 @@ class MagSession(CalibrationSession):
 
     def snapshot(self) -> dict[str, Any]:
         """JSON-ready: state, samples seen/kept/dropped, the outliers left out of the fit, coverage (0-1) and
-        target, the kept raw points (mG, at most ``point_cloud``, evenly thinned), the fit (offset mG, matrix,
-        fitness mG and its limit, accepted, reason) with its COMPASS_* parameters, the parameters it
-        replaces and the vehicle's own fits (:meth:`vehicle_report`, by compass)."""
+        target, the kept samples in each of the coverage's 80 bins ((8, 10), :func:`estimators.calibration.
+        sphere_bins` about their mean; a bin counts from ``bin_min_samples``), the kept raw points (mG, at most
+        ``point_cloud``, evenly thinned), the fit (offset mG, matrix, fitness mG and its limit, accepted,
+        reason) with its COMPASS_* parameters, the parameters it replaces and the vehicle's own fits
+        (:meth:`vehicle_report`, by compass)."""
         with self._lock:
             points = np.asarray(self._kept).reshape(-1, 3)
+            centred = points - points.mean(axis=0) if points.shape[0] >= MIN_COVERAGE_SAMPLES else np.empty((0, 3))
+            bins = sphere_bins(centred)
             step = max(1, -(-points.shape[0] // self.settings.point_cloud))
             fit = None
             if self._fit is not None:
@@ -148,7 +158,8 @@ class MagSession(CalibrationSession):
                        "params": compass_parameters(self._fit.offset, self._fit.matrix)}
             return {"state": self._state, "samples_seen": self._seen, "samples_kept": len(self._kept),
                     "samples_dropped": self._dropped, "outliers": self._outliers, "coverage": self._coverage,
-                    "target_coverage": self.settings.target_coverage, "points_mgauss": points[::step].tolist(),
+                    "target_coverage": self.settings.target_coverage, "bins": bins.tolist(),
+                    "bin_min_samples": self.settings.fit.min_samples_per_bin, "points_mgauss": points[::step].tolist(),
                     "fit": fit, "previous_params": self.previous, "applied": self.applied,
                     "uploaded": self.uploaded, "vehicle_fits": [v for _, v in sorted(self._vehicle_fits.items())]}
 

@@ -145,9 +145,8 @@ def test_a_mag_upload_with_30_percent_loss_both_ways_completes_or_names_each_fai
         assert wait_until(lambda: library.calibrations()[0]["upload_sets"][0]["state"] != "queued")
     (record,) = library.calibrations(sensor="mag")
     assert [(s["name"], s["state"]) for s in record["upload_sets"]] == [(s.name, s.state) for s in done]
-    ups = [m for m in r.relay.dropped if m.get_type() == "PARAM_SET"]
-    downs = [m for m in r.relay.dropped if m.get_type() == "PARAM_VALUE"]
-    assert ups and downs  # the loss hit both ways
+    downs = [m for m in r.relay.dropped if m.get_srcSystem() == 1]  # the vehicle's; the station's are the others
+    assert downs and len(downs) < len(r.relay.dropped)  # the loss hit both ways (which sets it hit is chance)
 
 
 def test_rest_accel_routes_and_the_history(tmp_path):

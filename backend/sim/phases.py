@@ -120,19 +120,19 @@ def _path_end(start: tuple[float, float], heading: float, length: float, kappa: 
 
 
 def _home_path(s: State, home: tuple[float, float], radius: float, ramp: float) -> Path:
-    """Turn towards the point ``radius`` m left of home (seen along the approach), straight to it, then the
-    clockwise circle about home."""
-    turn, length, kappa, end, aim = 0.0, 0.0, 0.0, (s.north, s.east, s.track), home
-    for _ in range(6):  # the turn moves the vehicle, so the bearing is solved for a few times
+    """Turn onto the line passing ``radius`` m left of home, straight along it, then the clockwise circle about
+    home (its ramp-in centred where the line touches the circle)."""
+    turn, length, kappa, end = 0.0, 2.0 * ramp, 0.0, (s.north, s.east, s.track)
+    straight = 0.0
+    for _ in range(8):  # the turn moves the vehicle, so the heading is solved for a few times
         dn, de = home[0] - end[0], home[1] - end[1]
-        bearing = math.atan2(de, dn)
-        aim = (home[0] + radius * math.sin(bearing), home[1] - radius * math.cos(bearing))  # left of home
-        bearing = math.atan2(aim[1] - end[1], aim[0] - end[0])
-        turn += math.remainder(bearing - end[2], 2.0 * math.pi)
+        distance = max(math.hypot(dn, de), radius)
+        heading = math.atan2(de, dn) - math.asin(radius / distance)  # home to the right by the radius
+        turn += math.remainder(heading - end[2], 2.0 * math.pi)
         length, kappa, _ = _turn_curvature(turn, radius, ramp)
         end = _path_end((s.north, s.east), s.track, length, kappa, ramp)
-    straight = max(math.hypot(aim[0] - end[0], aim[1] - end[1]), 0.0)
-    loiter = _loiter_after(length + straight, radius, ramp)
+        straight = math.sqrt(max(distance**2 - radius**2, 0.0))
+    loiter = _loiter_after(length + max(straight - 0.5 * ramp, 0.0), radius, ramp)
     turn_length = length
 
     def curvature(arc: FloatArray) -> FloatArray:

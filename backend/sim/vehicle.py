@@ -721,7 +721,7 @@ class SimVehicle:
     def step_until(self, t: float) -> None:
         """Process the flight up to sim time ``t`` s as fast as possible (no pacing), answering any
         commands that arrive on the way."""
-        while not self.finished and self._t < t:
+        while not self.finished and self._imu_t[self._index] <= t:  # (a t between two ticks ends the loop)
             self._advance(min(t, self._t + STEP_SPAN))
             self._poll()
 

@@ -54,7 +54,9 @@ from backend.input_check import LiveInputMonitor
 from backend.link.commands import CommandService
 from backend.link.decode import (
     AccelCalPose,
+    AvailableMode,
     CommandAck,
+    CurrentMode,
     Declination,
     Heartbeat,
     MagCalProgress,
@@ -263,6 +265,10 @@ class Ingest:
             self.commands.on_mag_report(self._sysid, record)
         elif isinstance(record, AccelCalPose):
             self.commands.on_accel_pose(record)
+        elif isinstance(record, AvailableMode):
+            self.commands.on_available_mode(record)
+        elif isinstance(record, CurrentMode):
+            self.commands.on_current_mode(record)
 
     def _sample(self, sample: ImuSample | MagSample | GpsSample | BaroSample) -> None:
         if isinstance(sample, MagSample) and self.calibrations is not None:

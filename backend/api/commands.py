@@ -202,10 +202,17 @@ def one(store: StoreDep, command_id: Annotated[int, Path(ge=1)]) -> dict[str, An
 
 
 @router.get("/modes", response_model=schemas.ModeTable)
-def modes(store: StoreDep, sysid: Annotated[int | None, Query(ge=0, le=255)] = None) -> dict[str, Any]:
-    """The flight modes the vehicle offers (by its HEARTBEAT's autopilot and type): ``family`` ("ArduPlane",
-    "ArduCopter", or None: set modes by number), ``modes`` [{"number", "name"}], ``current`` custom_mode."""
+def modes(store: StoreDep, sources: SourcesDep,
+          sysid: Annotated[int | None, Query(ge=0, le=255)] = None) -> dict[str, Any]:
+    """The flight modes the vehicle offers: its own list (AVAILABLE_MODES, ``source`` "vehicle") when it gave
+    one, else its firmware's table by its HEARTBEAT's autopilot and type (``source`` "table"); ``family``
+    ("ArduPlane", "ArduCopter", or None: set modes by number), ``modes`` [{"number", "name", "selectable",
+    "standard_mode"}] (not selectable: shown, not offered), ``current`` custom_mode, ``current_mode`` its
+    CURRENT_MODE (custom_mode, intended_custom_mode, standard_mode) when it sends one."""
     snapshot = store.snapshot(sysid)
     if snapshot is None:
         raise HTTPException(404, "no vehicle yet (or that sysid is unknown): its modes are unknown")
-    return mode_table_body(snapshot["sysid"], snapshot["heartbeat"])
+    service = sources.commands
+    if service is None:
+        return mode_table_body(snapshot["sysid"], snapshot["heartbeat"])
+    return service.mode_table(snapshot["sysid"], snapshot["heartbeat"])

@@ -435,6 +435,16 @@ class Disconnected(Wire):
 class ModeEntry(Wire):
     number: int
     name: str
+    selectable: bool = Field(True, description="false: MAV_MODE_PROPERTY_NOT_USER_SELECTABLE (shown, not offered)")
+    standard_mode: int | None = Field(None, description="MAV_STANDARD_MODE the vehicle announces it as (its own list)")
+
+
+class CurrentModeState(Wire):
+    """A vehicle's CURRENT_MODE."""
+
+    custom_mode: int
+    intended_custom_mode: int
+    standard_mode: int
 
 
 class ModeTable(Wire):
@@ -444,8 +454,11 @@ class ModeTable(Wire):
     autopilot: int | None
     mav_type: int | None
     family: str | None
+    source: Literal["vehicle", "table"] | None = Field(
+        None, description="vehicle: its own AVAILABLE_MODES list; table: its firmware's (ArduPilot, PX4)")
     modes: list[ModeEntry]
     current: int | None
+    current_mode: CurrentModeState | None = None
 
 
 # --- params (backend/api/params.py) --------------------------------------------------------------------

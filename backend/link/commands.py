@@ -98,7 +98,9 @@ from backend.link.decode import (
     ACCELCAL_SUCCESS,
     BOOT_SETTLE_S,
     AccelCalPose,
+    AvailableMode,
     CommandAck,
+    CurrentMode,
     Heartbeat,
     MagCalProgress,
     MagCalReport,
@@ -107,6 +109,7 @@ from backend.link.decode import (
     mode_table,
     still_booting,
 )
+from backend.link.vehicle_modes import VehicleModes
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +127,7 @@ ACCEL_POSES: dict[int, tuple[str, str]] = {  # ACCELCAL_VEHICLE_POS -> (name, Ar
 UNSETTABLE_MODES = frozenset({"INITIALISING", "AVOID_ADSB"})
 """Modes a vehicle enters by itself (booting, ADS-B avoidance): shown, never asked for."""
 
+_NO_MODE_LIST = frozenset({mavlink.MAV_RESULT_UNSUPPORTED, mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_DENIED})
 _RESULT_STATES: Mapping[int, CommandState] = MappingProxyType({
     mavlink.MAV_RESULT_ACCEPTED: "accepted", mavlink.MAV_RESULT_DENIED: "denied",
     mavlink.MAV_RESULT_UNSUPPORTED: "unsupported", mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "temporarily_rejected",
@@ -383,6 +387,7 @@ class CommandService:
         self._commands: list[_Command] = []  # oldest first
         self._heartbeats: dict[int, Heartbeat] = {}  # sysid -> its latest
         self._booted: dict[int, float] = {}  # sysid -> clock s it left INITIALISING (inf: in it now)
+        self.modes = VehicleModes(settings.retry_interval, settings.retries + 1)  # the vehicles' own lists
         link.add_tick_hook(self.tick)
 
     # ------------------------------------------------------------------ reading (any thread)
@@ -405,8 +410,8 @@ class CommandService:
             hb = self._heartbeats.get(target[0])
             if hb is None:
                 raise CommandRefused(f"no HEARTBEAT from vehicle {target[0]} yet: its modes are unknown")
-            names = mode_names(hb.autopilot, hb.mav_type)
-            number = _resolve_mode(mode, settable_modes(names), firmware_family(hb.autopilot, hb.mav_type))
+            names, offered = self._mode_names(hb)
+            number = _resolve_mode(mode, offered, firmware_family(hb.autopilot, hb.mav_type))
             c = self._add("mode", {"mode": names.get(number, str(number)), "custom_mode": number}, target,
                           mavlink.MAV_CMD_DO_SET_MODE,
                           (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(number)),
@@ -416,6 +421,20 @@ class CommandService:
                 c.held_for_boot = True
                 c.text = f"held: the vehicle is booting ({mode_label(hb.custom_mode, names)}); sent once it streams"
             return self._changed(c)
+
+    def _mode_names(self, hb: Heartbeat) -> tuple[dict[int, str], dict[int, str]]:
+        """A vehicle's modes (custom_mode -> name) and those a GCS may ask for: its own list when it gave it
+        (AVAILABLE_MODES; NOT_USER_SELECTABLE ones not offered), else its firmware's table."""
+        own = self.modes.table(hb.sysid)
+        if own is not None:
+            return ({m.custom_mode: m.name for m in own},
+                    {m.custom_mode: m.name for m in own if m.selectable})
+        names = dict(mode_names(hb.autopilot, hb.mav_type))
+        return names, settable_modes(names)
+
+    def mode_table(self, sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dict[str, Any]:
+        """``GET /api/modes`` of vehicle ``sysid`` (:func:`mode_table_body`) with its own list when it gave one."""
+        return mode_table_body(sysid, hb, self.modes.table(sysid), self.modes.current(sysid))
 
     def submit_calibration(self, sensor: Sensor, sysid: int | None = None) -> CommandRecord:
         """Calibrate ``sensor`` ("gyro", "accel", "baro", "mag"; module docstring for the parameters)."""
@@ -535,6 +554,7 @@ class CommandService:
         """Send queued commands, resend unanswered ones, time out the overdue and those of lost vehicles.
         ``now`` is the link's monotonic time; deadlines use ``clock`` (the same clock by default)."""
         now = self.clock()
+        self._ask_modes(now)
         with self._lock:
             open_ = [c for c in self._commands if not c.done]
             if not open_:
@@ -561,6 +581,32 @@ class CommandService:
             if changed:
                 self._publish()
 
+    def _ask_modes(self, now: float) -> None:
+        """Ask the vehicles heard for their own mode lists (:class:`~backend.link.vehicle_modes.VehicleModes`)."""
+        up = set(self.link.health.vehicles)
+        asked = set()
+        for sysid, index in self.modes.due(now):
+            hb = self._heartbeats.get(sysid)
+            if hb is None or sysid not in up:
+                continue
+            try:
+                self.link.send_command_long(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                            float(mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES), float(index),
+                                            target=(sysid, hb.compid))
+            except (ValueError, RuntimeError):  # the link refused to queue it: asked again at the next round
+                pass
+            asked.add(sysid)
+        for sysid in asked:
+            self.modes.asked(sysid, now)
+
+    def on_available_mode(self, mode: AvailableMode) -> None:
+        """An AVAILABLE_MODES entry of vehicle ``mode.sysid``."""
+        self.modes.on_mode(mode)
+
+    def on_current_mode(self, current: CurrentMode) -> None:
+        """A CURRENT_MODE of vehicle ``current.sysid``."""
+        self.modes.on_current(current)
+
     def on_ack(self, ack: CommandAck) -> None:
         """A COMMAND_ACK of vehicle ``ack.sysid`` (ACKs addressed to another GCS are ignored)."""
         if ack.target_system not in (0, self.link.settings.source_system):
@@ -570,6 +616,8 @@ class CommandService:
             c = next((c for c in self._commands if not c.done and c.waiting and c.target[0] == ack.sysid
                       and c.command == ack.command), None)
             if c is None:
+                if ack.command == mavlink.MAV_CMD_REQUEST_MESSAGE and ack.result in _NO_MODE_LIST:
+                    self.modes.refused(ack.sysid)  # the service asks only for AVAILABLE_MODES with it
                 return
             c.result = result_name(ack.result)
             c.updated = time.time()
@@ -590,6 +638,7 @@ class CommandService:
     def on_heartbeat(self, hb: Heartbeat) -> None:
         """A HEARTBEAT of vehicle ``hb.sysid``: its modes, and the confirmation of mode commands."""
         now = self.clock()
+        self.modes.heard(hb.sysid)
         with self._lock:
             self._heartbeats[hb.sysid] = hb
             if hb.initialising:
@@ -891,9 +940,12 @@ def _resolve_mode(mode: str | int, names: Mapping[int, str], family: str | None)
     return number
 
 
-def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dict[str, Any]:
-    """``GET /api/modes``: sysid, family, modes [{"number", "name"}], current (custom_mode or None) of a vehicle
-    whose latest HEARTBEAT is ``hb`` (a record or the store's dict; None: unknown, no modes)."""
+def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None, own: list[AvailableMode] | None = None,
+                    current_mode: CurrentMode | None = None) -> dict[str, Any]:
+    """``GET /api/modes``: sysid, family, modes [{"number", "name", "selectable", "standard_mode"}], current
+    (custom_mode or None) of a vehicle whose latest HEARTBEAT is ``hb`` (a record or the store's dict; None:
+    unknown, no modes); ``source`` "vehicle" when ``own`` (its AVAILABLE_MODES list) names them, "table" when
+    its firmware's table does (None: neither); ``current_mode`` its CURRENT_MODE when it sends one."""
     if isinstance(hb, Mapping):
         autopilot, mav_type, current = hb.get("autopilot"), hb.get("mav_type"), hb.get("custom_mode")
     elif hb is not None:
@@ -901,9 +953,19 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None) -> dic
     else:
         autopilot = mav_type = current = None
     names = mode_names(autopilot, mav_type)
+    if own is not None:
+        modes = [{"number": m.custom_mode, "name": m.name, "selectable": m.selectable,
+                  "standard_mode": m.standard_mode} for m in own]
+    else:
+        modes = [{"number": n, "name": name, "selectable": name not in UNSETTABLE_MODES, "standard_mode": None}
+                 for n, name in names.items()]
+    source = "vehicle" if own is not None else "table" if names else None
+    shown = None if current_mode is None else {
+        "custom_mode": current_mode.custom_mode, "intended_custom_mode": current_mode.intended_custom_mode,
+        "standard_mode": current_mode.standard_mode}
     return {"sysid": sysid, "autopilot": autopilot, "mav_type": mav_type,
-            "family": firmware_family(autopilot, mav_type),
-            "modes": [{"number": n, "name": name} for n, name in names.items()], "current": current}
+            "family": firmware_family(autopilot, mav_type), "source": source,
+            "modes": modes, "current": current, "current_mode": shown}
 
 
 __all__ = ["ACCEL_POSES", "ARM_SHOW_S", "CommandError", "CommandInvalid", "CommandKind", "CommandLink", "CommandRecord",

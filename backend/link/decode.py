@@ -246,6 +246,38 @@ class CommandAck:
 
 
 @dataclass(frozen=True, slots=True)
+class AvailableMode:
+    """One AVAILABLE_MODES entry of vehicle ``sysid``: ``mode_index`` (1..``number_modes``) of its list, the
+    MAV_STANDARD_MODE it stands for (0: none), its custom_mode number, MAV_MODE_PROPERTY flags and name."""
+
+    t: float
+    sysid: int
+    number_modes: int
+    mode_index: int
+    standard_mode: int
+    custom_mode: int
+    properties: int
+    name: str
+
+    @property
+    def selectable(self) -> bool:
+        """A GCS may offer it (not MAV_MODE_PROPERTY_NOT_USER_SELECTABLE)."""
+        return not self.properties & mavlink.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE
+
+
+@dataclass(frozen=True, slots=True)
+class CurrentMode:
+    """A CURRENT_MODE of vehicle ``sysid``: MAV_STANDARD_MODE (0: none), the custom_mode it is in and the
+    one it intends (differs while it cannot enter the asked one; 0: not known)."""
+
+    t: float
+    sysid: int
+    standard_mode: int
+    custom_mode: int
+    intended_custom_mode: int
+
+
+@dataclass(frozen=True, slots=True)
 class MagCalProgress:
     """A MAG_CAL_PROGRESS of the vehicle's compass ``compass_id``: MAG_CAL_STATUS, attempt, completion
     in percent."""
@@ -331,7 +363,7 @@ class VehicleTag:
 
 
 Record = (Sample | OnboardAttitude | OnboardPosition | OnboardLocal | TruthState | Heartbeat | StatusText
-          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport
+          | Parameter | Declination | CommandAck | MagCalProgress | MagCalReport | AvailableMode | CurrentMode
           | AccelCalPose | VehicleTag | Reboot | ModeChange
           | ArmingChange | UtcTime)
 
@@ -713,6 +745,8 @@ class MavlinkDecoder:
             "VFR_HUD": self._vfr_hud,
             "COMMAND_ACK": self._command_ack,
             "MAG_CAL_PROGRESS": self._mag_cal_progress,
+            "AVAILABLE_MODES": self._available_modes,
+            "CURRENT_MODE": self._current_mode,
             "MAG_CAL_REPORT": self._mag_cal_report,
             "COMMAND_LONG": self._command_long,
             "SYSTEM_TIME": self._system_time,
@@ -947,6 +981,18 @@ class MavlinkDecoder:
             t, sysid, compid, int(msg.command), int(msg.result), int(getattr(msg, "progress", 0)),
             int(getattr(msg, "result_param2", 0)), int(getattr(msg, "target_system", 0)),
             int(getattr(msg, "target_component", 0))), ordered=False)
+
+    def _available_modes(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        sysid = self.vehicle[0] if self.vehicle else msg.get_srcSystem()
+        name = msg.mode_name if isinstance(msg.mode_name, str) else bytes(msg.mode_name).decode("utf-8", "replace")
+        self._gate.admit(out, "modes", AvailableMode(t, sysid, int(msg.number_modes), int(msg.mode_index),
+                                                     int(msg.standard_mode), int(msg.custom_mode),
+                                                     int(msg.properties), name.rstrip("\x00")), ordered=False)
+
+    def _current_mode(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
+        sysid = self.vehicle[0] if self.vehicle else msg.get_srcSystem()
+        self._gate.admit(out, "modes", CurrentMode(t, sysid, int(msg.standard_mode), int(msg.custom_mode),
+                                                   int(msg.intended_custom_mode)), ordered=False)
 
     def _mag_cal_progress(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         self._gate.admit(out, "mag_cal", MagCalProgress(t, int(msg.compass_id), int(msg.cal_status), int(msg.attempt),
@@ -1388,7 +1434,8 @@ def ulog_firmware(ulog: Any) -> str:
 __all__ = ["ACCELCAL_FAILED", "ACCELCAL_SUCCESS", "AccelCalPose",
            "AUTOPILOT_ARDUPILOT", "AUTOPILOT_INVALID", "AUTOPILOT_PX4", "ArmingChange", "CommandAck",
            "DataflashDecoder", "DataflashDecoderSettings", "Declination", "GCS_CLOCK", "Heartbeat", "IMU_PREFERENCE",
-           "MagCalProgress", "MagCalReport", "MavlinkDecoder", "MavlinkDecoderSettings", "MavlinkRouter", "ModeChange",
+           "MagCalProgress", "MagCalReport", "AvailableMode", "CurrentMode", "MavlinkDecoder", "MavlinkDecoderSettings",
+           "MavlinkRouter", "ModeChange",
            "OnboardAttitude", "OnboardLocal", "OnboardPosition", "PX4_NAVIGATION_STATES", "Parameter", "Reboot",
            "Record", "StatusText", "TruthState", "UlogDecoder", "UtcTime", "VehicleTag", "firmware_family",
            "gps_week_to_unix", "imu_instance", "is_initialising", "is_unix_time", "mavlink", "mode_name", "mode_table",

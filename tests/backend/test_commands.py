@@ -30,6 +30,7 @@ from backend.link.commands import (
     CommandRefused,
     CommandService,
     CommandSettings,
+    NotOffered,
     mode_names,
 )
 from backend.link.decode import CommandAck, Heartbeat, MagCalProgress
@@ -295,8 +296,11 @@ def test_unknown_mode_is_invalid(static):
             r.service.submit_mode("HOVER")
         with pytest.raises(CommandInvalid, match="not a ArduPlane mode"):
             r.service.submit_mode(9)
-        failed = r.wait(r.service.submit_mode("FBWA"))  # an ArduPlane mode this simulator does not fly
-    assert failed.state == "failed" and "no such mode" in failed.text
+        assert wait_until(lambda: r.service.modes.table(1) is not None)  # its own list (AVAILABLE_MODES) came
+        with pytest.raises(NotOffered, match="unknown mode 'FBWA'.*one of MANUAL.*AUTOLAND"):
+            r.service.submit_mode("FBWA")  # an ArduPlane mode its own list does not offer: refused before sending
+        with pytest.raises(NotOffered, match="mode number 5 is not"):
+            r.service.submit_mode(5)
 
 
 def test_lost_command_long_is_resent_and_executed_once(static):
@@ -385,7 +389,7 @@ def test_rest_commands_token_confirmation_results_and_frames(static):
         assert wait_until(lambda: c.get("/api/modes").status_code == 200
                           and c.get("/api/modes").json()["current"] is not None)
         modes = c.get("/api/modes").json()
-        assert modes["family"] == "ArduPlane" and {"number": 12, "name": "LOITER"} in modes["modes"]
+        assert modes["family"] == "ArduPlane" and (12, "LOITER") in [(m["number"], m["name"]) for m in modes["modes"]]
         assert modes["current"] == MODE_NUMBERS["MANUAL"]
 
         no_token = c.post("/api/commands", json={"kind": "mode", "mode": "LOITER", "confirm": True})

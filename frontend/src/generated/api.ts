@@ -186,8 +186,11 @@ export interface paths {
         };
         /**
          * Modes
-         * @description The flight modes the vehicle offers (by its HEARTBEAT's autopilot and type): ``family`` ("ArduPlane",
-         *     "ArduCopter", or None: set modes by number), ``modes`` [{"number", "name"}], ``current`` custom_mode.
+         * @description The flight modes the vehicle offers: its own list (AVAILABLE_MODES, ``source`` "vehicle") when it gave
+         *     one, else its firmware's table by its HEARTBEAT's autopilot and type (``source`` "table"); ``family``
+         *     ("ArduPlane", "ArduCopter", or None: set modes by number), ``modes`` [{"number", "name", "selectable",
+         *     "standard_mode"}] (not selectable: shown, not offered), ``current`` custom_mode, ``current_mode`` its
+         *     CURRENT_MODE (custom_mode, intended_custom_mode, standard_mode) when it sends one.
          */
         get: operations["modes_api_modes_get"];
         put?: never;
@@ -1209,6 +1212,18 @@ export interface components {
              */
             confirm: true;
         };
+        /**
+         * CurrentModeState
+         * @description A vehicle's CURRENT_MODE.
+         */
+        CurrentModeState: {
+            /** Custom Mode */
+            custom_mode: number;
+            /** Intended Custom Mode */
+            intended_custom_mode: number;
+            /** Standard Mode */
+            standard_mode: number;
+        };
         /** Declination */
         Declination: {
             /**
@@ -1838,6 +1853,17 @@ export interface components {
             number: number;
             /** Name */
             name: string;
+            /**
+             * Selectable
+             * @description false: MAV_MODE_PROPERTY_NOT_USER_SELECTABLE (shown, not offered)
+             * @default true
+             */
+            selectable?: boolean;
+            /**
+             * Standard Mode
+             * @description MAV_STANDARD_MODE the vehicle announces it as (its own list)
+             */
+            standard_mode?: number | null;
         };
         /**
          * ModeRequest
@@ -1879,10 +1905,16 @@ export interface components {
             mav_type: number | null;
             /** Family */
             family: string | null;
+            /**
+             * Source
+             * @description vehicle: its own AVAILABLE_MODES list; table: its firmware's (ArduPilot, PX4)
+             */
+            source?: ("vehicle" | "table") | null;
             /** Modes */
             modes: components["schemas"]["ModeEntry"][];
             /** Current */
             current: number | null;
+            current_mode?: components["schemas"]["CurrentModeState"] | null;
         };
         /**
          * Onboard

@@ -47,6 +47,8 @@ class SimState(BaseModel):
     armed: bool
     flying: bool = Field(description="moving through the air")
     at_rest: bool = Field(description="not moving at all")
+    position_ned: list[float] = Field(description="true position now, NED m about the origin (home)")
+    heading_deg: float = Field(description="true heading now, deg from north, clockwise")
     activity: str = Field(description="what the flight follows: 'script' (the circuit's), a mode, 'turn mag', ...")
     turning: Motion | None = Field(description="the calibration motion it is turning through, asked or under way")
     motions: list[Motion] = Field(description="the motions POST /api/sim/turn takes")
@@ -74,7 +76,9 @@ SimDep = Annotated[Any, Depends(get_sim)]  # a SimVehicle (its module loads only
 
 def _state(vehicle: SimVehicle) -> dict[str, Any]:
     turning = vehicle.turning
-    return {"scenario": vehicle.flight.scenario, "sim_time": vehicle.sim_time, "mode": vehicle.mode,
+    north, east, down, heading = vehicle.truth_pose
+    return {"position_ned": [north, east, down], "heading_deg": heading, "scenario": vehicle.flight.scenario,
+            "sim_time": vehicle.sim_time, "mode": vehicle.mode,
             "armed": vehicle.armed, "flying": vehicle.flying, "at_rest": vehicle.at_rest,
             "activity": vehicle.activity, "turning": turning, "motions": list(MOTIONS),
             "can_turn": not (vehicle.armed or vehicle.flying) and turning is None,

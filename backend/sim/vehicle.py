@@ -79,8 +79,8 @@ AUTOLAND     26     straight ahead: descent, touchdown, ground roll, rest; disar
 =========== ====== =================================================================================
 
 The circuit scenario starts in AUTO, the others in MANUAL. On the ground (not flying) a mode change is
-bookkeeping, except that it stops the circuit script's coming launch (the vehicle stays where it is), and
-TAKEOFF takes off once armed. AUTO without a mission (every scenario but circuit) falls back to RTL at
+bookkeeping: the circuit script's hand launch still comes, and once in the air the vehicle flies the mode
+set; TAKEOFF takes off once armed. AUTO without a mission (every scenario but circuit) falls back to RTL at
 once with "Mission complete, changing mode to RTL", as ArduPlane SITL does. The circuit script arms
 itself when its throttle first rises ("Throttle armed") and disarms 2 s after the throttle is cut on the
 ground, unless the GCS already did; it no longer acts once the vehicle has left it.
@@ -621,6 +621,14 @@ class SimVehicle:
         return bool(self.flight.truth.still[max(self._index - 1, 0)])
 
     @property
+    def truth_pose(self) -> tuple[float, float, float, float]:
+        """True sensor position now, NED m about the origin, and heading, deg from north clockwise."""
+        i = max(self._index - 1, 0)
+        truth = self.flight.truth
+        n, e, d = (float(x) for x in truth.pos_ned[i])
+        return n, e, d, float(np.degrees(truth.euler[i, 2])) % 360.0
+
+    @property
     def turning(self) -> str | None:
         """The calibration motion being turned through ("mag", "accel"), asked or under way, else None."""
         for kind, arg in self._requests:
@@ -735,6 +743,8 @@ class SimVehicle:
             self._t = t = float(self._imu_t[i])
             if self._on_script:
                 self._script(i, t)
+                if self.custom_mode != MODE_NUMBERS["AUTO"] and self._splice is None and self.flying:
+                    self._fly_mode()  # launched by hand in another mode: it flies that one
             elif self.armed and self.custom_mode == MODE_NUMBERS["AUTOLAND"]:
                 self._land_tick(i, t)
             if self._job is not None:
@@ -791,15 +801,14 @@ class SimVehicle:
     # ------------------------------------------------------------------ flying the modes
     def _fly_mode(self) -> None:
         """The mode just set: leave the script and fly its phase (:data:`MODE_PHASES`) from the current state.
-        On the ground a mode only stops the script's launch; TAKEOFF takes off once armed."""
+        On the ground a mode is bookkeeping (the script's hand launch flies it once in the air); TAKEOFF takes
+        off once armed."""
         name = MODES[self.custom_mode]
         if name == "AUTO" and self._on_script:
             return
-        if not self.flying and not self._on_script and not (name == "TAKEOFF" and self.armed):
+        if not self.flying and not (name == "TAKEOFF" and self.armed):
             return
         phase = MODE_PHASES[name]
-        if not self.flying and not (name == "TAKEOFF" and self.armed):
-            phase = "REST"
         self._on_script = False
         flight_params, flapping = flight_settings(self.flight.options)
         seed = np.random.SeedSequence([self.flight.seed, 0x600D, self._index])
@@ -807,7 +816,7 @@ class SimVehicle:
         def make(motion: Motion, i: int) -> Motion:
             return phase_motion(phase, motion, i, flight_params, flapping, np.random.default_rng(seed))
 
-        self._request_splice(name if phase != "REST" else f"{name} (at rest)", make, BLEND_S, at_rest=False)
+        self._request_splice(name, make, BLEND_S, at_rest=False)
 
     def _start_turn(self, kind: str) -> None:
         """A turn asked by :meth:`turn`, checked again in the loop."""

@@ -39,6 +39,8 @@ function span(className: string, text: string): HTMLSpanElement {
   return Object.assign(document.createElement("span"), { className, textContent: text });
 }
 
+const MODES_RECHECK_MS = 2000; // a firmware table's names are asked again this often (the vehicle's own may come)
+
 export class CommandsPanel {
   private readonly controls = byId<HTMLFieldSetElement>("commands-controls");
   private readonly modeSelect = byId<HTMLSelectElement>("mode-select");
@@ -50,6 +52,9 @@ export class CommandsPanel {
   private readonly error = byId("command-error");
   private sysid: number | null = null;
   private modesFor = ""; // the vehicle (sysid/autopilot/type) whose modes the select shows
+  private modeSource: string | null = null; // where the names come from: "vehicle" (its own list), "table"
+  private modesLoadedAt = 0; // ms: a table's names are asked again until the vehicle's own list is there
+  private modeNames = new Map<number, string>();
   private logShown = "";
 
   /** ``token``: the API token to send (the link form's field). */
@@ -89,10 +94,13 @@ export class CommandsPanel {
     const label = this.sysid == null ? "Set mode" : `Set mode of vehicle ${this.sysid}`;
     if (this.modeSet.textContent !== label) this.modeSet.textContent = label;
     const key = hb && this.sysid != null ? `${this.sysid}/${hb.autopilot}/${hb.mav_type}` : "";
-    if (live && key && key !== this.modesFor) {
+    const stale = this.modeSource !== "vehicle" && Date.now() - this.modesLoadedAt > MODES_RECHECK_MS;
+    if (live && key && (key !== this.modesFor || stale)) {
       this.modesFor = key;
+      this.modesLoadedAt = Date.now();
       void this.loadModes(this.sysid as number, hb?.custom_mode ?? null);
     }
+    this.renderModeState(hb?.custom_mode ?? null);
     const records = frame?.commands ?? [];
     this.renderMagProgress(records);
     this.renderLog(records);
@@ -102,7 +110,10 @@ export class CommandsPanel {
     try {
       const table = await fetchModes(sysid);
       const options = table.modes.map((m) =>
-        Object.assign(document.createElement("option"), { value: m.name, textContent: `${m.name} (${m.number})` }));
+        Object.assign(document.createElement("option"), {
+          value: m.name, disabled: m.selectable === false,
+          textContent: `${m.name} (${m.number})${m.selectable === false ? " - not selectable" : ""}`,
+        }));
       if (options.length === 0) {
         options.push(Object.assign(document.createElement("option"), { value: "", textContent: "no mode names for this vehicle" }));
       }
@@ -110,11 +121,24 @@ export class CommandsPanel {
       const now = table.modes.find((m) => m.number === (current ?? table.current));
       if (now) this.modeSelect.value = now.name;
       this.modeSelect.dataset.family = table.family ?? "";
+      this.modeSelect.dataset.source = table.source ?? "";
+      this.modeSource = table.source ?? null;
+      this.modeNames = new Map(table.modes.map((m) => [m.number, m.name]));
       this.modeSet.disabled = table.modes.length === 0;
     } catch (e) {
       this.modesFor = ""; // try again with the next frame
       this.show(problemText(e), "error");
     }
+  }
+
+  /** "LOITER now; names from the vehicle" (or "from the ArduPlane table"). */
+  private renderModeState(current: number | null): void {
+    const name = current == null ? "-" : this.modeNames.get(current) ?? `mode ${current}`;
+    const from = this.modeSource === "vehicle" ? "names from the vehicle"
+      : this.modeSource === "table" ? `names from the ${this.modeSelect.dataset.family || "firmware"} table` : "no names";
+    const text = `${name} now; ${from}`;
+    const el = byId("mode-source");
+    if (el.textContent !== text) el.textContent = text;
   }
 
   private calibrate(sensor: Sensor): void {

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from backend.link.commands import mode_table_body
+from backend.link.commands import CommandSettings, mode_table_body
 from backend.link.decode import AvailableMode, Heartbeat
 from backend.link.spec import mavlink
 from backend.link.vehicle_modes import VehicleModes
@@ -28,8 +28,10 @@ def test_the_station_learns_the_vehicles_own_modes_and_sets_one_by_its_name():
 
 
 def test_through_thirty_percent_loss_both_ways_the_list_completes_and_a_mode_change_goes_through():
-    with rig(simulate("static", seed=0, duration=200.0), drop_up=random_loss(0.3, 1), drop_down=random_loss(0.3, 2),
-             first_only=False, lost_after=10.0) as r:
+    # each try gets through both ways with p = 0.7 * 0.7: ten resends leave a failure chance of 0.51^11 = 6e-4
+    patient = CommandSettings(retry_interval=1.0, retries=10)
+    with rig(simulate("static", seed=0, duration=200.0), commands=patient, drop_up=random_loss(0.3, 1),
+             drop_down=random_loss(0.3, 2), first_only=False, lost_after=10.0) as r:
         assert wait_until(lambda: r.service.modes.table(1) is not None, 60.0), "the list never completed"
         names = [m.name for m in r.service.modes.table(1)]
         done = r.wait(r.service.submit_mode("LOITER"), timeout=60.0)

@@ -1,11 +1,14 @@
 """The Commands panel in real headless Chromium against ``wingbeat demo``: set a flight mode behind its
 confirmation (naming the vehicle) and see the log say accepted (and the vehicle panel show it), a mode the
-vehicle refuses shown as failed with the reason, and a calibration behind its confirmation dialog
+vehicle's own list (AVAILABLE_MODES) names, the simulator flying it, and a calibration behind its confirmation dialog
 (dismissed: nothing sent; accepted: refused by the station, since the demo vehicle flies armed)."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from tests.browser.conftest import DemoServer
+from tests.waiting import wait_until
 
 LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard
 RESULT_TIMEOUT_MS = 60_000  # a command's final state (a deadline, not a timing assertion; a loaded machine)
@@ -50,10 +53,27 @@ def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page
     assert mode_dialogs[0].startswith("Set vehicle 1 to LOITER?"), mode_dialogs
     assert page.text_content("#command-target") == "to vehicle 1"
 
-    page.select_option("#mode-select", "FBWA")  # ArduPlane's, but not one this simulator flies
-    page.click("#mode-set")
-    page.wait_for_function(log_entry("mode FBWA", ["failed"]), timeout=RESULT_TIMEOUT_MS)
-    assert "no such mode" in page.locator("#command-log li", has_text="mode FBWA").first.text_content()
+    # the names come from the vehicle's own list (AVAILABLE_MODES), which has no FBWA (ArduPlane's, not flown here)
+    page.wait_for_function("document.querySelector('#mode-select').dataset.source === 'vehicle'",
+                           timeout=RESULT_TIMEOUT_MS)
+    names = page.eval_on_selector_all("#mode-select option", "os => os.map(o => o.value)")
+    assert "AUTOLAND" in names and "FBWA" not in names, names
+    page.wait_for_function("document.querySelector('#mode-source').textContent"
+                           " === 'LOITER now; names from the vehicle'", timeout=RESULT_TIMEOUT_MS)
+    # and the simulator flies it: once in the air it leaves the circuit's script for a loiter circle
+    sim = "fetch('/api/sim').then(r => r.json())"
+    assert wait_until(lambda: page.evaluate(sim)["activity"] == "LOITER", RESULT_TIMEOUT_MS / 1000.0), \
+        page.evaluate(sim)
+    track: list[tuple[float, float, float]] = []  # (north m, east m, heading deg) as the dashboard's server says
+
+    def circled() -> bool:
+        state = page.evaluate(sim)
+        track.append((*state["position_ned"][:2], state["heading_deg"]))
+        turned = np.degrees(np.abs(np.diff(np.unwrap(np.radians([h for _, _, h in track]))).sum()))
+        span = np.ptp(np.array([(n, e) for n, e, _ in track]), axis=0) if len(track) > 1 else np.zeros(2)
+        return bool(turned >= 360.0 and span.max() < 2.0 * 25.0 + 15.0)  # a full turn inside a loiter's circle
+
+    assert wait_until(circled, RESULT_TIMEOUT_MS / 1000.0), track[-5:]  # the circuit's full turn spans 158 m
 
     # the demo's vehicle waits on the ground, disarmed, for its first seconds: the refusal below needs it flying
     page.wait_for_function("document.querySelector('#armed').textContent === 'ARMED'", timeout=RESULT_TIMEOUT_MS)

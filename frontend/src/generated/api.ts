@@ -2737,6 +2737,16 @@ export interface components {
              */
             at_rest: boolean;
             /**
+             * Position Ned
+             * @description true position now, NED m about the origin (home)
+             */
+            position_ned: number[];
+            /**
+             * Heading Deg
+             * @description true heading now, deg from north, clockwise
+             */
+            heading_deg: number;
+            /**
              * Activity
              * @description what the flight follows: 'script' (the circuit's), a mode, 'turn mag', ...
              */

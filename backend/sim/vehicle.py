@@ -635,7 +635,10 @@ class SimVehicle:
             if kind == "turn":
                 return arg
         label = self._splice.label if self._splice is not None else self.activity
-        return label.removeprefix("turn ") if label.startswith("turn ") and not self._turn_done() else None
+        following = self._follow_dialogue and self._accel_cal is not None
+        if label.startswith("turn ") and (following or not self._turn_done()):
+            return label.split()[1]  # "turn accel pose 3": accel
+        return None
 
     def _turn_done(self) -> bool:
         """The turn the flight is in has ended (the motion is still from here to the end)."""
@@ -1294,7 +1297,9 @@ class SimVehicle:
                                             0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         if dialogue.done:
             self._accel_cal = None
-            self._follow_dialogue = False
+            if self._follow_dialogue:
+                self._follow_dialogue = False
+                self._turn_to_pose(1)  # set down level again
 
     # ------------------------------------------------------------------ compass calibration
     def _start_mag_cal(self, requester: _Requester, p: tuple) -> int:

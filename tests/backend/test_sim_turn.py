@@ -9,7 +9,9 @@ from fastapi.testclient import TestClient
 
 from backend.api import sim
 from backend.config import Settings
+from backend.link.spec import bound_port, mavlink, open_link
 from backend.sim import simulate
+from backend.sim.accel_dialogue import POSITIONS as ACCEL_POSITIONS
 from backend.sim.vehicle import TURNS, SimVehicle, TurnRefused
 from estimators.calibration import sphere_coverage
 from tests.backend.test_commands import rig
@@ -83,3 +85,48 @@ def test_a_compass_calibration_succeeds_while_the_simulator_turns_itself():
         r.service.accept_mag_cal()
         done = r.wait(record)
     assert done.state == "accepted" and done.report["compasses"]["0"]["status"] == "SUCCESS", done
+
+
+def test_the_accel_turn_follows_the_vehicles_own_six_position_dialogue():
+    """While the 6-position calibration runs, "accel" turns the vehicle into each pose it asks (the GCS answers
+    once it rests there); its true specific force is then gravity on the asked axis; set down level at the end."""
+    gcs = open_link("udpin:127.0.0.1:0", 255, 190)
+
+    def drain() -> list:
+        out = []
+        while (m := gcs.recv_match(blocking=False)) is not None:
+            out.append(m)
+        return out
+
+    seen: dict[int, np.ndarray] = {}
+    try:
+        with SimVehicle(simulate("static", seed=0, duration=150.0), f"udpout:127.0.0.1:{bound_port(gcs)}") as v:
+            v.step_until(2.0)
+            drain()
+            gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 0, 1, 0, 0)
+            v.step_until(2.5)
+            v.turn("accel")
+            asked, t = None, 2.5
+            while "accel" not in v.calibrations:
+                assert t < 120.0, f"the dialogue did not end (asked {asked}, answered {sorted(seen)})"
+                t += 0.1
+                v.step_until(t)
+                for m in drain():
+                    if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS \
+                            and m.param1 <= 6:
+                        asked = int(m.param1)
+                if (asked is not None and asked not in seen and v.activity == f"turn accel pose {asked}"
+                        and v.at_rest and v.sim_time > v.splices[-1].t + 4.5):  # turned (<= 180 deg at 45 deg/s)
+                    # and at rest in the asked pose: the operator answers
+                    assert v.turning == "accel"  # for as long as the dialogue runs
+                    i = int(np.searchsorted(v.flight.truth.t, v.sim_time))
+                    seen[asked] = v.flight.truth.specific_force[i]
+                    gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_ACCELCAL_VEHICLE_POS, 0, asked, 0, 0, 0, 0, 0, 0)
+            v.step_until(t + 10.0)
+            level = v.flight.truth.specific_force[int(np.searchsorted(v.flight.truth.t, v.sim_time))]
+    finally:
+        gcs.close()
+    assert sorted(seen) == [1, 2, 3, 4, 5, 6]
+    for position, force in seen.items():
+        np.testing.assert_allclose(force, ACCEL_POSITIONS[position][1], atol=0.05)
+    np.testing.assert_allclose(level, ACCEL_POSITIONS[1][1], atol=0.05)

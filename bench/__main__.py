@@ -6,7 +6,7 @@ import importlib
 import sys
 
 BENCHMARKS = ("attitude", "pipeline", "ingest", "logread", "library", "sitl")  # run by default
-ON_REQUEST = ("soak",)  # run only when named (minutes long: ``make soak``)
+ON_REQUEST = ("soak", "splice")  # run only when named (soak: minutes long, ``make soak``; splice: real time)
 
 
 def main(names: list[str]) -> int:

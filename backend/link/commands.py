@@ -428,7 +428,7 @@ class CommandService:
         own = self.modes.table(hb.sysid)
         if own is not None:
             return ({m.custom_mode: m.name for m in own},
-                    {m.custom_mode: m.name for m in own if m.selectable})
+                    {m.custom_mode: m.name for m in own if _selectable(m)})
         names = dict(mode_names(hb.autopilot, hb.mav_type))
         return names, settable_modes(names)
 
@@ -587,8 +587,8 @@ class CommandService:
         asked = set()
         for sysid, index in self.modes.due(now):
             hb = self._heartbeats.get(sysid)
-            if hb is None or sysid not in up:
-                continue
+            if hb is None or sysid not in up or self._booting(hb, now):
+                continue  # ArduPlane refuses it while INITIALISING: asked once it has booted
             try:
                 self.link.send_command_long(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                             float(mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES), float(index),
@@ -940,6 +940,12 @@ def _resolve_mode(mode: str | int, names: Mapping[int, str], family: str | None)
     return number
 
 
+def _selectable(mode: AvailableMode) -> bool:
+    """A GCS may offer it: not NOT_USER_SELECTABLE, nor one of :data:`UNSETTABLE_MODES` (ArduPlane 4.7 lists
+    INITIALISING and AVOID_ADSB with properties 0)."""
+    return mode.selectable and mode.name not in UNSETTABLE_MODES
+
+
 def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None, own: list[AvailableMode] | None = None,
                     current_mode: CurrentMode | None = None) -> dict[str, Any]:
     """``GET /api/modes``: sysid, family, modes [{"number", "name", "selectable", "standard_mode"}], current
@@ -954,7 +960,7 @@ def mode_table_body(sysid: int, hb: Heartbeat | Mapping[str, Any] | None, own: l
         autopilot = mav_type = current = None
     names = mode_names(autopilot, mav_type)
     if own is not None:
-        modes = [{"number": m.custom_mode, "name": m.name, "selectable": m.selectable,
+        modes = [{"number": m.custom_mode, "name": m.name, "selectable": _selectable(m),
                   "standard_mode": m.standard_mode} for m in own]
     else:
         modes = [{"number": n, "name": name, "selectable": name not in UNSETTABLE_MODES, "standard_mode": None}

@@ -6,8 +6,8 @@ for them and the table once whole.
     modes.on_mode(record); modes.on_current(record); modes.table(sysid) -> [AvailableMode] or None
 
 A vehicle is asked after its first HEARTBEAT (once booted) for every mode (param2 0), again every
-``retry_interval`` s while nothing came; once some came, each missing ``mode_index`` is asked for by itself (a lossy link loses some of
-the list). ``max_asks`` rounds at most; a refusing ACK (UNSUPPORTED, FAILED, DENIED) stops the asking: the
+``retry_interval`` s while nothing came; once some came, each missing ``mode_index`` is asked for by itself
+(a lossy link loses some of the list). ``max_asks`` rounds at most; a refusing ACK (UNSUPPORTED, FAILED, DENIED) stops the asking: the
 vehicle has no list, and the station names its modes from the ArduPilot / PX4 tables.
 """
 

@@ -7,8 +7,9 @@ for them and the table once whole.
 
 A vehicle is asked after its first HEARTBEAT (once booted) for every mode (param2 0), again every
 ``retry_interval`` s while nothing came; once some came, each missing ``mode_index`` is asked for by itself
-(a lossy link loses some of the list). ``max_asks`` rounds at most; a refusing ACK (UNSUPPORTED, FAILED, DENIED) stops the asking: the
-vehicle has no list, and the station names its modes from the ArduPilot / PX4 tables.
+(a lossy link loses some of the list). ``max_asks`` rounds at most; a refusing ACK (UNSUPPORTED, FAILED,
+DENIED) stops the asking: the vehicle has no list, and the station names its modes from the ArduPilot / PX4
+tables.
 """
 
 from __future__ import annotations

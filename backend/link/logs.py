@@ -58,7 +58,9 @@ from backend.link.decode import (
     AUTOPILOT_PX4,
     GCS_CLOCK,
     ArmingChange,
+    AvailableMode,
     CommandAck,
+    CurrentMode,
     DataflashDecoder,
     Declination,
     Heartbeat,
@@ -282,8 +284,10 @@ class _Assembler:
             Parameter: self._parameter, Declination: self._declination, StatusText: self.status.append,
             Heartbeat: self.heartbeats.append,  # modes and arming (the vehicle's identity comes from the decoder)
             Reboot: lambda r: None,  # the decoder keeps one time base across it; the batch pipeline re-anchors
-            # answers to a GCS's commands (a tlog keeps them): not part of the flight's data
+            # answers to a GCS's commands and requests (a tlog keeps them): not part of the flight's data (its
+            # modes are the HEARTBEATs')
             CommandAck: lambda r: None, MagCalProgress: lambda r: None, MagCalReport: lambda r: None,
+            AvailableMode: lambda r: None, CurrentMode: lambda r: None,
             ModeChange: self.modes.append, ArmingChange: self.arming.append, UtcTime: self.utc.append,
         }
 

@@ -64,13 +64,21 @@ def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page
     sim = "fetch('/api/sim').then(r => r.json())"
     assert wait_until(lambda: page.evaluate(sim)["activity"] == "LOITER", RESULT_TIMEOUT_MS / 1000.0), \
         page.evaluate(sim)
-    track: list[tuple[float, float, float]] = []  # (north m, east m, heading deg) as the dashboard's server says
+    # seen as the dashboard sees it: the station's own estimate of the track (GET /api/trajectory, "ours", NED m)
+    # from the moment the simulator flies LOITER
+    cursor = [page.evaluate("fetch('/api/trajectory?limit=1').then(r => r.json())")["total"]]  # rows of every kind
+    track: list[list[float]] = []
 
     def circled() -> bool:
-        state = page.evaluate(sim)
-        track.append((*state["position_ned"][:2], state["heading_deg"]))
-        turned = np.degrees(np.abs(np.diff(np.unwrap(np.radians([h for _, _, h in track]))).sum()))
-        span = np.ptp(np.array([(n, e) for n, e, _ in track]), axis=0) if len(track) > 1 else np.zeros(2)
+        points = page.evaluate(f"fetch('/api/trajectory?cursor={cursor[0]}').then(r => r.json())")
+        cursor[0] = points["next_cursor"]
+        track.extend(p[:2] for p in points["points"]["ours"]["ned"])
+        if len(track) < 3:
+            return False
+        step = np.diff(np.array(track), axis=0)
+        step = step[np.hypot(step[:, 0], step[:, 1]) > 0.5]  # moved: a track direction
+        turned = np.degrees(np.abs(np.diff(np.unwrap(np.arctan2(step[:, 1], step[:, 0]))).sum())) if len(step) else 0.0
+        span = np.ptp(np.array(track), axis=0)
         return bool(turned >= 360.0 and span.max() < 2.0 * 25.0 + 15.0)  # a full turn inside a loiter's circle
 
     assert wait_until(circled, RESULT_TIMEOUT_MS / 1000.0), track[-5:]  # the circuit's full turn spans 158 m

@@ -268,13 +268,14 @@ def _turn_rows(q_start: FloatArray, axis: FloatArray, angles: FloatArray) -> Flo
 
 def choreograph(t: FloatArray, segments: Sequence[Hold | Turn], q0: FloatArray,
                 position: tuple[float, float, float]) -> Motion:
-    """Hand-held motion at a fixed NED ``position`` (m): the segments in order from attitude ``q0``,
-    then still until the end of ``t``. Flapping off, throttle 0."""
+    """Hand-held motion at a fixed NED ``position`` (m): the segments in order from attitude ``q0``, the
+    first starting at ``t[0]`` (a grid from 0 for a scenario, from the splice's sample for a turn the simulated
+    vehicle makes later), then still until the end of ``t``. Flapping off, throttle 0."""
     n = t.size
     q = np.empty((n, 4))
     omega = np.zeros((n, 3))
     current = quat.normalize(np.asarray(q0, dtype=np.float64))
-    start = 0.0
+    start = float(t[0]) if n else 0.0
     for segment in segments:
         inside = (t >= start) & (t < start + segment.duration)
         if isinstance(segment, Turn):

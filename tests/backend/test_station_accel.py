@@ -211,3 +211,20 @@ def test_rest_accel_routes_and_the_history(tmp_path):
         assert c.get("/api/calibration/history?flight_id=99").status_code == 404
     (closed, _) = FlightLibrary(tmp_path / "data").calibrations()
     assert closed["sensor"] == "mag" and closed["state"] == "closed" and closed["ended"]  # ended with the link
+
+
+def test_the_station_collects_the_six_faces_while_the_simulator_turns_itself():
+    """The wizard's "Turn the simulated vehicle for me" for the accelerometer: a vehicle at rest on the table is
+    asked to turn ("accel"); the station's session, fed over UDP, finds the six faces and fits them."""
+    static = simulate("static", seed=1, duration=900.0)
+    with rig(static, start_at=0.0, speed=5.0) as r:
+        calibrations = StationCalibrations(r.params, apply=r.ingest.apply_calibration)
+        r.ingest.calibrations = calibrations
+        read_list(r)
+        _, session = calibrations.start("accel", who=WHO)
+        r.vehicle.turn("accel")
+        assert wait_until(lambda: session.snapshot()["state"] == "fitted", timeout=240.0), session.snapshot()
+        snapshot = session.snapshot()
+        assert snapshot["faces"] == ["LEVEL", "LEFT", "RIGHT", "NOSEDOWN", "NOSEUP", "BACK"], snapshot["faces"]
+        assert snapshot["fit"]["accepted"] and snapshot["fit"]["parameters"] == 6, snapshot["fit"]
+        assert np.abs(np.array(snapshot["fit"]["offset_mps2"]) - static.truth.accel_offset).max() < 0.02

@@ -11,7 +11,7 @@ restorable, every calibration kept in the calibration history (the flight librar
     calibrations.apply("mag")                            # or: the fit used by the station's estimators only
     calibrations.start("accel", parameters=9)            # the accelerometer: INS_ACC*, likewise
 
-(``start_mag``, ``upload_accel`` ... are the same calls with the sensor named.) A session needs the vehicle's
+A session needs the vehicle's
 parameters of that sensor in force (the parameter list read, or at least its COMPASS_* / INS_ACC* known): the
 vehicle reports its field and force corrected by them, and the fit must be of the raw sensor. Starting again
 replaces a vehicle's session of that sensor.
@@ -30,7 +30,6 @@ import logging
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
-from functools import partialmethod
 from typing import Any, Literal, Protocol
 
 from backend.calibration.accel_session import AccelSession, AccelSessionSettings
@@ -231,19 +230,6 @@ class StationCalibrations:
                 by_vehicle.clear()
         for session in sessions:
             self._update(session, ended=utc_now(), state="closed")
-
-    start_mag = partialmethod(start, "mag")
-    mag = partialmethod(session, "mag")
-    cancel_mag = partialmethod(cancel, "mag")
-    upload_mag = partialmethod(upload, "mag")
-    apply_mag = partialmethod(apply, "mag")
-    restore_mag = partialmethod(restore, "mag")
-    start_accel = partialmethod(start, "accel")
-    accel = partialmethod(session, "accel")
-    cancel_accel = partialmethod(cancel, "accel")
-    upload_accel = partialmethod(upload, "accel")
-    apply_accel = partialmethod(apply, "accel")
-    restore_accel = partialmethod(restore, "accel")
 
     # ------------------------------------------------------------------ history
     def _record(self, write: Callable[[CalibrationHistory], Any]) -> Any:

@@ -8,12 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
-from backend.app import create_app
 from backend.calibration.ardupilot_params import accel_corrected, accel_names, accel_parameters, compass_names
 from backend.calibration.service import Requester, StationCalibrations
-from backend.config import Settings
 from backend.flights.library import FlightLibrary
 from backend.link.commands import CommandSettings
 from backend.link.params import ParamSettings, float32
@@ -29,11 +26,11 @@ from backend.sim.scenarios import (
     _time_grid,
 )
 from backend.sim.sensors import earth_field_ned
-from backend.sim.vehicle import SimVehicle, VehicleSettings
 from estimators import quaternion as quat
 from estimators.calibration import STANDARD_GRAVITY
-from tests.backend.test_commands import AUTH, TOKEN, free_udp_port, random_loss, rig
+from tests.backend.test_commands import AUTH, random_loss, rig
 from tests.backend.test_params import CALIBRATION as STALE_PARAMS
+from tests.backend.test_station_calibration import still_vehicle_app
 from tests.waiting import wait_until
 
 REST_S = 60.0  # s of simulation held level before the choreography: the parameter list is read meanwhile
@@ -151,21 +148,7 @@ def test_a_mag_upload_with_30_percent_loss_both_ways_completes_or_names_each_fai
 
 def test_rest_accel_routes_and_the_history(tmp_path):
     """The wire (the science is above): a still vehicle at 1x over real UDP through the app."""
-    static = simulate("static", seed=1, duration=300.0)
-    port = free_udp_port()
-    settings = Settings(link=f"udpin:127.0.0.1:{port}", token=TOKEN, ws_rate_hz=20.0, health_interval_s=0.1,
-                        data_dir=tmp_path / "data")
-    with TestClient(create_app(settings), headers={"User-Agent": "pytest-client"}) as c, \
-            SimVehicle(static, f"udpout:127.0.0.1:{port}", VehicleSettings(speed=1.0)) as vehicle:
-        vehicle.start()
-        assert wait_until(lambda: c.get("/api/params").status_code == 200), c.get("/api/params").json()
-        assert c.get("/api/calibration/accel").status_code == 409  # none running
-        assert c.post("/api/calibration/accel").status_code == 401  # a change needs the token
-        early = c.post("/api/calibration/accel", headers=AUTH)
-        assert early.status_code == 409 and "read its parameter list first" in early.json()["detail"], early.json()
-        assert c.post("/api/params/refresh", headers=AUTH).status_code == 202
-        assert wait_until(lambda: c.get("/api/params").json()["status"]["state"] == "complete")
-
+    with still_vehicle_app("accel", tmp_path / "data", {"User-Agent": "pytest-client"}) as (c, vehicle):
         bad = c.post("/api/calibration/accel", json={"parameters": 7}, headers=AUTH)
         assert bad.status_code == 422
         started = c.post("/api/calibration/accel", json={"sysid": 1, "operator": "Ada", "parameters": 9},

@@ -5,6 +5,10 @@ constant norm, and the old values restored."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -54,6 +58,29 @@ def confirmed(r, records) -> dict[str, float]:
     return {x.name: x.stored for x in done}
 
 
+@contextmanager
+def still_vehicle_app(sensor: str, data_dir: Path | None = None,
+                      headers: dict[str, str] | None = None) -> Iterator[tuple[TestClient, SimVehicle]]:
+    """The app on a live link to a still vehicle at 1x over real UDP, its parameter list read - after checking
+    that a ``sensor`` session is refused before it is (none running: 409; no token: 401; parameters unknown:
+    409 saying so)."""
+    static = simulate("static", seed=1, duration=300.0)
+    port = free_udp_port()
+    settings = Settings(link=f"udpin:127.0.0.1:{port}", token=TOKEN, ws_rate_hz=20.0, health_interval_s=0.1,
+                        **({} if data_dir is None else {"data_dir": data_dir}))
+    with TestClient(create_app(settings), headers=headers) as c, \
+            SimVehicle(static, f"udpout:127.0.0.1:{port}", VehicleSettings(speed=1.0)) as vehicle:
+        vehicle.start()
+        assert wait_until(lambda: c.get("/api/params").status_code == 200), c.get("/api/params").json()
+        assert c.get(f"/api/calibration/{sensor}").status_code == 409  # none running
+        assert c.post(f"/api/calibration/{sensor}").status_code == 401  # a change needs the token
+        early = c.post(f"/api/calibration/{sensor}", headers=AUTH)
+        assert early.status_code == 409 and "read its parameter list first" in early.json()["detail"], early.json()
+        assert c.post("/api/params/refresh", headers=AUTH).status_code == 202
+        assert wait_until(lambda: c.get("/api/params").json()["status"]["state"] == "complete")
+        yield c, vehicle
+
+
 def test_fit_upload_and_restore_over_udp(run):
     with rig(run, start_at=0.0, speed=5.0) as r:
         for name, value in STALE.items():
@@ -62,10 +89,10 @@ def test_fit_upload_and_restore_over_udp(run):
                                            apply=r.ingest.apply_calibration)
         r.ingest.calibrations = calibrations
         with pytest.raises(CalibrationRefused, match="read its parameter list first"):
-            calibrations.start_mag()
+            calibrations.start("mag")
         r.params.request_list()
         assert wait_until(lambda: r.params.status().state == "complete", timeout=60.0), r.params.status()
-        sysid, session = calibrations.start_mag()
+        sysid, session = calibrations.start("mag")
         assert sysid == 1 and session.previous == pytest.approx({k: float32(v) for k, v in STALE.items()})
         assert wait_until(lambda: session.snapshot()["state"] == "fitted", timeout=120.0), session.snapshot()
         snap = session.snapshot()
@@ -77,11 +104,11 @@ def test_fit_upload_and_restore_over_udp(run):
         assert fit["fitness_mgauss"] == pytest.approx(NOISE_MGAUSS, rel=0.2)
 
         # applied on the station first: the vehicle's estimator starts again with the fit of its reported field
-        calibrations.apply_mag()
+        calibrations.apply("mag")
         assert session.snapshot()["applied"]
         assert wait_until(lambda: 1 in r.ingest._tracks
                           and r.ingest._tracks[1].pipeline.settings.mag_calibration is not None)
-        uploaded = confirmed(r, calibrations.upload_mag())
+        uploaded = confirmed(r, calibrations.upload("mag"))
         assert not session.snapshot()["applied"] and session.snapshot()["uploaded"]  # the vehicle corrects now
         assert wait_until(lambda: 1 in r.ingest._tracks and r.ingest._tracks[1].pipeline.settings.mag_calibration
                           is None)
@@ -98,29 +125,16 @@ def test_fit_upload_and_restore_over_udp(run):
                                                             ("after", smooth_norm(after)))}
         assert variation["before"] > 0.1 and variation["after"] < 0.01, variation
 
-        restored = confirmed(r, calibrations.restore_mag())
+        restored = confirmed(r, calibrations.restore("mag"))
         assert restored == pytest.approx({k: float32(v) for k, v in STALE.items()})
-        assert calibrations.cancel_mag() == 1
+        assert calibrations.cancel("mag") == 1
         with pytest.raises(CalibrationRefused, match="no magnetometer calibration"):
-            calibrations.mag()
+            calibrations.session("mag")
 
 
 def test_rest_routes_token_confirmation_and_refusals():
     """The wire (the science is above): a still vehicle at 1x over real UDP through the app."""
-    static = simulate("static", seed=1, duration=300.0)
-    port = free_udp_port()
-    settings = Settings(link=f"udpin:127.0.0.1:{port}", token=TOKEN, ws_rate_hz=20.0, health_interval_s=0.1)
-    with TestClient(create_app(settings)) as c, \
-            SimVehicle(static, f"udpout:127.0.0.1:{port}", VehicleSettings(speed=1.0)) as vehicle:
-        vehicle.start()
-        assert wait_until(lambda: c.get("/api/params").status_code == 200), c.get("/api/params").json()
-        assert c.get("/api/calibration/mag").status_code == 409  # none running
-        assert c.post("/api/calibration/mag").status_code == 401  # a change needs the token
-        early = c.post("/api/calibration/mag", headers=AUTH)
-        assert early.status_code == 409 and "read its parameter list first" in early.json()["detail"], early.json()
-        assert c.post("/api/params/refresh", headers=AUTH).status_code == 202
-        assert wait_until(lambda: c.get("/api/params").json()["status"]["state"] == "complete")
-
+    with still_vehicle_app("mag") as (c, vehicle):
         started = c.post("/api/calibration/mag", json={"sysid": 1}, headers=AUTH)
         assert started.status_code == 201, started.json()
         body = started.json()
@@ -161,7 +175,7 @@ def test_the_vehicles_own_compass_fit_beside_the_stations(run):
         r.ingest.calibrations = calibrations
         r.params.request_list()
         assert wait_until(lambda: r.params.status().state == "complete", timeout=60.0), r.params.status()
-        _, session = calibrations.start_mag()
+        _, session = calibrations.start("mag")
         onboard = r.service.submit_calibration("mag")
         assert wait_until(lambda: session.snapshot()["vehicle_fits"] and session.snapshot()["fit"], timeout=180.0), \
             (r.service.get(onboard.id), session.snapshot()["state"])

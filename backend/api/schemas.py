@@ -1000,3 +1000,34 @@ class ReviewSceneState(Wire):
 
 EXTRA_SCHEMAS: tuple[type[BaseModel], ...] = (TelemetryFrame,)
 """Models of answers that are not a route's (the WebSocket's frames): added to the document's schemas."""
+
+
+# --------------------------------------------------------------------------- the simulated vehicle (/api/sim)
+SimMotion = Literal["mag", "accel"]
+
+
+class SimSplice(Wire):
+    """A flight segment that took over: what, at sim time ``t`` s; its generation and the stream's wait, wall s."""
+
+    label: str
+    t: float
+    generation_s: float
+    stall_s: float
+
+
+class SimState(Wire):
+    """The simulated vehicle now."""
+
+    scenario: str = Field(description="the scenario it started from (circuit: the demo's)")
+    sim_time: float = Field(description="s of simulation time streamed")
+    mode: str = Field(description="its flight mode's name")
+    armed: bool
+    flying: bool = Field(description="moving through the air")
+    at_rest: bool = Field(description="not moving at all")
+    position_ned: list[float] = Field(description="true position now, NED m about the origin (home)")
+    heading_deg: float = Field(description="true heading now, deg from north, clockwise")
+    activity: str = Field(description="what the flight follows: 'script' (the circuit's), a mode, 'turn mag', ...")
+    turning: SimMotion | None = Field(description="the calibration motion it is turning through, asked or under way")
+    motions: list[SimMotion] = Field(description="the motions POST /api/sim/turn takes")
+    can_turn: bool = Field(description="a turn would be taken now (disarmed, on the ground, not turning)")
+    splices: list[SimSplice] = Field(description="the segments that took over, oldest first (the last 20)")

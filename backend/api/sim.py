@@ -12,55 +12,28 @@ The vehicle is the one :func:`backend.server.demo` passes to :func:`backend.app.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.deps import TokenDep
 from backend.api.problems import PROBLEM_RESPONSES, Problem
+from backend.api.schemas import SimMotion, SimState
 
 if TYPE_CHECKING:
     from backend.sim.vehicle import SimVehicle
 
 router = APIRouter(prefix="/api/sim", responses=PROBLEM_RESPONSES)
 
-Motion = Literal["mag", "accel"]
-MOTIONS: tuple[Motion, ...] = ("mag", "accel")
-
-
-class SimSplice(BaseModel):
-    """A flight segment that took over: what, at sim time ``t`` s; its generation and the stream's wait, wall s."""
-
-    label: str
-    t: float
-    generation_s: float
-    stall_s: float
-
-
-class SimState(BaseModel):
-    """The simulated vehicle now."""
-
-    scenario: str = Field(description="the scenario it started from (circuit: the demo's)")
-    sim_time: float = Field(description="s of simulation time streamed")
-    mode: str = Field(description="its flight mode's name")
-    armed: bool
-    flying: bool = Field(description="moving through the air")
-    at_rest: bool = Field(description="not moving at all")
-    position_ned: list[float] = Field(description="true position now, NED m about the origin (home)")
-    heading_deg: float = Field(description="true heading now, deg from north, clockwise")
-    activity: str = Field(description="what the flight follows: 'script' (the circuit's), a mode, 'turn mag', ...")
-    turning: Motion | None = Field(description="the calibration motion it is turning through, asked or under way")
-    motions: list[Motion] = Field(description="the motions POST /api/sim/turn takes")
-    can_turn: bool = Field(description="a turn would be taken now (disarmed, on the ground, not turning)")
-    splices: list[SimSplice] = Field(description="the segments that took over, oldest first (the last 20)")
+MOTIONS: tuple[SimMotion, ...] = ("mag", "accel")
 
 
 class TurnRequest(BaseModel):
     """Turn the vehicle through a calibration motion."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
-    motion: Motion = Field(description="mag: the magnetometer tumble; accel: the six accelerometer faces")
+    motion: SimMotion = Field(description="mag: the magnetometer tumble; accel: the six accelerometer faces")
 
 
 def get_sim(request: Request) -> SimVehicle:

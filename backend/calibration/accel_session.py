@@ -141,7 +141,7 @@ class AccelSession(CalibrationSession):
             self._poses = self._find_poses()
             fitting = self._ready() and self._poses.shape[0] > self._fitted_poses
             if fitting:
-                self._run_fit()
+                self._fit_poses()
         if fitting:
             self._fitted()
 
@@ -174,8 +174,12 @@ class AccelSession(CalibrationSession):
         return TILTED if self.settings.parameters == 9 and self._poses.shape[0] < NINE_POSES else None
 
     def _run_fit(self) -> None:
-        """(lock held) The 6-parameter fit of the six face poses, or the 9-parameter fit of every pose."""
+        """(lock held) The poses searched again (the operator's "fit now" comes between two searches), fitted."""
         self._poses = self._find_poses()
+        self._fit_poses()
+
+    def _fit_poses(self) -> None:
+        """(lock held) The 6-parameter fit of the six face poses, or the 9-parameter fit of every pose."""
         if self.settings.parameters == 9:
             means = self._poses
         else:

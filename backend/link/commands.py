@@ -593,8 +593,8 @@ class CommandService:
                 self.link.send_command_long(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                             float(mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES), float(index),
                                             target=(sysid, hb.compid))
-            except (ValueError, RuntimeError):  # the link refused to queue it: asked again at the next round
-                pass
+            except (ValueError, RuntimeError) as exc:  # the link refused to queue it: asked again at the next round
+                log.warning("AVAILABLE_MODES request to vehicle %d not sent: %s", sysid, exc)
             asked.add(sysid)
         for sysid in asked:
             self.modes.asked(sysid, now)

@@ -56,7 +56,9 @@ MAV_CMD_ACCELCAL_VEHICLE_POS (an :class:`~backend.link.decode.AccelCalPose`: the
 with ArduPilot's words, and its deadline waits for the operator); the operator places the vehicle and
 :meth:`CommandService.confirm_accel_pose` answers with the same position (resent until acked; the ACK puts the
 command back ``in_progress`` while the vehicle collects); the vehicle's SUCCESS ends it ``accepted`` (it saved
-INS_ACCOFFS / INS_ACCSCAL), its FAILED ends it ``failed`` with its reasons.
+INS_ACCOFFS / INS_ACCSCAL), its FAILED ends it ``failed`` with its reasons. An ACK lost on the way is no dead end:
+the vehicle asking for a pose (a new one, while the start or an answer waits for its ACK) shows it took that
+message, as its ACK would have.
 
 Compass (MAV_CMD_DO_START_MAG_CAL: all compasses, retry on failure, no autosave): ``in_progress`` with the
 lowest completion % of the compasses in MAG_CAL_PROGRESS (ArduPilot SITL stays at 0 % if the vehicle is not
@@ -513,7 +515,9 @@ class CommandService:
             elif pose.position == ACCELCAL_FAILED:
                 c.pose = None
                 self._finish(c, "failed", "the vehicle's accelerometer calibration failed")
-            elif pose.position in ACCEL_POSES and pose.position not in c.poses_done and c.state != "sent":
+            elif pose.position in ACCEL_POSES and pose.position not in c.poses_done and pose.position != c.pose:
+                if c.state == "sent":  # asked on while our message waits for its ACK: the vehicle took it, the
+                    self._accepted(c, self.clock())  # ACK was lost (it is not resent: it would start again)
                 c.pose, c.state, c.deadline = pose.position, "in_progress", math.inf  # the operator's time
                 c.progress = 100.0 * len(c.poses_done) / len(ACCEL_POSES)
                 c.text = f"place the vehicle {ACCEL_POSES[pose.position][1]}, then confirm"

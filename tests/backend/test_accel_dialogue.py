@@ -60,6 +60,28 @@ def test_the_recorded_arduplane_dialogue_through_the_service():
     assert first_prompt == "Place vehicle level and press any key."
 
 
+def test_the_dialogue_goes_on_when_its_acks_are_lost():
+    """The start's ACK and the answer to LEVEL's are lost (the start is not resent: ArduPilot would begin again):
+    the vehicle asking for LEVEL, then for LEFT, shows that it took each - the dialogue goes on, nothing is resent."""
+    clock = [0.0]
+    link = FakeLink((1, 1))
+    service = CommandService(link, CommandSettings(), clock=lambda: clock[0])
+    record = service.submit_calibration("accel6")
+    link.tick(0.0)
+    clock[0] = 1.0
+    service.on_accel_pose(AccelCalPose(1.0, 1, 1))  # LEVEL asked, no ACK of the start seen
+    asked = service.get(record.id)
+    assert asked.state == "in_progress" and asked.pose["asked"] == 1 and asked.pose["done"] == [], asked
+    service.confirm_accel_pose(1)
+    clock[0] = 2.0
+    service.on_accel_pose(AccelCalPose(2.0, 1, 1))  # a repeat of LEVEL while the answer waits: still waiting
+    assert service.get(record.id).state == "sent" and service.get(record.id).pose["asked"] == 1
+    service.on_accel_pose(AccelCalPose(3.0, 1, 2))  # LEFT asked: LEVEL was taken, its ACK lost
+    left = service.get(record.id)
+    assert left.state == "in_progress" and left.pose["asked"] == 2 and left.pose["done"] == [1], left
+    assert [c for c, _ in (x[:2] for x in link.sent)] == [PREFLIGHT, POSE]  # each sent once
+
+
 def test_the_six_positions_against_the_simulator_over_udp():
     static = simulate("static", seed=4, duration=600.0)
     with rig(static, start_at=5.0, speed=2.0) as r:

@@ -1,12 +1,12 @@
-"""The calibration wizard in real headless Chromium against ``wingbeat serve`` and the simulated vehicle flying its
-calibration run over real UDP on 127.0.0.1: read the parameters, start the compass calibration (the vehicle's own,
-DO_START_MAG_CAL, shown beside it), see the coverage grow in the wizard and the 3D scene's point cloud and filled
-bins grow with it (GET /api/calibration/mag/scene: what the live viser scene draws; and the real /viser/ page, in a
-page of its own, drawing them: its canvas' pixels), the fit accepted with its verdict and fitness, applied to the
-station's estimators, then Accept and upload behind its confirmation and see every COMPASS_* set confirmed by the
-vehicle, which now holds the fit's values; restore the previous ones (confirmed, read back); cancel, and the scene's
-calibration is gone. Then the vehicle's 6-position accelerometer dialogue driven
-from the wizard, and the "Turn the simulated vehicle for me" button against ``wingbeat demo``."""
+"""The calibration wizard in real headless Chromium against ``wingbeat serve`` and a simulated vehicle over real UDP on
+127.0.0.1, resting on its table until turned: read the parameters, start the compass calibration (the vehicle's own,
+DO_START_MAG_CAL, shown beside it), turn the vehicle through the tumble, see the coverage grow in the wizard and the
+3D scene's point cloud and filled bins grow with it (GET /api/calibration/mag/scene: what the live viser scene
+draws; and the real /viser/ page, in a page of its own, drawing them: its canvas' pixels), the fit accepted with its
+verdict and fitness, applied to the station's estimators, then Accept and upload behind its confirmation and see
+every COMPASS_* set confirmed by the vehicle, which now holds the fit's values; restore the previous ones
+(confirmed, read back); cancel, and the scene's calibration is gone. Then the vehicle's 6-position accelerometer
+dialogue driven from the wizard, and the "Turn the simulated vehicle for me" button against ``wingbeat demo``."""
 
 from __future__ import annotations
 
@@ -18,28 +18,32 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from backend.sim import simulate
 from backend.sim.vehicle import SimVehicle, VehicleSettings
 from tests.browser.conftest import ARTIFACTS, DemoServer, ServeServer, free_tcp_port, free_udp_port
 from tests.browser.test_commands_ui import LIVE_TIMEOUT_MS, RESULT_TIMEOUT_MS
 from tests.browser.test_dashboard import element_picture, pixels
+from tests.browser.test_params_ui import wait_for_parameter_list
 from tests.waiting import wait_until
 
-SPEED = 2.0  # sim s per wall s: the parameters are read and the session started before the tumble (62 s sim)
-FIT_TIMEOUT_MS = 240_000  # the tumble (62-120 s sim) at SPEED on a loaded machine: a deadline, not a timing
+SPEED = 2.0  # sim s per wall s
+RIG_S = 1500.0  # s of sim time the vehicle rests on its table, turned by itself when a test asks: every test of
+# the module runs within it (750 s wall) however loaded the machine, and nothing happens before a test asks
+FIT_TIMEOUT_MS = 240_000  # the tumble (96 s sim) at SPEED on a loaded machine: a deadline, not a timing
 SCENE_TIMEOUT_S = 90.0  # viser's page loaded and drawn by SwiftShader on a loaded machine
 MIN_PIXELS = 300  # the cloud (about 700 points of 6 cm, 3 m about the vehicle) and the bins cover thousands
 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory) -> Iterator[tuple[ServeServer, SimVehicle]]:
-    """``wingbeat serve`` listening on a UDP port, and the calibration run's vehicle sending to it once it serves
-    (held still after the ~120 s choreography, so the link stays up for the upload)."""
+    """``wingbeat serve`` listening on a UDP port, and a vehicle resting on its table (the calibration run's sensors:
+    seed 3's hard and soft iron) sending to it once it serves; a test turns it (SimVehicle.turn) when it needs to."""
     udp = free_udp_port()
     server = ServeServer(free_tcp_port(), tmp_path_factory.mktemp("logs"),
                          {"WINGBEAT_DATA_DIR": str(tmp_path_factory.mktemp("data"))}, link=f"udpin:127.0.0.1:{udp}")
-    flight = simulate("calibration", seed=3, duration=600.0)
+    flight = simulate("static", seed=3, duration=RIG_S)
     server.start()
     try:
         with SimVehicle(flight, f"udpout:127.0.0.1:{udp}", VehicleSettings(speed=SPEED)) as vehicle:
@@ -121,14 +125,14 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page, browser) -> None:
     page.wait_for_function("document.querySelector('#calib-error').textContent.includes('read its parameter list')",
                            timeout=RESULT_TIMEOUT_MS)
     page.click("#params-refresh")
-    page.wait_for_function("document.querySelector('#params-progress').dataset.state === 'complete'",
-                           timeout=RESULT_TIMEOUT_MS)
+    wait_for_parameter_list(page)
 
     page.check("#calib-mag-onboard")
     page.click("#calib-mag-start")
     page.wait_for_function("document.querySelector('#calibration-panel').dataset.state === 'collecting'",
                            timeout=RESULT_TIMEOUT_MS)
     assert any("compass calibration of vehicle 1 itself" in d for d in dialogs), dialogs
+    vehicle.turn("mag")  # the operator turns the vehicle through the tumble once the session collects
 
     # the coverage grows in the wizard and the scene's cloud and bins grow with it, until the fit
     coverage: list[float] = []
@@ -193,7 +197,9 @@ def test_the_compass_wizard_to_accept_and_upload(rig, page, browser) -> None:
                            " && document.querySelector('#calib-mag-sets').dataset.done !== undefined",
                            timeout=RESULT_TIMEOUT_MS)
     assert dialogs[-1].startswith("Restore the compass parameters vehicle 1 had"), dialogs[-1]
-    assert page.get_attribute("#calib-mag-sets", "data-done") == "confirmed"
+    states = page.eval_on_selector_all("#calib-mag-sets li",
+                                       "lis => lis.map(li => [li.dataset.name, li.dataset.state, li.textContent])")
+    assert page.get_attribute("#calib-mag-sets", "data-done") == "confirmed", states
     previous = json.loads(js(page, "fetch('/api/calibration/mag?sysid=1').then(r => r.text())"))["previous_params"]
     for name, value in previous.items():
         assert vehicle.params.values[name] == pytest.approx(value, rel=1e-6, abs=1e-6), name
@@ -224,9 +230,14 @@ def test_the_vehicles_six_position_accelerometer_dialogue(rig, page) -> None:
     page.click("#calib-accel-start")
     asked: list[str] = []
     for position in range(1, 7):  # ArduPilot asks LEVEL, LEFT, RIGHT, NOSEDOWN, NOSEUP, BACK in turn
-        page.wait_for_function(f"document.querySelector('#calib-accel-asked').dataset.position === '{position}'"
-                               " && !document.querySelector('#calib-accel-confirm').disabled",
-                               timeout=RESULT_TIMEOUT_MS)
+        try:
+            page.wait_for_function(f"document.querySelector('#calib-accel-asked').dataset.position === '{position}'"
+                                   " && !document.querySelector('#calib-accel-confirm').disabled",
+                                   timeout=RESULT_TIMEOUT_MS)
+        except PlaywrightTimeout:
+            shown = {k: page.text_content(k) for k in ("#calib-accel-asked", "#calib-accel-result", "#calib-error")}
+            raise AssertionError(f"position {position} never asked: the wizard shows {shown}; the vehicle executed "
+                                 f"{[(r.t, r.command, r.result) for r in vehicle.executed]}") from None
         assert page.get_attribute("#calib-accel-picture svg", "data-position") == str(position)
         assert page.get_attribute(f"#calib-accel-poses li[data-position='{position}']", "data-state") == "asked"
         asked.append(page.text_content("#calib-accel-asked"))

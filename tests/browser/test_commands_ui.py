@@ -6,6 +6,7 @@ vehicle's own list (AVAILABLE_MODES) names, the simulator flying it, and a calib
 from __future__ import annotations
 
 import numpy as np
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from tests.browser.conftest import DemoServer
 from tests.waiting import wait_until
@@ -14,10 +15,16 @@ LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard
 RESULT_TIMEOUT_MS = 60_000  # a command's final state (a deadline, not a timing assertion; a loaded machine)
 
 
-def log_entry(what: str, states: list[str]) -> str:
-    """A JS predicate: some #command-log entry names ``what`` and is in one of ``states``."""
-    return (f"[...document.querySelectorAll('#command-log li')].some(li => li.textContent.includes({what!r})"
-            f" && {states!r}.includes(li.dataset.state))")
+def wait_for_log_entry(page, what: str, states: list[str]) -> None:
+    """Wait until some #command-log entry names ``what`` and is in one of ``states``; else fail showing the log."""
+    try:
+        page.wait_for_function(f"[...document.querySelectorAll('#command-log li')].some(li => li.textContent"
+                               f".includes({what!r}) && {states!r}.includes(li.dataset.state))",
+                               timeout=RESULT_TIMEOUT_MS)
+    except PlaywrightTimeout:
+        log = page.eval_on_selector_all("#command-log li", "lis => lis.map(li => [li.dataset.state, li.textContent])")
+        raise AssertionError(f"no command-log entry {what!r} in {states} within {RESULT_TIMEOUT_MS} ms: {log}") \
+            from None
 
 
 def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page) -> None:
@@ -45,8 +52,8 @@ def test_set_mode_and_calibrate_from_the_dashboard(demo_server: DemoServer, page
 
     page.select_option("#mode-select", "LOITER")
     page.click("#mode-set")
-    page.wait_for_function(log_entry("mode LOITER", ["accepted"]), timeout=RESULT_TIMEOUT_MS)
-    page.wait_for_function(log_entry("HEARTBEAT shows LOITER (12)", ["accepted"]), timeout=RESULT_TIMEOUT_MS)
+    wait_for_log_entry(page, "mode LOITER", ["accepted"])
+    wait_for_log_entry(page, "HEARTBEAT shows LOITER (12)", ["accepted"])
     page.wait_for_function("document.querySelector('#mode').textContent.startsWith('LOITER')",
                            timeout=RESULT_TIMEOUT_MS)
     assert "sent" in page.text_content("#command-error")

@@ -14,6 +14,7 @@ from PIL import Image
 from tests.browser.conftest import ARTIFACTS, DemoServer
 
 LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard and aligned
+SCREENSHOT_TIMEOUT_MS = 120_000  # a frame of a live 3D scene by SwiftShader on a loaded machine (a deadline)
 SCENE_RENDER_TIMEOUT_S = 60.0  # SwiftShader WebGL needs a few s to draw viser's first frame (more when loaded)
 
 
@@ -28,7 +29,7 @@ def element_picture(page, element, path) -> bytes:
     to 0.75"), a live panel changes every frame."""
     box = element.bounding_box()
     assert box is not None and box["width"] > 0 and box["height"] > 0, f"the element has no area: {box}"
-    return page.screenshot(path=str(path), clip=box)
+    return page.screenshot(path=str(path), clip=box, timeout=SCREENSHOT_TIMEOUT_MS)
 
 
 def test_dashboard_goes_live(demo_server: DemoServer, page) -> None:
@@ -60,7 +61,7 @@ def test_dashboard_goes_live(demo_server: DemoServer, page) -> None:
     assert page.locator("#plot-attitude canvas").count() >= 1
 
     ARTIFACTS.mkdir(exist_ok=True)
-    png = page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
+    png = page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True, timeout=SCREENSHOT_TIMEOUT_MS)
     img = pixels(png)
     assert img.std() > 10.0, "the dashboard screenshot is blank"
     assert len(np.unique(img.reshape(-1, 3)[::97], axis=0)) > 20, "the dashboard screenshot has almost no colours"

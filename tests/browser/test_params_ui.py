@@ -6,8 +6,21 @@ time, and dismissing that second question sends nothing."""
 
 from __future__ import annotations
 
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
 from tests.browser.conftest import DemoServer
-from tests.browser.test_commands_ui import LIVE_TIMEOUT_MS, RESULT_TIMEOUT_MS, log_entry
+from tests.browser.test_commands_ui import LIVE_TIMEOUT_MS, RESULT_TIMEOUT_MS, wait_for_log_entry
+
+
+def wait_for_parameter_list(page) -> str:
+    """Wait until the Parameters panel's list is complete and return its progress text; else fail showing it."""
+    try:
+        page.wait_for_function("document.querySelector('#params-progress').dataset.state === 'complete'",
+                               timeout=RESULT_TIMEOUT_MS)
+    except PlaywrightTimeout:
+        raise AssertionError(f"the parameter list did not complete within {RESULT_TIMEOUT_MS} ms: "
+                             f"{page.text_content('#params-progress')!r}") from None
+    return page.text_content("#params-progress")
 
 
 def set_in_dialog(page, name: str, value: str) -> str:
@@ -41,9 +54,7 @@ def test_read_search_and_set_parameters_then_arm(demo_server: DemoServer, page) 
     page.goto(demo_server.dashboard_url)
     page.wait_for_function("!document.querySelector('#params-controls').disabled", timeout=LIVE_TIMEOUT_MS)
     page.click("#params-refresh")
-    page.wait_for_function("document.querySelector('#params-progress').dataset.state === 'complete'",
-                           timeout=RESULT_TIMEOUT_MS)
-    progress = page.text_content("#params-progress")
+    progress = wait_for_parameter_list(page)
     assert progress.startswith("complete: ") and progress.split(": ")[1].split(" / ")[0] == \
         progress.split(" / ")[1].split(" ")[0], progress  # received == total
 
@@ -61,7 +72,7 @@ def test_read_search_and_set_parameters_then_arm(demo_server: DemoServer, page) 
     assert not dialogs  # the dialog's own Set button was the confirmation
 
     page.click("#arm")
-    page.wait_for_function(log_entry("HEARTBEAT shows it armed", ["accepted"]), timeout=RESULT_TIMEOUT_MS)
+    wait_for_log_entry(page, "HEARTBEAT shows it armed", ["accepted"])
     assert dialogs == ["Arm vehicle 1?\n\nThe motors may start."], dialogs
     page.check("#arm-force")
     page.click("#disarm")  # confirmed once, the FORCE question dismissed: nothing is sent

@@ -27,7 +27,12 @@ def element_picture(page, element, path) -> bytes:
     clipped to its box, not ``Locator.screenshot``, which waits for the element to be "stable" - and viser
     keeps resizing its canvas while it lowers its pixel ratio on a slow machine ("[Performance] Setting DPR
     to 0.75"), a live panel changes every frame."""
-    box = element.bounding_box()
+    deadline = time.monotonic() + SCREENSHOT_TIMEOUT_MS / 1000.0
+    while True:  # until laid out (a canvas has no area before its first resize), or the deadline
+        box = element.bounding_box(timeout=SCREENSHOT_TIMEOUT_MS)  # a busy page answers late on a loaded machine
+        if (box is not None and box["width"] > 0 and box["height"] > 0) or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
     assert box is not None and box["width"] > 0 and box["height"] > 0, f"the element has no area: {box}"
     return page.screenshot(path=str(path), clip=box, timeout=SCREENSHOT_TIMEOUT_MS)
 

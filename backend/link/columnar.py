@@ -23,12 +23,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
+from backend.link import tlog_columns
 from backend.link.decode import (
+    _IMU_WITH_INSTANCE,
     EKF_SOURCES,
     G_PER_MILLI_G,
     HIGHRES_MAG_UPDATED,
     IMU_PREFERENCE,
+    MAX_BOOT_S,
     NULL_ISLAND_DEGE7,
     DataflashDecoder,
     DataflashDecoderSettings,
@@ -43,6 +47,7 @@ from backend.link.record_views import iter_views, view_class
 from estimators import quaternion
 
 Columns = Callable[[str], np.ndarray]  # message type -> its structured array (rows with an ``_index`` field)
+PROGRESS_EVERY = 4096  # messages between progress calls where messages are decoded one by one
 
 
 @dataclass(slots=True)
@@ -72,6 +77,15 @@ def _select(columns: Columns, mtype: str, rows: np.ndarray) -> np.ndarray:
     return all_rows[np.searchsorted(all_rows["_index"], rows)]
 
 
+def _field(columns: Columns, mtype: str, rows: np.ndarray, name: str) -> np.ndarray:
+    """Field ``name`` of the rows of ``columns(mtype)`` whose ``_index`` is in ``rows`` (ascending): one
+    field picked, not whole records (:func:`_select`)."""
+    all_rows = columns(mtype)
+    if rows.size == all_rows.size:
+        return all_rows[name]
+    return all_rows[name][np.searchsorted(all_rows["_index"], rows)]
+
+
 def _xyz(cols: np.ndarray, names: tuple[str, str, str], scale: float = 1.0) -> np.ndarray:
     """(N, 3) float64 of three fields times ``scale`` (decode.py's ``_vec``, in bulk)."""
     return np.column_stack([cols[n].astype(np.float64) * scale for n in names]).reshape(-1, 3)
@@ -90,6 +104,39 @@ def _euler_q(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray
     q = quaternion.from_euler(roll, pitch, yaw).reshape(-1, 4)
     q[~_finite_rows(roll, pitch, yaw)] = np.nan
     return q
+
+
+@njit(cache=True)
+def _boot_clock(boot: np.ndarray, wall: np.ndarray, backstep: float, state: np.ndarray, t: np.ndarray,
+                offset: np.ndarray, now: np.ndarray, reboot: np.ndarray) -> None:
+    """``decode._BootClock.observe`` over a run of one vehicle's messages in arrival order.
+
+    boot: s, each message's boot-clock reading (NaN: it carries none); wall: s, its receive time; state:
+    the clock's (offset, boot, now, receive time of now), read and left updated (the clock has read one
+    message). Fills per message: ``t`` (its time on the monotonic base: the clock's ``now`` for a message
+    without a reading), the ``offset`` and ``now`` after it, and ``reboot`` (the clock's ``now`` before a
+    reboot detected at that message, else NaN)."""
+    off, last_boot, latest, latest_wall = state[0], state[1], state[2], state[3]
+    for i in range(boot.shape[0]):
+        b = boot[i]
+        reboot[i] = np.nan
+        if np.isnan(b):
+            t[i] = latest
+        else:
+            if b < last_boot - backstep:
+                gap = wall[i] - latest_wall
+                step = 1e-3 if 1e-3 > gap else gap  # (Python's max(gap, 1e-3), NaN included)
+                off = latest + step - b
+                reboot[i] = latest
+                last_boot = b
+            elif b > last_boot:
+                last_boot = b
+            ti = b + off
+            if ti > latest:
+                latest, latest_wall = ti, wall[i]
+            t[i] = ti
+        offset[i], now[i] = off, latest
+    state[0], state[1], state[2], state[3] = off, last_boot, latest, latest_wall
 
 
 class _BlockBuilder:
@@ -127,7 +174,7 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
         super().__init__(settings or MavlinkDecoderSettings())
         self._gathered_types = frozenset(self.GATHERED)
         self.gathered: dict[str, _Gathered] = {}
-        self._imu_types: list[str] = []  # the type of each gathered IMU message
+        self._imu_types: list[int] | np.ndarray = []  # the type of each gathered IMU message (IMU_PREFERENCE index)
         for name in self.GATHERED:
             self._handlers[name] = self._gather_imu if name in IMU_PREFERENCE else self._gather
 
@@ -160,11 +207,125 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
         g.rows.append(msg._index)
         g.times.append(t)
 
+    def read(self, frames: tlog_columns.TlogColumns, fields_of: Callable[[str], tuple[str, ...]],
+             progress: Callable[[float], None]) -> list[Record]:
+        """The records of a whole framed .tlog, gathering the high-rate types for :meth:`blocks`.
+
+        Messages are decoded one by one (views carrying ``fields_of(type)``) until the vehicle and its clock
+        are known; the rest in bulk, with the same outcome as decoding each: BAD_DATA and other sources
+        counted, the boot clock run over the vehicle's messages (:func:`_boot_clock`, a ``Reboot`` record
+        where it went back), the IMU source chosen (per message only when another IMU type than the chosen
+        one arrives), the gathered types' rows and times taken as they are, and only the per-message types'
+        messages made into views for their handlers (with the clock as it stood at each). A decoder reads
+        one log: after the bulk part its IMU chooser has not seen the messages taken in bulk.
+        ``progress`` gets the fraction of the messages done."""
+        out: list[Record] = []
+        n = int(frames.kind.size)
+        start = n
+        for i, msg in enumerate(tlog_columns.iter_messages(frames, fields_of)):
+            out.extend(self.decode(msg))
+            if i % PROGRESS_EVERY == 0:
+                progress(i / max(n, 1))
+            if self._ready:
+                start = i + 1
+                break
+        if start < n:
+            self._read_in_bulk(frames, fields_of, start, out, progress)
+        progress(1.0)
+        return out
+
+    def _read_in_bulk(self, frames: tlog_columns.TlogColumns, fields_of: Callable[[str], tuple[str, ...]],
+                      start: int, out: list[Record], progress: Callable[[float], None]) -> None:
+        """Messages ``start``.. of ``frames`` once the decoder is ready (:meth:`read`), records into ``out``;
+        ``progress``: the fraction of the file's messages done, at each message decoded one by one."""
+        kind, sysid = frames.kind[start:], frames.sysid[start:]
+        bad = kind == tlog_columns.KIND_BAD
+        if bad.any():
+            self.rejected["link:bad_data"] += int(bad.sum())
+        mine = ~bad & (sysid == self.vehicle[0]) & (frames.compid[start:] == self.vehicle[1])
+        ids, counts = np.unique(sysid[~bad & ~mine], return_counts=True)
+        for ident, count in zip(ids.tolist(), counts.tolist(), strict=True):
+            self.ignored[ident] += count
+        rows = start + np.flatnonzero(mine)  # the vehicle's messages (frame rows)
+        known = frames.kind[rows] == tlog_columns.KIND_MESSAGE
+        msgid = frames.msgid[rows]
+        boot = np.full(rows.size, np.nan)  # s, each message's clock reading (_clock_reading's rule)
+        at: dict[str, np.ndarray] = {}  # type -> its messages' positions in ``rows``
+        layouts = tlog_columns.dialect()
+        for ident in np.unique(msgid[known]).tolist():
+            mtype = layouts[ident].name
+            at[mtype] = np.flatnonzero(known & (msgid == ident))
+            names = frames.columns(mtype).dtype.names
+            if "time_boot_ms" in names:
+                boot[at[mtype]] = _field(frames.columns, mtype, rows[at[mtype]], "time_boot_ms") * 1e-3
+            elif mtype in ("RAW_IMU", "HIGHRES_IMU"):
+                s = _field(frames.columns, mtype, rows[at[mtype]], "time_usec") * 1e-6
+                boot[at[mtype]] = np.where((s > 0.0) & (s < MAX_BOOT_S), s, np.nan)
+        clock = self._clock  # (set by the message that made the decoder ready: it holds a reading and a time)
+        state = np.array([clock.offset, clock.boot, clock.now, clock._wall], dtype=np.float64)
+        t, offset, now, reboot = (np.empty(rows.size) for _ in range(4))
+        _boot_clock(boot, frames.timestamp[rows], clock.backstep, state, t, offset, now, reboot)
+        reboots = np.flatnonzero(~np.isnan(reboot))
+        clock.reboots.extend(reboot[reboots].tolist())
+        self._gather_imu_in_bulk(frames, rows, at, t)
+        for mtype in self._gathered_types.intersection(at).difference(IMU_PREFERENCE):
+            g = self.gathered.setdefault(mtype, _Gathered())
+            g.rows = np.concatenate([np.asarray(g.rows, dtype=np.int64), rows[at[mtype]]])
+            g.times = np.concatenate([np.asarray(g.times, dtype=np.float64), t[at[mtype]]])
+        # the per-message types: views for their handlers, in order, each after the Reboot records before it
+        per_message = self.per_message_types().intersection(at)
+        parts = {m: (_select(frames.columns, m, rows[at[m]]), tlog_columns.message_view_class(m, fields_of(m)))
+                 for m in per_message}
+        positions = np.sort(np.concatenate([at[m] for m in per_message])) if parts else np.empty(0, np.int64)
+        pending = reboots.tolist()[::-1]  # (a stack: the next reboot last)
+        total = max(int(frames.kind.size), 1)
+        for msg, p in zip(iter_views(total, parts), positions.tolist(), strict=True):
+            progress(int(rows[p]) / total)
+            while pending and pending[-1] <= p:
+                out.append(Reboot(float(t[pending.pop()]), self.vehicle[0]))
+            clock.offset, clock.now = float(offset[p]), float(now[p])
+            mtype = msg.get_type()
+            self._handlers[mtype](msg, mtype, out, float(t[p]))
+        out.extend(Reboot(float(t[r]), self.vehicle[0]) for r in reversed(pending))
+        clock.offset, clock.boot, clock.now, clock._wall = state.tolist()
+
+    def _gather_imu_in_bulk(self, frames: tlog_columns.TlogColumns, rows: np.ndarray, at: dict[str, np.ndarray],
+                            t: np.ndarray) -> None:
+        """``_gather_imu`` over the vehicle's IMU messages of :meth:`_read_in_bulk` (``rows``, positions ``at``
+        by type, times ``t``): the first IMU's (instance 0) messages, the source chosen in arrival order."""
+        types = [m for m in IMU_PREFERENCE if m in at]
+        if not types:
+            return
+        first = []
+        for mtype in types:
+            if mtype in _IMU_WITH_INSTANCE:
+                first.append(at[mtype][_field(frames.columns, mtype, rows[at[mtype]], "id") == 0])
+            else:
+                first.append(at[mtype])
+        pos = np.concatenate(first)
+        code = np.concatenate([np.full(p.size, k, dtype=np.int64) for k, p in enumerate(first)])
+        order = np.argsort(pos, kind="stable")
+        pos, code = pos[order], code[order]
+        if self._imu_chooser is not None and any(m != self.imu_source and self._imu_allowed(m) for m in types):
+            # another IMU type arrives: the choice, message by message
+            take = np.array([self._takes_imu(types[c], x) for c, x in zip(code.tolist(), t[pos].tolist(),
+                                                                           strict=True)], dtype=bool)
+        else:  # only the chosen type (or a fixed source): no choice to make
+            take = np.asarray(types)[code] == self.imu_source
+            if take.any() and not self._imu_allowed(self.imu_source):
+                self.rejected["imu:raw_imu_unscaled"] += int(take.sum())
+                take[:] = False
+        g = self.gathered.setdefault("imu", _Gathered())
+        g.rows = np.concatenate([np.asarray(g.rows, dtype=np.int64), rows[pos[take]]])
+        g.times = np.concatenate([np.asarray(g.times, dtype=np.float64), t[pos[take]]])
+        codes = np.array([IMU_PREFERENCE.index(m) for m in types], dtype=np.int64)[code[take]]
+        self._imu_types = np.concatenate([np.asarray(self._imu_types, dtype=np.int64), codes])
+
     def _gather_imu(self, msg: Any, mtype: str, out: list[Record], t: float) -> None:
         """The source choice of ``MavlinkDecoder._imu`` (it must happen in order), then gather."""
         if not self._is_imu_stream(msg, mtype, t):
             return
-        self._imu_types.append(mtype)
+        self._imu_types.append(IMU_PREFERENCE.index(mtype))
         self._gather(msg, "imu", out, t)
 
     def blocks(self, columns: Columns) -> dict[str, Block]:
@@ -173,7 +334,7 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
         for mtype, g in self.gathered.items():
             rows, t = np.asarray(g.rows, dtype=np.int64), np.asarray(g.times, dtype=np.float64)
             if mtype == "imu":
-                self._bulk_imu(out, columns, np.asarray(self._imu_types), rows, t)
+                self._bulk_imu(out, columns, np.asarray(self._imu_types, dtype=np.int64), rows, t)
                 continue
             getattr(self, "_bulk_" + mtype.lower())(out, mtype, _select(columns, mtype, rows), t)
         return out
@@ -183,8 +344,8 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
         n = t.size
         gyro, accel, mag = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
         has_mag = np.ones(n, dtype=bool)
-        for mtype in np.unique(types).tolist():
-            mine = types == mtype
+        for code in np.unique(types).tolist():
+            mtype, mine = IMU_PREFERENCE[code], types == code
             c = _select(columns, mtype, rows[mine])
             if mtype == "HIGHRES_IMU":
                 gyro[mine], accel[mine] = _xyz(c, ("xgyro", "ygyro", "zgyro")), _xyz(c, ("xacc", "yacc", "zacc"))
@@ -195,7 +356,7 @@ class ColumnarMavlinkDecoder(MavlinkDecoder, _BlockBuilder):
                 gyro[mine] = _xyz(c, ("xgyro", "ygyro", "zgyro"), 1e-3)
                 accel[mine] = _xyz(c, ("xacc", "yacc", "zacc"), G_PER_MILLI_G)
                 mag[mine] = _xyz(c, ("xmag", "ymag", "zmag"), 1e-3)
-        source = str(types[0])
+        source = IMU_PREFERENCE[int(types[0])]
         moving = (accel != 0.0).any(axis=1)
         self._reject("imu", "zero", int((~moving).sum()))
         self._admit(out, "imu", source, t[moving], {"gyro": gyro[moving], "accel": accel[moving]})
@@ -293,7 +454,7 @@ class ColumnarDataflashDecoder(DataflashDecoder, _BlockBuilder):
             if first_ekf is not None and self.ekf_source is None and msg._index > first_ekf[0]:
                 self.ekf_source = first_ekf[1]
             out.extend(self.decode(msg))
-            if i % 4096 == 0:
+            if i % PROGRESS_EVERY == 0:
                 progress(msg._index / total)
         if first_ekf is not None and self.ekf_source is None:
             self.ekf_source = first_ekf[1]

@@ -69,6 +69,7 @@ GCS's clock: a live link's now, a .tlog's recorded arrival).
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from collections import Counter, deque
@@ -486,10 +487,16 @@ def is_initialising(autopilot: int | None, mav_type: int | None, custom_mode: in
 
 
 # --------------------------------------------------------------------------- shared helpers
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    """The field names of a record class (``dataclasses.fields`` once per class: it is slow per record)."""
+    return tuple(f.name for f in fields(cls))
+
+
 def is_finite_record(record: Record) -> bool:
     """True when every number (scalar or array field) of the record is finite."""
-    for f in fields(record):
-        v = getattr(record, f.name)
+    for name in _field_names(type(record)):
+        v = getattr(record, name)
         if isinstance(v, float):
             if not math.isfinite(v):
                 return False
@@ -845,8 +852,11 @@ class MavlinkDecoder:
     def _is_imu_stream(self, msg: Any, mtype: str, t: float) -> bool:
         """Whether this IMU message (in arrival order) is a sample of the vehicle's IMU stream: its first IMU,
         the source chosen so far (the choice is updated here), and scaled (RAW_IMU only on ArduPilot)."""
-        if imu_instance(msg, mtype) != 0:
-            return False
+        return imu_instance(msg, mtype) == 0 and self._takes_imu(mtype, t)
+
+    def _takes_imu(self, mtype: str, t: float) -> bool:
+        """Whether a message of the vehicle's first IMU (instance 0) of type ``mtype`` at ``t`` s, in arrival
+        order, is a sample of its IMU stream (the source choice is updated here)."""
         if self._imu_chooser is not None and self._imu_allowed(mtype):
             self._imu_chooser.observe(mtype, t)
             if mtype != self.imu_source:

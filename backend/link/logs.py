@@ -52,7 +52,7 @@ import numpy as np
 from pymavlink import DFReader, mavutil
 
 from backend.link import dataflash_columns, tlog_columns
-from backend.link.columnar import Block, ColumnarDataflashDecoder, ColumnarMavlinkDecoder
+from backend.link.columnar import PROGRESS_EVERY, Block, ColumnarDataflashDecoder, ColumnarMavlinkDecoder
 from backend.link.decode import (
     AUTOPILOT_ARDUPILOT,
     AUTOPILOT_PX4,
@@ -106,7 +106,6 @@ def ardupilot_mav_type(firmware: str | None) -> int | None:
     name = firmware.split()[0].lower().removeprefix("apm:").removeprefix("ardu")
     return ARDUPILOT_MAV_TYPES.get(name)
 MIN_FIX_TYPE = 3  # 3D fixes in the SensorLog GPS columns
-PROGRESS_EVERY = 4096  # messages between progress calls
 GZIP_CHUNK = 1 << 20  # bytes: read, and inflated at most at once
 GZIP_WBITS = zlib.MAX_WBITS | 16  # zlib: expect a gzip header and trailer
 DISK_CHECK_EVERY = 64 << 20  # bytes written between free-space checks while inflating
@@ -487,12 +486,7 @@ def _read_tlog(path: Path, progress: _Progress, name: str) -> _Read:
     frames = tlog_columns.read_tlog(path)
     progress(0.2)
     decoder, asm = ColumnarMavlinkDecoder(), _Assembler()
-    total = max(int(frames.kind.size), 1)
-    for i, msg in enumerate(tlog_columns.iter_messages(frames, _tlog_fields)):
-        if records := decoder.decode(msg):  # (most messages are gathered: no records)
-            asm.add(records)
-        if i % PROGRESS_EVERY == 0:
-            progress(0.2 + 0.7 * i / total)
+    asm.add(decoder.read(frames, _tlog_fields, lambda fraction: progress(0.2 + 0.7 * fraction)))
     asm.add_blocks(decoder.blocks(frames.columns))
     frames.release()
     good = np.flatnonzero(frames.kind != tlog_columns.KIND_BAD)  # (a cut message at the end is BAD_DATA)

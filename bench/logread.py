@@ -28,6 +28,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -201,27 +202,29 @@ def columnar_read(path: Path) -> tuple[int, float]:
 
 def read_log_seconds(path: Path) -> float:
     """s of ``read_log`` (the FlightLog the app and analyze use)."""
-    return analyze_split(path, None)[0]
+    return analyze_split(path, None)[0][0]
 
 
-def analyze_split(path: Path, out: Path | None) -> tuple[float, float, float]:
-    """(s reading, s estimating, s writing) of ``wingbeat analyze``'s steps run here in turn: ``read_log``,
-    ``analyze_log`` (the pipeline and the metrics) and ``write_analysis`` into ``out`` (CSV, Parquet, metrics,
-    report.png); without ``out`` only the read (0 for the others)."""
+def analyze_split(path: Path, out: Path | None) -> list[tuple[float, float]]:
+    """(s, CPU s of this process's threads) of each of ``wingbeat analyze``'s steps run here in turn:
+    ``read_log``, ``analyze_log`` (the pipeline and the metrics) and ``write_analysis`` into ``out`` (CSV,
+    Parquet, metrics, report.png); without ``out`` only the read."""
     from backend.analysis import analyze_log, write_analysis
     from backend.link.logs import read_log
 
-    start = time.perf_counter()
-    log = read_log(path)
-    read_s = time.perf_counter() - start
-    if out is None:
-        return read_s, 0.0, 0.0
-    start = time.perf_counter()
-    result = analyze_log(log)
-    estimate_s = time.perf_counter() - start
-    start = time.perf_counter()
-    write_analysis(result, out)
-    return read_s, estimate_s, time.perf_counter() - start
+    times = []
+
+    def timed(step: Any) -> Any:
+        start, cpu = time.perf_counter(), time.process_time()
+        value = step()
+        times.append((time.perf_counter() - start, time.process_time() - cpu))
+        return value
+
+    log = timed(lambda: read_log(path))
+    if out is not None:
+        result = timed(lambda: analyze_log(log))
+        timed(lambda: write_analysis(result, out))
+    return times
 
 
 # Runs argv (sys.argv[1:]) to its end; prints "wall s, CPU s (user + system), peak resident MB, exit status" of it
@@ -289,13 +292,14 @@ def run() -> dict:
     warm_up(tlog, dataflash)
     python = sys.executable
     wingbeat = str(Path(python).with_name("wingbeat"))
-    baseline_s, _, baseline_mb, _ = child([python, "-c", "import backend.analysis, backend.cli"])
+    baseline_s, baseline_cpu, baseline_mb, _ = child([python, "-c", "import backend.analysis, backend.cli"])
     rows = {}
     for path in (tlog, dataflash):
         size_mb = path.stat().st_size / 1e6
         n_ref, ref_s, ref_cpu = pymavlink_read(path)
         n_ours, ours_s = columnar_read(path)
-        log_s, estimate_s, write_s = analyze_split(path, BENCH_DIR / f"split-{path.suffix[1:]}")
+        (log_s, log_cpu), (estimate_s, estimate_cpu), (write_s, write_cpu) = analyze_split(
+            path, BENCH_DIR / f"split-{path.suffix[1:]}")
         out = BENCH_DIR / f"analyze-{path.suffix[1:]}"
         analyze_s, analyze_cpu, peak_mb, status = child([wingbeat, "analyze", str(path), "-o", str(out)])
         if status != 0:
@@ -304,6 +308,7 @@ def run() -> dict:
         rows[path.suffix] = {"size_mb": size_mb, "messages": n_ref, "decoded": n_ours, "pymavlink_s": ref_s,
                              "pymavlink_cpu_s": ref_cpu, "columnar_s": ours_s, "read_log_s": log_s,
                              "estimate_s": estimate_s, "write_s": write_s, "analyze_s": analyze_s,
+                             "read_log_cpu_s": log_cpu, "estimate_cpu_s": estimate_cpu, "write_cpu_s": write_cpu,
                              "analyze_cpu_s": analyze_cpu, "peak_mb": peak_mb, "csv_s": csv_s, "parquet_s": parquet_s}
     data = shared_data()
     ulog = None if data is None else data / "logs" / "px4-quad-realflight-cubeorange-hop.ulg"
@@ -332,8 +337,9 @@ def run() -> dict:
         print(f"{'':6s} CPU time (user + system, every thread): pymavlink {r['pymavlink_cpu_s']:.1f} s, analyze "
               f"{r['analyze_cpu_s']:.1f} s: {r['analyze_cpu_s'] / r['pymavlink_cpu_s']:.3f}x (what a loaded machine "
               "changes least)")
-        print(f"{'':6s} its steps run here in turn: start-up and imports {baseline_s:.1f} s, "
-              f"read {r['read_log_s']:.1f} s, estimate {r['estimate_s']:.1f} s, write {r['write_s']:.1f} s "
+        print(f"{'':6s} its steps run here in turn (s, CPU s): start-up and imports {baseline_s:.1f} "
+              f"({baseline_cpu:.1f}), read {r['read_log_s']:.1f} ({r['read_log_cpu_s']:.1f}), estimate "
+              f"{r['estimate_s']:.1f} ({r['estimate_cpu_s']:.1f}), write {r['write_s']:.1f} ({r['write_cpu_s']:.1f}) "
               f"(states.csv alone {r['csv_s']:.1f} s, in a thread beside the others; "
               f"states.parquet alone {r['parquet_s']:.1f} s)")
     if ".ulg" in rows:

@@ -1,14 +1,17 @@
 """The decoders of :mod:`backend.link.decode` over columnar logs: high-rate streams converted in bulk.
 
 :class:`ColumnarMavlinkDecoder` and :class:`ColumnarDataflashDecoder` are the per-message decoders with
-their high-rate messages (IMU, barometer, attitude, positions, truth) *gathered* instead of converted:
-each such message still passes through ``decode()`` - so the vehicle, its boot clock across reboots, the
-IMU source, sensor instances and the EKF core are chosen exactly as for a live link - and its handler
-records only (row, time). :meth:`blocks` then converts every gathered stream at once with numpy, with the
-units of decode.py (its constants) and the gate's rules: a record with a non-finite number is rejected
-("non_finite"), then one whose time is not later than the last admitted on its stream ("repeat" when
-equal, "time_not_increasing" when earlier) - for a stream fed in order this is ``t > running max of the
-earlier finite times``. Counts go to the decoder's ``rejected`` under the same "stream:reason" keys.
+their high-rate messages (IMU, barometer, attitude, positions, truth) *gathered* instead of converted: the
+vehicle, its boot clock across reboots, the IMU source, sensor instances and the EKF core are chosen
+exactly as for a live link, and a gathered message is recorded only as (row, time). A .tlog's messages pass
+through ``decode()`` one by one until the vehicle and its clock are known, the rest in bulk
+(:meth:`ColumnarMavlinkDecoder.read`: the clock as a compiled loop, views made only for the per-message
+types); a DataFlash log's gathered types never go one by one. :meth:`blocks` then converts every gathered
+stream at once with numpy, with the units of decode.py (its constants) and the gate's rules: a record with
+a non-finite number is rejected ("non_finite"), then one whose time is not later than the last admitted on
+its stream ("repeat" when equal, "time_not_increasing" when earlier) - for a stream fed in order this is
+``t > running max of the earlier finite times``. Counts go to the decoder's ``rejected`` under the same
+"stream:reason" keys.
 
 Low-rate and stateful messages (GPS with its climb rate and GPA pairing, HEARTBEAT, text, parameters,
 command answers) keep the per-message handlers. The result is the same records, as columns

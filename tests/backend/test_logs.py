@@ -268,3 +268,16 @@ def test_random_bytes_named_bin_fail_quietly(tmp_path, capfd):
         read_log(path)
     out, err = capfd.readouterr()
     assert out == "" and err == ""  # pymavlink's indexer prints a "bad header" line per byte
+
+
+def test_simulated_tlog_with_one_imu_type_reads_as_the_reference_does(tmp_path):
+    """SimVehicle's stream (HIGHRES_IMU the only IMU message: the bulk path's IMU choice is never made per
+    message, unlike the shared tlogs') read by the columnar reader and by pymavlink: the same FlightLog."""
+    from backend.sim import simulate
+    from bench.logread import write_tlog
+
+    path = tmp_path / "flight.tlog"
+    write_tlog(simulate("static", seed=2, duration=30.0), path)
+    ours = read_log(path)
+    assert ours.sensors.imu_t.size > 5_000 and ours.vehicle.sysid is not None
+    assert_same_flight(ours, read_log(path, reference=True))

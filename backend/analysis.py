@@ -55,6 +55,7 @@ class Reference:
     vel: np.ndarray
     sources: dict[str, str]
     euler: np.ndarray | None = None
+    placed_by_ours: bool = False  # positions placed by the median offset to ours (they then depend on our track)
 
 
 def sample_at(src_t: np.ndarray, values: np.ndarray, t: np.ndarray, max_age: float = MAX_AGE) -> np.ndarray:
@@ -87,6 +88,7 @@ def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | No
     pos = np.full((t.size, 3), np.nan)
     vel = np.full((t.size, 3), np.nan)
     sources = {"attitude": state.att_source}
+    placed_by_ours = False
     if state.global_t.size and origin_lla is not None:
         # Placed about our origin at the source's own rate, then held at our times (the same values as
         # placing each held sample: the conversion is per sample).
@@ -104,10 +106,11 @@ def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | No
         if both.any():
             pos = local + np.median(ours_pos[both] - local[both], axis=0)
             sources["position"] = f"{state.local_source} (local: placed by the median offset to ours)"
+            placed_by_ours = True
     if state.local_t.size and np.all(np.isnan(vel)):
         vel = sample_at(state.local_t, state.vel_ned, t)
         sources["velocity"] = state.local_source
-    return Reference(q, pos, vel, sources, euler)
+    return Reference(q, pos, vel, sources, euler, placed_by_ours)
 
 
 def compare(track: StateTrack, ref: Reference, ours_euler: np.ndarray | None = None) -> dict:
@@ -122,6 +125,37 @@ def compare(track: StateTrack, ref: Reference, ours_euler: np.ndarray | None = N
     # horizontal_rms, vertical_rms (m), the vertical median offset, the vertical RMS with it removed; velocity_rms
     out["position_m"], out["velocity_rms_mps"] = track_errors(track.pos_ned, ref.pos, track.vel_ned, ref.vel)
     return out
+
+
+@dataclass(frozen=True, slots=True)
+class References:
+    """The log's own estimates sampled at a track's times ``t`` (s): the onboard one and the truth (None without
+    it), and the onboard estimate's attitude against the truth (deg: ``onboard_vs_truth_attitude_deg``; None
+    without truth). They depend on the settings only through ``t`` and, for a local-only source, our positions:
+    :meth:`reusable` says whether a run with another track may take them as they are."""
+
+    t: np.ndarray
+    onboard: Reference
+    truth: Reference | None
+    onboard_vs_truth: dict | None
+
+    def reusable(self, t: np.ndarray) -> bool:
+        """Whether these are the references at times ``t`` of any track: the same times, no position placed by
+        our track."""
+        placed = self.onboard.placed_by_ours or (self.truth is not None and self.truth.placed_by_ours)
+        return not placed and self.t.shape == t.shape and bool(np.array_equal(self.t, t))
+
+
+def references_at(log: FlightLog, track: StateTrack) -> References:
+    """The onboard estimate and the truth of ``log`` sampled at ``track``'s times (:func:`reference_at`; the
+    truth in a second thread: the sampling kernels release the GIL)."""
+    if log.truth is None:
+        return References(track.t, reference_at(log.onboard, track.t, track.origin_lla, track.pos_ned), None, None)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="truth") as pool:
+        sampled = pool.submit(reference_at, log.truth, track.t, track.origin_lla, track.pos_ned)
+        onboard = reference_at(log.onboard, track.t, track.origin_lla, track.pos_ned)
+        truth = sampled.result()
+    return References(track.t, onboard, truth, _reference_attitude(onboard, truth))
 
 
 def declination_for(log: FlightLog) -> dict | None:
@@ -171,6 +205,7 @@ class Analysis:
     estimates: dict[str, tuple[np.ndarray, np.ndarray]]
     gps_ned: np.ndarray
     eulers: dict[str, np.ndarray]
+    references: References | None = None  # the onboard and truth references (analyze_log's: for the next run)
 
 
 def innovation_summary(track: StateTrack) -> dict[str, dict]:
@@ -198,13 +233,17 @@ def _named_columns(names: Sequence[str], *blocks: np.ndarray) -> dict[str, np.nd
     return dict(zip(names, columns, strict=True))
 
 
-def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Analysis:
+def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
+                references: References | None = None) -> Analysis:
     """Run the pipeline over a flight log already read, beside its onboard estimate (and truth); nothing is
     written (:func:`write_analysis` writes the result). settings: the pipeline's (a re-estimation's), by
-    default the vehicle's (:func:`settings_for`)."""
+    default the vehicle's (:func:`settings_for`); references: the log's references from an earlier analysis
+    (``Analysis.references``), taken when :meth:`References.reusable` for this track, else sampled again."""
     settings = settings_for(log) if settings is None else settings
     track = run_pipeline(log.sensors, settings)
-    onboard = reference_at(log.onboard, track.t, track.origin_lla, track.pos_ned)
+    if references is None or not references.reusable(track.t):
+        references = references_at(log, track)
+    onboard = references.onboard
     ours_euler = to_euler(track.q).reshape(-1, 3)  # (once, for every comparison)
     columns: dict[str, np.ndarray] = {"t": track.t}
     columns.update(_named_columns(STATE_NAMES, track.q, track.pos_ned, track.vel_ned))
@@ -212,6 +251,24 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Ana
     columns.update(_named_columns([f"onboard_{name}" for name in STATE_NAMES], onboard.q, onboard.pos, onboard.vel))
     columns.update(_named_columns(BIAS_NAMES, track.gyro_bias, track.gyro_bias_sigma,
                                   np.asarray(track.bias_converged, dtype=float)[:, None]))
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vs-truth") as pool:  # (its kernels release the GIL)
+        vs_truth = None if references.truth is None else pool.submit(compare, track, references.truth, ours_euler)
+        vs_onboard = compare(track, onboard, ours_euler)
+        metrics = _metrics(log, settings, track, vs_onboard, None if vs_truth is None else vs_truth.result())
+    estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
+    eulers = {"ours": ours_euler, "onboard": onboard.euler}
+    if (truth := references.truth) is not None:
+        metrics["onboard_vs_truth_attitude_deg"] = references.onboard_vs_truth
+        estimates["truth"] = (truth.q, truth.pos)
+        eulers["truth"] = truth.euler
+    gps_ned = (lla_to_ned(log.sensors.gps_lla, track.origin_lla).reshape(-1, 3) if track.origin_lla is not None
+               else np.empty((0, 3)))
+    return Analysis(log, track, columns, metrics, estimates, gps_ned, eulers, references)
+
+
+def _metrics(log: FlightLog, settings: PipelineSettings, track: StateTrack, vs_onboard: dict,
+             vs_truth: dict | None) -> dict:
+    """metrics.json of :func:`analyze_log` but the onboard estimate's attitude against the truth."""
     metrics = {
         "log": str(log.source), "format": log.format, "duration_s": log.duration,
         "vehicle": {"sysid": log.vehicle.sysid, "mav_type": log.vehicle.mav_type,
@@ -223,20 +280,12 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None) -> Ana
                                                    strict=True)],
         "rejected_samples": log.rejected, "truncated_at": log.truncated_at, "note": log.note,
         "warnings": data_warnings(log, settings),
-        "vs_onboard": compare(track, onboard, ours_euler),
+        "vs_onboard": vs_onboard,
         "nis": innovation_summary(track),
     }
-    estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
-    eulers = {"ours": ours_euler, "onboard": onboard.euler}
-    if log.truth is not None:
-        truth = reference_at(log.truth, track.t, track.origin_lla, track.pos_ned)
-        metrics["vs_truth"] = compare(track, truth, ours_euler)
-        metrics["onboard_vs_truth_attitude_deg"] = _reference_attitude(onboard, truth)
-        estimates["truth"] = (truth.q, truth.pos)
-        eulers["truth"] = truth.euler
-    gps_ned = (lla_to_ned(log.sensors.gps_lla, track.origin_lla).reshape(-1, 3) if track.origin_lla is not None
-               else np.empty((0, 3)))
-    return Analysis(log, track, columns, metrics, estimates, gps_ned, eulers)
+    if vs_truth is not None:
+        metrics["vs_truth"] = vs_truth
+    return metrics
 
 
 def write_analysis(result: Analysis, out_dir: Path) -> None:

@@ -5,11 +5,13 @@ In one run, on the .tlog of :func:`bench.logread.flight_files`: pymavlink readin
 Parquet, SQLite row; its peak resident memory from ``wait4``), then a ``wingbeat serve`` on that data
 directory (a child process) answering, over HTTP on 127.0.0.1, the first series request of the flight
 ("open": its Parquet read and its plot columns derived) and then plot requests (four series at 1000
-pixel columns, the whole flight and a one-minute zoom; median of 20), two re-estimations of the flight with a
-gravity gain changed (``POST /api/flights/{id}/runs``, timed from the POST to its job done; both map the decoded
-log stored at import, ``backend/flights/stored_log.py``; with the worker's own split: read = mapping the stored
-log, estimate, Parquet = the tables encoded and written, rest = handing the run over between the processes, the
-SQLite row and the rename), and that server's peak resident memory (VmHWM) then - the runs are computed in its
+pixel columns, the whole flight and a one-minute zoom; median of 20), three re-estimations of the flight with a
+gravity gain changed (``POST /api/flights/{id}/runs``, timed from the POST to its job done; the first maps the
+decoded log stored at import, ``backend/flights/stored_log.py``, and samples the references, which the
+estimation process keeps for the next ones, ``RunCache``; with the worker's own split: read = mapping the stored
+log, estimate, Parquet = the run's own tables encoded and written - what it shares with the flight is printed -,
+rest = handing the run over between the processes, the SQLite row and the rename), and that server's peak
+resident memory (VmHWM) then - the runs are computed in its
 estimation process (``backend/flights/rerun.py``), whose own peak the run reports; last, a third
 re-estimation after the stored log is removed (a flight imported before the store existed: that run reads the
 log once, in the reader's child process, and stores it) and the peak after it. The load average is
@@ -125,7 +127,10 @@ def run() -> dict:
         open_peak_mb = _peak_mb(proc.pid)
         rerun_first_s, first = _rerun(url, flight["id"], 2.0)
         rerun_s, again = _rerun(url, flight["id"], 0.5)
+        rerun_third_s, third = _rerun(url, flight["id"], 1.0)
         peak_mb = _peak_mb(proc.pid)
+        shared_json = data_dir / "series" / f"flight_id={flight['id']}" / f"run={third['id']}" / "shared.json"
+        shared = json.loads(shared_json.read_text()) if shared_json.is_file() else None
         shutil.rmtree(data_dir / "series" / f"flight_id={flight['id']}" / "log")  # as if imported before the store
         rerun_build_s, built = _rerun(url, flight["id"], 0.7)
         build_peak_mb = _peak_mb(proc.pid)
@@ -134,7 +139,8 @@ def run() -> dict:
         proc.wait(timeout=30)
     figures = {"file_mb": tlog.stat().st_size / 1e6, "pymavlink_s": pymavlink_s, "import_s": import_s,
                "import_peak_mb": import_mb, "open_s": open_s, "plot_s": whole, "zoom_s": zoom,
-               "rerun_first_s": rerun_first_s, "rerun_s": rerun_s, "rerun_timing_s": again["metrics"]["run_timing_s"],
+               "rerun_first_s": rerun_first_s, "rerun_s": rerun_s, "rerun_third_s": rerun_third_s,
+               "rerun_timing_s": again["metrics"]["run_timing_s"], "shared": shared,
                "rerun_worker_s": again["seconds"], "server_peak_mb": peak_mb, "open_peak_mb": open_peak_mb,
                "rerun_build_s": rerun_build_s, "rerun_build_read_s": built["metrics"]["run_timing_s"]["read"],
                "build_peak_mb": build_peak_mb, "worker_peak_mb": built["metrics"]["run_worker"]["peak_rss_mb"],
@@ -156,13 +162,17 @@ def run() -> dict:
     print(f"plot request, one-minute zoom:{zoom * 1e3:7.1f} ms  ({verdict(zoom, PLOT_GOAL_S)})")
     print(f"server peak memory:           {peak_mb:7.0f} MB  (goal < {PEAK_GOAL_MB:.0f}: "
           f"{verdict(peak_mb, PEAK_GOAL_MB)}; {open_peak_mb:.0f} MB before the re-estimations)")
-    for label, elapsed, run in (("first", rerun_first_s, first), ("second", rerun_s, again)):
+    for label, elapsed, run in (("first", rerun_first_s, first), ("second", rerun_s, again),
+                                ("third", rerun_third_s, third)):
         timing = run["metrics"]["run_timing_s"]
         rest = run["seconds"] - timing["estimate"] - timing["read"] - timing["encode"]
         print(f"re-estimate, {label} (POST to done): {elapsed * 1e3:5.0f} ms  (goal < {RUN_GOAL_S * 1e3:.0f}: "
               f"{verdict(elapsed, RUN_GOAL_S)}; run {run['seconds']:.2f} s = stored log {timing['read']:.2f} s "
               f"+ estimate {timing['estimate']:.2f} s + Parquet {timing['encode']:.2f} s + the rest (process "
               f"hand-over, row, rename) {rest:.2f} s; {elapsed / pymavlink_s:.3f}x pymavlink's read)")
+    print("what a run shares with the flight (shared.json: not written again): " + (
+        "nothing" if shared is None else f"tables {', '.join(shared['tables']) or 'none'}, "
+        f"{len(shared['states_columns'])} states columns"))
     print(f"estimation process peak memory: {worker_peak_mb:7.0f} MB  (the server's child: not in the server's "
           "peak)")
     print(f"re-estimate of a flight imported before the stored log (reads the log once, stores it): "

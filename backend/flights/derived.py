@@ -165,10 +165,11 @@ def derive_missing(library: FlightLibrary, flight_id: int, run_id: int = 0) -> s
     """Derive the tables of a flight's run kept before they existed (no ``gps.parquet`` beside its states):
     its log read again and estimated with the run's settings (run 0: the vehicle's). None when the folder
     has them (now), else why they could not be derived (the log is gone or unreadable...)."""
-    from backend.flights.settings_schema import settings_from  # (library imports this module)
+    from backend.flights.run_tables import RunTables  # (it imports this module, as library does)
+    from backend.flights.settings_schema import settings_from
 
     folder = library.run_dir(flight_id, run_id)
-    if (folder / "gps.parquet").is_file():
+    if RunTables.of(folder).has("gps"):  # (its own, or the flight's that it shares)
         return None
     try:
         log = library.read_log(flight_id)

@@ -31,7 +31,9 @@ Layout under ``data_dir``:
 * ``series/flight_id=<id>/run=<run_id>/states.parquet``, its derived tables and ``metrics.json`` - a
   re-estimation of the flight with other settings (:meth:`FlightLibrary.add_run`: computed by
   :func:`~backend.flights.rerun.compute_run`, anywhere - float32 but for times and latitudes/longitudes, LZ4 -
-  and kept by :meth:`FlightLibrary.store_run`, in this process only), one row of the ``runs``
+  and kept by :meth:`FlightLibrary.store_run`, in this process only; what does not depend on its settings - the
+  GPS fixes, and at the flight's own times the onboard and truth references - is the flight's, named by its
+  ``shared.json``: :mod:`backend.flights.run_tables`), one row of the ``runs``
   table each (id, flight_id, created UTC, settings: the overrides as given, metrics, seconds, state "done" |
   "failed", message). Run ids are unique across flights and never reused; 0 is the import's analysis.
 
@@ -73,6 +75,7 @@ from backend.config import MIB, Settings
 from backend.flights.derived import TABLES as DERIVED_TABLES
 from backend.flights.derived import write_derived
 from backend.flights.rerun import RunOutput, RunSource, compute_run
+from backend.flights.run_tables import SharedError, check_shared, write_shared
 from backend.flights.settings_schema import settings_from
 from backend.flights.stored_log import (
     STORED_LOG_DIR,
@@ -90,7 +93,8 @@ from estimators.pipeline import PipelineSettings
 
 _log = logging.getLogger(__name__)
 Progress = Callable[[float], None]
-Compute = Callable[[RunSource, dict[str, Any], Path, Path], RunOutput]  # how a run is computed: as compute_run
+#: how a run is computed: as compute_run (source, overrides, name, out_dir, flight_dir)
+Compute = Callable[[RunSource, dict[str, Any], Path, Path, Path], RunOutput]
 Source = Literal["recorded", "imported"]
 DB_NAME = "library.sqlite"
 TEMP_PREFIX = ".tmp-"
@@ -544,7 +548,7 @@ class FlightLibrary:
             progress(RUN_READ_SHARE)
         spool = self.series_root / f"{TEMP_PREFIX}{uuid.uuid4().hex}"  # (the tables written there, then renamed)
         try:
-            output = (compute or compute_run)(source, overrides, flight.file, spool)
+            output = (compute or compute_run)(source, overrides, flight.file, spool, self.series_dir(flight_id))
             if progress is not None:
                 progress(RUN_ESTIMATE_SHARE)
             run = self.store_run(flight_id, overrides, output, started, prepare_s, spool)
@@ -557,13 +561,16 @@ class FlightLibrary:
     def store_run(self, flight_id: int, overrides: dict[str, Any], output: RunOutput, started: float,
                   prepare_s: float = 0.0, spool: Path | None = None) -> Run:
         """Keep a computed run (:class:`~backend.flights.rerun.RunOutput`, from this process or another host):
-        its tables and ``metrics.json`` written under a temporary name in the series folder (or, for tables the
+        its tables, ``metrics.json`` and, when it shares tables or states columns with the flight
+        (``RunOutput.shared_tables``), ``shared.json`` (:mod:`backend.flights.run_tables`) written under a
+        temporary name in the series folder (or, for tables the
         computation wrote there itself, ``spool``: such a folder), renamed into place as :meth:`run_dir` with its
         row's insert (id, the settings as given, metrics, seconds, state); a failed output is kept as a "failed"
         row (its message) without series. started: ``time.perf_counter()`` when the run began here (its
         ``seconds`` count from then); prepare_s: s spent here getting its log ready (added to the metrics'
         ``run_timing_s.read``). ValueError for a table name that is not a plain ``*.parquet`` or a run without
-        ``states.parquet``; FlightNotFound when the flight was deleted meanwhile."""
+        ``states.parquet``, SharedError (a ValueError) for shared tables the flight does not have; FlightNotFound
+        when the flight was deleted meanwhile."""
         if output.failed is not None or output.metrics is None:
             return self._insert_run(flight_id, overrides, None, time.perf_counter() - started, "failed",
                                     output.failed or "the run has no metrics", None)
@@ -572,6 +579,11 @@ class FlightLibrary:
         if bad or "states.parquet" not in names or (output.written and spool is None):
             raise ValueError(f"a run's tables must be plain *.parquet names with states.parquet (and a folder for "
                              f"those written), not {sorted(names)}")
+        flight_dir = self.series_dir(flight_id)
+        missing = [n for n in output.shared_tables if not (flight_dir / f"{n}.parquet").is_file()]
+        check_shared(output.shared_tables, output.shared_columns)
+        if missing:
+            raise SharedError(f"a run shares tables the flight does not have: {', '.join(missing)}")
         metrics = dict(output.metrics)
         timing = dict(metrics.get("run_timing_s") or {})
         timing["read"] = timing.get("read", 0.0) + prepare_s
@@ -581,6 +593,8 @@ class FlightLibrary:
             series_tmp.mkdir(exist_ok=True)
             for name, data in output.tables.items():
                 (series_tmp / name).write_bytes(data)
+            if output.shared_tables or output.shared_columns:
+                write_shared(series_tmp, output.shared_tables, output.shared_columns)
             write_json(series_tmp / "metrics.json", metrics)
             return self._insert_run(flight_id, overrides, metrics, time.perf_counter() - started, "done", None,
                                     series_tmp)

@@ -31,6 +31,14 @@ the derived tables are encoded in two threads (pyarrow releases the GIL).
 (the estimators' kernels loaded), so that a run's ~1 GB of tracks, references and encodings is the child's,
 never the server's; the child's address space is bounded (RLIMIT_AS), and a child that dies (over its bound) is
 replaced for the next run.
+
+What a run's settings do not change is not done again, nor kept twice. Given the flight's folder
+(``flight_dir``: the library's runs), a run leaves out the tables and columns that are the flight's - the GPS
+fixes, and at the flight's own times the onboard and truth references (``onboard_*`` states columns,
+``truth.parquet``) - and says so (``RunOutput.shared_tables``, ``shared_columns``; kept as ``shared.json``:
+:mod:`backend.flights.run_tables`). The estimation process keeps the last flight's mapped log and sampled
+references between runs (:class:`RunCache`): a second run of a flight neither maps its log nor samples its
+references again.
 """
 
 from __future__ import annotations
@@ -49,11 +57,11 @@ from typing import Any
 
 import numpy as np
 
-from backend.analysis import analyze_log, settings_for
+from backend.analysis import Analysis, References, analyze_log, settings_for
 from backend.config import MIB
 from backend.flights.derived import derived_tables
 from backend.flights.settings_schema import settings_from
-from backend.flights.stored_log import read_stored_log, unpack_stored_log
+from backend.flights.stored_log import INDEX_NAME, read_stored_log, unpack_stored_log
 from backend.link.logs import FlightLog
 from backend.tables import parquet_bytes, write_parquet
 
@@ -72,12 +80,52 @@ class RunOutput:
     """A computed run. tables: file name (``states.parquet``, ``gps.parquet``, ...) -> the Parquet file's bytes
     (empty when they were written into the caller's folder); written: the names of the tables written there;
     metrics: its ``metrics.json`` (None when it failed); failed: why the estimators failed on it (None when
-    done)."""
+    done); shared_tables, shared_columns: the derived tables and states columns left out because they are the
+    flight's (:mod:`backend.flights.run_tables`; none unless ``compute_run`` was given the flight's folder)."""
 
     tables: dict[str, bytes]
     written: tuple[str, ...]
     metrics: dict[str, Any] | None
     failed: str | None
+    shared_tables: tuple[str, ...] = ()
+    shared_columns: tuple[str, ...] = ()
+
+
+class RunCache:
+    """What a process that computes runs one after another keeps of the last flight (one at a time): its stored
+    log (mapped once), the references of its last analysis (``Analysis.references``: sampled once while the runs'
+    times stay the same) and the times of the flight's own states table (run 0's, read once). A run of another
+    flight, or of a store rebuilt since, replaces them. Not thread-safe: one run at a time."""
+
+    def __init__(self) -> None:
+        self._key: tuple[str, int, int] | None = None
+        self.log: FlightLog | None = None
+        self.references: References | None = None
+        self.flight_t: dict[Path, np.ndarray] = {}
+
+    def log_of(self, folder: Path) -> FlightLog:
+        """The log stored in ``folder`` (:func:`_log_of`), mapped at the first run of it; a new folder, or one
+        whose index changed, drops what was kept."""
+        index = (Path(folder) / INDEX_NAME).resolve()
+        try:
+            stat = index.stat()
+            key = (str(index), stat.st_ino, stat.st_mtime_ns)
+        except OSError:
+            key = None
+        if key is None or key != self._key or self.log is None:
+            self._key, self.log, self.references, self.flight_t = None, None, None, {}
+            self.log = _log_of(Path(folder))
+            self._key = key
+        return self.log
+
+    def times_of(self, flight_dir: Path) -> np.ndarray | None:
+        """The times (s) of the flight's states table in ``flight_dir`` (None without one)."""
+        if flight_dir not in self.flight_t:
+            times = _flight_times(flight_dir)
+            if times is None:
+                return None
+            self.flight_t[flight_dir] = times
+        return self.flight_t[flight_dir]
 
 
 def _log_of(source: RunSource) -> FlightLog:
@@ -118,32 +166,72 @@ def _encoded(tables: dict[str, dict[str, Any]], out_dir: Path | None) -> dict[st
     return {name: data for part in parts for name, data in part.items()}
 
 
+def _flight_times(flight_dir: Path) -> np.ndarray | None:
+    """The ``t`` column of the flight's ``states.parquet`` in ``flight_dir`` (None when it cannot be read)."""
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(Path(flight_dir) / "states.parquet", columns=["t"]).column("t").to_numpy()
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _shared(analysis: Analysis, computed: dict[str, dict[str, Any]], flight_dir: Path,
+            flight_t: np.ndarray | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The derived tables and states columns of a run that are the flight's (in ``flight_dir``): the GPS fixes
+    (placed about the origin, the first fix, whatever the settings) when the flight has them, and - when the run's
+    references are the flight's (the flight's times, none placed by our track: ``References.reusable``) - the
+    ``onboard_*`` states columns and the truth table. Taken out of ``computed``."""
+    tables = [name for name in ("gps",) if name in computed and (flight_dir / f"{name}.parquet").is_file()]
+    columns: list[str] = []
+    refs = analysis.references
+    if flight_t is not None and refs is not None and refs.reusable(flight_t):
+        columns = [name for name in computed["states"] if name.startswith("onboard_")]
+        if "truth" in computed and (flight_dir / "truth.parquet").is_file():
+            tables.append("truth")
+    for name in tables:
+        del computed[name]
+    computed["states"] = {name: values for name, values in computed["states"].items() if name not in columns}
+    return tuple(tables), tuple(columns)
+
+
 def peak_rss_mb() -> float:
     """This process's peak resident memory so far, MB (Linux's ru_maxrss is in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def compute_run(source: RunSource, overrides: dict[str, Any], name: str | Path | None = None,
-                out_dir: Path | None = None) -> RunOutput:
+                out_dir: Path | None = None, flight_dir: Path | None = None,
+                cache: RunCache | None = None) -> RunOutput:
     """Estimate the log of ``source`` with the vehicle's settings changed by ``overrides`` (module docstring);
     ``name``: the flight's file, as its metrics name the log (default: the file the log was read from);
     ``out_dir``: a folder (made if missing) to write the tables into instead of returning their bytes - for a
-    process on the library's host, which saves moving ~100 MB per hour of flight between processes. Raises
-    RunSourceError for a source without a usable log, SettingsError for overrides it does not take; an
-    estimation that fails is a RunOutput with ``failed`` (no tables)."""
+    process on the library's host, which saves moving ~100 MB per hour of flight between processes;
+    ``flight_dir``: the flight's own series folder (run 0's), for a run kept beside it: the tables and columns
+    that are the flight's are then left out (:func:`_shared`, ``RunOutput.shared_tables``); ``cache``: what a
+    process computing run after run keeps between them (:class:`RunCache`; the source must then be a stored
+    log's folder). Raises RunSourceError for a source without a usable log, SettingsError for overrides it does
+    not take; an estimation that fails is a RunOutput with ``failed`` (no tables)."""
     started = time.perf_counter()
-    log = _log_of(source)
+    cached = cache is not None and isinstance(source, Path)
+    log = cache.log_of(source) if cached else _log_of(source)
     if name is not None:
         log.source = Path(name)
     read_s = time.perf_counter() - started
     settings = settings_from(overrides, settings_for(log))
     try:
-        analysis = analyze_log(log, settings)
+        analysis = analyze_log(log, settings, cache.references if cached else None)
     except Exception as exc:  # settings the estimators cannot run with on this log (the log is short...)
         why = str(exc) if isinstance(exc, ValueError) else f"the estimators failed ({type(exc).__name__}: {exc})"
         return RunOutput({}, (), None, why)
+    if cached:
+        cache.references = analysis.references
     estimate_s = time.perf_counter() - started - read_s
     computed = {"states": analysis.columns, **derived_tables(analysis)}
+    shared: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
+    if flight_dir is not None:
+        flight_t = cache.times_of(Path(flight_dir)) if cached else _flight_times(Path(flight_dir))
+        shared = _shared(analysis, computed, Path(flight_dir), flight_t)
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
     tables = _encoded(computed, None if out_dir is None else Path(out_dir))
@@ -151,16 +239,27 @@ def compute_run(source: RunSource, overrides: dict[str, Any], name: str | Path |
     encode_s = time.perf_counter() - started - read_s - estimate_s
     metrics = {**analysis.metrics, "run_timing_s": {"read": read_s, "estimate": estimate_s, "encode": encode_s},
                "run_worker": {"host": socket.gethostname(), "pid": os.getpid(), "peak_rss_mb": peak_rss_mb()}}
-    return RunOutput(tables, written, metrics, None)
+    return RunOutput(tables, written, metrics, None, *shared)
+
+
+_CHILD_CACHE: RunCache | None = None  # a RunProcess child's (set by _start_child; None in any other process)
+
+
+def _compute_in_child(source: RunSource, overrides: dict[str, Any], name: str | Path | None,
+                      out_dir: Path | None, flight_dir: Path | None) -> RunOutput:
+    """:func:`compute_run` in a RunProcess child, with the child's cache."""
+    return compute_run(source, overrides, name, out_dir, flight_dir, _CHILD_CACHE)
 
 
 def _start_child(memory: int | None) -> None:
     """A RunProcess child's start: its address space bounded, the estimators warmed."""
     from backend.flights.intake import warm_up  # (intake imports this module)
 
+    global _CHILD_CACHE
     if memory is not None:
         _, hard = resource.getrlimit(resource.RLIMIT_AS)
         resource.setrlimit(resource.RLIMIT_AS, (memory, hard))
+    _CHILD_CACHE = RunCache()
     warm_up()
 
 
@@ -190,12 +289,12 @@ class RunProcess:
         self._started()
 
     def compute(self, source: RunSource, overrides: dict[str, Any], name: str | Path | None = None,
-                out_dir: Path | None = None) -> RunOutput:
-        """:func:`compute_run` in the child; RunProcessDied when the child ended first (the next run gets a new
-        one); the child's exceptions (RunSourceError, SettingsError) are raised here."""
+                out_dir: Path | None = None, flight_dir: Path | None = None) -> RunOutput:
+        """:func:`compute_run` in the child, with its :class:`RunCache`; RunProcessDied when the child ended first
+        (the next run gets a new one); the child's exceptions (RunSourceError, SettingsError) are raised here."""
         pool = self._started()
-        try:
-            return pool.submit(compute_run, source, overrides, name, out_dir).result()  # (submit: broken too)
+        try:  # (submit raises for a broken pool too)
+            return pool.submit(_compute_in_child, source, overrides, name, out_dir, flight_dir).result()
         except BrokenProcessPool as exc:
             with self._lock:
                 if self._pool is pool:
@@ -212,5 +311,5 @@ class RunProcess:
             pool.shutdown(wait=True, cancel_futures=True)
 
 
-__all__ = ["RUN_COMPRESSION", "RunOutput", "RunProcess", "RunProcessDied", "RunSource", "RunSourceError",
+__all__ = ["RUN_COMPRESSION", "RunCache", "RunOutput", "RunProcess", "RunProcessDied", "RunSource", "RunSourceError",
            "compute_run", "peak_rss_mb"]

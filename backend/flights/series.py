@@ -50,8 +50,9 @@ from typing import Any
 
 import numpy as np
 
-from backend.flights.derived import TABLES, derive_missing
+from backend.flights.derived import derive_missing
 from backend.flights.library import FlightLibrary, RunNotFound
+from backend.flights.run_tables import RunTables
 from estimators.position import SOURCE_NAMES
 from estimators.quaternion import angle_between, to_euler
 
@@ -236,9 +237,9 @@ class FlightSeries:
     def load(cls, states_parquet: Path) -> FlightSeries:
         """Open a flight's ``states.parquet`` and the derived tables beside it: the columns at the states' times
         are read and derived when first asked for (:class:`_LazyColumns`), the other time bases at once."""
-        folder = Path(states_parquet).parent
-        t = np.asarray(_read(states_parquet, ["t"])["t"], dtype=float)
-        present = {name for name in TABLES if (folder / f"{name}.parquet").is_file()}
+        tables = RunTables.of(Path(states_parquet).parent)  # (a run's shared tables and columns: the flight's)
+        t = np.asarray(tables.read_states(["t"])["t"], dtype=float)
+        present = tables.present()
         bases: dict[str, Base] = {}
         names = [n for _, (derived, _) in STATE_GROUPS.items() for n in derived]
         group_of = {n: group for group, (derived, _) in STATE_GROUPS.items() for n in derived}
@@ -248,13 +249,13 @@ class FlightSeries:
             return tt.shape == t.shape and np.array_equal(tt, t), tt
 
         def truth_columns(tt: FloatArray) -> dict[str, FloatArray]:
-            truth = _read(folder / "truth.parquet")
+            truth = _read(tables.path("truth"))
             nearest = np.clip(np.searchsorted(t, tt), 0, t.size - 1)
-            ours = _read(states_parquet, [f"q{c}" for c in "wxyz"])
+            ours = tables.read_states([f"q{c}" for c in "wxyz"])
             return derive_truth(truth, {k: np.asarray(v)[nearest] for k, v in ours.items()})
 
         def wingbeat_columns() -> dict[str, FloatArray]:
-            beat = _read(folder / "wingbeat.parquet", ["wingbeat_hz", "amplitude_m", "height_m", "phase_rad"])
+            beat = _read(tables.path("wingbeat"), ["wingbeat_hz", "amplitude_m", "height_m", "phase_rad"])
             return {"wingbeat_hz": np.asarray(beat["wingbeat_hz"], dtype=float),
                     "wingbeat_amplitude": np.asarray(beat["amplitude_m"], dtype=float),
                     "wingbeat_height": np.asarray(beat["height_m"], dtype=float),
@@ -262,14 +263,14 @@ class FlightSeries:
 
         lazy: dict[str, Callable[[], dict[str, FloatArray]]] = {}  # groups of derived tables at the states' times
         if "truth" in present:
-            on_t, tt = same_t(folder / "truth.parquet")
+            on_t, tt = same_t(tables.path("truth"))
             if on_t:
                 lazy["truth"] = functools.partial(truth_columns, tt)
                 names += TRUTH_NAMES
             else:
                 bases["truth"] = (tt, truth_columns(tt))
         if "wingbeat" in present:
-            on_t, tt = same_t(folder / "wingbeat.parquet")
+            on_t, tt = same_t(tables.path("wingbeat"))
             if on_t:
                 lazy["wingbeat"] = wingbeat_columns
                 names += WINGBEAT_NAMES
@@ -285,24 +286,24 @@ class FlightSeries:
                     out.update(lazy[group]())
             states = [g for g in groups if g not in lazy]
             if states:  # (one read of the states columns they need)
-                table = _read(states_parquet, list(dict.fromkeys(c for g in states for c in STATE_GROUPS[g][1])))
+                table = tables.read_states(list(dict.fromkeys(c for g in states for c in STATE_GROUPS[g][1])))
                 for group in states:
                     out.update(_derive_group(group, table))
             return out
 
         columns = _LazyColumns(names, load_groups, group_of)
         if "gps" in present:
-            gps = _read(folder / "gps.parquet")
+            gps = _read(tables.path("gps"))
             bases["gps"] = (np.asarray(gps["t"], dtype=float),
                             {"alt_gps": -np.asarray(gps["pos_d"], dtype=float),
                              "gps_pos_n": np.asarray(gps["pos_n"], dtype=float),
                              "gps_pos_e": np.asarray(gps["pos_e"], dtype=float)})
         if "baro" in present:
-            baro = _read(folder / "baro.parquet")
+            baro = _read(tables.path("baro"))
             bases["baro"] = (np.asarray(baro["t"], dtype=float),
                              {"alt_baro": np.asarray(baro["height_m"], dtype=float)})
         if "innovations" in present:
-            bases.update(derive_innovations(_read(folder / "innovations.parquet")))
+            bases.update(derive_innovations(_read(tables.path("innovations"))))
         return cls(t, columns, bases, _absent_reasons(present))
 
     @property
@@ -423,7 +424,7 @@ class SeriesCache:
                 return self._loaded[key]
         folder = self.library.run_dir(flight_id, run)
         why = None
-        if not (folder / "gps.parquet").is_file():  # kept before the derived tables: derive them now, once
+        if not RunTables.of(folder).has("gps"):  # kept before the derived tables: derive them now, once
             with self._derive_lock:
                 why = derive_missing(self.library, flight_id, run)
         series = FlightSeries.load(folder / "states.parquet")

@@ -48,6 +48,7 @@ import numpy as np
 import viser
 
 from backend.flights.library import FlightLibrary
+from backend.flights.run_tables import RunTables
 from backend.scene.camera import CameraFollow, aim
 from backend.scene.frames import ned_to_enu
 from backend.scene.model import COLORS, VehicleModel, add_ghost, add_ground, add_track, add_vehicle
@@ -219,9 +220,10 @@ def load_flight(library: FlightLibrary, flight_id: int, run: int) -> ReviewFligh
     or unreadable."""
     key = flight_key(library, flight_id, run)
     flight = library.get(flight_id)
-    path = library.run_dir(flight_id, run) / "states.parquet"
-    try:
-        cols = _read_columns(path, STATE_COLUMNS)
+    folder = library.run_dir(flight_id, run)
+    path = folder / "states.parquet"
+    try:  # (a run's onboard columns may be the flight's: backend.flights.run_tables)
+        cols = {n: np.asarray(v, dtype=np.float64) for n, v in RunTables.of(folder).read_states(STATE_COLUMNS).items()}
     except (OSError, KeyError, ValueError) as exc:
         raise ReviewDataError(f"flight {flight_id} run {run}: its states table {path} cannot be read ({exc})") from exc
     t = cols["t"]

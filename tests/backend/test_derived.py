@@ -19,6 +19,7 @@ from backend.config import Settings
 from backend.flights.derived import present_tables
 from backend.flights.library import FlightLibrary
 from backend.flights.phase import bin_by_phase, phase_centres, phase_view
+from backend.flights.run_tables import RunTables
 from backend.flights.series import DERIVED_NAMES, FlightSeries, SeriesCache
 from backend.link.logs import read_log
 from estimators.geodesy import lla_to_ned, pressure_altitude
@@ -110,7 +111,7 @@ def test_a_run_has_its_own_tables_and_one_without_the_periodic_correction_says_s
     run = library.add_run(flight_id, {"periodic": None})
     assert run.state == "done"
     folder = library.run_dir(flight_id, run.id)
-    assert present_tables(folder) == {"gps", "baro", "innovations", "truth"}
+    assert RunTables.of(folder).present() == {"gps", "baro", "innovations", "truth"}  # (gps, truth: the flight's)
     assert np.all(table(folder, "baro")["wingbeat_m"] == 0.0)
     series = FlightSeries.load(folder / "states.parquet")
     assert "wingbeat_hz" not in series.names and "no periodic correction" in series.absent["wingbeat_hz"]

@@ -101,14 +101,14 @@ def run() -> dict:
     """Print the table; returns the figures."""
     tlog, _ = flight_files()
     load_before = os.getloadavg()
-    _, pymavlink_s = pymavlink_read(tlog)
+    _, pymavlink_s, _ = pymavlink_read(tlog)
     data_dir = BENCH_DIR / "library"
     shutil.rmtree(data_dir, ignore_errors=True)
     wingbeat = str(Path(sys.executable).with_name("wingbeat"))
     env_before = os.environ.get("WINGBEAT_DATA_DIR")
     os.environ["WINGBEAT_DATA_DIR"] = str(data_dir)
     try:
-        import_s, import_mb, status = child([wingbeat, "import", str(tlog)])
+        import_s, _, import_mb, status = child([wingbeat, "import", str(tlog)])
     finally:
         if env_before is None:
             os.environ.pop("WINGBEAT_DATA_DIR")

@@ -118,3 +118,20 @@ def test_a_shared_table_the_flight_lacks_is_refused_and_nothing_is_kept(imported
     (broken / SHARED_NAME).write_text(json.dumps({"tables": ["../../elsewhere"], "states_columns": []}))
     with pytest.raises(SharedError, match="shared tables must be"):
         RunTables.of(broken)
+
+
+def test_a_flight_kept_before_its_derived_tables_gets_runs_holding_them(tmp_path):
+    """Run 0 without gps.parquet and truth.parquet (imported before the derived tables): a run shares only the
+    onboard columns of its states and keeps the GPS and truth tables itself; the series read the same."""
+    library = FlightLibrary(tmp_path / "data")
+    fid = library.import_file(write_sim_tlog(tmp_path / "circuit.tlog")).flight.id
+    for name in ("gps", "truth"):
+        (library.series_dir(fid) / f"{name}.parquet").unlink()
+    run = library.add_run(fid, KP)
+    folder = library.run_dir(fid, run.id)
+    shared = json.loads((folder / SHARED_NAME).read_text())
+    assert shared["tables"] == [] and len(shared["states_columns"]) == 10
+    assert (folder / "gps.parquet").is_file() and (folder / "truth.parquet").is_file()
+    series = SeriesCache(library).get(fid, run.id)
+    assert {"alt_gps", "truth_roll", "onboard_roll"} <= set(series.names)
+    assert series.window(["onboard_roll"], width=50)["columns"]["onboard_roll"]["min"][-1] is not None

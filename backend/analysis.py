@@ -29,7 +29,7 @@ from backend.input_check import InputSummary, input_warnings
 from backend.link.logs import FlightLog, StateColumns, read_log
 from backend.link.replay import DECLINATION_SOURCE
 from backend.report import write_report
-from backend.tables import write_csv, write_json, write_parquet
+from backend.tables import CodedText, write_csv, write_json, write_parquet
 from backend.vehicle_types import pipeline_settings_for
 from estimators.geodesy import lla_to_ned
 from estimators.metrics import attitude_metrics, track_errors
@@ -191,7 +191,8 @@ def data_warnings(log: FlightLog, settings: PipelineSettings) -> list[str]:
 class Analysis:
     """The pipeline's result over one flight log, in memory: what :func:`analyze` writes.
 
-    columns: the states table (the ``states.csv`` columns in order, 1-D arrays of one length; t in s on the
+    columns: the states table (the ``states.csv`` columns in order, 1-D arrays of one length - ``height_source``
+    a :class:`~backend.tables.CodedText`, whose ``np.asarray`` is the text; t in s on the
     log's boot clock, positions NED m about ``track.origin_lla``, velocities m/s NED, quaternions body ->
     NED scalar first; NaN where the onboard estimate is absent); metrics: the ``metrics.json`` payload;
     track: our estimate; estimates: (q, pos) of ours, onboard and truth where present, for the report;
@@ -247,7 +248,7 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
     ours_euler = to_euler(track.q).reshape(-1, 3)  # (once, for every comparison)
     columns: dict[str, np.ndarray] = {"t": track.t}
     columns.update(_named_columns(STATE_NAMES, track.q, track.pos_ned, track.vel_ned))
-    columns["height_source"] = np.asarray(HEIGHT_SOURCES)[track.height_source]
+    columns["height_source"] = CodedText(np.asarray(track.height_source), HEIGHT_SOURCES)
     columns.update(_named_columns([f"onboard_{name}" for name in STATE_NAMES], onboard.q, onboard.pos, onboard.vel))
     columns.update(_named_columns(BIAS_NAMES, track.gyro_bias, track.gyro_bias_sigma,
                                   np.asarray(track.bias_converged, dtype=float)[:, None]))

@@ -9,6 +9,7 @@ import os
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -19,6 +20,35 @@ MAX_LISTED_ROWS = 10
 
 class TableError(ValueError):
     """A CSV file that cannot be used as given; the message names the file, rows and columns."""
+
+
+@dataclass(frozen=True, slots=True)
+class CodedText:
+    """A text column of a few distinct words held as integer codes: row i reads ``words[codes[i]]`` (e.g. the
+    position filter's height source, codes into ``HEIGHT_SOURCES``). :func:`write_parquet` stores it as a
+    dictionary column straight from the codes - no string per row; ``np.asarray`` of it gives the text as a
+    numpy string array (what any other reader, e.g. :func:`write_csv`, takes)."""
+
+    codes: np.ndarray  # (N,) integers in [0, len(words))
+    words: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        codes = self.codes
+        if codes.ndim != 1 or codes.dtype.kind not in "iu":
+            raise ValueError(f"codes must be a 1-D integer array, got {codes.dtype} of shape {codes.shape}")
+        if codes.size and (int(codes.min()) < 0 or int(codes.max()) >= len(self.words)):
+            raise ValueError(f"codes must lie in [0, {len(self.words)}), got [{codes.min()}, {codes.max()}]")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """(rows,): the codes' shape."""
+        return self.codes.shape
+
+    def __len__(self) -> int:
+        return self.codes.shape[0]
+
+    def __array__(self, dtype: Any = None, copy: bool | None = None) -> np.ndarray:
+        return np.asarray(self.words, dtype=dtype)[self.codes]
 
 
 def read_numeric_csv(path: Path, required: Sequence[str]) -> dict[str, np.ndarray]:
@@ -157,17 +187,17 @@ def _cells(values: np.ndarray) -> Any:
     return pa.array(values, mask=np.isnan(values))
 
 
-def write_parquet(path: Path, columns: dict[str, np.ndarray], chunk: int = 131_072, compression: str = "zstd") -> None:
+def write_parquet(path: Path, columns: dict[str, Any], chunk: int = 131_072, compression: str = "zstd") -> None:
     """Write equal-length 1-D columns as a Parquet table (pyarrow, zstd or another ``compression`` of pyarrow's),
-    atomically: the columnar twin of :func:`write_csv` (numeric columns keep their dtype and NaN; text columns are
-    dictionary-encoded strings). Written a row group of ``chunk`` rows at a time, so that only one chunk of the
-    table is ever copied; only text is dictionary-encoded (numbers are not: for an hour at 200 Hz that is 3x faster
-    and 6 % smaller)."""
+    atomically: the columnar twin of :func:`write_csv` (numeric columns keep their dtype and NaN; text columns -
+    numpy strings, or :class:`CodedText` written from its codes - are dictionary-encoded strings). Written a row
+    group of ``chunk`` rows at a time, so that only one chunk of the table is ever copied; only text is
+    dictionary-encoded (numbers are not: for an hour at 200 Hz that is 3x faster and 6 % smaller)."""
     with atomic_path(path) as tmp:
         _parquet_to(str(tmp), columns, chunk, compression)
 
 
-def parquet_bytes(columns: dict[str, np.ndarray], chunk: int = 131_072, compression: str = "zstd") -> bytes:
+def parquet_bytes(columns: dict[str, Any], chunk: int = 131_072, compression: str = "zstd") -> bytes:
     """The Parquet file :func:`write_parquet` writes (with ``compression``: any of pyarrow's, e.g. "lz4" or
     "none"), as bytes in memory: for a process that computes a table and another that stores it."""
     import pyarrow as pa
@@ -177,23 +207,22 @@ def parquet_bytes(columns: dict[str, np.ndarray], chunk: int = 131_072, compress
     return sink.getvalue().to_pybytes()
 
 
-def _parquet_to(sink: Any, columns: dict[str, np.ndarray], chunk: int, compression: str) -> None:
+def _parquet_to(sink: Any, columns: dict[str, Any], chunk: int, compression: str) -> None:
     """Write ``columns`` as Parquet into ``sink`` (a path or a pyarrow output stream): :func:`write_parquet`."""
     import pyarrow as pa  # (imported here: only analyze writes Parquet)
     import pyarrow.parquet as pq
 
     names = list(columns)
-    arrays = [np.asarray(columns[n]) for n in names]
+    arrays = [_coded(columns[n]) for n in names]
     rows = {a.shape[0] for a in arrays}
     if len(rows) > 1:
         raise ValueError(f"columns differ in length: {dict(zip(names, (a.shape[0] for a in arrays), strict=True))}")
     n = rows.pop() if rows else 0
     parts: list[Callable[[int, int], Any]] = []
-    text = [name for name, values in zip(names, arrays, strict=True) if values.dtype.kind in "US"]
+    text = [name for name, values in zip(names, arrays, strict=True) if isinstance(values, CodedText)]
     for values in arrays:
-        if values.dtype.kind in "US":  # text: dictionary-encoded (a few distinct values, e.g. height_source)
-            words, codes = np.unique(values.astype(str), return_inverse=True)
-            dictionary, codes = pa.array(words.tolist(), type=pa.string()), codes.astype(np.int32).reshape(-1)
+        if isinstance(values, CodedText):  # text: dictionary-encoded from its codes
+            codes, dictionary = values.codes.astype(np.int32), pa.array(values.words, type=pa.string())
             parts.append(lambda lo, hi, c=codes, d=dictionary: pa.DictionaryArray.from_arrays(c[lo:hi], d))
         else:
             parts.append(lambda lo, hi, v=values: pa.array(v[lo:hi]))
@@ -205,6 +234,18 @@ def _parquet_to(sink: Any, columns: dict[str, np.ndarray], chunk: int, compressi
         writer.write_batch(batch, row_group_size=chunk)
     if writer is not None:
         writer.close()
+
+
+def _coded(values: Any) -> np.ndarray | CodedText:
+    """A column as :func:`_parquet_to` writes it: a CodedText as it is, numpy text as codes into its distinct
+    words (sorted), anything else as a numpy array."""
+    if isinstance(values, CodedText):
+        return values
+    values = np.asarray(values)
+    if values.dtype.kind not in "US":
+        return values
+    words, codes = np.unique(values.astype(str), return_inverse=True)
+    return CodedText(codes.reshape(-1), tuple(words.tolist()))
 
 
 def write_json(path: Path, payload: Any) -> None:

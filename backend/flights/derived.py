@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from backend.analysis import Analysis, analyze_log, settings_for
-from backend.tables import write_parquet
+from backend.tables import CodedText, write_parquet
 from estimators.geodesy import pressure_altitude
 from estimators.position import SOURCE_NAMES
 
@@ -102,15 +102,14 @@ def baro_table(analysis: Analysis) -> dict[str, FloatArray]:
     return {"t": t, "alt_m": alt, "wingbeat_m": wingbeat, "height_m": alt - (0.0 if not np.isfinite(zero) else zero)}
 
 
-def innovations_table(analysis: Analysis) -> dict[str, FloatArray]:
+def innovations_table(analysis: Analysis) -> dict[str, FloatArray | CodedText]:
     """``innovations.parquet``'s columns (module docstring)."""
     inn = analysis.track.position.innovations
     dim = np.asarray(inn.dim, dtype=np.int64)
     nu = np.asarray(inn.nu, dtype=float).reshape(-1, 2)
     ratio = np.asarray(inn.test_ratio, dtype=float)
     return {"t": np.asarray(inn.t, dtype=float),
-            "component": np.asarray(SOURCE_NAMES, dtype=object)[np.asarray(inn.source, dtype=np.int64)].astype(str)
-            if dim.size else np.empty(0, dtype=str),
+            "component": CodedText(np.asarray(inn.source, dtype=np.int64).reshape(-1), SOURCE_NAMES),
             "dim": dim, "innovation": nu[:, 0], "innovation_rate": np.where(dim == 2, nu[:, 1], np.nan),
             "nis": np.asarray(inn.nis, dtype=float), "test_ratio": np.where(np.isfinite(ratio), ratio, np.nan),
             "accepted": np.asarray(inn.accepted, dtype=np.int8)}
@@ -142,9 +141,9 @@ def truth_table(analysis: Analysis) -> dict[str, FloatArray] | None:
     return out
 
 
-def derived_tables(analysis: Analysis) -> dict[str, dict[str, FloatArray]]:
+def derived_tables(analysis: Analysis) -> dict[str, dict[str, FloatArray | CodedText]]:
     """Every derived table of an analysis that it has (module docstring), by name."""
-    tables: dict[str, dict[str, FloatArray] | None] = {
+    tables: dict[str, dict[str, FloatArray | CodedText] | None] = {
         "gps": gps_table(analysis), "baro": baro_table(analysis), "innovations": innovations_table(analysis),
         "wingbeat": wingbeat_table(analysis), "truth": truth_table(analysis)}
     return {name: table for name, table in tables.items() if table is not None}

@@ -145,8 +145,9 @@ def _log_of(source: RunSource) -> FlightLog:
 def narrowed(table: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """A run's table as it is kept: every float64 column as float32 but the times and the latitudes and longitudes
     (``WIDE_COLUMNS``), which keep float64 (module docstring: the precision this keeps)."""
-    return {name: values.astype(np.float32) if values.dtype == np.float64 and name not in WIDE_COLUMNS else values
-            for name, values in ((n, np.asarray(v)) for n, v in table.items())}
+    return {name: values.astype(np.float32)
+            if isinstance(values, np.ndarray) and values.dtype == np.float64 and name not in WIDE_COLUMNS else values
+            for name, values in table.items()}
 
 
 def _encoded(tables: dict[str, dict[str, Any]], out_dir: Path | None) -> dict[str, bytes]:

@@ -6,10 +6,12 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
+import pytest
 
 from backend.analysis import analyze
-from backend.tables import write_parquet
+from backend.tables import CodedText, write_parquet
 
 
 def test_write_parquet_keeps_types_and_nan(tmp_path: Path) -> None:
@@ -55,3 +57,23 @@ def test_write_parquet_in_row_groups_is_the_whole_table(tmp_path: Path) -> None:
     assert table.column("n").to_pylist() == list(range(1000))
     assert table.column("source").to_pylist() == source.tolist()
     assert [p.name for p in tmp_path.iterdir()] == ["g.parquet"]
+
+
+def test_coded_text_is_written_from_its_codes_and_reads_back_as_the_text(tmp_path: Path) -> None:
+    """A CodedText column (the height source, the innovations' component) is a dictionary column of its words,
+    read back as the same strings as the text it stands for - which np.asarray gives."""
+    codes = np.array([0, 1, 1, 0, 1, 1, 1, 0], dtype=np.int8)
+    column = CodedText(codes, ("baro", "gps"))
+    assert np.asarray(column).tolist() == ["baro", "gps", "gps", "baro", "gps", "gps", "gps", "baro"]
+    path = tmp_path / "c.parquet"
+    write_parquet(path, {"t": np.arange(8.0), "source": column, "text": np.asarray(column)}, chunk=3)
+    table = pq.read_table(path)
+    assert table.schema.field("source").type == table.schema.field("text").type == pa.dictionary(pa.int32(),
+                                                                                                  pa.string())
+    assert table.column("source").to_pylist() == table.column("text").to_pylist() == np.asarray(column).tolist()
+    only_gps = CodedText(np.ones(4, dtype=np.int8), ("baro", "gps"))  # a word never used: still read back right
+    write_parquet(path, {"source": only_gps, "none": CodedText(np.zeros(4, dtype=np.int64), ("x",))})
+    assert pq.read_table(path).to_pydict() == {"source": ["gps"] * 4, "none": ["x"] * 4}
+    for bad in (np.array([0, 2]), np.array([-1, 0]), np.array([0.0, 1.0])):
+        with pytest.raises(ValueError):
+            CodedText(bad, ("baro", "gps"))

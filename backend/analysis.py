@@ -33,7 +33,7 @@ from backend.tables import CodedText, write_csv, write_json, write_parquet
 from backend.vehicle_types import pipeline_settings_for
 from estimators.geodesy import lla_to_ned
 from estimators.metrics import attitude_metrics, track_errors
-from estimators.pipeline import PipelineSettings, StateTrack, run_pipeline
+from estimators.pipeline import PipelineSettings, StateTrack, attitude_stage, position_stage
 from estimators.position import HEIGHT_SOURCES, SOURCE_NAMES
 from estimators.quaternion import to_euler
 from estimators.resample import hold, latest_index
@@ -113,15 +113,25 @@ def reference_at(state: StateColumns, t: np.ndarray, origin_lla: np.ndarray | No
     return Reference(q, pos, vel, sources, euler, placed_by_ours)
 
 
-def compare(track: StateTrack, ref: Reference, ours_euler: np.ndarray | None = None) -> dict:
-    """Ours against a reference: attitude (BROAD metric and Euler, deg), position and velocity (m, m/s).
-    ours_euler: ``to_euler(track.q)`` when the caller has it."""
+def compare_attitude(q: np.ndarray, ref: Reference, ours_euler: np.ndarray | None = None) -> dict:
+    """Our attitude ``q`` (N, 4) against a reference's: {"attitude_deg" (BROAD metric), "euler_deg",
+    "attitude_samples"} (deg; empty where the reference has no attitude). ours_euler: ``to_euler(q)`` when the
+    caller has it."""
     finite_q = np.all(np.isfinite(ref.q), axis=1)
+    if not finite_q.any():
+        return {}
+    # (attitude_rmse and euler_rmse in one pass)
+    attitude, euler, _ = attitude_metrics(q, ref.q, finite_q, ours_euler, ref.euler)
+    return {"attitude_deg": attitude, "euler_deg": euler, "attitude_samples": int(finite_q.sum())}
+
+
+def compare(track: StateTrack, ref: Reference, ours_euler: np.ndarray | None = None,
+            attitude: dict | None = None) -> dict:
+    """Ours against a reference: attitude (BROAD metric and Euler, deg), position and velocity (m, m/s).
+    ours_euler: ``to_euler(track.q)`` when the caller has it; attitude: ``compare_attitude`` of ``track.q``
+    when the caller has it."""
     out: dict = {"sources": ref.sources, "samples": int(track.t.size)}
-    if finite_q.any():
-        # (attitude_rmse and euler_rmse in one pass)
-        out["attitude_deg"], out["euler_deg"], _ = attitude_metrics(track.q, ref.q, finite_q, ours_euler, ref.euler)
-        out["attitude_samples"] = int(finite_q.sum())
+    out.update(compare_attitude(track.q, ref, ours_euler) if attitude is None else attitude)
     # horizontal_rms, vertical_rms (m), the vertical median offset, the vertical RMS with it removed; velocity_rms
     out["position_m"], out["velocity_rms_mps"] = track_errors(track.pos_ned, ref.pos, track.vel_ned, ref.vel)
     return out
@@ -234,30 +244,56 @@ def _named_columns(names: Sequence[str], *blocks: np.ndarray) -> dict[str, np.nd
     return dict(zip(names, columns, strict=True))
 
 
+@dataclass(frozen=True, slots=True)
+class _AttitudeScores:
+    """Our Euler angles ((N, 3) rad, ``to_euler(q)``) and :func:`compare_attitude` against the onboard
+    estimate and the truth (None without it)."""
+
+    euler: np.ndarray
+    vs_onboard: dict
+    vs_truth: dict | None
+
+
+def _attitude_scores(q: np.ndarray, references: References) -> _AttitudeScores:
+    """:class:`_AttitudeScores` of our attitude ``q`` (N, 4) against ``references`` (at q's times)."""
+    euler = to_euler(q).reshape(-1, 3)  # (once, for every comparison)
+    truth = references.truth
+    return _AttitudeScores(euler, compare_attitude(q, references.onboard, euler),
+                           None if truth is None else compare_attitude(q, truth, euler))
+
+
 def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
                 references: References | None = None) -> Analysis:
     """Run the pipeline over a flight log already read, beside its onboard estimate (and truth); nothing is
     written (:func:`write_analysis` writes the result). settings: the pipeline's (a re-estimation's), by
     default the vehicle's (:func:`settings_for`); references: the log's references from an earlier analysis
-    (``Analysis.references``), taken when :meth:`References.reusable` for this track, else sampled again."""
+    (``Analysis.references``), taken when :meth:`References.reusable` for this track, else sampled again.
+
+    With such references, our attitude is scored against them in a second thread while this one runs the
+    pipeline's position stage (the kernels of both release the GIL): the same figures, on two cores."""
     settings = settings_for(log) if settings is None else settings
-    track = run_pipeline(log.sensors, settings)
-    if references is None or not references.reusable(track.t):
-        references = references_at(log, track)
-    onboard = references.onboard
-    ours_euler = to_euler(track.q).reshape(-1, 3)  # (once, for every comparison)
-    columns: dict[str, np.ndarray] = {"t": track.t}
-    columns.update(_named_columns(STATE_NAMES, track.q, track.pos_ned, track.vel_ned))
-    columns["height_source"] = CodedText(np.asarray(track.height_source), HEIGHT_SOURCES)
-    columns.update(_named_columns([f"onboard_{name}" for name in STATE_NAMES], onboard.q, onboard.pos, onboard.vel))
-    columns.update(_named_columns(BIAS_NAMES, track.gyro_bias, track.gyro_bias_sigma,
-                                  np.asarray(track.bias_converged, dtype=float)[:, None]))
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vs-truth") as pool:  # (its kernels release the GIL)
-        vs_truth = None if references.truth is None else pool.submit(compare, track, references.truth, ours_euler)
-        vs_onboard = compare(track, onboard, ours_euler)
-        metrics = _metrics(log, settings, track, vs_onboard, None if vs_truth is None else vs_truth.result())
+    stage = attitude_stage(log.sensors, settings)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="attitude-scores") as pool:
+        known = references is not None and references.reusable(stage.t)
+        scoring = pool.submit(_attitude_scores, stage.attitude.q, references) if known else None
+        track = position_stage(log.sensors, settings, stage)
+        if references is None or scoring is None:
+            references = references_at(log, track)
+            scoring = pool.submit(_attitude_scores, track.q, references)
+        onboard = references.onboard
+        columns: dict[str, np.ndarray] = {"t": track.t}
+        columns.update(_named_columns(STATE_NAMES, track.q, track.pos_ned, track.vel_ned))
+        columns["height_source"] = CodedText(np.asarray(track.height_source), HEIGHT_SOURCES)
+        columns.update(_named_columns([f"onboard_{name}" for name in STATE_NAMES], onboard.q, onboard.pos,
+                                      onboard.vel))
+        columns.update(_named_columns(BIAS_NAMES, track.gyro_bias, track.gyro_bias_sigma,
+                                      np.asarray(track.bias_converged, dtype=float)[:, None]))
+        scores = scoring.result()
+    vs_onboard = compare(track, onboard, attitude=scores.vs_onboard)
+    vs_truth = None if references.truth is None else compare(track, references.truth, attitude=scores.vs_truth)
+    metrics = _metrics(log, settings, track, vs_onboard, vs_truth)
     estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
-    eulers = {"ours": ours_euler, "onboard": onboard.euler}
+    eulers = {"ours": scores.euler, "onboard": onboard.euler}
     if (truth := references.truth) is not None:
         metrics["onboard_vs_truth_attitude_deg"] = references.onboard_vs_truth
         estimates["truth"] = (truth.q, truth.pos)

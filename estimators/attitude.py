@@ -813,7 +813,7 @@ def step_one(s: FloatArray, p: FloatArray, dt: float, gyro: FloatArray, accel: F
     return flags
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _run(s: FloatArray, p: FloatArray, t: FloatArray, gyro: FloatArray, accel: FloatArray,
          mag: FloatArray, vel_ned: FloatArray, out: FloatArray, bias: FloatArray) -> None:
     """Batch loop over :func:`step_one`: row 0 is the initial q, then one step per sample. ``bias``

@@ -64,7 +64,7 @@ def _sos_run(coeffs: FloatArray, x: FloatArray, state: FloatArray) -> FloatArray
     return y
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sliding_run(x: FloatArray, buffer: FloatArray, cursor: FloatArray, median: bool) -> FloatArray:
     """Sliding mean or median over the last W samples (fewer at start-up) of x (N, k).
 

@@ -255,13 +255,13 @@ class WingbeatTrack:
         return _periodic_at(self.t, self.outputs, np.atleast_1d(tq), True)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _run_kernel(st, prm, t, accel, hint, out):
     for i in range(t.shape[0]):
         wingbeat_step(st, prm, t[i], accel[i], hint[i], out[i])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _periodic_at(t, outputs, tq, velocity):
     res = np.zeros(tq.shape[0])
     idx = np.searchsorted(t, tq, side="right") - 1

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from estimators import quaternion
-from estimators.attitude import AttitudeFilter, AttitudeSettings, align, track_attitude
+from estimators.attitude import AttitudeFilter, AttitudeSettings, AttitudeTrack, align, track_attitude
 from estimators.calibration import CalibrationResult
 from estimators.filters import SlidingWindowFilter, SlidingWindowSettings
 from estimators.geodesy import lla_to_ned, pressure_altitude
@@ -254,8 +254,21 @@ def _latest(event_t: FloatArray, values: FloatArray, imu_t: FloatArray, fresh_on
     return out
 
 
-def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()) -> StateTrack:
-    """Batch form of :class:`Pipeline` over a whole flight (same kernels, same order of events)."""
+@dataclass(frozen=True, slots=True)
+class AttitudeStage:
+    """The first part of :func:`run_pipeline`: the attitude over the filtered samples. t (N,) s; accel (N, 3)
+    the calibrated specific force at t (m/s^2, body); attitude: the attitude filter's track (q (N, 4) body ->
+    NED, gyro bias and its 1-sigma); origin: the NED origin (the first GPS fix: lat deg, lon deg, alt m) or None."""
+
+    t: FloatArray
+    accel: FloatArray
+    attitude: AttitudeTrack
+    origin: FloatArray | None
+
+
+def attitude_stage(log: SensorLog, settings: PipelineSettings = PipelineSettings()) -> AttitudeStage:
+    """:func:`run_pipeline`'s alignment and attitude filter (its q is ``StateTrack.q``): a caller may use the
+    attitude while :func:`position_stage` runs."""
     imu_t = np.ascontiguousarray(log.imu_t, dtype=np.float64)
     if imu_t.size == 0:
         raise ValueError("the log has no IMU samples")
@@ -270,19 +283,23 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
         raise ValueError(f"the log is shorter than the {settings.align_time} s alignment window")
     align_mag = list(mag[log.mag_t < imu_t[start]])
     q0 = _initial_attitude(list(accel[:start]), align_mag, accel[start], settings)
-
-    gps_t, gps_lla, gps_vel, gps_acc = log.gps_t, log.gps_lla, log.gps_vel, log.gps_acc
-    origin = gps_lla[0].copy() if gps_t.size else None
+    origin = log.gps_lla[0].copy() if log.gps_t.size else None
 
     t = imu_t[start:]
     mag_at = _latest(log.mag_t, mag, imu_t, fresh_only=True)[start:]
     mag_at[0] = np.nan  # magnetometer samples before the first filtered one went into the alignment
-    vel_at = _latest(gps_t, gps_vel, imu_t, fresh_only=True)[start:]
+    vel_at = _latest(log.gps_t, log.gps_vel, imu_t, fresh_only=True)[start:]
     vel_at[0] = np.nan  # fixes before the first step are not an interval's end
     attitude = track_attitude(t, gyro[start:], accel[start:], mag_at, settings.attitude, vel_at, q0)
-    q = attitude.q
-    a_ned = quaternion.rotate(q, accel[start:]) + GRAVITY_NED
+    return AttitudeStage(t, accel[start:], attitude, origin)
 
+
+def position_stage(log: SensorLog, settings: PipelineSettings, stage: AttitudeStage) -> StateTrack:
+    """The rest of :func:`run_pipeline` after :func:`attitude_stage` (``stage``): the inertial acceleration,
+    the periodic-equivalent correction and the position filter."""
+    t, q, origin = stage.t, stage.attitude.q, stage.origin
+    a_ned = quaternion.rotate(q, stage.accel) + GRAVITY_NED
+    gps_t, gps_lla, gps_vel, gps_acc = log.gps_t, log.gps_lla, log.gps_vel, log.gps_acc
     use_gps = gps_t >= t[0]
     use_baro = log.baro_t >= t[0]
     gps_t, gps_vel, baro_t = gps_t[use_gps], gps_vel[use_gps].copy(), log.baro_t[use_baro]
@@ -300,9 +317,16 @@ def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()
                   "wingbeat_height": wingbeat.height_correction(t)}
     track = run_position(t, a_ned, gps_t, gps_ned, gps_vel, gps_acc[use_gps], baro_t, baro_height,
                          settings.position, covariance=False)  # (p_diag: nothing downstream reads it)
+    attitude = stage.attitude
     return StateTrack(t, q, track.pos, track.vel, track.bias, track.height_source, track, origin, extras,
                       attitude.gyro_bias, attitude.gyro_bias_sigma, attitude.bias_converged)
 
 
-__all__ = ["HEIGHT_SOURCES", "Pipeline", "PipelineSettings", "StateTrack", "VehicleState",
-           "run_pipeline"]
+def run_pipeline(log: SensorLog, settings: PipelineSettings = PipelineSettings()) -> StateTrack:
+    """Batch form of :class:`Pipeline` over a whole flight (same kernels, same order of events):
+    :func:`attitude_stage`, then :func:`position_stage`."""
+    return position_stage(log, settings, attitude_stage(log, settings))
+
+
+__all__ = ["HEIGHT_SOURCES", "AttitudeStage", "Pipeline", "PipelineSettings", "StateTrack", "VehicleState",
+           "attitude_stage", "position_stage", "run_pipeline"]

@@ -717,7 +717,7 @@ def _drain(x, p, s, prm, gps_t, gps_pos, gps_vel, gps_acc, baro_t, baro_h, recs,
             ib += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _run_kernel(x, p, s, prm, imu_t, accel, gps_t, gps_pos, gps_vel, gps_acc, baro_t, baro_h,
                 out_pos, out_vel, out_bias, out_pdiag, out_src, recs, switch_t, switch_to):
     ig, ib, n_rec, n_sw = 0, 0, 0, 0

@@ -141,7 +141,7 @@ def _multiply_rows(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rotate_rows(q: FloatArray, v: FloatArray, inverse: bool) -> FloatArray:
     out = np.empty((q.shape[0], 3))
     sign = -1.0 if inverse else 1.0
@@ -158,7 +158,7 @@ def _from_euler_rows(e: FloatArray) -> FloatArray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _to_euler_rows(q: FloatArray) -> FloatArray:
     out = np.empty((q.shape[0], 3))
     for i in range(q.shape[0]):

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from estimators.quaternion import conjugate, multiply, to_euler, wrap_angle
+from estimators.quaternion import conjugate, euler_into, multiply, to_euler, wrap_angle
 
 FloatArray = np.ndarray
 
@@ -120,16 +120,6 @@ def euler_rmse(q_est: FloatArray, q_ref: FloatArray, mask: FloatArray | None = N
 
 
 @njit(cache=True, nogil=True)
-def _euler_into(q: FloatArray, out: FloatArray) -> None:
-    """``to_euler_one(q)`` written into ``out`` (3,) (the same formulas, no allocation)."""
-    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    out[0] = np.arctan2(2.0 * (q0 * q1 + q2 * q3), 1.0 - 2.0 * (q1 * q1 + q2 * q2))
-    s = 2.0 * (q0 * q2 - q1 * q3)
-    out[1] = np.arcsin(min(1.0, max(-1.0, s)))
-    out[2] = np.arctan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
-
-
-@njit(cache=True, nogil=True)
 def _attitude_sums(a: FloatArray, b: FloatArray, keep: FloatArray, ea: FloatArray, eb: FloatArray,
                    broad: bool) -> FloatArray:
     """One pass of :func:`attitude_rmse` (when ``broad``) and :func:`euler_rmse` over the rows kept (``keep``
@@ -166,11 +156,11 @@ def _attitude_sums(a: FloatArray, b: FloatArray, keep: FloatArray, ea: FloatArra
             out[2] += heading * heading
             out[3] += inclination * inclination
         if own_a:
-            _euler_into(a[i], wa)
+            euler_into(a[i], wa)
         else:
             wa[0], wa[1], wa[2] = ea[i, 0], ea[i, 1], ea[i, 2]
         if own_b:
-            _euler_into(b[i], wb)
+            euler_into(b[i], wb)
         else:
             wb[0], wb[1], wb[2] = eb[i, 0], eb[i, 1], eb[i, 2]
         for k in range(3):

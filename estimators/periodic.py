@@ -40,6 +40,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from estimators.resample import index_at_or_before
+
 FloatArray = np.ndarray
 
 # state st[...]: then x1_n at W_X + 2 (n - 1), x2_n at W_X + 2 (n - 1) + 1
@@ -264,7 +266,7 @@ def _run_kernel(st, prm, t, accel, hint, out):
 @njit(cache=True, nogil=True)
 def _periodic_at(t, outputs, tq, velocity):
     res = np.zeros(tq.shape[0])
-    idx = np.searchsorted(t, tq, side="right") - 1
+    idx = index_at_or_before(t, tq)
     for j in range(tq.shape[0]):
         i = idx[j]
         if i >= 0:

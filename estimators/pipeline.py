@@ -38,6 +38,7 @@ from estimators.filters import SlidingWindowFilter, SlidingWindowSettings
 from estimators.geodesy import lla_to_ned, pressure_altitude
 from estimators.periodic import WingbeatEstimator, WingbeatSettings, estimate_wingbeat
 from estimators.position import HEIGHT_SOURCES, PositionFilter, PositionSettings, PositionTrack, run_position
+from estimators.resample import count_before, hold
 from estimators.samples import BaroSample, GpsSample, ImuSample, MagSample, Sample, SensorLog
 
 FloatArray = np.ndarray
@@ -242,16 +243,13 @@ def _latest(event_t: FloatArray, values: FloatArray, imu_t: FloatArray, fresh_on
     """Per IMU sample, the value of the last event strictly before it (events at equal t come after the
     IMU sample); with ``fresh_only``, only an event since the previous IMU sample counts. NaN rows where
     there is none: what a streaming consumer holds when the IMU sample arrives."""
-    out = np.full((imu_t.shape[0], values.shape[1]), np.nan)
     if event_t.size == 0:
-        return out
-    idx = np.searchsorted(event_t, imu_t, side="left") - 1
-    valid = idx >= 0
+        return np.full((imu_t.shape[0], values.shape[1]), np.nan)
+    idx = count_before(event_t, imu_t) - 1
     if fresh_only:
         previous = np.concatenate([[-np.inf], imu_t[:-1]])
-        valid &= event_t[np.maximum(idx, 0)] >= previous
-    out[valid] = values[idx[valid]]
-    return out
+        idx[~(event_t[np.maximum(idx, 0)] >= previous)] = -1
+    return hold(values, idx)
 
 
 @dataclass(frozen=True, slots=True)

@@ -105,15 +105,21 @@ def from_euler_one(roll: float, pitch: float, yaw: float) -> FloatArray:
     return normalize_one(q)
 
 
-@njit(cache=True)
-def to_euler_one(q: FloatArray) -> FloatArray:
-    """ZYX Euler angles ``[roll, pitch, yaw]`` in rad of a unit quaternion."""
+@njit(cache=True, nogil=True)
+def euler_into(q: FloatArray, out: FloatArray) -> None:
+    """ZYX Euler angles ``[roll, pitch, yaw]`` in rad of a unit quaternion, written into ``out`` (3,)."""
     q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    out = np.empty(3)
     out[0] = np.arctan2(2.0 * (q0 * q1 + q2 * q3), 1.0 - 2.0 * (q1 * q1 + q2 * q2))
     s = 2.0 * (q0 * q2 - q1 * q3)
     out[1] = np.arcsin(min(1.0, max(-1.0, s)))
     out[2] = np.arctan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
+
+
+@njit(cache=True)
+def to_euler_one(q: FloatArray) -> FloatArray:
+    """ZYX Euler angles ``[roll, pitch, yaw]`` in rad of a unit quaternion."""
+    out = np.empty(3)
+    euler_into(q, out)
     return out
 
 
@@ -162,7 +168,7 @@ def _from_euler_rows(e: FloatArray) -> FloatArray:
 def _to_euler_rows(q: FloatArray) -> FloatArray:
     out = np.empty((q.shape[0], 3))
     for i in range(q.shape[0]):
-        out[i] = to_euler_one(q[i])
+        euler_into(q[i], out[i])
     return out
 
 

@@ -2,6 +2,7 @@
 
     idx = latest_index(src_t, t, max_age=1.0)    # (N,) index into src_t per t, -1 where none is young enough
     rows = hold(values, idx)                      # (N, k) rows of values (M, k), NaN rows where idx is -1
+    before = count_before(src_t, t)               # (N,) how many src_t lie strictly before each t
 
 The same as ``np.searchsorted(src_t, t, side="right") - 1`` with the too-old ones set to -1, and fancy
 indexing with NaN fill, in one pass each without temporaries (njit): a one-hour 200 Hz track held against a
@@ -49,6 +50,46 @@ def _hold(values: FloatArray, idx: np.ndarray) -> FloatArray:
     return out
 
 
+@njit(cache=True, nogil=True)
+def _ordered(x: FloatArray) -> bool:
+    """Whether ``x`` is non-decreasing (a NaN breaks the order)."""
+    for i in range(1, x.shape[0]):
+        if not x[i] >= x[i - 1]:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _count_walked(src_t: FloatArray, t: FloatArray) -> np.ndarray:
+    """:func:`count_before` of two non-decreasing arrays, walked in step."""
+    out = np.empty(t.shape[0], dtype=np.int64)
+    j, m = 0, src_t.shape[0]
+    for i in range(t.shape[0]):
+        while j < m and src_t[j] < t[i]:
+            j += 1
+        out[i] = j
+    return out
+
+
+@njit(cache=True, nogil=True)
+def index_at_or_before(src_t: FloatArray, t: FloatArray) -> np.ndarray:
+    """Per ``t``, the index of the last ``src_t`` at or before it, -1 where none: ``np.searchsorted(src_t, t,
+    side="right") - 1`` (int64), walked in one pass when both are sorted; for kernels (float64 arrays)."""
+    if _ordered(src_t):
+        return _latest_index(src_t, t, np.inf)
+    return np.searchsorted(src_t, t, side="right") - 1
+
+
+def count_before(src_t: FloatArray, t: FloatArray) -> np.ndarray:
+    """Per ``t`` (s), how many ``src_t`` lie strictly before it: ``np.searchsorted(src_t, t, side="left")``
+    (int64, (N,)), in one pass when both are sorted (non-decreasing; else by that search)."""
+    src = np.ascontiguousarray(src_t, dtype=np.float64).reshape(-1)
+    at = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
+    if _ordered(src) and _ordered(at):
+        return _count_walked(src, at)
+    return np.searchsorted(src, at, side="left").astype(np.int64)
+
+
 def latest_index(src_t: FloatArray, t: FloatArray, max_age: float = np.inf) -> np.ndarray:
     """Per ``t`` (s), the index of the latest ``src_t`` at or before it, -1 where there is none or it is more
     than ``max_age`` s older (int64, (N,))."""
@@ -67,4 +108,4 @@ def hold(values: FloatArray, idx: np.ndarray) -> FloatArray:
     return _hold(v, idx)
 
 
-__all__ = ["hold", "latest_index"]
+__all__ = ["count_before", "hold", "index_at_or_before", "latest_index"]

@@ -11,7 +11,7 @@ from estimators.kalman import update
 from estimators.metrics import attitude_metrics, attitude_rmse, euler_rmse, track_errors
 from estimators.position import _update_scalar3
 from estimators.quaternion import to_euler
-from estimators.resample import hold, latest_index
+from estimators.resample import count_before, hold, index_at_or_before, latest_index
 
 RNG = np.random.default_rng(8)
 
@@ -128,3 +128,28 @@ def test_run_position_without_the_covariance_track_is_the_same_track():
         for name in ("pos", "vel", "bias", "height_source", "switch_t", "switch_to"):
             np.testing.assert_array_equal(getattr(lean, name), getattr(full, name))
         np.testing.assert_array_equal(lean.innovations.nis, full.innovations.nis)
+
+
+def test_count_before_is_searchsorted_left() -> None:
+    """Walked in one pass when both are sorted, else searched: np.searchsorted(src_t, t, side="left") either way
+    (ties count as not before; unsorted or NaN times take the search)."""
+    rng = np.random.default_rng(3)
+    src = np.sort(np.round(rng.uniform(0.0, 10.0, 400), 2))  # (ties with t below)
+    t = np.sort(np.round(rng.uniform(-1.0, 11.0, 1000), 2))
+    shuffled, with_nan = rng.permutation(t), t.copy()
+    with_nan[10] = np.nan
+    for s, q in ((src, t), (src, shuffled), (src, with_nan), (src[::-1], t), (src[:0], t), (src, t[:0])):
+        assert np.array_equal(count_before(s, q), np.searchsorted(s, q, side="left"))
+    assert count_before(src, t).dtype == np.int64
+
+
+def test_index_at_or_before_is_searchsorted_right_less_one() -> None:
+    """The wingbeat's query kernel: np.searchsorted(src_t, t, side="right") - 1, walked when both are sorted
+    (ties: the last equal one), searched when either is not."""
+    rng = np.random.default_rng(4)
+    src = np.sort(np.round(rng.uniform(0.0, 10.0, 400), 2))
+    t = np.sort(np.round(rng.uniform(-1.0, 11.0, 1000), 2))
+    unsorted_src = src.copy()
+    unsorted_src[[5, 50]] = unsorted_src[[50, 5]]
+    for s, q in ((src, t), (src, rng.permutation(t)), (unsorted_src, t), (src, src), (src[:0], t), (src, t[:0])):
+        assert np.array_equal(index_at_or_before(s, q), np.searchsorted(s, q, side="right") - 1)

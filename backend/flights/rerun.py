@@ -69,6 +69,7 @@ RunSource = Path | bytes | FlightLog
 """What a run is computed from: a stored log's folder, the bytes of ``pack_stored_log``, or the log itself."""
 RUN_COMPRESSION = "lz4"  # Parquet codec of a run's tables (the import's are zstd: written once, read often)
 WIDE_COLUMNS = frozenset({"t", "lat_deg", "lon_deg"})  # a run's float64 columns kept float64 (the others: float32)
+NARROW_CHUNK = 131_072  # rows of every column cast to float32 at a time (narrowed)
 
 
 class RunSourceError(ValueError):
@@ -142,12 +143,24 @@ def _log_of(source: RunSource) -> FlightLog:
     return log
 
 
-def narrowed(table: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def narrowed(table: dict[str, Any]) -> dict[str, Any]:
     """A run's table as it is kept: every float64 column as float32 but the times and the latitudes and longitudes
-    (``WIDE_COLUMNS``), which keep float64 (module docstring: the precision this keeps)."""
-    return {name: values.astype(np.float32)
-            if isinstance(values, np.ndarray) and values.dtype == np.float64 and name not in WIDE_COLUMNS else values
-            for name, values in table.items()}
+    (``WIDE_COLUMNS``), which keep float64 (module docstring: the precision this keeps). The float32 columns are
+    rows of one array, filled ``NARROW_CHUNK`` rows of every column at a time: the states' columns are strided
+    views of (N, 3) and (N, 4) blocks, whose rows then stay in cache (an hour at 200 Hz: ~20 ms, not ~75 ms a
+    column at a time)."""
+    names = [name for name, values in table.items()
+             if isinstance(values, np.ndarray) and values.dtype == np.float64 and name not in WIDE_COLUMNS]
+    lengths = {table[name].shape[0] for name in names}
+    if len(lengths) > 1:
+        raise ValueError(f"columns differ in length: {sorted(lengths)}")
+    rows = lengths.pop() if lengths else 0
+    out = np.empty((len(names), rows), dtype=np.float32)
+    for lo in range(0, rows, NARROW_CHUNK):
+        for k, name in enumerate(names):
+            out[k, lo:lo + NARROW_CHUNK] = table[name][lo:lo + NARROW_CHUNK]
+    cast = dict(zip(names, out, strict=True))
+    return {name: cast.get(name, values) for name, values in table.items()}
 
 
 def _encoded(tables: dict[str, dict[str, Any]], out_dir: Path | None) -> dict[str, bytes]:

@@ -164,7 +164,10 @@ def _attitude_sums(a: FloatArray, b: FloatArray, keep: FloatArray, ea: FloatArra
         else:
             wb[0], wb[1], wb[2] = eb[i, 0], eb[i, 1], eb[i, 2]
         for k in range(3):
-            d = ((wa[k] - wb[k]) + np.pi) % two_pi - np.pi
+            d = (wa[k] - wb[k]) + np.pi
+            if not 0.0 <= d < two_pi:  # (d % two_pi is d itself in [0, two_pi): the modulo only outside)
+                d = d % two_pi
+            d -= np.pi
             out[4 + k] += d * d
     return out
 

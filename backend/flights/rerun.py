@@ -23,8 +23,9 @@ deg), a position or height to 6e-8 of its value (6 um at 100 m, 0.6 mm at 10 km)
 wingbeat figure to 7 significant digits: far below what the estimates themselves resolve, and the metrics are
 computed before, in float64. The files are LZ4-compressed (``RUN_COMPRESSION``; the import's are zstd, written
 once and read often): for an hour at 200 Hz the states take half the bytes (45 vs 86-90 MB) and ~0.6x the time of
-float64 zstd to encode (0.40 vs 0.67 s, one loaded 2-core run of both). The states and
-the derived tables are encoded in two threads (pyarrow releases the GIL).
+float64 zstd to encode (0.40 vs 0.67 s, one loaded 2-core run of both). The states are encoded while a
+second thread derives the other tables and encodes them (pyarrow releases the GIL); text columns (the height
+source, the innovations' component) go from their integer codes (:class:`~backend.tables.CodedText`).
 :meth:`FlightLibrary.store_run <backend.flights.library.FlightLibrary.store_run>` writes them and the run's row.
 
 :class:`RunProcess` keeps one child process for the server's re-estimations, started with the server and warmed
@@ -163,21 +164,31 @@ def narrowed(table: dict[str, Any]) -> dict[str, Any]:
     return {name: cast.get(name, values) for name, values in table.items()}
 
 
-def _encoded(tables: dict[str, dict[str, Any]], out_dir: Path | None) -> dict[str, bytes]:
-    """Each table as a Parquet file: its bytes, or (``out_dir`` given) written there; the largest (the states) in
-    one thread and the others in a second."""
-    names = sorted(tables, key=lambda n: -len(next(iter(tables[n].values()), ())))
+def _encoded(analysis: Analysis, shared: tuple[tuple[str, ...], tuple[str, ...]],
+             out_dir: Path | None) -> tuple[dict[str, bytes], tuple[str, ...]]:
+    """The run's tables as Parquet files, less what it shares with the flight (``shared``: the tables and the
+    states columns of :func:`_shared`): (their bytes, or none when written into ``out_dir``; the names of those
+    written there). The states are encoded in this thread while a second derives the other tables
+    (:func:`~backend.flights.derived.derived_tables`) and encodes them (pyarrow releases the GIL)."""
+    shared_tables, shared_columns = shared
+    states = {name: values for name, values in analysis.columns.items() if name not in shared_columns}
 
-    def encode(group: list[str]) -> dict[str, bytes]:
+    def encode(name: str, table: dict[str, Any]) -> dict[str, bytes]:
         if out_dir is None:
-            return {f"{n}.parquet": parquet_bytes(narrowed(tables[n]), compression=RUN_COMPRESSION) for n in group}
-        for n in group:
-            write_parquet(out_dir / f"{n}.parquet", narrowed(tables[n]), compression=RUN_COMPRESSION)
+            return {f"{name}.parquet": parquet_bytes(narrowed(table), compression=RUN_COMPRESSION)}
+        write_parquet(out_dir / f"{name}.parquet", narrowed(table), compression=RUN_COMPRESSION)
         return {}
 
-    with ThreadPoolExecutor(2) as pool:
-        parts = list(pool.map(encode, [names[:1], names[1:]]))
-    return {name: data for part in parts for name, data in part.items()}
+    def derived() -> tuple[list[str], dict[str, bytes]]:
+        tables = {name: table for name, table in derived_tables(analysis).items() if name not in shared_tables}
+        files = {file: data for name, table in tables.items() for file, data in encode(name, table).items()}
+        return list(tables), files
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="run-tables") as pool:
+        others = pool.submit(derived)
+        data = encode("states", states)
+        names, more = others.result()
+    return {**data, **more}, () if out_dir is None else tuple(f"{n}.parquet" for n in ("states", *names))
 
 
 def _flight_times(flight_dir: Path) -> np.ndarray | None:
@@ -190,23 +201,20 @@ def _flight_times(flight_dir: Path) -> np.ndarray | None:
         return None
 
 
-def _shared(analysis: Analysis, computed: dict[str, dict[str, Any]], flight_dir: Path,
-            flight_t: np.ndarray | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+def _shared(analysis: Analysis, flight_dir: Path, flight_t: np.ndarray | None
+            ) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The derived tables and states columns of a run that are the flight's (in ``flight_dir``): the GPS fixes
-    (placed about the origin, the first fix, whatever the settings) when the flight has them, and - when the run's
-    references are the flight's (the flight's times, none placed by our track: ``References.reusable``) - the
-    ``onboard_*`` states columns and the truth table. Taken out of ``computed``."""
-    tables = [name for name in ("gps",) if name in computed and (flight_dir / f"{name}.parquet").is_file()]
-    columns: list[str] = []
+    (every run has them, placed about the origin, the first fix, whatever the settings) when the flight has them,
+    and - when the run's references are the flight's (the flight's times, none placed by our track:
+    ``References.reusable``) - the ``onboard_*`` states columns and the truth table (a log with truth)."""
+    tables = [name for name in ("gps",) if (flight_dir / f"{name}.parquet").is_file()]
+    columns: tuple[str, ...] = ()
     refs = analysis.references
     if flight_t is not None and refs is not None and refs.reusable(flight_t):
-        columns = [name for name in computed["states"] if name.startswith("onboard_")]
-        if "truth" in computed and (flight_dir / "truth.parquet").is_file():
+        columns = tuple(name for name in analysis.columns if name.startswith("onboard_"))
+        if "truth" in analysis.estimates and (flight_dir / "truth.parquet").is_file():
             tables.append("truth")
-    for name in tables:
-        del computed[name]
-    computed["states"] = {name: values for name, values in computed["states"].items() if name not in columns}
-    return tuple(tables), tuple(columns)
+    return tuple(tables), columns
 
 
 def peak_rss_mb() -> float:
@@ -241,15 +249,13 @@ def compute_run(source: RunSource, overrides: dict[str, Any], name: str | Path |
     if cached:
         cache.references = analysis.references
     estimate_s = time.perf_counter() - started - read_s
-    computed = {"states": analysis.columns, **derived_tables(analysis)}
     shared: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
     if flight_dir is not None:
         flight_t = cache.times_of(Path(flight_dir)) if cached else _flight_times(Path(flight_dir))
-        shared = _shared(analysis, computed, Path(flight_dir), flight_t)
+        shared = _shared(analysis, Path(flight_dir), flight_t)
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-    tables = _encoded(computed, None if out_dir is None else Path(out_dir))
-    written = () if out_dir is None else tuple(f"{n}.parquet" for n in computed)
+    tables, written = _encoded(analysis, shared, None if out_dir is None else Path(out_dir))
     encode_s = time.perf_counter() - started - read_s - estimate_s
     metrics = {**analysis.metrics, "run_timing_s": {"read": read_s, "estimate": estimate_s, "encode": encode_s},
                "run_worker": {"host": socket.gethostname(), "pid": os.getpid(), "peak_rss_mb": peak_rss_mb()}}

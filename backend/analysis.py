@@ -270,10 +270,13 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
     (``Analysis.references``), taken when :meth:`References.reusable` for this track, else sampled again.
 
     With such references, our attitude is scored against them in a second thread while this one runs the
-    pipeline's position stage (the kernels of both release the GIL): the same figures, on two cores."""
+    pipeline's position stage (the kernels of both release the GIL): the same figures, on two cores. That thread
+    also takes the data warnings and the comparison with the truth (its tasks run in turn: the attitude scores
+    are there before the truth's comparison asks for them)."""
     settings = settings_for(log) if settings is None else settings
     stage = attitude_stage(log.sensors, settings)
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="attitude-scores") as pool:
+        warnings = pool.submit(data_warnings, log, settings)
         known = references is not None and references.reusable(stage.t)
         scoring = pool.submit(_attitude_scores, stage.attitude.q, references) if known else None
         track = position_stage(log.sensors, settings, stage)
@@ -288,10 +291,13 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
                                       onboard.vel))
         columns.update(_named_columns(BIAS_NAMES, track.gyro_bias, track.gyro_bias_sigma,
                                       np.asarray(track.bias_converged, dtype=float)[:, None]))
+        truth_ref, done = references.truth, scoring
+        vs_truth = None if truth_ref is None else pool.submit(
+            lambda: compare(track, truth_ref, attitude=done.result().vs_truth))
         scores = scoring.result()
-    vs_onboard = compare(track, onboard, attitude=scores.vs_onboard)
-    vs_truth = None if references.truth is None else compare(track, references.truth, attitude=scores.vs_truth)
-    metrics = _metrics(log, settings, track, vs_onboard, vs_truth)
+        vs_onboard = compare(track, onboard, attitude=scores.vs_onboard)
+        metrics = _metrics(log, settings, track, vs_onboard, None if vs_truth is None else vs_truth.result(),
+                           warnings.result())
     estimates = {"ours": (track.q, track.pos_ned), "onboard": (onboard.q, onboard.pos)}
     eulers = {"ours": scores.euler, "onboard": onboard.euler}
     if (truth := references.truth) is not None:
@@ -304,8 +310,9 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
 
 
 def _metrics(log: FlightLog, settings: PipelineSettings, track: StateTrack, vs_onboard: dict,
-             vs_truth: dict | None) -> dict:
-    """metrics.json of :func:`analyze_log` but the onboard estimate's attitude against the truth."""
+             vs_truth: dict | None, warnings: list[str]) -> dict:
+    """metrics.json of :func:`analyze_log` but the onboard estimate's attitude against the truth (warnings:
+    :func:`data_warnings`)."""
     metrics = {
         "log": str(log.source), "format": log.format, "duration_s": log.duration,
         "vehicle": {"sysid": log.vehicle.sysid, "mav_type": log.vehicle.mav_type,
@@ -316,7 +323,7 @@ def _metrics(log: FlightLog, settings: PipelineSettings, track: StateTrack, vs_o
                                    for t, c in zip(track.position.switch_t, track.position.switch_to,
                                                    strict=True)],
         "rejected_samples": log.rejected, "truncated_at": log.truncated_at, "note": log.note,
-        "warnings": data_warnings(log, settings),
+        "warnings": warnings,
         "vs_onboard": vs_onboard,
         "nis": innovation_summary(track),
     }

@@ -16,7 +16,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from types import SimpleNamespace
+from types import MappingProxyType, SimpleNamespace
 
 import pytest
 from fastapi.testclient import TestClient
@@ -374,7 +374,9 @@ def free_udp_port() -> int:
 
 
 TOKEN = "s3cret-token"
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
+# read-only: other modules import it, and TestClient(headers=d) writes its own "user-agent" into d (a shared dict
+# handed to one client once made every later request with headers=AUTH claim to be "testclient")
+AUTH = MappingProxyType({"Authorization": f"Bearer {TOKEN}"})
 
 
 def test_rest_commands_token_confirmation_results_and_frames(static):

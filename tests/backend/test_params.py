@@ -192,7 +192,7 @@ def test_rest_params_and_arming_token_confirmation_progress_search(static):
 
 
 def test_no_live_link_no_params():
-    with TestClient(create_app(Settings(token=TOKEN)), headers=AUTH) as c:
+    with TestClient(create_app(Settings(token=TOKEN)), headers=dict(AUTH)) as c:
         assert c.get("/api/params").status_code == 409
         assert c.put("/api/params/X", json={"value": 1, "confirm": True}).status_code == 409
         assert c.get("/api/params/sets").json() == []

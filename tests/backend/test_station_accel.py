@@ -148,7 +148,6 @@ def test_a_mag_upload_with_30_percent_loss_both_ways_completes_or_names_each_fai
 
 def test_rest_accel_routes_and_the_history(tmp_path):
     """The wire (the science is above): a still vehicle at 1x over real UDP through the app."""
-    # lower-case: TestClient adds its own "user-agent" unless that very key is given, and which of two is read varies
     with still_vehicle_app("accel", tmp_path / "data", {"user-agent": "pytest-client"}) as (c, vehicle):
         bad = c.post("/api/calibration/accel", json={"parameters": 7}, headers=AUTH)
         assert bad.status_code == 422

@@ -111,7 +111,7 @@ def test_rest_accel_pose_confirmation():
     port = free_udp_port()
     settings = Settings(link=f"udpin:127.0.0.1:{port}", token=TOKEN, ws_rate_hz=20.0, health_interval_s=0.1)
     with TestClient(create_app(settings)) as c, \
-            SimVehicle(static, f"udpout:127.0.0.1:{port}", VehicleSettings(speed=2.0)) as vehicle:
+            SimVehicle(static, f"udpout:127.0.0.1:{port}", VehicleSettings(speed=1.0)) as vehicle:
         vehicle.start()
         assert wait_until(lambda: c.get("/api/modes").status_code == 200), c.get("/api/modes").json()
         assert c.post("/api/commands", json={"kind": "calibrate", "sensor": "accel6"}, headers=AUTH).status_code == 428

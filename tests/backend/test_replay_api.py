@@ -123,14 +123,15 @@ def test_logs_lists_replayable_files_newest_first(tmp_path):
     with TestClient(create_app(make_settings(logs))) as c:
         assert c.get("/api/logs").json() == []  # no directory yet: nothing to list
         logs.mkdir()
+        now = time.time()  # (the ages are from this instant: a loaded machine may take seconds over the loop)
         for name, age in [("a.tlog", 30), ("b.BIN.gz", 10), ("c.ulg", 20), ("notes.txt", 0), (".hidden.tlog", 0),
                           ("x.gz", 0)]:
             (logs / name).write_bytes(b"x" * len(name))
-            os.utime(logs / name, (time.time() - age, time.time() - age))
+            os.utime(logs / name, (now - age, now - age))
         (logs / "dir.tlog").mkdir()
         listed = c.get("/api/logs").json()
     assert [f["name"] for f in listed] == ["b.BIN.gz", "c.ulg", "a.tlog"]
-    assert listed[0]["size"] == len("b.BIN.gz") and listed[0]["modified"] == pytest.approx(time.time() - 10, abs=5)
+    assert listed[0]["size"] == len("b.BIN.gz") and listed[0]["modified"] == pytest.approx(now - 10, abs=0.01)
 
 
 # --------------------------------------------------------------------------- open and control

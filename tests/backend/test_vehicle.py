@@ -404,8 +404,11 @@ def test_run_vehicle_streams_until_the_flight_ends_or_stop(gcs):
     thread = threading.Thread(target=run_vehicle, args=(url, 20.0, "static", 0, 2.0))  # ends by itself
     thread.start()
     messages = collect(gcs, 0.8)
-    thread.join(5.0)
-    assert not thread.is_alive()
+    deadline = time.monotonic() + 60.0  # the flight takes 0.1 s at 20x; a loaded machine may take seconds
+    while thread.is_alive() and time.monotonic() < deadline:
+        messages += collect(gcs, 0.5)
+    assert not thread.is_alive()  # it ended by itself
+    messages += collect(gcs, 0.2)  # what the socket still holds
     imu = [m for m in messages if m.get_type() == "HIGHRES_IMU"]
     assert imu[-1].time_usec == pytest.approx(2.0e6, abs=1e4)
 

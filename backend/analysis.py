@@ -280,7 +280,7 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
         known = references is not None and references.reusable(stage.t)
         scoring = pool.submit(_attitude_scores, stage.attitude.q, references) if known else None
         track = position_stage(log.sensors, settings, stage)
-        if references is None or scoring is None:
+        if scoring is None:  # (no references, or not at these times)
             references = references_at(log, track)
             scoring = pool.submit(_attitude_scores, track.q, references)
         onboard = references.onboard
@@ -291,9 +291,9 @@ def analyze_log(log: FlightLog, settings: PipelineSettings | None = None,
                                       onboard.vel))
         columns.update(_named_columns(BIAS_NAMES, track.gyro_bias, track.gyro_bias_sigma,
                                       np.asarray(track.bias_converged, dtype=float)[:, None]))
-        truth_ref, done = references.truth, scoring
+        truth_ref = references.truth
         vs_truth = None if truth_ref is None else pool.submit(
-            lambda: compare(track, truth_ref, attitude=done.result().vs_truth))
+            lambda: compare(track, truth_ref, attitude=scoring.result().vs_truth))
         scores = scoring.result()
         vs_onboard = compare(track, onboard, attitude=scores.vs_onboard)
         metrics = _metrics(log, settings, track, vs_onboard, None if vs_truth is None else vs_truth.result(),

@@ -66,6 +66,10 @@ def browser() -> Iterator[object]:
         yield b
 
 
+SCENE_CANVAS = "canvas[data-engine^='three.js']"
+"""The canvas a viser page draws its 3D scene on (three.js marks it). Not the page's first canvas: viser lays
+out another, empty one before it, whose box is at times a 13 px strip."""
+
 SCENE_STUB = "<!doctype html><title>scene left out</title><p>the 3D scene is left out of this test</p>"
 SCENES = r"viser(-review)?"
 """The scenes' URL prefixes (a regular expression): the live scene's ``viser``, the review's ``viser-review``."""

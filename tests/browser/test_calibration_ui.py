@@ -22,7 +22,7 @@ from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from backend.sim import simulate
 from backend.sim.vehicle import SimVehicle, VehicleSettings
-from tests.browser.conftest import ARTIFACTS, DemoServer, ServeServer, free_tcp_port, free_udp_port
+from tests.browser.conftest import ARTIFACTS, SCENE_CANVAS, DemoServer, ServeServer, free_tcp_port, free_udp_port
 from tests.browser.test_commands_ui import LIVE_TIMEOUT_MS, RESULT_TIMEOUT_MS
 from tests.browser.test_dashboard import element_picture, pixels
 from tests.browser.test_params_ui import wait_for_parameter_list
@@ -82,7 +82,7 @@ def scene_pixels(browser, server: ServeServer) -> dict[str, list[int]]:
     try:
         page = context.new_page()
         page.goto(server.url + "/viser/")
-        canvas = page.locator("canvas").first
+        canvas = page.locator(SCENE_CANVAS)
         canvas.wait_for(timeout=SCENE_TIMEOUT_S * 1000)
         ARTIFACTS.mkdir(exist_ok=True)
         counts: dict[str, list[int]] = {"points": [], "bins": []}

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.browser.conftest import ARTIFACTS, DemoServer
+from tests.browser.conftest import ARTIFACTS, SCENE_CANVAS, DemoServer
 
 LIVE_TIMEOUT_MS = 45_000  # the simulated vehicle needs a few s to be heard and aligned
 SCREENSHOT_TIMEOUT_MS = 120_000  # a frame of a live 3D scene by SwiftShader on a loaded machine (a deadline)
@@ -26,7 +26,9 @@ def element_picture(page, element, path) -> bytes:
     """A PNG of ``element``'s area (in the page or one of its frames), saved at ``path``: a page screenshot
     clipped to its box, not ``Locator.screenshot``, which waits for the element to be "stable" - and viser
     keeps resizing its canvas while it lowers its pixel ratio on a slow machine ("[Performance] Setting DPR
-    to 0.75"), a live panel changes every frame."""
+    to 0.75"), a live panel changes every frame. The element is scrolled into the middle of the viewport first
+    (by the DOM, again with no wait for "stable"): a screenshot holds only what the viewport shows."""
+    element.evaluate("e => e.scrollIntoView({block: 'center', inline: 'center'})", timeout=SCREENSHOT_TIMEOUT_MS)
     deadline = time.monotonic() + SCREENSHOT_TIMEOUT_MS / 1000.0
     while True:  # until laid out (a canvas has no area before its first resize), or the deadline
         box = element.bounding_box(timeout=SCREENSHOT_TIMEOUT_MS)  # a busy page answers late on a loaded machine
@@ -34,7 +36,11 @@ def element_picture(page, element, path) -> bytes:
             break
         time.sleep(0.2)
     assert box is not None and box["width"] > 0 and box["height"] > 0, f"the element has no area: {box}"
-    return page.screenshot(path=str(path), clip=box, timeout=SCREENSHOT_TIMEOUT_MS)
+    png = page.screenshot(path=str(path), clip=box, timeout=SCREENSHOT_TIMEOUT_MS)
+    width, height = Image.open(io.BytesIO(png)).size
+    assert abs(width - box["width"]) <= 1 and abs(height - box["height"]) <= 1, \
+        f"only {width} x {height} px of the element's {box} is in the viewport"
+    return png
 
 
 def test_dashboard_goes_live(demo_server: DemoServer, page) -> None:
@@ -104,16 +110,18 @@ def test_scene_iframe_renders(demo_server: DemoServer, page) -> None:
     if demo_server.status("/viser/") == 404:
         pytest.skip("/viser/ answers 404: the viser scene is not served by this server")
     page.goto(demo_server.dashboard_url)
-    canvas = page.frame_locator("iframe#scene").locator("canvas").first
+    canvas = page.frame_locator("iframe#scene").locator(SCENE_CANVAS)
     canvas.wait_for(timeout=LIVE_TIMEOUT_MS)
     ARTIFACTS.mkdir(exist_ok=True)
     deadline = time.monotonic() + SCENE_RENDER_TIMEOUT_S
     while True:  # until something is drawn, or the deadline (then the assert fails)
-        spread = pixels(element_picture(page, canvas, ARTIFACTS / "scene.png")).std(axis=(0, 1)).max()
+        img = pixels(element_picture(page, canvas, ARTIFACTS / "scene.png"))
+        height, width = img.shape[:2]  # the lower middle: the ground, clear of viser's notices and its panel
+        spread = img[height // 2:, width // 4: 3 * width // 4].std(axis=(0, 1)).max()
         if spread > 5.0 or time.monotonic() > deadline:
             break
         time.sleep(0.5)
-    assert spread > 5.0, "the /viser/ scene area is uniform (nothing rendered)"
+    assert spread > 5.0, "the /viser/ scene's ground is uniform (nothing rendered)"
 
 
 def test_websocket_reconnects_after_server_restart(demo_server: DemoServer, page) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser.conftest import ServeServer, stub_scene
+from tests.browser.conftest import SCENE_CANVAS, ServeServer, stub_scene
 from tests.browser.test_flights_ui import (  # noqa: F401 (fixture)
     UI_TIMEOUT_MS,
     api_flights,
@@ -78,7 +78,7 @@ def test_drag_the_timeline_and_the_scene_follows(server: ServeServer, page, sim_
     assert page.get_attribute("#review-scene-legend", "data-entries") == str(len({m["mode"] for m in flight["modes"]}))
     assert first["has_gps"] == (dataset(page, PANEL)["hasGps"] == "true")
     assert "GPS" in page.text_content("#review-scene-status")
-    canvas = page.frame_locator("iframe#review-scene").locator("canvas").first
+    canvas = page.frame_locator("iframe#review-scene").locator(SCENE_CANVAS)
     canvas.wait_for(timeout=UI_TIMEOUT_MS)
     assert page.frame_locator("iframe#review-scene").locator("body").count() == 1
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from backend.scene.model import WING_COLOR
-from tests.browser.conftest import ARTIFACTS, DemoServer
+from tests.browser.conftest import ARTIFACTS, SCENE_CANVAS, DemoServer
 from tests.browser.test_dashboard import element_picture, pixels
 
 VEHICLE_TIMEOUT_S = 60.0  # the simulated vehicle must be heard and aligned, SwiftShader must draw it
@@ -46,7 +46,7 @@ def test_scene_shows_vehicle(demo_server: DemoServer, page) -> None:
     if demo_server.status("/viser/") == 404:
         pytest.skip("/viser/ answers 404: the viser scene is not served by this server")
     page.goto(demo_server.url + "/viser/")
-    canvas = page.locator("canvas").first
+    canvas = page.locator(SCENE_CANVAS)
     canvas.wait_for(timeout=VEHICLE_TIMEOUT_S * 1000)
     ARTIFACTS.mkdir(exist_ok=True)
     path = ARTIFACTS / "scene-vehicle.png"

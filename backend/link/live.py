@@ -25,7 +25,8 @@ The loop (thread ``mavlink-live``), one pass per received message or ``recv_time
    converges on a rate the vehicle grants; UNSUPPORTED, or no ack at all, falls back to
    REQUEST_DATA_STREAM: ALL at ``fallback_rate``, then each ArduPilot group at the fastest rate asked
    of its messages. The rate each message actually arrives at is measured and shown beside the grant;
-5. call the tick hooks (:meth:`LiveLink.add_tick_hook`, e.g. the command service's retries and timeouts);
+5. call the tick hooks (:meth:`LiveLink.add_tick_hook`, e.g. the command service's retries and timeouts) once
+   every ``recv_timeout`` s, not once per message;
 6. drain the outgoing queue of :meth:`LiveLink.send` / :meth:`LiveLink.send_command_long`.
 
 On UDP the link locks onto the address each vehicle's first heartbeat came from: other senders are
@@ -239,7 +240,8 @@ class _Vehicle:
 
 
 class _MessageRates:
-    """Arrivals per (sysid, message name) over a sliding window (wall s): each message's measured rate."""
+    """Arrivals per (sysid, message name) over a sliding window (wall s): each message's measured rate. Not
+    thread-safe (the link calls it under its lock); each call costs the arrivals it drops from the window."""
 
     def __init__(self, window: float) -> None:
         self.window = window
@@ -250,13 +252,19 @@ class _MessageRates:
         if times is None:
             times = self._arrivals[(sysid, name)] = deque()
         times.append(now)
-        while times[0] < now - self.window:
-            times.popleft()
+        self._trim(times, now)
 
     def rate(self, sysid: int, name: str, now: float) -> float:
         """Messages per s of ``name`` from ``sysid`` over the last window."""
-        times = self._arrivals.get((sysid, name), ())
-        return sum(1 for t in times if t >= now - self.window) / self.window
+        times = self._arrivals.get((sysid, name))
+        if times is None:
+            return 0.0
+        self._trim(times, now)
+        return len(times) / self.window
+
+    def _trim(self, times: deque[float], now: float) -> None:
+        while times and times[0] < now - self.window:
+            times.popleft()
 
 
 class LiveLinkError(RuntimeError):
@@ -338,6 +346,7 @@ class LiveLink:
         self._next_open = 0.0  # loop thread only: monotonic s of the next reopening attempt
         self._reopen_wait = settings.reopen_delay  # loop thread only: the backoff's next wait
         self._tick_hooks: list[Callable[[float], None]] = []  # appended before use; read by the loop thread
+        self._next_hooks = -math.inf  # monotonic s: the tick hooks' next call
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -416,9 +425,10 @@ class LiveLink:
                               None if self.recorder is None else self.recorder.status)
 
     def add_tick_hook(self, hook: Callable[[float], None]) -> None:
-        """Call ``hook(now)`` (now: monotonic s) on the loop thread once per loop pass (at least every
-        ``recv_timeout`` s), just before the outgoing queue is sent, so what it queues leaves in the same
-        pass. An exception in a hook is logged; the loop goes on."""
+        """Call ``hook(now)`` (now: monotonic s) on the loop thread every ``recv_timeout`` s (the first loop pass
+        after each: not once per message, which a stream of hundreds a second would make most of the link's
+        work), just before the outgoing queue is sent, so what it queues leaves in the same pass. An exception
+        in a hook is logged; the loop goes on."""
         self._tick_hooks.append(hook)
 
     # ------------------------------------------------------------------ sending (any thread)
@@ -646,6 +656,9 @@ class LiveLink:
         return vehicles
 
     def _run_tick_hooks(self, now: float) -> None:
+        if now < self._next_hooks:
+            return
+        self._next_hooks = now + self.settings.recv_timeout
         for hook in list(self._tick_hooks):
             try:
                 hook(now)

@@ -14,7 +14,8 @@ scene, :mod:`backend.scene.review`):
 - ``/trajectory/{ours,onboard,gps}/{i}``: our and the onboard positions as polylines, raw GPS fixes as
   points. Points are fetched incrementally with the store's trajectory cursor and drawn in chunks of
   ``CHUNK_POINTS``: full chunks are sent once and frozen; only the open (last) chunk is re-sent as it
-  grows, so the whole path is never re-sent. A cleared store (new source) or a new vehicle resets them.
+  grows (at most every ``TRACK_PERIOD_S``: the models move at ``rate_hz``), so the whole path is never
+  re-sent. A cleared store (new source) or a new vehicle resets them.
 - ``/calibration``: while a station-side magnetometer calibration of the scene's vehicle runs, its samples,
   coverage bins and fitted ellipsoid about the vehicle (:mod:`backend.scene.calibration_view`); removed when
   the session ends.
@@ -51,6 +52,7 @@ FloatArray = np.ndarray
 
 CHUNK_POINTS = 512  # trajectory points per scene node
 FETCH_LIMIT = 10_000  # trajectory rows read from the store per tick
+TRACK_PERIOD_S = 0.25  # s between growths of the trajectories (re-sending an open chunk is most of a tick's cost)
 WING_AMPLITUDE_RAD = 0.6  # wing beat half-amplitude about the body x axis
 
 
@@ -88,6 +90,7 @@ class SceneController:
         self._sysid: int | None = None
         self._phase = 0.0  # rad, wingbeat phase
         self._last_tick: float | None = None
+        self._next_track = -math.inf  # time.monotonic s of the next growth of the trajectories
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="scene", daemon=True)
 
@@ -133,7 +136,8 @@ class SceneController:
             self._stop.wait(self._period)
 
     def tick(self, now: float | None = None) -> None:
-        """One update: pose the models, grow the trajectories, move the cameras (``now``: wall s)."""
+        """One update: pose the models, grow the trajectories (every ``TRACK_PERIOD_S``), move the cameras
+        (``now``: time.monotonic s)."""
         now = time.monotonic() if now is None else now
         dt = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
         self._last_tick = now
@@ -142,7 +146,9 @@ class SceneController:
             return
         self._pose(snap, dt)
         self._draw_calibration(snap["sysid"])
-        self._grow_trajectories()
+        if now >= self._next_track:
+            self._next_track = now + TRACK_PERIOD_S
+            self._grow_trajectories()
         if self.follow.value and self.vehicle.root.visible:
             self._cameras.follow(np.asarray(self.vehicle.root.position, dtype=np.float64))
 

@@ -47,7 +47,10 @@ SIMSTATE             25     truth (ArduPilot's SITL message): roll, pitch, yaw r
                             specific force m/s^2; xgyro.. true body rate rad/s; lat/lng degE7
 STATUSTEXT           event  arming, calibrations, GPS fix lost/regained, mode fallbacks
 COMMAND_ACK          event  see the command table
-MAG_CAL_PROGRESS     10     while a compass calibration runs; MAG_CAL_REPORT once at its end
+MAG_CAL_PROGRESS     10     while a compass calibration runs; MAG_CAL_REPORT at its end, then every
+                            ``mag_report_interval`` s while it awaits the GCS (a fit not saved, or a
+                            failure: MAVLink's "sent until acknowledged", as ArduPilot streams it) until
+                            DO_ACCEPT_MAG_CAL, DO_CANCEL_MAG_CAL or a new DO_START_MAG_CAL
 CURRENT_MODE         1      standard_mode (:data:`STANDARD_MODES`), custom_mode = intended_custom_mode; also
                             at once on every mode change
 AVAILABLE_MODES      asked  one per mode of :data:`MODES` for REQUEST_MESSAGE(435) (below)
@@ -133,7 +136,7 @@ DO_START_MAG_CAL (42424)        ACCEPTED (restarts a running one); armed -> FAIL
                                 unit-determinant soft-iron shape, fitness mG. Stays at low % if the
                                 vehicle is not turned, like SITL.
 DO_ACCEPT_MAG_CAL (42425)       ACCEPTED when a successful report awaits saving (autosave 0), else FAILED
-DO_CANCEL_MAG_CAL (42426)       ACCEPTED (always)
+DO_CANCEL_MAG_CAL (42426)       ACCEPTED (always): the calibration and any report awaiting the GCS end
 SET_MESSAGE_INTERVAL (511)      ACCEPTED (param2 us; -1 off, 0 default); a message not streamed -> FAILED;
                                 faster than ``max_stream_rate`` -> DENIED with ArduPilot's STATUSTEXT
 GET_MESSAGE_INTERVAL (510)      MESSAGE_INTERVAL then ACCEPTED; unknown message -> FAILED
@@ -298,6 +301,7 @@ class VehicleSettings:
     progress_interval: float = 1.0  # between IN_PROGRESS acks of a running calibration
     accel_level_tolerance: float = math.radians(10.0)  # largest tilt for the simple accel calibration
     mag_cal_rate: float = 10.0  # MAG_CAL_PROGRESS rate
+    mag_report_interval: float = 1.0  # s between MAG_CAL_REPORTs of a result awaiting the GCS
     mag_cal_coverage: float = 0.7  # sphere coverage (of 80 bins) at which the compass fit is attempted
     mag_cal_separation: float = 0.03  # G: a field sample is kept only this far from the last kept one
     retry_window: float = 5.0  # WALL seconds during which a confirmation > 0 repeat is a GCS retry
@@ -323,8 +327,9 @@ class VehicleSettings:
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("attitude_error_tau", "position_error_tau", "velocity_error_tau", "gyro_cal_time",
-                     "baro_cal_time", "accel_cal_time", "progress_interval", "mag_cal_rate", "mag_cal_separation",
-                     "retry_window", "poll_interval", "splice_lead", "splice_margin", "land_disarm_delay"):
+                     "baro_cal_time", "accel_cal_time", "progress_interval", "mag_cal_rate", "mag_report_interval",
+                     "mag_cal_separation", "retry_window", "poll_interval", "splice_lead", "splice_margin",
+                     "land_disarm_delay"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not (isinstance(self.param_burst, int) and self.param_burst >= 1):
@@ -550,7 +555,8 @@ class SimVehicle:
         self._job: _PreflightJob | None = None
         self._mag_cal: _MagCal | None = None
         self._accel_cal: AccelDialogue | None = None
-        self._mag_report_pending: dict | None = None
+        self._mag_report_pending: dict | None = None  # the compass result awaiting the GCS (resent until then)
+        self._next_mag_report = 0.0  # sim s
         self.params = VehicleParams(settings.system_id)
         self.calibrations: dict[str, dict] = {}
         self.sent: dict[str, int] = {}
@@ -754,6 +760,8 @@ class SimVehicle:
                 self._preflight_tick(i, t)
             if self._mag_cal is not None:
                 self._mag_cal_tick(i, t)
+            elif self._mag_report_pending is not None and t >= self._next_mag_report:
+                self._send_mag_report(self._mag_report_pending)
             if self._accel_cal is not None:
                 self._accel_cal_tick(t)
             for stream in self._streams.values():
@@ -1112,13 +1120,13 @@ class SimVehicle:
             placed = self._accel_cal is not None and self._accel_cal.answer(int(p[0]), self._t)
             return mavlink.MAV_RESULT_ACCEPTED if placed else mavlink.MAV_RESULT_FAILED
         if cmd == mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL:
-            if self._mag_report_pending is None:
+            if self._mag_report_pending is None or not self._mag_report_pending["accepted"]:
                 return mavlink.MAV_RESULT_FAILED
             self._save_mag_calibration({**self._mag_report_pending, "saved": True})
             self._mag_report_pending = None
             return mavlink.MAV_RESULT_ACCEPTED
         if cmd == mavlink.MAV_CMD_DO_CANCEL_MAG_CAL:
-            self._mag_cal = None
+            self._mag_cal = self._mag_report_pending = None
             return mavlink.MAV_RESULT_ACCEPTED
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             stream = self._by_id.get(int(p[0]))
@@ -1353,22 +1361,29 @@ class SimVehicle:
             self._text(mavlink.MAV_SEVERITY_INFO, f"Mag cal attempt {cal.attempt}: {fit.reason}"[:50])
             return
         self._mag_cal = None
-        status = mavlink.MAG_CAL_SUCCESS if fit.accepted else mavlink.MAG_CAL_FAILED
         w = fit.matrix
         params = compass_parameters(1000.0 * fit.offset, w)  # ArduPilot's sign: calibrated = W (raw + ofs)
         ofs = np.array([params[f"COMPASS_OFS_{a}"] for a in "XYZ"])  # mG
         report = {"offset_mgauss": ofs.tolist(), "matrix": w.tolist(), "fitness_mgauss": 1000.0 * fit.fitness,
                   "accepted": fit.accepted, "reason": fit.reason, "saved": cal.autosave and fit.accepted,
                   "params": params}
-        if fit.accepted and cal.autosave:
+        if report["saved"]:
             self._save_mag_calibration(report)
-        elif fit.accepted:
+        else:
             self._mag_report_pending = report
-        self.conn.mav.mag_cal_report_send(0, 1, status, int(report["saved"]), 1000.0 * fit.fitness,
-                                          ofs[0], ofs[1], ofs[2], w[0, 0], w[1, 1], w[2, 2],
-                                          w[0, 1], w[0, 2], w[1, 2], 0.0, 0, 0, 1.0)
+        self._send_mag_report(report)
         self._text(mavlink.MAV_SEVERITY_INFO if fit.accepted else mavlink.MAV_SEVERITY_CRITICAL,
                    "Mag calibration successful" if fit.accepted else f"Mag cal failed: {fit.reason}")
+
+    def _send_mag_report(self, report: dict) -> None:
+        """MAG_CAL_REPORT of compass 0 with ``report`` (made by :meth:`_mag_cal_fit`); the next resend is due
+        ``mag_report_interval`` s on."""
+        ofs, w = report["offset_mgauss"], np.asarray(report["matrix"])
+        status = mavlink.MAG_CAL_SUCCESS if report["accepted"] else mavlink.MAG_CAL_FAILED
+        self.conn.mav.mag_cal_report_send(0, 1, status, int(report["saved"]), report["fitness_mgauss"],
+                                          ofs[0], ofs[1], ofs[2], w[0, 0], w[1, 1], w[2, 2],
+                                          w[0, 1], w[0, 2], w[1, 2], 0.0, 0, 0, 1.0)
+        self._next_mag_report = self._t + self.settings.mag_report_interval
 
 
 def run_vehicle(link: str, speed: float, scenario: str, seed: int, duration: float | None,

@@ -344,6 +344,30 @@ def test_mag_calibration_progress_and_report(calibration, gcs):
     assert np.allclose([report.ofs_x, report.ofs_y, report.ofs_z], truth_ofs, atol=10.0)
 
 
+def test_a_compass_result_awaiting_the_gcs_is_resent_until_accepted(calibration, gcs):
+    """MAVLink's MAG_CAL_REPORT is "sent until acknowledged": a fit not saved (autosave 0) comes every
+    ``mag_report_interval`` s of sim time, so one lost on the link is not the operator's dead end; accepting it
+    ends them."""
+    with flying(calibration, gcs, start_at=65.0, speed=25.0):
+        command(gcs, mavlink.MAV_CMD_DO_START_MAG_CAL, 0, 0, 0)
+        assert ack_for(gcs, mavlink.MAV_CMD_DO_START_MAG_CAL).result == ACCEPTED
+        seen: list = []
+        first = wait_for(gcs, "MAG_CAL_REPORT", timeout=10.0)
+        wait_for(gcs, "MAG_CAL_REPORT", timeout=10.0, seen=seen)
+        wait_for(gcs, "MAG_CAL_REPORT", timeout=10.0, seen=seen)
+        command(gcs, mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, 0)
+        assert ack_for(gcs, mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL).result == ACCEPTED
+        after: list = []
+        accepted_at = wait_for(gcs, "HIGHRES_IMU", seen=after).time_usec
+        wait_for(gcs, "HIGHRES_IMU", lambda m: m.time_usec > accepted_at + 5e6, seen=after)  # 5 intervals on
+    reports = [m for m in seen if m.get_type() == "MAG_CAL_REPORT"]
+    assert first.cal_status == mavlink.MAG_CAL_SUCCESS and first.autosaved == 0
+    assert all(m.to_dict() == first.to_dict() for m in reports)  # the same result each time
+    imu_t = [m.time_usec * 1e-6 for m in seen if m.get_type() == "HIGHRES_IMU"]
+    assert np.ptp(imu_t) == pytest.approx(2 * VehicleSettings().mag_report_interval, abs=0.1)  # 2 intervals
+    assert not any(m.get_type() == "MAG_CAL_REPORT" for m in after)
+
+
 def test_mag_calibration_without_rotation_stays_low_and_cancels(static, gcs):
     with flying(static, gcs, speed=10.0):
         command(gcs, mavlink.MAV_CMD_DO_START_MAG_CAL, 0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = ("attitude", "pipeline", "ingest", "logread", "library", "sitl")  # run by default
+BENCHMARKS = ("attitude", "pipeline", "ingest", "station", "logread", "library", "sitl")  # run by default
 ON_REQUEST = ("soak", "splice")  # run only when named (soak: minutes long, ``make soak``; splice: real time)
 
 

@@ -508,7 +508,8 @@ class CommandService:
             if c is None:
                 return
             c.updated = time.time()
-            if pose.position == ACCELCAL_SUCCESS:
+            if pose.position == ACCELCAL_SUCCESS:  # it fits only once it has every pose: all were taken, even
+                c.poses_done = list(ACCEL_POSES)  # one whose ACK was lost while it asked for nothing more
                 c.pose, c.progress = None, 100.0
                 self._finish(c, "accepted", "calibrated: the six poses fitted and saved by the vehicle "
                                             "(INS_ACCOFFS, INS_ACCSCAL)")

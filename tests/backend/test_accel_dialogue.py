@@ -80,6 +80,12 @@ def test_the_dialogue_goes_on_when_its_acks_are_lost():
     left = service.get(record.id)
     assert left.state == "in_progress" and left.pose["asked"] == 2 and left.pose["done"] == [1], left
     assert [c for c, _ in (x[:2] for x in link.sent)] == [PREFLIGHT, POSE]  # each sent once
+    for position in range(2, 7):  # the rest, each taken as the next is asked; BACK's ACK is lost too
+        service.confirm_accel_pose(position)
+        clock[0] += 1.0
+        service.on_accel_pose(AccelCalPose(clock[0], 1, position + 1 if position < 6 else ACCELCAL_SUCCESS))
+    done = service.get(record.id)  # the vehicle fits only with every pose: its success shows it took BACK
+    assert done.state == "accepted" and done.pose["done"] == [1, 2, 3, 4, 5, 6], done
 
 
 def test_the_six_positions_against_the_simulator_over_udp():

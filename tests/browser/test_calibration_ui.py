@@ -28,9 +28,10 @@ from tests.browser.test_dashboard import element_picture, pixels
 from tests.browser.test_params_ui import wait_for_parameter_list
 from tests.waiting import wait_until
 
-SPEED = 2.0  # sim s per wall s
+SPEED = 1.0  # sim s per wall s: a real vehicle's rate (at 2x, beside two CPU-bound processes and the SwiftShader
+# scene, a PARAM_SET went unanswered for 9 s: the station or this process's vehicle had fallen behind)
 RIG_S = 1500.0  # s of sim time the vehicle rests on its table, turned by itself when a test asks: every test of
-# the module runs within it (750 s wall) however loaded the machine, and nothing happens before a test asks
+# the module runs within it (1500 s wall) however loaded the machine, and nothing happens before a test asks
 FIT_TIMEOUT_MS = 240_000  # the tumble (96 s sim) at SPEED on a loaded machine: a deadline, not a timing
 SCENE_TIMEOUT_S = 90.0  # viser's page loaded and drawn by SwiftShader on a loaded machine
 MIN_PIXELS = 300  # the cloud (about 700 points of 6 cm, 3 m about the vehicle) and the bins cover thousands

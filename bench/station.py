@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.ingest import sender_process, spawn_pool
+from bench.ingest import sender_process, spawn_pool, udp_socket_stats
 
 PHASE_S = 30.0  # s of streaming per phase
 MEASURED_S = 20.0  # s at the end of a phase that are measured (the first seconds negotiate the streams)
@@ -41,15 +41,6 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def udp_drops(port: int) -> int:
-    """Datagrams the kernel dropped at the 127.0.0.1 UDP socket bound to ``port`` (0 when none is bound)."""
-    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
-        fields = line.split()
-        if int(fields[1].split(":")[1], 16) == port:
-            return int(fields[-1])
-    return 0
-
-
 def wait_listening(port: int, proc: subprocess.Popen) -> None:
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline:
@@ -63,11 +54,11 @@ def wait_listening(port: int, proc: subprocess.Popen) -> None:
     raise RuntimeError(f"wingbeat serve did not listen on {port} within {START_TIMEOUT_S:.0f} s")
 
 
-def measured_window(pid: int, udp: int, seconds: float) -> tuple[float, int]:
-    """(the station's CPU in cores, kernel drops) over the next ``seconds`` s."""
-    cpu0, drops0, wall0 = cpu_s(pid), udp_drops(udp), time.monotonic()
+def measured_window(pid: int, udp: int, seconds: float) -> tuple[float, float]:
+    """(the station's CPU in cores, kernel drops; NaN when unknown) over the next ``seconds`` s."""
+    cpu0, (_, drops0), wall0 = cpu_s(pid), udp_socket_stats(udp), time.monotonic()
     time.sleep(seconds)
-    return (cpu_s(pid) - cpu0) / (time.monotonic() - wall0), udp_drops(udp) - drops0
+    return (cpu_s(pid) - cpu0) / (time.monotonic() - wall0), udp_socket_stats(udp)[1] - drops0
 
 
 def static_sender(port: int, speed: float, wall_limit: float) -> dict:
@@ -119,4 +110,4 @@ def run() -> None:
     print(f"{'no vehicle (anchor)':48s} {'-':>7s} {idle:10.2f} c {1.0:7.1f}x {'-':>13s}")
     for name, r in rows:
         print(f"{name:48s} {r['sent_per_s']:7.0f} {r['cpu']:10.2f} c {r['cpu'] / max(idle, 1e-3):7.1f}x "
-              f"{r['drops']:6d} {r['dropped']:5.1%}")
+              f"{r['drops']:6.0f} {r['dropped']:5.1%}")

@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -28,6 +27,8 @@ from pathlib import Path
 
 import httpx
 import websockets
+
+from bench import free_port, stop_process
 
 SAMPLE_S = 10.0  # s between samples
 WS_CLIENTS = 3
@@ -59,12 +60,6 @@ class Sample:
     lag_s: float  # relative to the first sample's
     polls: int
     poll_errors: int
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rss_mib(pid: int) -> float:
@@ -197,11 +192,7 @@ def run() -> None:
         print(HEADER, flush=True)
         samples = asyncio.run(soak(minutes, proc, port))
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
     plot(samples, path)
     for line in verdict(samples):
         print(line)

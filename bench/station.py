@@ -20,6 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench import free_port, stop_process
 from bench.ingest import sender_process, spawn_pool, udp_socket_stats
 
 PHASE_S = 30.0  # s of streaming per phase
@@ -27,12 +28,6 @@ MEASURED_S = 20.0  # s at the end of a phase that are measured (the first second
 IDLE_S = 10.0  # s of the anchor: the station with no vehicle
 HOGS = 2  # CPU-bound processes of the loaded phase
 START_TIMEOUT_S = 300.0  # s for the station to compile the estimators and listen
-
-
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def cpu_s(pid: int) -> float:
@@ -99,11 +94,7 @@ def run() -> None:
             rows = [(f"vehicle {speed:g}x{f', {hogs} CPU-bound processes beside' if hogs else ''}",
                      phase(proc.pid, udp, speed, hogs)) for speed, hogs in ((1.0, 0), (2.0, 0), (2.0, HOGS))]
         finally:
-            proc.terminate()
-            try:
-                proc.wait(10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_process(proc)
     print(f"wingbeat serve, the static sim streaming over UDP on 127.0.0.1; the last {MEASURED_S:g} s of "
           f"{PHASE_S:g} s each")
     print(f"{'what':48s} {'msgs/s':>7s} {'station CPU':>12s} {'vs idle':>8s} {'kernel drops':>13s}")
